@@ -1,0 +1,1 @@
+"""Time-of-flight calibration: kinematics, solvers, RF cycles, Monte Carlo and planning."""

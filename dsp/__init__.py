@@ -1,0 +1,1 @@
+"""Digital signal processing of digitized anode waveforms (numba kernels)."""

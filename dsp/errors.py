@@ -1,0 +1,27 @@
+"""Exceptions and warnings of :mod:`rfpmt.dsp`."""
+
+from rfpmt.errors import ConfigError, DataFileError, RfpmtError, RfpmtWarning
+
+
+class DspError(RfpmtError):
+    """Base class of DSP errors."""
+
+
+class DspValueError(DspError, ValueError):
+    """An argument of a DSP function is out of its valid range or of the wrong shape."""
+
+
+class DspTypeError(DspError, TypeError):
+    """An argument of a DSP function has an unsupported dtype or type."""
+
+
+class ChainConfigError(ConfigError, DspError):
+    """A processing-chain configuration is invalid; the message names the key."""
+
+
+class WaveformFileError(DataFileError, DspError):
+    """A waveform file is damaged, truncated or not laid out as expected."""
+
+
+class DspWarning(RfpmtWarning):
+    """A soft DSP problem (e.g. too few pulse-free samples for the RF fit)."""

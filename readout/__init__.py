@@ -1,0 +1,1 @@
+"""Forward models of the RFPMT detector chain and the reconstruction of anode positions."""

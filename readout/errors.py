@@ -1,0 +1,35 @@
+"""Exceptions and warnings of :mod:`rfpmt.readout`."""
+
+from rfpmt.errors import RfpmtError, RfpmtWarning
+
+
+class ReadoutError(RfpmtError):
+    """Base class of readout-model errors."""
+
+
+class ReadoutValueError(ReadoutError, ValueError):
+    """A detector parameter or input value is out of its valid range."""
+
+
+class BelowThresholdError(ReadoutValueError):
+    """A particle is below the Cherenkov threshold of the radiator."""
+
+
+class AmbiguousPositionWarning(RfpmtWarning):
+    """A reconstructed position has more than one solution (e.g. a closed resistive ring)."""
+
+
+class SlowControlError(ReadoutError):
+    """Base class of slow-control (CAN) host-side errors."""
+
+
+class SafetyLimitError(SlowControlError, ValueError):
+    """A set-point was refused on the host because it breaks a configured safety limit."""
+
+
+class DeviceRefusedError(SlowControlError, ValueError):
+    """The device answered a request with an SDO abort or an error state."""
+
+
+class NodeTimeoutError(SlowControlError, TimeoutError):
+    """A device did not answer in time, or its heartbeat stopped."""

@@ -1,0 +1,5 @@
+"""Entry point for ``python -m rfpmt``."""
+
+from rfpmt.cli import main
+
+raise SystemExit(main())
