@@ -1,3 +1,7 @@
+#!/usr/bin/env -S uv run --script
+# /// script
+# dependencies = ["nox"]
+# ///
 """Task runner: ``nox -s tests``, ``nox -s lint``, ``nox -s bench``."""
 
 from __future__ import annotations
@@ -6,10 +10,11 @@ from pathlib import Path
 
 import nox
 
-nox.options.sessions = ["lint", "tests"]
+nox.needs_version = ">=2024.3.2"
+nox.options.default_venv_backend = "uv|virtualenv"
 
 
-@nox.session
+@nox.session(default=True)
 def lint(session: nox.Session) -> None:
     """Ruff and mypy."""
     session.install(".[test]")
@@ -18,16 +23,20 @@ def lint(session: nox.Session) -> None:
     session.run("mypy")
 
 
-@nox.session
+@nox.session(default=True)
 def tests(session: nox.Session) -> None:
     """The test suite against the installed package."""
     session.install(".[test]")
     session.run("pytest", *session.posargs)
 
 
-@nox.session
+@nox.session(default=False)
 def bench(session: nox.Session) -> None:
     """Every benchmark script in benchmarks/."""
     session.install(".")
     for script in sorted(Path("benchmarks").glob("*.py")):
         session.run("python", str(script))
+
+
+if __name__ == "__main__":
+    nox.main()

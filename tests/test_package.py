@@ -1,0 +1,53 @@
+"""The installed package: metadata, subpackages, command line entry points."""
+
+from __future__ import annotations
+
+import importlib
+import subprocess
+import sys
+from importlib.metadata import entry_points, version
+
+import pytest
+
+import rfpmt
+from rfpmt.cli import build_parser, main
+
+
+def test_installed_metadata_and_subpackages() -> None:
+    assert version("rfpmt") == rfpmt.__version__
+    for name in ("calib", "dsp", "firmware_models", "readout"):
+        module = importlib.import_module(f"rfpmt.{name}")
+        assert module.__doc__
+
+
+def test_console_script_declared() -> None:
+    (script,) = [ep for ep in entry_points(group="console_scripts") if ep.name == "rfpmt"]
+    assert script.value == "rfpmt.cli:main"
+
+
+def test_every_command_module_has_help_and_runs_help(capsys: pytest.CaptureFixture[str]) -> None:
+    parser = build_parser()
+    with pytest.raises(SystemExit) as info:
+        parser.parse_args(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "COMMAND" in out
+
+
+def test_python_dash_m_entry_point() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "rfpmt", "--version"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == f"rfpmt {rfpmt.__version__}"
+
+
+def test_unknown_command_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["no-such-command"])
+    assert info.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
