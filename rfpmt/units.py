@@ -67,7 +67,7 @@ _UNITS: Final[dict[str, tuple[float, str]]] = {
 
 DIMENSIONS: Final[frozenset[str]] = frozenset(dim for _, dim in _UNITS.values())
 
-_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(\S+)\s*$")
+_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\d\s.+-]\S*)\s*$")
 
 
 def parse_quantity(text: str, dimension: str, *, name: str = "value") -> float:

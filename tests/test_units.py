@@ -46,6 +46,7 @@ def test_every_dimension_has_units() -> None:
         ("3 parsec", "length", r"unknown unit 'parsec'"),
         ("ns", "time", r"is not a number followed by a unit"),
         ("3", "time", r"is not a number followed by a unit"),
+        ("139.57", "energy", r"is not a number followed by a unit"),
         ("3 ns", "colour", r"dimension='colour' is not known"),
     ],
 )

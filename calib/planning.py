@@ -1,0 +1,685 @@
+r"""Error budget and run planning of a time-of-flight momentum calibration.
+
+Jacobians
+    Every species obeys :math:`t_i^2 = s + m_i^2 w` with :math:`s = \tau^2`,
+    :math:`w = \tau^2/p^2`, :math:`\tau = L/c` (see :mod:`rfpmt.calib.tof`). Differentiating,
+    :math:`2 t_i\,\delta t_i = \delta s + m_i^2\,\delta w`, a linear system for the changes of
+    the unknowns caused by changes of the measured differences. With :math:`E_i = \sqrt{p^2 +
+    m_i^2}` (so :math:`t_i = \tau E_i/p`) it has closed-form solutions free of cancellation.
+
+    *Pair, known path* (:func:`pair_jacobian`). With :math:`\delta s = 0` the two equations
+    give :math:`\delta\Delta t = \tfrac12 \delta w\,(m_h^2/t_h - m_l^2/t_l)` and
+    :math:`\delta p / p = -\tfrac12 \delta w / w`, hence
+
+    .. math:: \frac{\partial p}{\partial \Delta t} = -\frac{p^2}{\tau X}, \qquad
+              X = \frac{m_h^2}{E_h} - \frac{m_l^2}{E_l} > 0 ,
+
+    and, at fixed :math:`\Delta t`, :math:`\partial p/\partial L = p\,(E_h - E_l)/(L X)` with
+    :math:`E_h - E_l = (m_h^2 - m_l^2)/(E_h + E_l)`. Since :math:`p` is homogeneous of degree
+    zero in :math:`(\Delta t, L)`, :math:`\Delta t\,\partial_{\Delta t} p + L\,\partial_L p = 0`:
+    the paper's rule "δL/L = δΔt/Δt" for the same δp is exact.
+
+    *Triplet, unknown path* (:func:`triplet_jacobian`). With :math:`d_i = t_i - t_{ref}`,
+    :math:`M_i = m_i^2 - m_{ref}^2` and :math:`\delta t_i = \delta t_{ref} + \delta d_i`,
+    subtracting the reference equation leaves
+    :math:`2 d_i\,\delta t_{ref} - M_i\,\delta w = -2 t_i\,\delta d_i` (i = 1, 2), whose
+    determinant is
+
+    .. math:: D = 2 (d_2 M_1 - d_1 M_2)
+              = \frac{2 \tau M_1 M_2 (m_1^2 - m_2^2)}
+                     {p (E_1 + E_{ref})(E_2 + E_{ref})(E_1 + E_2)} .
+
+    Then :math:`\partial t_{ref}/\partial d_1 = 2 t_1 M_2 / D`,
+    :math:`\partial t_{ref}/\partial d_2 = -2 t_2 M_1 / D`,
+    :math:`\partial w/\partial d_1 = 4 d_2 t_1 / D`,
+    :math:`\partial w/\partial d_2 = -4 d_1 t_2 / D`,
+    :math:`\delta s = 2 t_{ref}\,\delta t_{ref} - m_{ref}^2\,\delta w`,
+    :math:`\delta L / L = \delta s / (2 s)` and :math:`\delta p / p = (\delta s / s - \delta w /
+    w)/2`, which simplify to
+
+    .. math:: \frac{\partial p}{\partial d_1} = \frac{2 E_1 E_2 E_{ref} (E_2 - E_{ref})}{p D},
+              \qquad
+              \frac{\partial p}{\partial d_2} = -\frac{2 E_1 E_2 E_{ref} (E_1 - E_{ref})}{p D},
+
+    .. math:: \frac{\partial L}{\partial d_1}
+              = \frac{2 c\, t_1 (E_{ref} m_2^2 - m_{ref}^2 E_2)}{p D},
+              \qquad
+              \frac{\partial L}{\partial d_2}
+              = -\frac{2 c\, t_2 (E_{ref} m_1^2 - m_{ref}^2 E_1)}{p D}.
+
+    Scaling both differences by a common factor scales :math:`L` and :math:`t_{ref}` by it and
+    leaves :math:`p` unchanged (Euler: :math:`\sum_i d_i \partial_i p = 0`,
+    :math:`\sum_i d_i \partial_i L = L`).
+
+Error propagation (:func:`error_budget`)
+    Each particle has its own path and momentum, so the flight time of one event of species
+    *i* scatters by
+
+    .. math:: \sigma_i^2 = \sigma_t^2 + \left(\frac{t_i}{L}\sigma_L\right)^2
+              + \left(\frac{\tau m_i^2}{p^2 E_i}\sigma_p\right)^2
+
+    (:func:`flight_time_spread`), and the mean of :math:`N_i` events has the standard error
+    :math:`\sigma_i/\sqrt{N_i}`. The means of different species are independent. A calibrated
+    quantity :math:`q` (p or L) is a function of the species means with gradient
+    :math:`c_i`: for a pair :math:`c_l = -\partial_{\Delta t} q`, :math:`c_h = +\partial_{\Delta t}
+    q`; for a triplet :math:`c_1 = \partial_{d_1} q`, :math:`c_2 = \partial_{d_2} q` and
+    :math:`c_{ref} = -(c_1 + c_2)`, because both differences share the reference mean. Then
+    :math:`\operatorname{var} q = \sum_i c_i^2 \sigma_i^2 / N_i`, which equals
+    :math:`J C J^T` with the covariance :math:`C` of :math:`(d_1, d_2)` whose off-diagonal
+    element is the variance of the reference mean. A pair with a known path has in addition
+    the systematic error :math:`|\partial_L p|\,\delta L` from the uncertainty
+    ``length_uncertainty`` of that path; it does not shrink with N and sets a floor.
+
+Planning (:func:`events_needed`)
+    Equal allocation puts the same N in every species,
+    :math:`N = \lceil \sum_i c_i^2 \sigma_i^2 / V \rceil` for a target variance :math:`V`.
+    Optimal allocation minimises the total :math:`\sum_i N_i` for the same variance
+    (Lagrange): :math:`N_i \propto |c_i| \sigma_i`, with
+    :math:`N_i = \lceil |c_i| \sigma_i \sum_j |c_j| \sigma_j / V \rceil`. In a real run the
+    species mix is set by cross sections and acceptance; the optimal counts say which
+    species to prescale and by how much.
+
+The propagation is linear, valid while the calibrated errors are small compared with the
+quantities themselves (always so for targets of practical interest). Units are hepunits: MeV,
+mm, ns.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from hepunits import c_light, keV, mm
+
+from rfpmt.calib import particles, tof
+from rfpmt.calib.errors import PhysicsValueError, PlanningError
+
+FloatArray = npt.NDArray[np.float64]
+Allocation = Literal["equal", "optimal"]
+
+
+@dataclass(frozen=True)
+class PairJacobian:
+    """Derivatives of the pair solution (known path) at one operating point.
+
+    Attributes
+    ----------
+    t_light, t_heavy : float
+        Nominal flight times, ns.
+    dt : float
+        Nominal difference ``t_heavy - t_light``, ns.
+    dp_ddt : float
+        ``dp/dΔt`` at fixed path, MeV/ns (negative).
+    dp_dlength : float
+        ``dp/dL`` at fixed ``Δt``, MeV/mm (positive).
+    """
+
+    t_light: float
+    t_heavy: float
+    dt: float
+    dp_ddt: float
+    dp_dlength: float
+
+
+@dataclass(frozen=True)
+class TripletJacobian:
+    """Derivatives of the triplet solution (unknown path) at one operating point.
+
+    Attributes
+    ----------
+    t_ref : float
+        Nominal flight time of the reference species, ns.
+    dt1, dt2 : float
+        Nominal differences ``t_1 - t_ref`` and ``t_2 - t_ref``, ns.
+    dp_ddt1, dp_ddt2 : float
+        ``dp/dΔt_i``, MeV/ns.
+    dlength_ddt1, dlength_ddt2 : float
+        ``dL/dΔt_i``, mm/ns.
+    dtref_ddt1, dtref_ddt2 : float
+        ``dt_ref/dΔt_i``, dimensionless.
+    condition : float
+        Relative condition number of ``t_ref``, as in :func:`rfpmt.calib.tof.solve_triplet`.
+    """
+
+    t_ref: float
+    dt1: float
+    dt2: float
+    dp_ddt1: float
+    dp_ddt2: float
+    dlength_ddt1: float
+    dlength_ddt2: float
+    dtref_ddt1: float
+    dtref_ddt2: float
+    condition: float
+
+    def matrix(self) -> FloatArray:
+        """The 2x2 Jacobian ``[[dp/dΔt1, dp/dΔt2], [dL/dΔt1, dL/dΔt2]]`` (MeV/ns, mm/ns)."""
+        return np.array(
+            [[self.dp_ddt1, self.dp_ddt2], [self.dlength_ddt1, self.dlength_ddt2]],
+            dtype=np.float64,
+        )
+
+
+@dataclass(frozen=True)
+class ErrorBudget:
+    """Uncertainties of a calibration run with given event counts.
+
+    Inputs called ``sigma_*`` elsewhere in this module are per-particle spreads; the
+    ``*_error`` attributes here are uncertainties of the calibrated quantities.
+
+    Attributes
+    ----------
+    species : tuple of str
+        Labels: canonical names, or ``"<mass> MeV"`` for custom masses; (light, heavy) for a
+        pair, (reference, 1, 2) for a triplet.
+    masses : tuple of float
+        Rest energies, MeV.
+    events : tuple of int
+        Events per species, same order.
+    p, length : float
+        Nominal momentum (MeV) and path (mm) at which everything is evaluated.
+    flight_times : tuple of float
+        Nominal flight time of each species, ns.
+    time_spreads : tuple of float
+        Per-event spread of each species' flight time, ns (:func:`flight_time_spread`).
+    mean_time_errors : tuple of float
+        Standard error of each species' mean flight time, ns.
+    jacobian : PairJacobian or TripletJacobian
+        Derivatives at the operating point.
+    p_error_stat : float
+        Statistical uncertainty of p, MeV.
+    p_error_syst : float
+        Systematic uncertainty of p from ``length_uncertainty`` (pair only, else 0), MeV.
+    length_error : float
+        Uncertainty of the path, mm: statistical from the solve for a triplet, the given
+        ``length_uncertainty`` for a pair.
+    p_length_correlation : float
+        Correlation coefficient of p and L (0 where ``length_error`` is 0).
+    """
+
+    species: tuple[str, ...]
+    masses: tuple[float, ...]
+    events: tuple[int, ...]
+    p: float
+    length: float
+    flight_times: tuple[float, ...]
+    time_spreads: tuple[float, ...]
+    mean_time_errors: tuple[float, ...]
+    jacobian: PairJacobian | TripletJacobian
+    p_error_stat: float
+    p_error_syst: float
+    length_error: float
+    p_length_correlation: float
+
+    @property
+    def p_error(self) -> float:
+        """Total uncertainty of p (statistical and systematic in quadrature), MeV."""
+        return math.hypot(self.p_error_stat, self.p_error_syst)
+
+    @property
+    def dp_over_p(self) -> float:
+        """Relative uncertainty of p."""
+        return self.p_error / self.p
+
+    @property
+    def total_events(self) -> int:
+        """Sum of the events over the species."""
+        return sum(self.events)
+
+    @property
+    def events_by_species(self) -> dict[str, int]:
+        """Events keyed by species label."""
+        return dict(zip(self.species, self.events, strict=True))
+
+
+def _energies(p: float, length: float, masses: Sequence[float]) -> tuple[float, list[float]]:
+    """Validate the operating point and return tau (ns) and the energies E_i (MeV)."""
+    for m in masses:
+        tof.flight_time(m, p, length)  # validates p, length and each mass, naming them
+    return length / c_light, [math.hypot(p, m) for m in masses]
+
+
+def pair_jacobian(p: float, length: float, m_light: float, m_heavy: float) -> PairJacobian:
+    """Derivatives of :func:`rfpmt.calib.tof.solve_pair` at a nominal operating point.
+
+    Parameters
+    ----------
+    p : float
+        Nominal momentum, MeV (> 0).
+    length : float
+        Nominal path, mm (> 0).
+    m_light, m_heavy : float
+        Rest energies, MeV, with ``m_heavy > m_light >= 0``.
+
+    Returns
+    -------
+    PairJacobian
+        ``dp/dΔt`` (MeV/ns) at fixed path and ``dp/dL`` (MeV/mm) at fixed ``Δt``, with the
+        nominal times.
+
+    Raises
+    ------
+    PhysicsValueError
+        For non-positive p or length, a negative mass, or ``m_heavy <= m_light``.
+    """
+    tau, (e_light, e_heavy) = _energies(p, length, (m_light, m_heavy))
+    if not m_heavy > m_light:
+        msg = f"m_heavy={m_heavy!r} must be larger than m_light={m_light!r} MeV"
+        raise PhysicsValueError(msg)
+    x = m_heavy**2 / e_heavy - m_light**2 / e_light
+    energy_diff = (m_heavy - m_light) * (m_heavy + m_light) / (e_heavy + e_light)
+    return PairJacobian(
+        t_light=tau * e_light / p,
+        t_heavy=tau * e_heavy / p,
+        dt=tau * energy_diff / p,
+        dp_ddt=-(p**2) / (tau * x),
+        dp_dlength=p * energy_diff / (length * x),
+    )
+
+
+def triplet_jacobian(
+    p: float, length: float, m_ref: float, m1: float, m2: float
+) -> TripletJacobian:
+    """Derivatives of :func:`rfpmt.calib.tof.solve_triplet` at a nominal operating point.
+
+    Parameters
+    ----------
+    p : float
+        Nominal momentum, MeV (> 0).
+    length : float
+        Nominal path, mm (> 0).
+    m_ref, m1, m2 : float
+        Rest energies, MeV, of the reference species and the two others; all distinct.
+
+    Returns
+    -------
+    TripletJacobian
+        Derivatives of p (MeV/ns), L (mm/ns) and ``t_ref`` with respect to
+        ``Δt_i = t_i - t_ref``, the nominal times and the condition number.
+
+    Raises
+    ------
+    PhysicsValueError
+        For non-positive p or length, a negative mass, or two equal masses.
+    """
+    tau, (e_ref, e1, e2) = _energies(p, length, (m_ref, m1, m2))
+    names = ("m_ref", "m1", "m2")
+    masses = (m_ref, m1, m2)
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        if masses[i] == masses[j]:
+            msg = f"{names[i]} and {names[j]} are equal ({masses[i]!r} MeV): masses must differ"
+            raise PhysicsValueError(msg)
+    big_m1 = (m1 - m_ref) * (m1 + m_ref)
+    big_m2 = (m2 - m_ref) * (m2 + m_ref)
+    gap1 = big_m1 / (e1 + e_ref)  # E_1 - E_ref without cancellation
+    gap2 = big_m2 / (e2 + e_ref)
+    t_ref, t1, t2 = tau * e_ref / p, tau * e1 / p, tau * e2 / p
+    d1, d2 = tau * gap1 / p, tau * gap2 / p
+    det = (
+        2.0
+        * tau
+        * big_m1
+        * big_m2
+        * ((m1 - m2) * (m1 + m2))
+        / (p * (e1 + e_ref) * (e2 + e_ref) * (e1 + e2))
+    )
+    dtref1 = 2.0 * t1 * big_m2 / det
+    dtref2 = -2.0 * t2 * big_m1 / det
+    energy_product = 2.0 * e1 * e2 * e_ref / (p * det)
+    return TripletJacobian(
+        t_ref=t_ref,
+        dt1=d1,
+        dt2=d2,
+        dp_ddt1=energy_product * gap2,
+        dp_ddt2=-energy_product * gap1,
+        dlength_ddt1=2.0 * c_light * t1 * (e_ref * m2**2 - m_ref**2 * e2) / (p * det),
+        dlength_ddt2=-2.0 * c_light * t2 * (e_ref * m1**2 - m_ref**2 * e1) / (p * det),
+        dtref_ddt1=dtref1,
+        dtref_ddt2=dtref2,
+        condition=math.hypot(dtref1 * d1, dtref2 * d2) / t_ref,
+    )
+
+
+def _spread(value: float, name: str, unit: str) -> float:
+    number = float(value)
+    if not (math.isfinite(number) and number >= 0.0):
+        msg = f"{name}={value!r} must be a finite spread >= 0 ({unit}, hepunits)"
+        raise PlanningError(msg)
+    return number
+
+
+def flight_time_spread(
+    mass: float,
+    p: float,
+    length: float,
+    sigma_t: float,
+    sigma_length: float = 0.0,
+    sigma_p: float = 0.0,
+) -> float:
+    """Per-event spread of one species' flight time.
+
+    Parameters
+    ----------
+    mass : float
+        Rest energy, MeV.
+    p, length : float
+        Nominal momentum (MeV) and path (mm).
+    sigma_t : float
+        Timing resolution per event, ns.
+    sigma_length : float
+        Spread of the individual particles' paths, mm.
+    sigma_p : float
+        Spread of the individual particles' momenta, MeV.
+
+    Returns
+    -------
+    float
+        ``sqrt(sigma_t² + (t/L · sigma_length)² + (dt/dp · sigma_p)²)``, ns, to first order.
+
+    Raises
+    ------
+    PlanningError
+        For a negative or non-finite spread.
+    PhysicsValueError
+        For an invalid operating point or mass.
+    """
+    t = float(tof.flight_time(mass, p, length))
+    tau = length / c_light
+    dt_dp = tau * mass**2 / (p**2 * math.hypot(p, mass))
+    return float(
+        np.linalg.norm(
+            [
+                _spread(sigma_t, "sigma_t", "ns"),
+                t / length * _spread(sigma_length, "sigma_length", "mm"),
+                dt_dp * _spread(sigma_p, "sigma_p", "MeV"),
+            ]
+        )
+    )
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """Validated species, Jacobian and gradients of p and L with respect to the species means."""
+
+    labels: tuple[str, ...]
+    masses: tuple[float, ...]
+    jacobian: PairJacobian | TripletJacobian
+    grad_p: FloatArray
+    grad_length: FloatArray  # zeros for a pair (L is an input)
+    flight_times: tuple[float, ...]
+    spreads: FloatArray
+
+
+def _label(name: str | float) -> str:
+    return particles.canonical(name) if isinstance(name, str) else f"{float(name):g} MeV"
+
+
+def _setup(
+    species: Sequence[str | float],
+    p: float,
+    length: float,
+    sigma_t: float,
+    sigma_length: float,
+    sigma_p: float,
+) -> _Setup:
+    if isinstance(species, str) or len(species) not in (2, 3):
+        msg = (
+            f"species={species!r} must be (light, heavy) for a pair or (reference, 1, 2) for "
+            "a triplet: a sequence of 2 or 3 names or masses"
+        )
+        raise PlanningError(msg)
+    masses = tuple(particles.mass(name) for name in species)
+    labels = tuple(_label(name) for name in species)
+    jacobian: PairJacobian | TripletJacobian
+    times: tuple[float, ...]
+    if len(masses) == 2:
+        if not masses[1] > masses[0]:
+            msg = (
+                f"species={list(species)!r}: a pair is (light, heavy), but {labels[0]} "
+                f"({masses[0]:g} MeV) is not lighter than {labels[1]} ({masses[1]:g} MeV)"
+            )
+            raise PlanningError(msg)
+        jacobian = pair_jacobian(p, length, *masses)
+        grad_p = np.array([-jacobian.dp_ddt, jacobian.dp_ddt])
+        grad_length = np.zeros(2)
+        times = (jacobian.t_light, jacobian.t_heavy)
+    else:
+        if len(set(masses)) < 3:
+            msg = f"species={list(species)!r}: the three species of a triplet must differ"
+            raise PlanningError(msg)
+        jacobian = triplet_jacobian(p, length, *masses)
+        j = jacobian
+        grad_p = np.array([-(j.dp_ddt1 + j.dp_ddt2), j.dp_ddt1, j.dp_ddt2])
+        grad_length = np.array([-(j.dlength_ddt1 + j.dlength_ddt2), j.dlength_ddt1, j.dlength_ddt2])
+        times = (j.t_ref, j.t_ref + j.dt1, j.t_ref + j.dt2)
+    spreads = np.array(
+        [flight_time_spread(m, p, length, sigma_t, sigma_length, sigma_p) for m in masses]
+    )
+    if not np.any(spreads > 0.0):
+        msg = (
+            "sigma_t, sigma_length and sigma_p are all 0: with no per-event spread any "
+            "number of events gives an exact result; give at least one spread > 0"
+        )
+        raise PlanningError(msg)
+    return _Setup(labels, masses, jacobian, grad_p, grad_length, times, spreads)
+
+
+def _length_floor(setup: _Setup, length_uncertainty: float) -> float:
+    """Systematic error of p from the path uncertainty (pair), MeV; checks the argument."""
+    value = _spread(length_uncertainty, "length_uncertainty", "mm")
+    if isinstance(setup.jacobian, PairJacobian):
+        return abs(setup.jacobian.dp_dlength) * value
+    if value != 0.0:
+        msg = (
+            f"length_uncertainty={length_uncertainty!r} applies only to a pair (known path); "
+            "a triplet solves for the path, so give length_uncertainty=0"
+        )
+        raise PlanningError(msg)
+    return 0.0
+
+
+def _budget(
+    setup: _Setup, p: float, length: float, events: Sequence[int], p_syst: float, length_sys: float
+) -> ErrorBudget:
+    counts = np.asarray(events, dtype=np.float64)
+    mean_var = setup.spreads**2 / counts
+    p_var = float(np.sum(setup.grad_p**2 * mean_var))
+    if isinstance(setup.jacobian, PairJacobian):
+        length_error = length_sys
+        cov = setup.jacobian.dp_dlength * length_sys**2
+    else:
+        length_error = math.sqrt(float(np.sum(setup.grad_length**2 * mean_var)))
+        cov = float(np.sum(setup.grad_p * setup.grad_length * mean_var))
+    p_error = math.sqrt(p_var + p_syst**2)
+    correlation = cov / (p_error * length_error) if length_error > 0.0 and p_error > 0.0 else 0.0
+    return ErrorBudget(
+        species=setup.labels,
+        masses=setup.masses,
+        events=tuple(int(n) for n in events),
+        p=float(p),
+        length=float(length),
+        flight_times=setup.flight_times,
+        time_spreads=tuple(float(s) for s in setup.spreads),
+        mean_time_errors=tuple(float(e) for e in np.sqrt(mean_var)),
+        jacobian=setup.jacobian,
+        p_error_stat=math.sqrt(p_var),
+        p_error_syst=p_syst,
+        length_error=length_error,
+        p_length_correlation=correlation,
+    )
+
+
+def _counts(events: int | Sequence[int], n_species: int) -> list[int]:
+    """Validate event counts: one int >= 1 for all species or one per species."""
+    values: list[object] = list(events) if isinstance(events, Sequence) else [events] * n_species
+    counts = [int(n) for n in values if isinstance(n, int | np.integer) and not isinstance(n, bool)]
+    if len(counts) != len(values) or len(counts) != n_species or min(counts) < 1:
+        msg = f"events={events!r} must be an int >= 1 or {n_species} such ints, one per species"
+        raise PlanningError(msg)
+    return counts
+
+
+def error_budget(
+    species: Sequence[str | float],
+    p: float,
+    length: float,
+    events: int | Sequence[int],
+    sigma_t: float,
+    sigma_length: float = 0.0,
+    sigma_p: float = 0.0,
+    length_uncertainty: float = 0.0,
+) -> ErrorBudget:
+    """Uncertainties of p (and L) from a run with given event counts (average-then-solve).
+
+    Parameters
+    ----------
+    species : sequence of str or float
+        (light, heavy) for a pair with known path, or (reference, 1, 2) for a triplet; names
+        or masses in MeV as accepted by :func:`rfpmt.calib.particles.mass`.
+    p : float
+        Nominal momentum, MeV.
+    length : float
+        Nominal path, mm.
+    events : int or sequence of int
+        Events per species (one number for all, or one per species), each >= 1.
+    sigma_t : float
+        Per-event timing resolution, ns.
+    sigma_length : float
+        Per-particle spread of the path, mm.
+    sigma_p : float
+        Per-particle spread of the momentum, MeV.
+    length_uncertainty : float
+        Systematic uncertainty of the known path of a pair, mm; must be 0 for a triplet.
+
+    Returns
+    -------
+    ErrorBudget
+        Per-species spreads and mean-time errors, the Jacobian, and the uncertainties.
+
+    Raises
+    ------
+    PlanningError
+        For a wrong number of species, misordered or repeated species, negative spreads,
+        all spreads zero, bad event counts, or ``length_uncertainty`` on a triplet.
+    PhysicsValueError, UnknownParticleError
+        For an invalid operating point, mass or species name.
+    """
+    setup = _setup(species, p, length, sigma_t, sigma_length, sigma_p)
+    counts = _counts(events, len(setup.masses))
+    p_syst = _length_floor(setup, length_uncertainty)
+    return _budget(setup, p, length, counts, p_syst, float(length_uncertainty))
+
+
+def _target(value: float, name: str, unit: str) -> float:
+    number = float(value)
+    if not (math.isfinite(number) and number > 0.0):
+        msg = f"{name}={value!r} must be a finite uncertainty > 0 ({unit})"
+        raise PlanningError(msg)
+    return number
+
+
+def events_needed(
+    species: Sequence[str | float],
+    p: float,
+    length: float,
+    sigma_t: float,
+    sigma_length: float = 0.0,
+    sigma_p: float = 0.0,
+    target_dp_over_p: float | None = None,
+    target_length: float | None = None,
+    *,
+    length_uncertainty: float = 0.0,
+    allocation: Allocation = "equal",
+) -> ErrorBudget:
+    """Events per species needed to reach a target uncertainty, and what they achieve.
+
+    Parameters
+    ----------
+    species : sequence of str or float
+        (light, heavy) for a pair with known path, or (reference, 1, 2) for a triplet; names
+        or masses in MeV as accepted by :func:`rfpmt.calib.particles.mass`.
+    p : float
+        Nominal momentum, MeV.
+    length : float
+        Nominal path, mm.
+    sigma_t : float
+        Per-event timing resolution, ns.
+    sigma_length : float
+        Per-particle spread of the path (each particle has its own), mm.
+    sigma_p : float
+        Per-particle spread of the momentum (each particle has its own), MeV.
+    target_dp_over_p : float, optional
+        Target relative uncertainty of p (> 0), statistical and systematic in quadrature.
+    target_length : float, optional
+        Target uncertainty of the path, mm (> 0); triplet only. Give exactly one target.
+    length_uncertainty : float
+        Systematic uncertainty of the known path of a pair, mm. It sets a floor
+        ``|dp/dL| · length_uncertainty`` under the momentum error that no event count beats.
+    allocation : {"equal", "optimal"}
+        ``"equal"``: the same count in every species. ``"optimal"``: counts proportional to
+        each species' weight ``|c_i| sigma_i`` in the targeted error, which minimises the total
+        number of events (see the module notes).
+
+    Returns
+    -------
+    ErrorBudget
+        ``.events`` (int per species, rounded up so the target is met) and the achieved
+        uncertainties ``.p_error``, ``.dp_over_p``, ``.length_error``.
+
+    Raises
+    ------
+    PlanningError
+        For no target or both targets, ``target_length`` on a pair, a non-positive target, a
+        target below the systematic floor, an unknown ``allocation``, or any input error of
+        :func:`error_budget`.
+    """
+    if (target_dp_over_p is None) == (target_length is None):
+        msg = (
+            f"give exactly one of target_dp_over_p and target_length "
+            f"(got target_dp_over_p={target_dp_over_p!r}, target_length={target_length!r})"
+        )
+        raise PlanningError(msg)
+    if allocation not in ("equal", "optimal"):
+        msg = f"allocation={allocation!r} must be 'equal' or 'optimal'"
+        raise PlanningError(msg)
+    setup = _setup(species, p, length, sigma_t, sigma_length, sigma_p)
+    p_syst = _length_floor(setup, length_uncertainty)
+    if target_length is not None:
+        if isinstance(setup.jacobian, PairJacobian):
+            msg = (
+                f"target_length={target_length!r} needs a triplet (reference, 1, 2): a pair "
+                "takes the path as known; use target_dp_over_p"
+            )
+            raise PlanningError(msg)
+        name, target = "target_length", _target(target_length, "target_length", "mm")
+        variance = target**2
+        grad = setup.grad_length
+    else:
+        assert target_dp_over_p is not None  # exactly one target, checked above
+        name, target = "target_dp_over_p", _target(target_dp_over_p, "target_dp_over_p", "1")
+        reach = target * p
+        if reach <= p_syst:
+            msg = (
+                f"target_dp_over_p={target!r} is unreachable: length_uncertainty="
+                f"{length_uncertainty!r} mm alone gives dp/p = {p_syst / p:.4g} "
+                f"(|dp/dL| = {p_syst / length_uncertainty / (keV / mm):.4g} keV/mm); "
+                "the target must exceed this floor"
+            )
+            raise PlanningError(msg)
+        variance = (reach - p_syst) * (reach + p_syst)
+        grad = setup.grad_p
+    weights = np.abs(grad) * setup.spreads
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):  # checked below
+        if allocation == "equal":
+            raw = np.full(weights.shape, np.sum(weights**2) / np.float64(variance))
+        else:
+            raw = weights * (np.sum(weights) / np.float64(variance))
+    if not np.all(np.isfinite(raw)) or float(np.max(raw)) > 2.0**62:
+        msg = f"{name}={target!r} needs more than 2**62 events per species: not a plannable run"
+        raise PlanningError(msg)
+    counts = [max(1, math.ceil(float(n))) for n in raw]
+    return _budget(setup, p, length, counts, p_syst, float(length_uncertainty))

@@ -1,0 +1,193 @@
+"""``rfpmt plan``: events needed for a target calibration uncertainty, with the error budget."""
+
+from __future__ import annotations
+
+import argparse
+import re
+from typing import TYPE_CHECKING
+
+from rfpmt.commands._common import add_json_flag, print_json, print_table, quantity
+from rfpmt.units import parse_quantity
+
+if TYPE_CHECKING:
+    from rfpmt.calib.planning import PairJacobian, TripletJacobian
+
+COMMAND = ("plan",)
+HELP = "plan a TOF calibration run: events per species for a target dp/p or path error"
+
+_BARE_NUMBER = re.compile(r"(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
+def _species(text: str) -> str | float:
+    """A species name ("e", "pi", "d", ...) or a custom mass with its unit ("938.3 MeV")."""
+    if text[:1].isdigit() or text[:1] == ".":
+        if _BARE_NUMBER.fullmatch(text.strip()):
+            msg = f"--species={text!r}: a custom mass needs its unit, e.g. '{text} MeV'"
+            raise argparse.ArgumentTypeError(msg)
+        try:
+            return parse_quantity(text, "energy", name="--species")
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
+    return text
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``rfpmt plan``."""
+    parser.add_argument(
+        "--species",
+        nargs="+",
+        type=_species,
+        required=True,
+        metavar="NAME",
+        help="(light, heavy) for a pair with known path or (reference, 1, 2) for a triplet; "
+        "names (e, mu, pi, K, p, d, ...) or masses such as '938.3 MeV'",
+    )
+    parser.add_argument("--p", type=quantity("momentum"), required=True, help="e.g. '133 MeV/c'")
+    parser.add_argument(
+        "--length", type=quantity("length"), required=True, help="flight path, e.g. '853 cm'"
+    )
+    parser.add_argument(
+        "--sigma-t", type=quantity("time"), required=True, help="timing resolution per event"
+    )
+    parser.add_argument(
+        "--sigma-length",
+        type=quantity("length"),
+        default=0.0,
+        help="per-particle spread of the path (default 0)",
+    )
+    parser.add_argument(
+        "--sigma-p",
+        type=quantity("momentum"),
+        default=0.0,
+        help="per-particle spread of the momentum (default 0)",
+    )
+    target = parser.add_mutually_exclusive_group(required=True)
+    target.add_argument("--target-dp-over-p", type=float, help="target relative error of p")
+    target.add_argument(
+        "--target-length", type=quantity("length"), help="target error of the path (triplet)"
+    )
+    parser.add_argument(
+        "--length-uncertainty",
+        type=quantity("length"),
+        default=0.0,
+        help="systematic uncertainty of the known path of a pair (default 0)",
+    )
+    parser.add_argument(
+        "--allocation",
+        choices=("equal", "optimal"),
+        default="equal",
+        help="same events per species, or counts that minimise the total (default equal)",
+    )
+    add_json_flag(parser)
+
+
+def _jacobian_rows(jacobian: PairJacobian | TripletJacobian) -> list[tuple[str, float, str]]:
+    from hepunits import keV, mm, ps
+
+    from rfpmt.calib.planning import PairJacobian
+
+    if isinstance(jacobian, PairJacobian):
+        return [
+            ("dp/dDt", jacobian.dp_ddt / (keV / ps), "keV/c per ps"),
+            ("dp/dL", jacobian.dp_dlength / (keV / mm), "keV/c per mm"),
+        ]
+    return [
+        ("dp/dDt1", jacobian.dp_ddt1 / (keV / ps), "keV/c per ps"),
+        ("dp/dDt2", jacobian.dp_ddt2 / (keV / ps), "keV/c per ps"),
+        ("dL/dDt1", jacobian.dlength_ddt1 / (mm / ps), "mm per ps"),
+        ("dL/dDt2", jacobian.dlength_ddt2 / (mm / ps), "mm per ps"),
+        ("dt_ref/dDt1", jacobian.dtref_ddt1, "1"),
+        ("dt_ref/dDt2", jacobian.dtref_ddt2, "1"),
+        ("condition", jacobian.condition, "1"),
+    ]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Compute the plan and print it as a table or JSON."""
+    from hepunits import MeV, cm, keV, mm, ns, ps
+
+    from rfpmt.calib.planning import events_needed
+
+    plan = events_needed(
+        args.species,
+        args.p,
+        args.length,
+        args.sigma_t,
+        args.sigma_length,
+        args.sigma_p,
+        target_dp_over_p=args.target_dp_over_p,
+        target_length=args.target_length,
+        length_uncertainty=args.length_uncertainty,
+        allocation=args.allocation,
+    )
+    kind = "pair" if len(plan.species) == 2 else "triplet"
+    jacobian_rows = _jacobian_rows(plan.jacobian)
+    achieved = [
+        ("sigma_p", plan.p_error / keV, "keV/c"),
+        ("sigma_p stat", plan.p_error_stat / keV, "keV/c"),
+        ("sigma_p syst", plan.p_error_syst / keV, "keV/c"),
+        ("dp/p", plan.dp_over_p, "1"),
+        ("sigma_L", plan.length_error / mm, "mm"),
+        ("corr(p, L)", plan.p_length_correlation, "1"),
+    ]
+    if args.json:
+        print_json(
+            {
+                "kind": kind,
+                "allocation": args.allocation,
+                "p_MeV": plan.p / MeV,
+                "length_mm": plan.length / mm,
+                "species": [
+                    {
+                        "name": name,
+                        "mass_MeV": mass / MeV,
+                        "events": n,
+                        "flight_time_ns": t / ns,
+                        "sigma_per_event_ps": spread / ps,
+                        "sigma_mean_ps": error / ps,
+                    }
+                    for name, mass, n, t, spread, error in zip(
+                        plan.species,
+                        plan.masses,
+                        plan.events,
+                        plan.flight_times,
+                        plan.time_spreads,
+                        plan.mean_time_errors,
+                        strict=True,
+                    )
+                ],
+                "total_events": plan.total_events,
+                "jacobian": {name: value for name, value, _ in jacobian_rows},
+                "jacobian_units": {name: unit for name, _, unit in jacobian_rows},
+                "achieved": {name: value for name, value, _ in achieved},
+                "achieved_units": {name: unit for name, _, unit in achieved},
+            }
+        )
+        return 0
+    path = "known path" if kind == "pair" else "path solved"
+    print(
+        f"{kind} {'/'.join(plan.species)} at p = {plan.p / MeV:g} MeV/c over "
+        f"L = {plan.length / cm:g} cm ({path}), allocation {args.allocation}"
+    )
+    print_table(
+        ["species", "mass [MeV]", "t [ns]", "sigma/event [ps]", "events", "sigma(mean) [ps]"],
+        [
+            (name, f"{mass / MeV:.6g}", f"{t / ns:.4f}", f"{s / ps:.2f}", n, f"{e / ps:.4f}")
+            for name, mass, n, t, s, e in zip(
+                plan.species,
+                plan.masses,
+                plan.events,
+                plan.flight_times,
+                plan.time_spreads,
+                plan.mean_time_errors,
+                strict=True,
+            )
+        ],
+    )
+    print(f"total events: {plan.total_events}")
+    print()
+    print_table(
+        ["quantity", "value", "unit"],
+        [(name, f"{value:.6g}", unit) for name, value, unit in jacobian_rows + achieved],
+    )
+    return 0
