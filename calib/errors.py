@@ -24,3 +24,11 @@ class IllConditionedWarning(RfpmtWarning):
 
 class CycleAmbiguityWarning(RfpmtWarning):
     """The RF cycle number cannot be resolved reliably from the coarse time given."""
+
+
+class PlanningError(CalibError, ValueError):
+    """A run plan that is ill-posed or impossible (bad spread, no target, unreachable target)."""
+
+
+class CircleFitError(CalibError, ValueError):
+    """A scanning-circle/ellipse fit failed: too few points, collinear or not an ellipse."""
