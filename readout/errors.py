@@ -33,3 +33,11 @@ class DeviceRefusedError(SlowControlError, ValueError):
 
 class NodeTimeoutError(SlowControlError, TimeoutError):
     """A device did not answer in time, or its heartbeat stopped."""
+
+
+class TrappedLightError(ReadoutValueError):
+    """No Cherenkov light leaves the radiator: it is totally internally reflected at the window."""
+
+
+class TrappedLightWarning(RfpmtWarning):
+    """A simulated radiator let no photon out (all trapped by total internal reflection)."""

@@ -1,0 +1,56 @@
+"""The paper's detector study (acceptance): 133 MeV/c pi and e on 2 mm PbF2, 20 PE, 10 ps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hepunits import MeV, c_light, mm, nanometer, ps
+
+from rfpmt.calib.particles import mass
+from rfpmt.readout.cherenkov_study import fwhm, study_species
+from rfpmt.readout.errors import ReadoutValueError
+from rfpmt.readout.phototube import Phototube, QuantumEfficiency
+
+P = 133.0 * MeV
+
+
+@pytest.mark.parametrize("name", ["pi", "e"])
+def test_paper_study(name: str) -> None:
+    study = study_species(name, P, n_events=20_000, rng=40)
+    b = P / math.hypot(P, mass(name))
+    width = 2.0 * mm * (1.82**2 * b - 1.0 / b) / c_light  # uniform photon window
+    # single PE: uniform window (+ index spread, < 0.3 ps here) with the 10 ps tube in quadrature
+    single = math.sqrt((10 * ps) ** 2 + width**2 / 12.0)
+    assert study.pe_rms == pytest.approx(single, rel=0.02)
+    mean_sigma = single / math.sqrt(20)
+    assert study.mean_rms == pytest.approx(mean_sigma, rel=4 / math.sqrt(2 * 20_000) + 0.01)
+    # the 20-PE mean is Gaussian to ~1 % (CLT): FWHM = 2.355 sigma; the estimator at 20 000
+    # entries: bias 0.6 %, scatter 1.6 % -> 4-sigma band 7 %
+    assert study.mean_fwhm == pytest.approx(2.3548 * mean_sigma, rel=0.075)
+    assert 4.5 * ps < study.mean_fwhm < 6.5 * ps  # the paper: "~5 ps FWHM"
+    assert study.mean_times.size == 20_000
+    assert study.theta_c == pytest.approx(math.acos(1.0 / (1.82 * b)))
+
+
+def test_poisson_photoelectrons() -> None:
+    tube = Phototube(qe=QuantumEfficiency(values=(0.2,)))
+    study = study_species("e", P, tube=tube, n_pe=None, n_events=5000, rng=41)
+    expected = study.photon_yield * study.escape_fraction * 0.2
+    assert abs(study.mean_pe - expected) < 4 * math.sqrt(expected / 5000)
+
+
+def test_qe_outside_band_is_refused() -> None:
+    blind = Phototube(qe=QuantumEfficiency((700 * nanometer, 800 * nanometer), (0.2, 0.2)))
+    with pytest.raises(ReadoutValueError, match="no photoelectron"):
+        study_species("e", P, tube=blind, n_events=100, rng=42)
+
+
+def test_fwhm_of_known_shapes() -> None:
+    rng = np.random.default_rng(43)
+    # estimator at 50 000 entries: bias < 0.6 %, scatter 1.0 % (Gaussian) / 0.75 % (flat)
+    assert fwhm(rng.normal(0.0, 2.0, 50_000)) == pytest.approx(2.3548 * 2.0, rel=0.05)
+    assert fwhm(rng.uniform(0.0, 3.0, 50_000)) == pytest.approx(3.0, rel=0.035)
+    with pytest.raises(ReadoutValueError, match="100"):
+        fwhm([1.0, 2.0])
