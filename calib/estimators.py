@@ -1,0 +1,534 @@
+r"""Estimators of momentum and path from measured RF phases of a pair or a triplet of species.
+
+Each species' events give phases :math:`\Phi^i \in [0, 1)`; with the cycle number :math:`N`
+the absolute times are :math:`t^i = N T_0 + \Phi^i T_0`, the phases unwrapped around their
+circular mean (:mod:`rfpmt.calib.cycles`). :math:`N` comes from a coarse time per species
+(averaged over its events) or from the nominal kinematics of the setting. Known
+species-dependent delays (``time_offsets``, e.g. the radiator delay) are subtracted before
+solving.
+
+Two methods:
+
+``"average"`` (default)
+    average-then-solve: the mean time of each species, then one closed-form solve
+    (:mod:`rfpmt.calib.tof`). The statistical uncertainty is propagated from the standard
+    errors of the mean times with central numeric derivatives of the solver. The means are
+    unbiased, so the solution is unbiased up to the curvature of the solver times the
+    (tiny) variance of the means.
+``"event"``
+    event-by-event: the i-th events of the species are paired, each tuple is solved, and the
+    solutions are averaged (standard error from their spread). Because the solve is
+    nonlinear this average is biased by about half the solver's curvature times the
+    *per-event* variance, which does not shrink with more events; it is significant for
+    triplets. It cancels slow drifts common to the paired events.
+
+Units are hepunits: MeV, mm, ns.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from rfpmt.calib.cycles import DEFAULT_PERIOD, circular_mean, resolve_cycles, unwrap
+from rfpmt.calib.errors import IllConditionedWarning, PhysicsValueError
+from rfpmt.calib.particles import mass as particle_mass
+from rfpmt.calib.tof import flight_time, solve_pair, solve_triplet
+
+FloatArray = npt.NDArray[np.float64]
+Method = Literal["average", "event"]
+METHODS: tuple[Method, ...] = ("average", "event")
+
+_STEP: float = 1e-6
+"""Relative step of the central numeric derivatives (truncation ~1e-12, rounding ~1e-10)."""
+
+
+@dataclass(frozen=True)
+class MeanTime:
+    """Mean measured time of one species from its phases.
+
+    Attributes
+    ----------
+    time : float
+        Mean absolute time ``(cycle + mean unwrapped phase) * period``, ns.
+    error : float
+        Standard error of ``time``, ns.
+    cycle : int
+        RF cycle number of the circular mean phase.
+    phase : float
+        Circular mean phase in [0, 1).
+    spread : float
+        Standard deviation of the single-event times, ns.
+    events : int
+        Number of events.
+    """
+
+    time: float
+    error: float
+    cycle: int
+    phase: float
+    spread: float
+    events: int
+
+
+@dataclass(frozen=True)
+class PairEstimate:
+    """Momentum from a pair of species over a known path.
+
+    Attributes
+    ----------
+    method : str
+        ``"average"`` or ``"event"``.
+    species : tuple of str
+        (light, heavy).
+    dt, dt_error : float
+        Offset-corrected TOF difference ``t_heavy - t_light`` and its standard error, ns.
+    p : float
+        Momentum, MeV.
+    p_error : float
+        Total uncertainty of ``p``: ``p_error_stat`` and ``p_error_length`` in quadrature, MeV.
+    p_error_stat : float
+        Statistical uncertainty from the measured times, MeV.
+    p_error_length : float
+        Uncertainty from ``length_error`` of the assumed path, MeV.
+    t_light, t_heavy : float
+        Solved flight times, ns.
+    length, length_error : float
+        The assumed path and its uncertainty, mm.
+    events : int
+        Events used (per species for ``"average"``, pairs for ``"event"``).
+    mean_times : mapping of str to MeanTime
+        The mean measured time of each species (before offset correction).
+    """
+
+    method: str
+    species: tuple[str, str]
+    dt: float
+    dt_error: float
+    p: float
+    p_error: float
+    p_error_stat: float
+    p_error_length: float
+    t_light: float
+    t_heavy: float
+    length: float
+    length_error: float
+    events: int
+    mean_times: Mapping[str, MeanTime] = field(repr=False)
+
+
+@dataclass(frozen=True)
+class TripletEstimate:
+    """Reference time, path and momentum from a triplet of species.
+
+    Attributes
+    ----------
+    method : str
+        ``"average"`` or ``"event"``.
+    species : tuple of str
+        (reference, 1, 2).
+    dt1, dt1_error, dt2, dt2_error : float
+        Offset-corrected differences ``t_i - t_ref`` and their standard errors, ns (the two
+        share the reference's error, so they are correlated).
+    t_ref, t_ref_error : float
+        Reference flight time and its uncertainty, ns.
+    length, length_error : float
+        Flight path and its uncertainty, mm.
+    p, p_error : float
+        Momentum and its uncertainty, MeV.
+    condition : float
+        Condition number of the solve at the mean differences.
+    events : int
+        Events used (smallest species count for ``"average"``, triplets for ``"event"``).
+    mean_times : mapping of str to MeanTime
+        The mean measured time of each species (before offset correction).
+    """
+
+    method: str
+    species: tuple[str, str, str]
+    dt1: float
+    dt1_error: float
+    dt2: float
+    dt2_error: float
+    t_ref: float
+    t_ref_error: float
+    length: float
+    length_error: float
+    p: float
+    p_error: float
+    condition: float
+    events: int
+    mean_times: Mapping[str, MeanTime] = field(repr=False)
+
+
+def _cycle_and_times(
+    phase: npt.ArrayLike, period: float, coarse_time: npt.ArrayLike
+) -> tuple[int, float, FloatArray]:
+    """Cycle number, circular mean phase and per-event absolute times (ns)."""
+    phases = np.asarray(phase, dtype=np.float64).reshape(-1)
+    center = circular_mean(phases)
+    coarse = np.asarray(coarse_time, dtype=np.float64).reshape(-1)
+    if coarse.size == 0:
+        msg = "coarse_time is empty"
+        raise PhysicsValueError(msg)
+    # the cycle must come from a MEAN coarse time; its standard error flags ambiguity
+    sigma = float(np.std(coarse, ddof=1)) / math.sqrt(coarse.size) if coarse.size > 1 else None
+    cycle = int(resolve_cycles(center, period, float(np.mean(coarse)), coarse_sigma=sigma))
+    times: FloatArray = (cycle + unwrap(phases, center)) * period
+    return cycle, center, times
+
+
+def event_times(phase: npt.ArrayLike, period: float, coarse_time: npt.ArrayLike) -> FloatArray:
+    """Absolute times of single events from their phases.
+
+    Parameters
+    ----------
+    phase : array_like, shape (n,)
+        Phases in [0, 1) of one species.
+    period : float
+        RF period, ns.
+    coarse_time : float or array_like
+        Coarse time(s) of the species, ns; an array is averaged first (the cycle number must
+        come from a mean coarse time).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        ``(N + unwrap(phase, circular_mean(phase))) * period``, ns.
+    """
+    return _cycle_and_times(phase, period, coarse_time)[2]
+
+
+def mean_time(phase: npt.ArrayLike, period: float, coarse_time: npt.ArrayLike) -> MeanTime:
+    """Mean absolute time of one species from its phases and a coarse time.
+
+    Parameters
+    ----------
+    phase : array_like, shape (n,)
+        Phases in [0, 1) of one species, n >= 2.
+    period : float
+        RF period, ns.
+    coarse_time : float or array_like
+        Coarse time(s), ns (averaged when an array): within half a period of the true mean.
+
+    Returns
+    -------
+    MeanTime
+
+    Raises
+    ------
+    PhysicsValueError
+        For fewer than two phases or invalid phases, period or coarse time.
+
+    Warns
+    -----
+    CycleAmbiguityWarning
+        If per-event coarse times are given and their mean is too uncertain to fix the cycle.
+    """
+    cycle, center, times = _cycle_and_times(phase, period, coarse_time)
+    if times.size < 2:
+        msg = f"phase has {times.size} event(s); a mean time with an error needs >= 2"
+        raise PhysicsValueError(msg)
+    spread = float(np.std(times, ddof=1))
+    return MeanTime(
+        time=float(np.mean(times)),
+        error=spread / math.sqrt(times.size),
+        cycle=cycle,
+        phase=center,
+        spread=spread,
+        events=int(times.size),
+    )
+
+
+def _coarse_times(
+    species: Sequence[str],
+    offsets: Mapping[str, float],
+    coarse_times: Mapping[str, npt.ArrayLike] | None,
+    p_nominal: float | None,
+    length_nominal: float | None,
+) -> dict[str, npt.ArrayLike]:
+    """Coarse time per species: given, or nominal flight time plus the species' offset."""
+    if (coarse_times is None) == (p_nominal is None):
+        msg = "give exactly one of coarse_times (per species) or p_nominal to fix the cycles"
+        raise PhysicsValueError(msg)
+    if coarse_times is not None:
+        missing = [name for name in species if name not in coarse_times]
+        if missing:
+            msg = f"coarse_times lacks species {missing}; it has {sorted(coarse_times)}"
+            raise PhysicsValueError(msg)
+        return {name: coarse_times[name] for name in species}
+    if p_nominal is None or length_nominal is None:
+        msg = "length_nominal is needed with p_nominal to compute nominal flight times"
+        raise PhysicsValueError(msg)
+    return {
+        name: float(flight_time(particle_mass(name), p_nominal, length_nominal))
+        + offsets.get(name, 0.0)
+        for name in species
+    }
+
+
+def _offsets(species: Sequence[str], time_offsets: Mapping[str, float] | None) -> dict[str, float]:
+    offsets = {name: float(value) for name, value in (time_offsets or {}).items()}
+    unknown = sorted(set(offsets) - set(species))
+    if unknown:
+        msg = f"time_offsets names {unknown} not among species={list(species)!r}"
+        raise PhysicsValueError(msg)
+    bad = {name: value for name, value in offsets.items() if not math.isfinite(value)}
+    if bad:
+        msg = f"time_offsets must be finite ns; got {bad}"
+        raise PhysicsValueError(msg)
+    return offsets
+
+
+def _phase_arrays(phases: Mapping[str, npt.ArrayLike], species: Sequence[str]) -> None:
+    if len(set(species)) != len(species):
+        msg = f"species={list(species)!r} must be distinct"
+        raise PhysicsValueError(msg)
+    missing = [name for name in species if name not in phases]
+    if missing:
+        msg = f"phases lacks species {missing}; it has {sorted(phases)}"
+        raise PhysicsValueError(msg)
+
+
+def _method(method: Method) -> Method:
+    if method not in METHODS:
+        msg = f"method={method!r} must be one of {METHODS}"
+        raise PhysicsValueError(msg)
+    return method
+
+
+def _slope(func: Callable[[FloatArray], FloatArray], x: float) -> float:
+    """Central numeric derivative of a vectorised scalar function at x."""
+    step = _STEP * abs(x)
+    values = func(np.array([x + step, x - step]))
+    return float(values[0] - values[1]) / (2.0 * step)
+
+
+def _std_error(values: FloatArray) -> float:
+    return float(np.std(values, ddof=1)) / math.sqrt(values.size)
+
+
+def estimate_pair(
+    phases: Mapping[str, npt.ArrayLike],
+    species: tuple[str, str],
+    length: float,
+    *,
+    period: float = DEFAULT_PERIOD,
+    p_nominal: float | None = None,
+    coarse_times: Mapping[str, npt.ArrayLike] | None = None,
+    time_offsets: Mapping[str, float] | None = None,
+    length_error: float = 0.0,
+    method: Method = "average",
+) -> PairEstimate:
+    """Momentum from the phases of a light and a heavy species over a known path.
+
+    Parameters
+    ----------
+    phases : mapping of str to array_like
+        Measured phases in [0, 1) per species name.
+    species : (str, str)
+        (light, heavy) species names.
+    length : float
+        The known flight path, mm.
+    period : float
+        RF period, ns.
+    p_nominal : float, optional
+        Nominal momentum of the setting, MeV: fixes the cycle numbers from the nominal
+        flight times (plus offsets). Give this or ``coarse_times``.
+    coarse_times : mapping of str to float or array_like, optional
+        Coarse measured time(s) per species, ns (averaged per species).
+    time_offsets : mapping of str to float, optional
+        Species-dependent delays contained in the measured times (e.g. radiator delay), ns;
+        subtracted before solving.
+    length_error : float
+        Uncertainty of ``length``, mm, propagated into ``p_error_length``.
+    method : {"average", "event"}
+        Average-then-solve (default) or event-by-event.
+
+    Returns
+    -------
+    PairEstimate
+
+    Raises
+    ------
+    PhysicsValueError
+        For missing species, both or neither cycle source, or measured times that admit no
+        solution (e.g. the heavy species not later than the light one).
+    """
+    kind = _method(method)
+    _phase_arrays(phases, species)
+    light, heavy = species
+    m_light, m_heavy = particle_mass(light), particle_mass(heavy)
+    offsets = _offsets(species, time_offsets)
+    if not (math.isfinite(length_error) and length_error >= 0.0):
+        msg = f"length_error={length_error!r} must be a finite uncertainty >= 0 mm"
+        raise PhysicsValueError(msg)
+    coarse = _coarse_times(species, offsets, coarse_times, p_nominal, length)
+    means = {name: mean_time(phases[name], period, coarse[name]) for name in species}
+
+    def momentum(dt: FloatArray | float, path: FloatArray | float) -> FloatArray:
+        return np.asarray(solve_pair(dt, path, m_light, m_heavy).p)
+
+    if kind == "average":
+        dt = (means[heavy].time - offsets.get(heavy, 0.0)) - (
+            means[light].time - offsets.get(light, 0.0)
+        )
+        dt_error = math.hypot(means[light].error, means[heavy].error)
+        solution = solve_pair(dt, length, m_light, m_heavy)
+        p, t_light, t_heavy = float(solution.p), float(solution.t_light), float(solution.t_heavy)
+        p_error_stat = abs(_slope(lambda x: momentum(x, length), dt)) * dt_error
+        events = min(means[light].events, means[heavy].events)
+    else:
+        times = {
+            name: event_times(phases[name], period, coarse[name]) - offsets.get(name, 0.0)
+            for name in species
+        }
+        events = min(times[light].size, times[heavy].size)
+        dts = times[heavy][:events] - times[light][:events]
+        solutions = solve_pair(dts, length, m_light, m_heavy)
+        p_events = np.asarray(solutions.p)
+        dt, dt_error = float(np.mean(dts)), _std_error(dts)
+        p, p_error_stat = float(np.mean(p_events)), _std_error(p_events)
+        t_light = float(np.mean(solutions.t_light))
+        t_heavy = float(np.mean(solutions.t_heavy))
+    p_error_length = abs(_slope(lambda x: momentum(dt, x), length)) * length_error
+    return PairEstimate(
+        method=kind,
+        species=(light, heavy),
+        dt=dt,
+        dt_error=dt_error,
+        p=p,
+        p_error=math.hypot(p_error_stat, p_error_length),
+        p_error_stat=p_error_stat,
+        p_error_length=p_error_length,
+        t_light=t_light,
+        t_heavy=t_heavy,
+        length=float(length),
+        length_error=float(length_error),
+        events=events,
+        mean_times=means,
+    )
+
+
+def estimate_triplet(
+    phases: Mapping[str, npt.ArrayLike],
+    species: tuple[str, str, str],
+    *,
+    period: float = DEFAULT_PERIOD,
+    p_nominal: float | None = None,
+    length_nominal: float | None = None,
+    coarse_times: Mapping[str, npt.ArrayLike] | None = None,
+    time_offsets: Mapping[str, float] | None = None,
+    method: Method = "average",
+) -> TripletEstimate:
+    """Reference time, path and momentum from the phases of three species.
+
+    Parameters
+    ----------
+    phases : mapping of str to array_like
+        Measured phases in [0, 1) per species name.
+    species : (str, str, str)
+        (reference, species 1, species 2); ``dt_i = t_i - t_ref``.
+    period : float
+        RF period, ns.
+    p_nominal, length_nominal : float, optional
+        Nominal momentum (MeV) and path (mm) of the setting, fixing the cycle numbers. Give
+        these or ``coarse_times``.
+    coarse_times : mapping of str to float or array_like, optional
+        Coarse measured time(s) per species, ns.
+    time_offsets : mapping of str to float, optional
+        Species-dependent delays in the measured times, ns; subtracted before solving.
+    method : {"average", "event"}
+        Average-then-solve (default) or event-by-event (biased, see the module notes).
+
+    Returns
+    -------
+    TripletEstimate
+
+    Raises
+    ------
+    PhysicsValueError
+        For missing species, both or neither cycle source, or times with no solution (for
+        ``"event"``: a single event tuple without one, i.e. per-event spreads too large).
+
+    Warns
+    -----
+    IllConditionedWarning
+        If the solve at the mean differences is ill-conditioned.
+    """
+    kind = _method(method)
+    _phase_arrays(phases, species)
+    ref, first, second = species
+    masses = tuple(particle_mass(name) for name in species)
+    offsets = _offsets(species, time_offsets)
+    coarse = _coarse_times(species, offsets, coarse_times, p_nominal, length_nominal)
+    means = {name: mean_time(phases[name], period, coarse[name]) for name in species}
+    corrected = {name: means[name].time - offsets.get(name, 0.0) for name in species}
+    dt1 = corrected[first] - corrected[ref]
+    dt2 = corrected[second] - corrected[ref]
+    dt1_error = math.hypot(means[ref].error, means[first].error)
+    dt2_error = math.hypot(means[ref].error, means[second].error)
+    central = solve_triplet(dt1, dt2, *masses)
+    if kind == "average":
+        # gradient with respect to the three independent mean times (t_ref, t_1, t_2)
+        step = _STEP * min(abs(dt1), abs(dt2))
+        base = np.array([corrected[ref], corrected[first], corrected[second]])
+        shifts = np.concatenate([np.eye(3), -np.eye(3)]) * step
+        shifted = base + shifts
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IllConditionedWarning)
+            solved = solve_triplet(
+                shifted[:, 1] - shifted[:, 0], shifted[:, 2] - shifted[:, 0], *masses
+            )
+        errors = np.array([means[name].error for name in species])
+        uncertainty = {}
+        for key in ("t_ref", "length", "p"):
+            values = np.asarray(getattr(solved, key))
+            gradient = (values[:3] - values[3:]) / (2.0 * step)
+            uncertainty[key] = float(np.sqrt(np.sum((gradient * errors) ** 2)))
+        t_ref, length, p = float(central.t_ref), float(central.length), float(central.p)
+        events = min(mean.events for mean in means.values())
+    else:
+        times = {
+            name: event_times(phases[name], period, coarse[name]) - offsets.get(name, 0.0)
+            for name in species
+        }
+        events = min(values.size for values in times.values())
+        d1 = times[first][:events] - times[ref][:events]
+        d2 = times[second][:events] - times[ref][:events]
+        try:
+            solved = solve_triplet(d1, d2, *masses)
+        except PhysicsValueError as error:
+            msg = (
+                f"event-by-event triplet solve failed: {error}; single-event spreads are too "
+                "large for per-event solutions, use method='average'"
+            )
+            raise PhysicsValueError(msg) from error
+        per_event = {key: np.asarray(getattr(solved, key)) for key in ("t_ref", "length", "p")}
+        t_ref, length, p = (float(np.mean(per_event[key])) for key in ("t_ref", "length", "p"))
+        uncertainty = {key: _std_error(values) for key, values in per_event.items()}
+        dt1, dt2 = float(np.mean(d1)), float(np.mean(d2))
+        dt1_error, dt2_error = _std_error(d1), _std_error(d2)
+    return TripletEstimate(
+        method=kind,
+        species=(ref, first, second),
+        dt1=dt1,
+        dt1_error=dt1_error,
+        dt2=dt2,
+        dt2_error=dt2_error,
+        t_ref=t_ref,
+        t_ref_error=uncertainty["t_ref"],
+        length=length,
+        length_error=uncertainty["length"],
+        p=p,
+        p_error=uncertainty["p"],
+        condition=float(central.condition),
+        events=events,
+        mean_times=means,
+    )

@@ -1,0 +1,388 @@
+"""Calibration studies: simulate a run, estimate from its phases, compare with the truth.
+
+These are the functions behind ``rfpmt mc pair``, ``rfpmt mc triplet`` and ``rfpmt demo``.
+Defaults describe the reference paper's MAMI SpekC setup: path 853 cm with 1 cm spread per
+particle, momentum spread 0.1 MeV/c, timing resolution 10 ps, 1e5 events per species, RF at
+612.25 MHz; the pair is e/pi at about 133 MeV/c, the triplet e+/p/d at 800 MeV/c.
+
+Results convert to plain dictionaries (``to_dict``) whose keys carry their units.
+
+Units are hepunits: MeV, mm, ns.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Final
+
+import numpy as np
+from hepunits import MeV, cm, ps
+
+from rfpmt.calib.cycles import DEFAULT_PERIOD
+from rfpmt.calib.estimators import (
+    Method,
+    PairEstimate,
+    TripletEstimate,
+    estimate_pair,
+    estimate_triplet,
+)
+from rfpmt.calib.montecarlo import simulate_run
+from rfpmt.calib.particles import mass as particle_mass
+from rfpmt.calib.tof import flight_time
+
+SPEKC_LENGTH: Final = 853.0 * cm
+"""Flight path target to Cherenkov detector in SpekC, mm."""
+SPEKC_SIGMA_LENGTH: Final = 1.0 * cm
+SPEKC_SIGMA_P: Final = 0.1 * MeV
+SPEKC_SIGMA_T: Final = 10.0 * ps
+SPEKC_EVENTS: Final = 100_000
+PAIR_SPECIES: Final = ("e", "pi")
+PAIR_MOMENTA: Final = (132.0 * MeV, 132.5 * MeV, 133.0 * MeV, 133.5 * MeV, 134.0 * MeV)
+"""The momenta of the paper's Table 2."""
+TRIPLET_SPECIES: Final = ("e+", "p", "d")
+TRIPLET_MOMENTUM: Final = 800.0 * MeV
+
+
+@dataclass(frozen=True)
+class Setting:
+    """Spectrometer setting and run size of a study (MeV, mm, ns)."""
+
+    species: tuple[str, ...]
+    length: float
+    sigma_length: float
+    sigma_p: float
+    sigma_t: float
+    period: float
+    events: int
+    seed: int | None
+    method: Method
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dictionary with units in the keys."""
+        return {
+            "species": list(self.species),
+            "length_mm": self.length,
+            "sigma_length_mm": self.sigma_length,
+            "sigma_p_MeV": self.sigma_p,
+            "sigma_t_ps": self.sigma_t / ps,
+            "period_ns": self.period,
+            "events_per_species": self.events,
+            "seed": self.seed,
+            "method": self.method,
+        }
+
+
+def _pull(estimate: float, truth: float, error: float) -> float:
+    return (estimate - truth) / error if error > 0.0 else math.inf
+
+
+@dataclass(frozen=True)
+class PairStudy:
+    """A pair study at one momentum: truth and estimate.
+
+    Attributes
+    ----------
+    p_true : float
+        Central momentum simulated, MeV.
+    length_true : float
+        Central path simulated, mm.
+    dt_true : float
+        TOF difference at the central momentum and path, ns.
+    estimate : PairEstimate
+        The estimate (with the assumed path, which may differ from ``length_true``).
+    """
+
+    p_true: float
+    length_true: float
+    dt_true: float
+    estimate: PairEstimate
+
+    @property
+    def pull(self) -> float:
+        """``(p - p_true) / p_error``."""
+        return _pull(self.estimate.p, self.p_true, self.estimate.p_error)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dictionary with units in the keys."""
+        e = self.estimate
+        return {
+            "p_true_MeV": self.p_true,
+            "dt_true_ps": self.dt_true / ps,
+            "dt_ps": e.dt / ps,
+            "dt_error_ps": e.dt_error / ps,
+            "p_MeV": e.p,
+            "p_error_MeV": e.p_error,
+            "p_error_stat_MeV": e.p_error_stat,
+            "p_error_length_MeV": e.p_error_length,
+            "length_assumed_mm": e.length,
+            "length_error_mm": e.length_error,
+            "pull": self.pull,
+        }
+
+
+@dataclass(frozen=True)
+class TripletStudy:
+    """A triplet study: truth and estimate.
+
+    Attributes
+    ----------
+    p_true, length_true, t_ref_true : float
+        Central momentum (MeV), path (mm) and the reference's flight time there (ns).
+    estimate : TripletEstimate
+    """
+
+    p_true: float
+    length_true: float
+    t_ref_true: float
+    estimate: TripletEstimate
+
+    @property
+    def pulls(self) -> dict[str, float]:
+        """Pulls of t_ref, length and p."""
+        e = self.estimate
+        return {
+            "t_ref": _pull(e.t_ref, self.t_ref_true, e.t_ref_error),
+            "length": _pull(e.length, self.length_true, e.length_error),
+            "p": _pull(e.p, self.p_true, e.p_error),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dictionary with units in the keys."""
+        e = self.estimate
+        return {
+            "t_ref_true_ns": self.t_ref_true,
+            "t_ref_ns": e.t_ref,
+            "t_ref_error_ns": e.t_ref_error,
+            "length_true_mm": self.length_true,
+            "length_mm": e.length,
+            "length_error_mm": e.length_error,
+            "p_true_MeV": self.p_true,
+            "p_MeV": e.p,
+            "p_error_MeV": e.p_error,
+            "dt1_ps": e.dt1 / ps,
+            "dt1_error_ps": e.dt1_error / ps,
+            "dt2_ps": e.dt2 / ps,
+            "dt2_error_ps": e.dt2_error / ps,
+            "condition": e.condition,
+            "pulls": self.pulls,
+        }
+
+
+def pair_study(
+    p: float,
+    *,
+    species: tuple[str, str] = PAIR_SPECIES,
+    length: float = SPEKC_LENGTH,
+    sigma_length: float = SPEKC_SIGMA_LENGTH,
+    sigma_p: float = SPEKC_SIGMA_P,
+    sigma_t: float = SPEKC_SIGMA_T,
+    period: float = DEFAULT_PERIOD,
+    events: int = SPEKC_EVENTS,
+    method: Method = "average",
+    length_assumed: float | None = None,
+    length_error: float = 0.0,
+    time_offsets: Mapping[str, float] | None = None,
+    rng: np.random.Generator | int | None = None,
+) -> PairStudy:
+    """Simulate a pair run at momentum ``p`` and estimate ``p`` from its phases.
+
+    Parameters
+    ----------
+    p : float
+        Central momentum, MeV.
+    species : (str, str)
+        (light, heavy).
+    length, sigma_length : float
+        True central path and its per-particle spread, mm.
+    sigma_p, sigma_t : float
+        Per-particle momentum spread (MeV) and timing resolution (ns).
+    period : float
+        RF period, ns.
+    events : int
+        Events per species.
+    method : {"average", "event"}
+        Estimator.
+    length_assumed, length_error : float, optional
+        Path used in the solve and its uncertainty, mm (default: the true ``length``, exact).
+    time_offsets : mapping of str to float, optional
+        Species delays simulated in the measured times and subtracted by the estimator, ns.
+    rng : numpy.random.Generator or int, optional
+        Random generator or seed.
+
+    Returns
+    -------
+    PairStudy
+    """
+    run = simulate_run(
+        species,
+        p,
+        length,
+        sigma_p=sigma_p,
+        sigma_length=sigma_length,
+        sigma_t=sigma_t,
+        period=period,
+        events=events,
+        time_offsets=time_offsets,
+        rng=rng,
+    )
+    estimate = estimate_pair(
+        run.phases(),
+        species,
+        length if length_assumed is None else length_assumed,
+        period=period,
+        p_nominal=p,
+        time_offsets=time_offsets,
+        length_error=length_error,
+        method=method,
+    )
+    dt_true = run.nominal_time(species[1]) - run.nominal_time(species[0])
+    return PairStudy(p_true=p, length_true=length, dt_true=dt_true, estimate=estimate)
+
+
+def triplet_study(
+    p: float = TRIPLET_MOMENTUM,
+    *,
+    species: tuple[str, str, str] = TRIPLET_SPECIES,
+    length: float = SPEKC_LENGTH,
+    sigma_length: float = SPEKC_SIGMA_LENGTH,
+    sigma_p: float = SPEKC_SIGMA_P,
+    sigma_t: float = SPEKC_SIGMA_T,
+    period: float = DEFAULT_PERIOD,
+    events: int = SPEKC_EVENTS,
+    method: Method = "average",
+    time_offsets: Mapping[str, float] | None = None,
+    rng: np.random.Generator | int | None = None,
+) -> TripletStudy:
+    """Simulate a triplet run and estimate the reference time, path and momentum.
+
+    Parameters are as for :func:`pair_study`; ``species`` is (reference, 1, 2) and the cycle
+    numbers come from the nominal ``p`` and ``length``.
+
+    Returns
+    -------
+    TripletStudy
+    """
+    run = simulate_run(
+        species,
+        p,
+        length,
+        sigma_p=sigma_p,
+        sigma_length=sigma_length,
+        sigma_t=sigma_t,
+        period=period,
+        events=events,
+        time_offsets=time_offsets,
+        rng=rng,
+    )
+    estimate = estimate_triplet(
+        run.phases(),
+        species,
+        period=period,
+        p_nominal=p,
+        length_nominal=length,
+        time_offsets=time_offsets,
+        method=method,
+    )
+    return TripletStudy(
+        p_true=p,
+        length_true=length,
+        t_ref_true=float(flight_time(particle_mass(species[0]), p, length)),
+        estimate=estimate,
+    )
+
+
+@dataclass(frozen=True)
+class SpekcCalibration:
+    """The two-stage SpekC calibration plan: triplet for the path, then pair for ``p``.
+
+    Attributes
+    ----------
+    triplet : TripletStudy
+        e+/p/d at 800 MeV/c: the path.
+    pair : PairStudy
+        e/pi at 133 MeV/c solved with the triplet's path; its ``p_error`` includes the path
+        uncertainty.
+    setting : Setting
+        The common setting.
+    """
+
+    triplet: TripletStudy
+    pair: PairStudy
+    setting: Setting
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dictionary with units in the keys (the ``summary.json`` of ``rfpmt demo``)."""
+        return {
+            "setting": self.setting.to_dict(),
+            "triplet": {
+                "species": list(self.triplet.estimate.species),
+                **self.triplet.to_dict(),
+            },
+            "pair": {"species": list(self.pair.estimate.species), **self.pair.to_dict()},
+        }
+
+
+def spekc_calibration(
+    *,
+    length: float = SPEKC_LENGTH,
+    sigma_length: float = SPEKC_SIGMA_LENGTH,
+    sigma_p: float = SPEKC_SIGMA_P,
+    sigma_t: float = SPEKC_SIGMA_T,
+    period: float = DEFAULT_PERIOD,
+    events: int = SPEKC_EVENTS,
+    triplet_species: tuple[str, str, str] = TRIPLET_SPECIES,
+    triplet_p: float = TRIPLET_MOMENTUM,
+    pair_species: tuple[str, str] = PAIR_SPECIES,
+    pair_p: float = 133.0 * MeV,
+    seed: int | None = 1,
+) -> SpekcCalibration:
+    """Run the paper's SpekC plan: the triplet fixes the path, the pair then gives ``p``.
+
+    Parameters
+    ----------
+    length, sigma_length, sigma_p, sigma_t, period, events
+        The common setting (mm, MeV, ns; events per species).
+    triplet_species, triplet_p
+        Triplet (reference, 1, 2) and its momentum, MeV.
+    pair_species, pair_p
+        Pair (light, heavy) and its momentum, MeV.
+    seed : int, optional
+        Seed of the random generator (both stages draw from it in turn).
+
+    Returns
+    -------
+    SpekcCalibration
+    """
+    rng = np.random.default_rng(seed)
+    common: dict[str, Any] = {
+        "length": length,
+        "sigma_length": sigma_length,
+        "sigma_p": sigma_p,
+        "sigma_t": sigma_t,
+        "period": period,
+        "events": events,
+        "rng": rng,
+    }
+    triplet = triplet_study(triplet_p, species=triplet_species, **common)
+    pair = pair_study(
+        pair_p,
+        species=pair_species,
+        length_assumed=triplet.estimate.length,
+        length_error=triplet.estimate.length_error,
+        **common,
+    )
+    species: Sequence[str] = (*triplet_species, *pair_species)
+    setting = Setting(
+        species=tuple(species),
+        length=length,
+        sigma_length=sigma_length,
+        sigma_p=sigma_p,
+        sigma_t=sigma_t,
+        period=period,
+        events=events,
+        seed=seed,
+        method="average",
+    )
+    return SpekcCalibration(triplet=triplet, pair=pair, setting=setting)

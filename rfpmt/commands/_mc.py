@@ -1,0 +1,83 @@
+"""Options shared by ``rfpmt mc pair``, ``rfpmt mc triplet`` and ``rfpmt demo``."""
+
+from __future__ import annotations
+
+import argparse
+
+from rfpmt.commands._common import quantity
+from rfpmt.units import parse_quantity
+
+# defaults of the reference paper's SpekC setup (strings, parsed like user input)
+DEFAULT_LENGTH = "853 cm"
+DEFAULT_SIGMA_LENGTH = "1 cm"
+DEFAULT_SIGMA_P = "0.1 MeV/c"
+DEFAULT_SIGMA_T = "10 ps"
+DEFAULT_RF = "612.25 MHz"
+DEFAULT_EVENTS = 100_000
+
+
+def momentum(text: str) -> float:
+    """Argparse type: a momentum with unit ('133 MeV/c') or a bare number in MeV/c."""
+    try:
+        return float(text) * parse_quantity("1 MeV/c", "momentum")
+    except ValueError:
+        pass
+    try:
+        return parse_quantity(text, "momentum", name="--p")
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def positive_int(text: str) -> int:
+    """Argparse type: an integer >= 2 (a mean with an error needs two events)."""
+    try:
+        value = int(float(text))
+    except ValueError:
+        msg = f"{text!r} is not an integer"
+        raise argparse.ArgumentTypeError(msg) from None
+    if value < 2 or value != float(text):
+        msg = f"{text!r} must be an integer >= 2"
+        raise argparse.ArgumentTypeError(msg)
+    return value
+
+
+def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the spectrometer setting and run-size options (units given with the values)."""
+    length = quantity("length")
+    parser.add_argument(
+        "--length",
+        type=length,
+        default=length(DEFAULT_LENGTH),
+        help=f"central flight path (default {DEFAULT_LENGTH})",
+    )
+    parser.add_argument(
+        "--sigma-length",
+        type=length,
+        default=length(DEFAULT_SIGMA_LENGTH),
+        help=f"per-particle path spread (default {DEFAULT_SIGMA_LENGTH})",
+    )
+    parser.add_argument(
+        "--sigma-p",
+        type=quantity("momentum"),
+        default=quantity("momentum")(DEFAULT_SIGMA_P),
+        help=f"per-particle momentum spread (default {DEFAULT_SIGMA_P})",
+    )
+    parser.add_argument(
+        "--sigma-t",
+        type=quantity("time"),
+        default=quantity("time")(DEFAULT_SIGMA_T),
+        help=f"timing resolution per event (default {DEFAULT_SIGMA_T})",
+    )
+    parser.add_argument(
+        "--rf",
+        type=quantity("frequency"),
+        default=quantity("frequency")(DEFAULT_RF),
+        help=f"RFPMT drive frequency; the period is its inverse (default {DEFAULT_RF})",
+    )
+    parser.add_argument(
+        "--events",
+        type=positive_int,
+        default=DEFAULT_EVENTS,
+        help=f"events per species (default {DEFAULT_EVENTS})",
+    )
+    parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")

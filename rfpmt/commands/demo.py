@@ -1,0 +1,106 @@
+"""``rfpmt demo``: the paper's SpekC calibration plan on built-in defaults.
+
+Stage 1, a triplet e+/p/d at 800 MeV/c, measures the flight path L; stage 2, a pair e/pi at
+133 MeV/c, gives the absolute momentum with that L, its uncertainty propagated into p. The
+table is printed and ``summary.json`` (the keys of
+:meth:`rfpmt.calib.studies.SpekcCalibration.to_dict`) is written to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+from pathlib import Path
+
+from rfpmt.commands._common import add_json_flag, print_json, print_table
+from rfpmt.commands._mc import add_setting_arguments
+
+COMMAND = ("demo",)
+HELP = "run the SpekC calibration Monte Carlo (triplet -> L, then pair -> p) and print the table"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``rfpmt demo``."""
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder for summary.json (default: a new rfpmt-run-YYYYmmdd-HHMMSS here)",
+    )
+    add_setting_arguments(parser)
+    add_json_flag(parser)
+
+
+def _default_out() -> Path:
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path.cwd() / f"rfpmt-run-{stamp}"
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run both stages, print the table (or JSON) and write summary.json."""
+    from hepunits import cm, ps
+
+    from rfpmt.calib.studies import spekc_calibration
+    from rfpmt.h5io import atomic_output
+
+    result = spekc_calibration(
+        length=args.length,
+        sigma_length=args.sigma_length,
+        sigma_p=args.sigma_p,
+        sigma_t=args.sigma_t,
+        period=1.0 / args.rf,
+        events=args.events,
+        seed=args.seed,
+    )
+    summary = result.to_dict()
+    out = args.out if args.out is not None else _default_out()
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_output(out / "summary.json") as temporary:
+        temporary.write_text(json.dumps(summary, indent=2) + "\n")
+    if args.json:
+        print_json({**summary, "summary_path": str(out / "summary.json")})
+        return 0
+    t, pair = result.triplet, result.pair
+    te, pe = t.estimate, pair.estimate
+    print(
+        f"SpekC calibration Monte Carlo: L = {args.length / cm:g} cm, "
+        f"{args.events} events per species, sigma_t {args.sigma_t / ps:g} ps"
+    )
+    rows = [
+        [
+            f"1 triplet {'/'.join(te.species)} @ {t.p_true:g} MeV/c",
+            "L",
+            f"{te.length:.2f} +- {te.length_error:.2f} mm",
+            f"{t.length_true:.2f} mm",
+            f"{t.pulls['length']:+.2f}",
+        ],
+        [
+            "",
+            "p",
+            f"{te.p:.3f} +- {te.p_error:.3f} MeV/c",
+            f"{t.p_true:.3f} MeV/c",
+            f"{t.pulls['p']:+.2f}",
+        ],
+        [
+            f"2 pair {'/'.join(pe.species)} @ {pair.p_true:g} MeV/c",
+            "Delta T",
+            f"{pe.dt / ps:.2f} +- {pe.dt_error / ps:.2f} ps",
+            f"{pair.dt_true / ps:.2f} ps",
+            "",
+        ],
+        [
+            "  with L from stage 1",
+            "p",
+            f"{pe.p:.5f} +- {pe.p_error:.5f} MeV/c",
+            f"{pair.p_true:.5f} MeV/c",
+            f"{pair.pull:+.2f}",
+        ],
+    ]
+    print_table(["stage", "quantity", "reconstructed", "true", "pull"], rows)
+    print(
+        f"p uncertainty: {pe.p_error_stat:.5f} (timing) and {pe.p_error_length:.5f} (path) "
+        f"MeV/c, dp/p = {pe.p_error / pe.p:.2e}"
+    )
+    print(f"summary written to {out / 'summary.json'}")
+    return 0

@@ -1,0 +1,110 @@
+"""``rfpmt mc triplet``: path, momentum and reference time from a triplet (default e+/p/d).
+
+JSON output (``--json``)::
+
+    {"setting": {"species", "length_mm", "sigma_length_mm", "sigma_p_MeV", "sigma_t_ps",
+                 "period_ns", "events_per_species", "seed", "method"},
+     "result": {"t_ref_true_ns", "t_ref_ns", "t_ref_error_ns", "length_true_mm", "length_mm",
+                "length_error_mm", "p_true_MeV", "p_MeV", "p_error_MeV", "dt1_ps",
+                "dt1_error_ps", "dt2_ps", "dt2_error_ps", "condition",
+                "pulls": {"t_ref", "length", "p"}}}
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from rfpmt.commands._common import add_json_flag, print_json, print_table
+from rfpmt.commands._mc import add_setting_arguments, momentum
+
+COMMAND = ("mc", "triplet")
+HELP = "Monte Carlo of a triplet calibration with unknown path (default e+/p/d at 800 MeV/c)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``rfpmt mc triplet``."""
+    parser.add_argument(
+        "--species",
+        nargs=3,
+        default=["e+", "p", "d"],
+        metavar=("REF", "S1", "S2"),
+        help="reference and two other species (default e+ p d)",
+    )
+    parser.add_argument(
+        "--p",
+        type=momentum,
+        default=momentum("800"),
+        help="central momentum, '800 MeV/c' or a bare number in MeV/c (default 800)",
+    )
+    add_setting_arguments(parser)
+    parser.add_argument(
+        "--method",
+        choices=("average", "event"),
+        default="average",
+        help="average-then-solve (default) or event-by-event (biased)",
+    )
+    add_json_flag(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate and estimate; print a table or JSON."""
+    from hepunits import cm, ps
+
+    from rfpmt.calib.studies import Setting, triplet_study
+
+    species = (args.species[0], args.species[1], args.species[2])
+    setting = Setting(
+        species=species,
+        length=args.length,
+        sigma_length=args.sigma_length,
+        sigma_p=args.sigma_p,
+        sigma_t=args.sigma_t,
+        period=1.0 / args.rf,
+        events=args.events,
+        seed=args.seed,
+        method=args.method,
+    )
+    study = triplet_study(
+        args.p,
+        species=species,
+        length=setting.length,
+        sigma_length=setting.sigma_length,
+        sigma_p=setting.sigma_p,
+        sigma_t=setting.sigma_t,
+        period=setting.period,
+        events=setting.events,
+        method=setting.method,
+        rng=args.seed,
+    )
+    if args.json:
+        print_json({"setting": setting.to_dict(), "result": study.to_dict()})
+        return 0
+    e = study.estimate
+    print(
+        f"triplet {'/'.join(species)} at p = {study.p_true:g} MeV/c over "
+        f"L = {setting.length / cm:g} cm: {setting.events} events per species, {setting.method},"
+        f" condition {e.condition:.3g}"
+    )
+    pulls = study.pulls
+    rows = [
+        [
+            f"t_ref ({species[0]})",
+            f"{e.t_ref / ps:.2f} +- {e.t_ref_error / ps:.2f} ps",
+            f"{study.t_ref_true / ps:.2f} ps",
+            f"{pulls['t_ref']:+.2f}",
+        ],
+        [
+            "L",
+            f"{e.length:.2f} +- {e.length_error:.2f} mm",
+            f"{study.length_true:.2f} mm",
+            f"{pulls['length']:+.2f}",
+        ],
+        [
+            "p",
+            f"{e.p:.4f} +- {e.p_error:.4f} MeV/c",
+            f"{study.p_true:.4f} MeV/c",
+            f"{pulls['p']:+.2f}",
+        ],
+    ]
+    print_table(["quantity", "reconstructed", "true", "pull"], rows)
+    return 0

@@ -1,0 +1,125 @@
+"""Tests of ``rfpmt mc pair``, ``rfpmt mc triplet`` and ``rfpmt demo`` (run in-process)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from rfpmt.cli import main
+
+
+def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:  # type: ignore[type-arg]
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_mc_pair_json(capsys: pytest.CaptureFixture[str]) -> None:
+    out = _json(capsys, ["mc", "pair", "--json", "--events", "20000", "--p", "132", "134 MeV/c"])
+    assert out["setting"]["length_mm"] == 8530.0
+    assert out["setting"]["sigma_t_ps"] == pytest.approx(10.0)
+    assert [r["p_true_MeV"] for r in out["results"]] == [132.0, 134.0]
+    for result in out["results"]:
+        assert abs(result["p_MeV"] - result["p_true_MeV"]) < 4 * result["p_error_MeV"]
+        assert abs(result["pull"]) < 4
+
+
+def test_mc_pair_table_defaults_to_table_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["mc", "pair", "--events", "5000", "--seed", "3"]) == 0
+    text = capsys.readouterr().out
+    for p in ("132.000", "132.500", "133.000", "133.500", "134.000"):
+        assert p in text
+    assert "Delta T (ps)" in text
+
+
+def test_mc_pair_options_with_units(capsys: pytest.CaptureFixture[str]) -> None:
+    out = _json(
+        capsys,
+        [
+            "mc",
+            "pair",
+            "--json",
+            "--species",
+            "p",
+            "d",
+            "--p",
+            "400",
+            "--length",
+            "5 m",
+            "--sigma-t",
+            "20 ps",
+            "--rf",
+            "500 MHz",
+            "--events",
+            "5000",
+            "--method",
+            "event",
+        ],
+    )
+    assert out["setting"]["species"] == ["p", "d"]
+    assert out["setting"]["period_ns"] == pytest.approx(2.0)
+    assert out["setting"]["method"] == "event"
+    assert abs(out["results"][0]["pull"]) < 4
+
+
+def test_mc_triplet_json(capsys: pytest.CaptureFixture[str]) -> None:
+    out = _json(capsys, ["mc", "triplet", "--json", "--events", "20000"])
+    result = out["result"]
+    assert out["setting"]["species"] == ["e+", "p", "d"]
+    assert result["p_true_MeV"] == 800.0
+    for key, unit in (("length", "mm"), ("p", "MeV"), ("t_ref", "ns")):
+        error = result[f"{key}_error_{unit}"]
+        assert abs(result[f"{key}_{unit}"] - result[f"{key}_true_{unit}"]) < 4 * error
+        assert abs(result["pulls"][key]) < 4
+
+
+def test_mc_triplet_table(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["mc", "triplet", "--events", "5000"]) == 0
+    text = capsys.readouterr().out
+    assert "t_ref (e+)" in text
+    assert "condition 8.41" in text
+
+
+def test_demo_writes_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--out", str(tmp_path / "run"), "--events", "20000"]) == 0
+    text = capsys.readouterr().out
+    assert "triplet e+/p/d" in text
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    pair = summary["pair"]
+    assert abs(pair["p_MeV"] - pair["p_true_MeV"]) < 4 * pair["p_error_MeV"]
+    # the path uncertainty from the triplet is propagated into p
+    assert pair["length_error_mm"] == summary["triplet"]["length_error_mm"]
+    assert pair["p_error_length_MeV"] > 0.0
+    assert abs(summary["triplet"]["pulls"]["length"]) < 4
+
+
+def test_demo_default_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    out = _json(capsys, ["demo", "--json", "--events", "2000"])
+    folders = list(tmp_path.glob("rfpmt-run-*"))
+    assert len(folders) == 1
+    assert Path(out["summary_path"]) == folders[0] / "summary.json"
+    assert not list(folders[0].glob("*.part"))  # written atomically
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["mc", "pair", "--length", "3 ns"], "unit 'ns' is a time, expected a length"),
+        (["mc", "pair", "--events", "1"], "must be an integer >= 2"),
+        (["mc", "triplet", "--p", "fast"], "--p='fast' is not a number"),
+    ],
+)
+def test_bad_options(argv: list[str], match: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert match in capsys.readouterr().err
+
+
+def test_library_error_becomes_exit_status(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["mc", "pair", "--species", "e", "X", "--events", "10"]) == 2
+    assert "unknown particle 'X'" in capsys.readouterr().err
