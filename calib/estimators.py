@@ -4,8 +4,12 @@ Each species' events give phases :math:`\Phi^i \in [0, 1)`; with the cycle numbe
 the absolute times are :math:`t^i = N T_0 + \Phi^i T_0`, the phases unwrapped around their
 circular mean (:mod:`rfpmt.calib.cycles`). :math:`N` comes from a coarse time per species
 (averaged over its events) or from the nominal kinematics of the setting. Known
-species-dependent delays (``time_offsets``, e.g. the radiator delay) are subtracted before
-solving.
+species-dependent delays are subtracted before solving: the mean time each species spends in
+the Cherenkov radiator (:func:`rfpmt.readout.radiator.radiator_delay`, evaluated at the solved
+momentum; on by default through ``radiator``, off with ``radiator=None``) and any further
+``time_offsets`` (e.g. cable or tube delays that differ between species' hit regions).
+Ignoring the radiator delay biases the momentum: between e and pi at 133 MeV/c in 2 mm PbF2
+the delays differ by 1.9 ps, a bias of about 12 keV/c over 853 cm.
 
 Two methods:
 
@@ -31,7 +35,7 @@ import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -40,10 +44,15 @@ from rfpmt.calib.cycles import DEFAULT_PERIOD, circular_mean, resolve_cycles, un
 from rfpmt.calib.errors import IllConditionedWarning, PhysicsValueError
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time, solve_pair, solve_triplet
+from rfpmt.readout.radiator import DEFAULT_RADIATOR, Radiator, radiator_delay
 
 FloatArray = npt.NDArray[np.float64]
 Method = Literal["average", "event"]
 METHODS: tuple[Method, ...] = ("average", "event")
+
+RADIATOR_ITERATIONS: int = 2
+"""Re-solves with the radiator delay evaluated at the latest momentum (the delay changes by
+~0.01 ps per MeV/c, so one iteration already converges far below the statistical error)."""
 
 _STEP: float = 1e-6
 """Relative step of the central numeric derivatives (truncation ~1e-12, rounding ~1e-10)."""
@@ -105,6 +114,8 @@ class PairEstimate:
         Events used (per species for ``"average"``, pairs for ``"event"``).
     mean_times : mapping of str to MeanTime
         The mean measured time of each species (before offset correction).
+    time_offsets : mapping of str to float
+        The delays subtracted per species (radiator delay plus ``time_offsets``), ns.
     """
 
     method: str
@@ -121,6 +132,7 @@ class PairEstimate:
     length_error: float
     events: int
     mean_times: Mapping[str, MeanTime] = field(repr=False)
+    time_offsets: Mapping[str, float]
 
 
 @dataclass(frozen=True)
@@ -148,6 +160,8 @@ class TripletEstimate:
         Events used (smallest species count for ``"average"``, triplets for ``"event"``).
     mean_times : mapping of str to MeanTime
         The mean measured time of each species (before offset correction).
+    time_offsets : mapping of str to float
+        The delays subtracted per species (radiator delay plus ``time_offsets``), ns.
     """
 
     method: str
@@ -165,6 +179,7 @@ class TripletEstimate:
     condition: float
     events: int
     mean_times: Mapping[str, MeanTime] = field(repr=False)
+    time_offsets: Mapping[str, float]
 
 
 def _cycle_and_times(
@@ -314,7 +329,7 @@ def _std_error(values: FloatArray) -> float:
     return float(np.std(values, ddof=1)) / math.sqrt(values.size)
 
 
-def estimate_pair(
+def _estimate_pair(
     phases: Mapping[str, npt.ArrayLike],
     species: tuple[str, str],
     length: float,
@@ -326,41 +341,7 @@ def estimate_pair(
     length_error: float = 0.0,
     method: Method = "average",
 ) -> PairEstimate:
-    """Momentum from the phases of a light and a heavy species over a known path.
-
-    Parameters
-    ----------
-    phases : mapping of str to array_like
-        Measured phases in [0, 1) per species name.
-    species : (str, str)
-        (light, heavy) species names.
-    length : float
-        The known flight path, mm.
-    period : float
-        RF period, ns.
-    p_nominal : float, optional
-        Nominal momentum of the setting, MeV: fixes the cycle numbers from the nominal
-        flight times (plus offsets). Give this or ``coarse_times``.
-    coarse_times : mapping of str to float or array_like, optional
-        Coarse measured time(s) per species, ns (averaged per species).
-    time_offsets : mapping of str to float, optional
-        Species-dependent delays contained in the measured times (e.g. radiator delay), ns;
-        subtracted before solving.
-    length_error : float
-        Uncertainty of ``length``, mm, propagated into ``p_error_length``.
-    method : {"average", "event"}
-        Average-then-solve (default) or event-by-event.
-
-    Returns
-    -------
-    PairEstimate
-
-    Raises
-    ------
-    PhysicsValueError
-        For missing species, both or neither cycle source, or measured times that admit no
-        solution (e.g. the heavy species not later than the light one).
-    """
+    """Pair estimate with fixed delays (see :func:`estimate_pair`)."""
     kind = _method(method)
     _phase_arrays(phases, species)
     light, heavy = species
@@ -413,10 +394,11 @@ def estimate_pair(
         length_error=float(length_error),
         events=events,
         mean_times=means,
+        time_offsets=offsets,
     )
 
 
-def estimate_triplet(
+def _estimate_triplet(
     phases: Mapping[str, npt.ArrayLike],
     species: tuple[str, str, str],
     *,
@@ -427,41 +409,7 @@ def estimate_triplet(
     time_offsets: Mapping[str, float] | None = None,
     method: Method = "average",
 ) -> TripletEstimate:
-    """Reference time, path and momentum from the phases of three species.
-
-    Parameters
-    ----------
-    phases : mapping of str to array_like
-        Measured phases in [0, 1) per species name.
-    species : (str, str, str)
-        (reference, species 1, species 2); ``dt_i = t_i - t_ref``.
-    period : float
-        RF period, ns.
-    p_nominal, length_nominal : float, optional
-        Nominal momentum (MeV) and path (mm) of the setting, fixing the cycle numbers. Give
-        these or ``coarse_times``.
-    coarse_times : mapping of str to float or array_like, optional
-        Coarse measured time(s) per species, ns.
-    time_offsets : mapping of str to float, optional
-        Species-dependent delays in the measured times, ns; subtracted before solving.
-    method : {"average", "event"}
-        Average-then-solve (default) or event-by-event (biased, see the module notes).
-
-    Returns
-    -------
-    TripletEstimate
-
-    Raises
-    ------
-    PhysicsValueError
-        For missing species, both or neither cycle source, or times with no solution (for
-        ``"event"``: a single event tuple without one, i.e. per-event spreads too large).
-
-    Warns
-    -----
-    IllConditionedWarning
-        If the solve at the mean differences is ill-conditioned.
-    """
+    """Triplet estimate with fixed delays (see :func:`estimate_triplet`)."""
     kind = _method(method)
     _phase_arrays(phases, species)
     ref, first, second = species
@@ -531,4 +479,172 @@ def estimate_triplet(
         condition=float(central.condition),
         events=events,
         mean_times=means,
+        time_offsets=offsets,
+    )
+
+
+EstimateT = TypeVar("EstimateT", PairEstimate, TripletEstimate)
+
+
+def _with_radiator(
+    estimate: Callable[[dict[str, float]], EstimateT],
+    species: Sequence[str],
+    time_offsets: Mapping[str, float] | None,
+    radiator: Radiator | None,
+) -> EstimateT:
+    """Solve, then re-solve with the radiator delays at the latest momentum."""
+    extra = _offsets(species, time_offsets)
+    result = estimate(extra)
+    if radiator is None:
+        return result
+    for _ in range(RADIATOR_ITERATIONS):
+        offsets = {
+            name: float(radiator_delay(name, result.p, radiator)) + extra.get(name, 0.0)
+            for name in species
+        }
+        result = estimate(offsets)
+    return result
+
+
+def estimate_pair(
+    phases: Mapping[str, npt.ArrayLike],
+    species: tuple[str, str],
+    length: float,
+    *,
+    period: float = DEFAULT_PERIOD,
+    p_nominal: float | None = None,
+    coarse_times: Mapping[str, npt.ArrayLike] | None = None,
+    time_offsets: Mapping[str, float] | None = None,
+    length_error: float = 0.0,
+    method: Method = "average",
+    radiator: Radiator | None = DEFAULT_RADIATOR,
+) -> PairEstimate:
+    """Momentum from the phases of a light and a heavy species over a known path.
+
+    Parameters
+    ----------
+    phases : mapping of str to array_like
+        Measured phases in [0, 1) per species name.
+    species : (str, str)
+        (light, heavy) species names.
+    length : float
+        The known flight path, mm.
+    period : float
+        RF period, ns.
+    p_nominal : float, optional
+        Nominal momentum of the setting, MeV: fixes the cycle numbers from the nominal
+        flight times (plus offsets). Give this or ``coarse_times``.
+    coarse_times : mapping of str to float or array_like, optional
+        Coarse measured time(s) per species, ns (averaged per species).
+    time_offsets : mapping of str to float, optional
+        Species-dependent delays contained in the measured times (e.g. radiator delay), ns;
+        subtracted before solving.
+    length_error : float
+        Uncertainty of ``length``, mm, propagated into ``p_error_length``.
+    method : {"average", "event"}
+        Average-then-solve (default) or event-by-event.
+    radiator : Radiator or None
+        Radiator whose species-dependent mean delay
+        (:func:`~rfpmt.readout.radiator.radiator_delay`, at the solved momentum) is
+        subtracted in addition to ``time_offsets``; default the paper's 2 mm PbF2 detector.
+        ``None`` switches the correction off.
+
+    Returns
+    -------
+    PairEstimate
+
+    Raises
+    ------
+    BelowThresholdError, TrappedLightError
+        If a species gives no light that leaves the ``radiator`` at the solved momentum.
+    PhysicsValueError
+        For missing species, both or neither cycle source, or measured times that admit no
+        solution (e.g. the heavy species not later than the light one).
+    """
+    return _with_radiator(
+        lambda offsets: _estimate_pair(
+            phases,
+            species,
+            length,
+            period=period,
+            p_nominal=p_nominal,
+            coarse_times=coarse_times,
+            time_offsets=offsets,
+            length_error=length_error,
+            method=method,
+        ),
+        species,
+        time_offsets,
+        radiator,
+    )
+
+
+def estimate_triplet(
+    phases: Mapping[str, npt.ArrayLike],
+    species: tuple[str, str, str],
+    *,
+    period: float = DEFAULT_PERIOD,
+    p_nominal: float | None = None,
+    length_nominal: float | None = None,
+    coarse_times: Mapping[str, npt.ArrayLike] | None = None,
+    time_offsets: Mapping[str, float] | None = None,
+    method: Method = "average",
+    radiator: Radiator | None = DEFAULT_RADIATOR,
+) -> TripletEstimate:
+    """Reference time, path and momentum from the phases of three species.
+
+    Parameters
+    ----------
+    phases : mapping of str to array_like
+        Measured phases in [0, 1) per species name.
+    species : (str, str, str)
+        (reference, species 1, species 2); ``dt_i = t_i - t_ref``.
+    period : float
+        RF period, ns.
+    p_nominal, length_nominal : float, optional
+        Nominal momentum (MeV) and path (mm) of the setting, fixing the cycle numbers. Give
+        these or ``coarse_times``.
+    coarse_times : mapping of str to float or array_like, optional
+        Coarse measured time(s) per species, ns.
+    time_offsets : mapping of str to float, optional
+        Species-dependent delays in the measured times, ns; subtracted before solving.
+    method : {"average", "event"}
+        Average-then-solve (default) or event-by-event (biased, see the module notes).
+    radiator : Radiator or None
+        Radiator whose species-dependent mean delay
+        (:func:`~rfpmt.readout.radiator.radiator_delay`, at the solved momentum) is
+        subtracted in addition to ``time_offsets``; default the paper's 2 mm PbF2 detector.
+        ``None`` switches the correction off.
+
+    Returns
+    -------
+    TripletEstimate
+
+    Raises
+    ------
+    BelowThresholdError, TrappedLightError
+        If a species gives no light that leaves the ``radiator`` at the solved momentum.
+    PhysicsValueError
+        For missing species, both or neither cycle source, or times with no solution (for
+        ``"event"``: a single event tuple without one, i.e. per-event spreads too large).
+
+    Warns
+    -----
+    IllConditionedWarning
+        If the solve at the mean differences is ill-conditioned.
+    """
+    return _with_radiator(
+        lambda offsets: _estimate_triplet(
+            phases,
+            species,
+            period=period,
+            p_nominal=p_nominal,
+            length_nominal=length_nominal,
+            coarse_times=coarse_times,
+            time_offsets=offsets,
+            method=method,
+        ),
+        species,
+        time_offsets,
+        radiator,
     )

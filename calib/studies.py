@@ -31,6 +31,7 @@ from rfpmt.calib.estimators import (
 from rfpmt.calib.montecarlo import simulate_run
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time
+from rfpmt.readout.radiator import DEFAULT_RADIATOR, RUTILE, Radiator, radiator_delay
 
 SPEKC_LENGTH: Final = 853.0 * cm
 """Flight path target to Cherenkov detector in SpekC, mm."""
@@ -43,6 +44,12 @@ PAIR_MOMENTA: Final = (132.0 * MeV, 132.5 * MeV, 133.0 * MeV, 133.5 * MeV, 134.0
 """The momenta of the paper's Table 2."""
 TRIPLET_SPECIES: Final = ("e+", "p", "d")
 TRIPLET_MOMENTUM: Final = 800.0 * MeV
+TRIPLET_RADIATOR: Final = Radiator(material=RUTILE, window_index=2.6)
+"""The triplet's radiator: 2 mm rutile (n = 2.6, as in the paper, so that 800 MeV/c deuterons
+radiate) optically matched to its exit (window index 2.6). With a sapphire window (1.77) the
+protons' light (n sin theta_c = 2.1) and the positrons' (2.4) would be trapped."""
+PAIR_RADIATOR: Final = DEFAULT_RADIATOR
+"""The pair's radiator: the paper's 2 mm PbF2 with a sapphire window."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +65,7 @@ class Setting:
     events: int
     seed: int | None
     method: Method
+    radiator_correction: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dictionary with units in the keys."""
@@ -71,6 +79,7 @@ class Setting:
             "events_per_species": self.events,
             "seed": self.seed,
             "method": self.method,
+            "radiator_correction": self.radiator_correction,
         }
 
 
@@ -118,6 +127,7 @@ class PairStudy:
             "p_error_length_MeV": e.p_error_length,
             "length_assumed_mm": e.length,
             "length_error_mm": e.length_error,
+            "time_offsets_ps": {name: value / ps for name, value in e.time_offsets.items()},
             "pull": self.pull,
         }
 
@@ -166,8 +176,23 @@ class TripletStudy:
             "dt2_ps": e.dt2 / ps,
             "dt2_error_ps": e.dt2_error / ps,
             "condition": e.condition,
+            "time_offsets_ps": {name: value / ps for name, value in e.time_offsets.items()},
             "pulls": self.pulls,
         }
+
+
+def _simulated_offsets(
+    species: Sequence[str],
+    p: float,
+    radiator: Radiator | None,
+    time_offsets: Mapping[str, float] | None,
+) -> dict[str, float]:
+    """Delays in the simulated measured times: radiator delay at ``p`` plus extra offsets."""
+    offsets = {name: float(value) for name, value in (time_offsets or {}).items()}
+    if radiator is not None:
+        for name in species:
+            offsets[name] = offsets.get(name, 0.0) + float(radiator_delay(name, p, radiator))
+    return offsets
 
 
 def pair_study(
@@ -184,6 +209,8 @@ def pair_study(
     length_assumed: float | None = None,
     length_error: float = 0.0,
     time_offsets: Mapping[str, float] | None = None,
+    radiator: Radiator | None = PAIR_RADIATOR,
+    radiator_correction: bool = True,
     rng: np.random.Generator | int | None = None,
 ) -> PairStudy:
     """Simulate a pair run at momentum ``p`` and estimate ``p`` from its phases.
@@ -208,6 +235,12 @@ def pair_study(
         Path used in the solve and its uncertainty, mm (default: the true ``length``, exact).
     time_offsets : mapping of str to float, optional
         Species delays simulated in the measured times and subtracted by the estimator, ns.
+    radiator : Radiator or None
+        Cherenkov radiator: its species-dependent mean delay at ``p`` is in the simulated
+        times (default :data:`PAIR_RADIATOR`; ``None`` simulates no radiator).
+    radiator_correction : bool
+        Whether the estimator subtracts the radiator delay (on by default; off shows the
+        bias it causes).
     rng : numpy.random.Generator or int, optional
         Random generator or seed.
 
@@ -224,7 +257,7 @@ def pair_study(
         sigma_t=sigma_t,
         period=period,
         events=events,
-        time_offsets=time_offsets,
+        time_offsets=_simulated_offsets(species, p, radiator, time_offsets),
         rng=rng,
     )
     estimate = estimate_pair(
@@ -236,6 +269,7 @@ def pair_study(
         time_offsets=time_offsets,
         length_error=length_error,
         method=method,
+        radiator=radiator if radiator_correction else None,
     )
     dt_true = run.nominal_time(species[1]) - run.nominal_time(species[0])
     return PairStudy(p_true=p, length_true=length, dt_true=dt_true, estimate=estimate)
@@ -253,12 +287,15 @@ def triplet_study(
     events: int = SPEKC_EVENTS,
     method: Method = "average",
     time_offsets: Mapping[str, float] | None = None,
+    radiator: Radiator | None = TRIPLET_RADIATOR,
+    radiator_correction: bool = True,
     rng: np.random.Generator | int | None = None,
 ) -> TripletStudy:
     """Simulate a triplet run and estimate the reference time, path and momentum.
 
-    Parameters are as for :func:`pair_study`; ``species`` is (reference, 1, 2) and the cycle
-    numbers come from the nominal ``p`` and ``length``.
+    Parameters are as for :func:`pair_study`; ``species`` is (reference, 1, 2), the cycle
+    numbers come from the nominal ``p`` and ``length``, and the default radiator is
+    :data:`TRIPLET_RADIATOR`.
 
     Returns
     -------
@@ -273,7 +310,7 @@ def triplet_study(
         sigma_t=sigma_t,
         period=period,
         events=events,
-        time_offsets=time_offsets,
+        time_offsets=_simulated_offsets(species, p, radiator, time_offsets),
         rng=rng,
     )
     estimate = estimate_triplet(
@@ -284,6 +321,7 @@ def triplet_study(
         length_nominal=length,
         time_offsets=time_offsets,
         method=method,
+        radiator=radiator if radiator_correction else None,
     )
     return TripletStudy(
         p_true=p,
@@ -336,6 +374,9 @@ def spekc_calibration(
     triplet_p: float = TRIPLET_MOMENTUM,
     pair_species: tuple[str, str] = PAIR_SPECIES,
     pair_p: float = 133.0 * MeV,
+    triplet_radiator: Radiator | None = TRIPLET_RADIATOR,
+    pair_radiator: Radiator | None = PAIR_RADIATOR,
+    radiator_correction: bool = True,
     seed: int | None = 1,
 ) -> SpekcCalibration:
     """Run the paper's SpekC plan: the triplet fixes the path, the pair then gives ``p``.
@@ -348,6 +389,10 @@ def spekc_calibration(
         Triplet (reference, 1, 2) and its momentum, MeV.
     pair_species, pair_p
         Pair (light, heavy) and its momentum, MeV.
+    triplet_radiator, pair_radiator : Radiator or None
+        Radiators of the two stages (their delays are simulated).
+    radiator_correction : bool
+        Whether the estimators subtract the radiator delays (default on).
     seed : int, optional
         Seed of the random generator (both stages draw from it in turn).
 
@@ -364,11 +409,13 @@ def spekc_calibration(
         "period": period,
         "events": events,
         "rng": rng,
+        "radiator_correction": radiator_correction,
     }
-    triplet = triplet_study(triplet_p, species=triplet_species, **common)
+    triplet = triplet_study(triplet_p, species=triplet_species, radiator=triplet_radiator, **common)
     pair = pair_study(
         pair_p,
         species=pair_species,
+        radiator=pair_radiator,
         length_assumed=triplet.estimate.length,
         length_error=triplet.estimate.length_error,
         **common,
@@ -384,5 +431,6 @@ def spekc_calibration(
         events=events,
         seed=seed,
         method="average",
+        radiator_correction=radiator_correction,
     )
     return SpekcCalibration(triplet=triplet, pair=pair, setting=setting)

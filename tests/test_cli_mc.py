@@ -55,6 +55,8 @@ def test_mc_pair_options_with_units(capsys: pytest.CaptureFixture[str]) -> None:
             "5000",
             "--method",
             "event",
+            "--radiator",
+            "none",
         ],
     )
     assert out["setting"]["species"] == ["p", "d"]

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from rfpmt.commands._common import quantity
 from rfpmt.units import parse_quantity
+
+if TYPE_CHECKING:
+    from rfpmt.readout.radiator import Radiator
 
 # defaults of the reference paper's SpekC setup (strings, parsed like user input)
 DEFAULT_LENGTH = "853 cm"
@@ -39,6 +43,31 @@ def positive_int(text: str) -> int:
         msg = f"{text!r} must be an integer >= 2"
         raise argparse.ArgumentTypeError(msg)
     return value
+
+
+RADIATORS = ("pbf2", "rutile", "none")
+"""Choices of ``--radiator``: the pair's PbF2, the triplet's matched rutile, or none."""
+
+
+def radiator_choice(name: str) -> Radiator | None:
+    """The radiator of a ``--radiator`` choice (see :data:`RADIATORS`)."""
+    from rfpmt.calib.studies import PAIR_RADIATOR, TRIPLET_RADIATOR
+
+    return {"pbf2": PAIR_RADIATOR, "rutile": TRIPLET_RADIATOR, "none": None}[name]
+
+
+def add_radiator_argument(parser: argparse.ArgumentParser, default: str) -> None:
+    """Add ``--radiator`` (whose delays are simulated and, by default, corrected)."""
+    parser.add_argument(
+        "--radiator",
+        choices=RADIATORS,
+        default=default,
+        help=(
+            "Cherenkov radiator whose species-dependent delay is simulated: 2 mm PbF2 with a "
+            "sapphire window, 2 mm rutile with an index-matched window, or none "
+            f"(default {default})"
+        ),
+    )
 
 
 def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,3 +110,9 @@ def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"events per species (default {DEFAULT_EVENTS})",
     )
     parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    parser.add_argument(
+        "--no-radiator-correction",
+        dest="radiator_correction",
+        action="store_false",
+        help="do not subtract the species-dependent radiator delay (shows the bias it causes)",
+    )

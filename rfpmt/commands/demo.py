@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
         period=1.0 / args.rf,
         events=args.events,
         seed=args.seed,
+        radiator_correction=args.radiator_correction,
     )
     summary = result.to_dict()
     out = args.out if args.out is not None else _default_out()

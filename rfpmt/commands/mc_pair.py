@@ -16,7 +16,12 @@ from __future__ import annotations
 import argparse
 
 from rfpmt.commands._common import add_json_flag, print_json, print_table
-from rfpmt.commands._mc import add_setting_arguments, momentum
+from rfpmt.commands._mc import (
+    add_radiator_argument,
+    add_setting_arguments,
+    momentum,
+    radiator_choice,
+)
 
 COMMAND = ("mc", "pair")
 HELP = "Monte Carlo of a pair calibration (default e/pi over 853 cm, the paper's Table 2)"
@@ -43,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"(default {' '.join(DEFAULT_MOMENTA)})",
     )
     add_setting_arguments(parser)
+    add_radiator_argument(parser, "pbf2")
     parser.add_argument(
         "--method",
         choices=("average", "event"),
@@ -71,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         events=args.events,
         seed=args.seed,
         method=args.method,
+        radiator_correction=args.radiator_correction,
     )
     studies = [
         pair_study(
@@ -83,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
             period=setting.period,
             events=setting.events,
             method=setting.method,
+            radiator=radiator_choice(args.radiator),
+            radiator_correction=setting.radiator_correction,
             rng=rng,
         )
         for p in args.p

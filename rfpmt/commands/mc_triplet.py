@@ -15,7 +15,12 @@ from __future__ import annotations
 import argparse
 
 from rfpmt.commands._common import add_json_flag, print_json, print_table
-from rfpmt.commands._mc import add_setting_arguments, momentum
+from rfpmt.commands._mc import (
+    add_radiator_argument,
+    add_setting_arguments,
+    momentum,
+    radiator_choice,
+)
 
 COMMAND = ("mc", "triplet")
 HELP = "Monte Carlo of a triplet calibration with unknown path (default e+/p/d at 800 MeV/c)"
@@ -37,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="central momentum, '800 MeV/c' or a bare number in MeV/c (default 800)",
     )
     add_setting_arguments(parser)
+    add_radiator_argument(parser, "rutile")
     parser.add_argument(
         "--method",
         choices=("average", "event"),
@@ -63,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         events=args.events,
         seed=args.seed,
         method=args.method,
+        radiator_correction=args.radiator_correction,
     )
     study = triplet_study(
         args.p,
@@ -74,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         period=setting.period,
         events=setting.events,
         method=setting.method,
+        radiator=radiator_choice(args.radiator),
+        radiator_correction=setting.radiator_correction,
         rng=args.seed,
     )
     if args.json:
