@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from hepunits import MeV, ps
 
 from rfpmt.readout.errors import ReadoutValueError, TrappedLightError
 from rfpmt.readout.phototube import Phototube, detect, photoelectron_counts
@@ -160,6 +162,23 @@ class SpeciesStudy:
     def mean_fwhm(self) -> float:
         """FWHM of the per-event mean time, ns."""
         return fwhm(self.mean_times)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The study's numbers as a plain dictionary with units in the keys (no samples)."""
+        return {
+            "beta": self.beta,
+            "theta_c_deg": math.degrees(self.theta_c),
+            "threshold_p_MeV": self.threshold_p / MeV,
+            "window_ps": [self.window[0] / ps, self.window[1] / ps],
+            "photon_yield": self.photon_yield,
+            "escape_fraction": self.escape_fraction,
+            "photon_rms_ps": self.photon_rms / ps,
+            "pe_rms_ps": self.pe_rms / ps,
+            "mean_pe": self.mean_pe,
+            "mean_rms_ps": self.mean_rms / ps,
+            "mean_fwhm_ps": self.mean_fwhm / ps,
+            "delay_ps": self.delay / ps,
+        }
 
 
 def study_species(

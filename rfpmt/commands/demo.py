@@ -1,6 +1,8 @@
 """``rfpmt demo``: the paper's SpekC calibration plan on built-in defaults.
 
-Stage 1, a triplet e+/p/d at 800 MeV/c, measures the flight path L; stage 2, a pair e/pi at
+Stage 0, the detector: e and pi at 133 MeV/c through 2 mm PbF2 and a 10 ps RFPMT, 20
+photoelectrons per particle (the paper's Cherenkov study): Cherenkov angle, radiator delay and
+the FWHM of the 20-photoelectron mean time. Stage 1, a triplet e+/p/d at 800 MeV/c, measures the flight path L; stage 2, a pair e/pi at
 133 MeV/c, gives the absolute momentum with that L, its uncertainty propagated into p. The
 table is printed and ``summary.json`` (the keys of
 :meth:`rfpmt.calib.studies.SpekcCalibration.to_dict`) is written to ``--out``.
@@ -12,6 +14,7 @@ import argparse
 import datetime as dt
 import json
 from pathlib import Path
+from typing import Any
 
 from rfpmt.commands._common import add_json_flag, print_json, print_table
 from rfpmt.commands._mc import add_setting_arguments
@@ -44,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from rfpmt.calib.studies import spekc_calibration
     from rfpmt.h5io import atomic_output
 
+    detector = _detector_stage(args.seed)
     result = spekc_calibration(
         length=args.length,
         sigma_length=args.sigma_length,
@@ -54,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         radiator_correction=args.radiator_correction,
     )
-    summary = result.to_dict()
+    summary = {"detector": detector, **result.to_dict()}
     out = args.out if args.out is not None else _default_out()
     out.mkdir(parents=True, exist_ok=True)
     with atomic_output(out / "summary.json") as temporary:
@@ -62,6 +66,21 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json({**summary, "summary_path": str(out / "summary.json")})
         return 0
+    print("Detector: 2 mm PbF2, sapphire window, 10 ps RFPMT, 20 photoelectrons, 133 MeV/c")
+    print_table(
+        ["species", "theta_c/deg", "photons", "radiator delay/ps", "FWHM 20-PE mean/ps"],
+        [
+            [
+                name,
+                f"{entry['theta_c_deg']:.2f}",
+                f"{entry['photon_yield'] * entry['escape_fraction']:.1f}",
+                f"{entry['delay_ps']:.3f}",
+                f"{entry['mean_fwhm_ps']:.2f}",
+            ]
+            for name, entry in detector.items()
+        ],
+    )
+    print()
     t, pair = result.triplet, result.pair
     te, pe = t.estimate, pair.estimate
     print(
@@ -105,3 +124,15 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"summary written to {out / 'summary.json'}")
     return 0
+
+
+def _detector_stage(seed: int) -> dict[str, dict[str, Any]]:
+    """The paper's Cherenkov detector study for e and pi at 133 MeV/c (stage 0)."""
+    from hepunits import MeV
+
+    from rfpmt.readout.cherenkov_study import study_species
+
+    return {
+        name: study_species(name, 133.0 * MeV, n_pe=20, n_events=20_000, rng=seed).to_dict()
+        for name in ("e", "pi")
+    }

@@ -195,21 +195,7 @@ def run(args: argparse.Namespace) -> int:
             entry["reason"] = str(error)
             results.append(entry)
             continue
-        entry.update(
-            light=True,
-            beta=study.beta,
-            theta_c_deg=math.degrees(study.theta_c),
-            threshold_p_MeV=study.threshold_p,
-            window_ps=[study.window[0] / ps, study.window[1] / ps],
-            photon_yield=study.photon_yield,
-            escape_fraction=study.escape_fraction,
-            photon_rms_ps=study.photon_rms / ps,
-            pe_rms_ps=study.pe_rms / ps,
-            mean_pe=study.mean_pe,
-            mean_rms_ps=study.mean_rms / ps,
-            mean_fwhm_ps=study.mean_fwhm / ps,
-            delay_ps=study.delay / ps,
-        )
+        entry.update(light=True, **study.to_dict())
         if args.out is not None:
             name = species if isinstance(species, str) else f"m{species:g}MeV"
             path = args.out / f"cherenkov_{name}.png"
