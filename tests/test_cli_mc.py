@@ -94,6 +94,11 @@ def test_demo_writes_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert pair["length_error_mm"] == summary["triplet"]["length_error_mm"]
     assert pair["p_error_length_MeV"] > 0.0
     assert abs(summary["triplet"]["pulls"]["length"]) < 4
+    # stage 0, the detector: the radiator delays are those the pair stage subtracted
+    for name in ("e", "pi"):
+        assert summary["detector"][name]["delay_ps"] == pytest.approx(
+            pair["time_offsets_ps"][name], abs=1e-3
+        )
 
 
 def test_demo_default_folder(
