@@ -329,7 +329,28 @@ def _std_error(values: FloatArray) -> float:
     return float(np.std(values, ddof=1)) / math.sqrt(values.size)
 
 
-def _estimate_pair(
+EstimateT = TypeVar("EstimateT", PairEstimate, TripletEstimate)
+
+
+def _with_radiator(
+    estimate: Callable[[dict[str, float]], EstimateT],
+    species: Sequence[str],
+    time_offsets: Mapping[str, float] | None,
+    radiator: Radiator,
+) -> EstimateT:
+    """Solve, then re-solve with the radiator delays at the latest momentum."""
+    extra = _offsets(species, time_offsets)
+    result = estimate(extra)
+    for _ in range(RADIATOR_ITERATIONS):
+        offsets = {
+            name: float(radiator_delay(name, result.p, radiator)) + extra.get(name, 0.0)
+            for name in species
+        }
+        result = estimate(offsets)
+    return result
+
+
+def estimate_pair(
     phases: Mapping[str, npt.ArrayLike],
     species: tuple[str, str],
     length: float,
@@ -340,8 +361,68 @@ def _estimate_pair(
     time_offsets: Mapping[str, float] | None = None,
     length_error: float = 0.0,
     method: Method = "average",
+    radiator: Radiator | None = DEFAULT_RADIATOR,
 ) -> PairEstimate:
-    """Pair estimate with fixed delays (see :func:`estimate_pair`)."""
+    """Momentum from the phases of a light and a heavy species over a known path.
+
+    Parameters
+    ----------
+    phases : mapping of str to array_like
+        Measured phases in [0, 1) per species name.
+    species : (str, str)
+        (light, heavy) species names.
+    length : float
+        The known flight path, mm.
+    period : float
+        RF period, ns.
+    p_nominal : float, optional
+        Nominal momentum of the setting, MeV: fixes the cycle numbers from the nominal
+        flight times (plus offsets). Give this or ``coarse_times``.
+    coarse_times : mapping of str to float or array_like, optional
+        Coarse measured time(s) per species, ns (averaged per species).
+    time_offsets : mapping of str to float, optional
+        Species-dependent delays contained in the measured times (e.g. radiator delay), ns;
+        subtracted before solving.
+    length_error : float
+        Uncertainty of ``length``, mm, propagated into ``p_error_length``.
+    method : {"average", "event"}
+        Average-then-solve (default) or event-by-event.
+    radiator : Radiator or None
+        Radiator whose species-dependent mean delay
+        (:func:`~rfpmt.readout.radiator.radiator_delay`, at the solved momentum) is
+        subtracted in addition to ``time_offsets``; default the paper's 2 mm PbF2 detector.
+        ``None`` switches the correction off.
+
+    Returns
+    -------
+    PairEstimate
+
+    Raises
+    ------
+    BelowThresholdError, TrappedLightError
+        If a species gives no light that leaves the ``radiator`` at the solved momentum.
+    PhysicsValueError
+        For missing species, both or neither cycle source, or measured times that admit no
+        solution (e.g. the heavy species not later than the light one).
+    """
+    if radiator is not None:
+        return _with_radiator(
+            lambda offsets: estimate_pair(
+                phases,
+                species,
+                length,
+                period=period,
+                p_nominal=p_nominal,
+                coarse_times=coarse_times,
+                time_offsets=offsets,
+                length_error=length_error,
+                method=method,
+                radiator=None,
+            ),
+            species,
+            time_offsets,
+            radiator,
+        )
     kind = _method(method)
     _phase_arrays(phases, species)
     light, heavy = species
@@ -398,7 +479,7 @@ def _estimate_pair(
     )
 
 
-def _estimate_triplet(
+def estimate_triplet(
     phases: Mapping[str, npt.ArrayLike],
     species: tuple[str, str, str],
     *,
@@ -408,8 +489,67 @@ def _estimate_triplet(
     coarse_times: Mapping[str, npt.ArrayLike] | None = None,
     time_offsets: Mapping[str, float] | None = None,
     method: Method = "average",
+    radiator: Radiator | None = DEFAULT_RADIATOR,
 ) -> TripletEstimate:
-    """Triplet estimate with fixed delays (see :func:`estimate_triplet`)."""
+    """Reference time, path and momentum from the phases of three species.
+
+    Parameters
+    ----------
+    phases : mapping of str to array_like
+        Measured phases in [0, 1) per species name.
+    species : (str, str, str)
+        (reference, species 1, species 2); ``dt_i = t_i - t_ref``.
+    period : float
+        RF period, ns.
+    p_nominal, length_nominal : float, optional
+        Nominal momentum (MeV) and path (mm) of the setting, fixing the cycle numbers. Give
+        these or ``coarse_times``.
+    coarse_times : mapping of str to float or array_like, optional
+        Coarse measured time(s) per species, ns.
+    time_offsets : mapping of str to float, optional
+        Species-dependent delays in the measured times, ns; subtracted before solving.
+    method : {"average", "event"}
+        Average-then-solve (default) or event-by-event (biased, see the module notes).
+    radiator : Radiator or None
+        Radiator whose species-dependent mean delay
+        (:func:`~rfpmt.readout.radiator.radiator_delay`, at the solved momentum) is
+        subtracted in addition to ``time_offsets``; default the paper's 2 mm PbF2 detector.
+        ``None`` switches the correction off.
+
+    Returns
+    -------
+    TripletEstimate
+
+    Raises
+    ------
+    BelowThresholdError, TrappedLightError
+        If a species gives no light that leaves the ``radiator`` at the solved momentum.
+    PhysicsValueError
+        For missing species, both or neither cycle source, or times with no solution (for
+        ``"event"``: a single event tuple without one, i.e. per-event spreads too large).
+
+    Warns
+    -----
+    IllConditionedWarning
+        If the solve at the mean differences is ill-conditioned.
+    """
+    if radiator is not None:
+        return _with_radiator(
+            lambda offsets: estimate_triplet(
+                phases,
+                species,
+                period=period,
+                p_nominal=p_nominal,
+                length_nominal=length_nominal,
+                coarse_times=coarse_times,
+                time_offsets=offsets,
+                method=method,
+                radiator=None,
+            ),
+            species,
+            time_offsets,
+            radiator,
+        )
     kind = _method(method)
     _phase_arrays(phases, species)
     ref, first, second = species
@@ -480,171 +620,4 @@ def _estimate_triplet(
         events=events,
         mean_times=means,
         time_offsets=offsets,
-    )
-
-
-EstimateT = TypeVar("EstimateT", PairEstimate, TripletEstimate)
-
-
-def _with_radiator(
-    estimate: Callable[[dict[str, float]], EstimateT],
-    species: Sequence[str],
-    time_offsets: Mapping[str, float] | None,
-    radiator: Radiator | None,
-) -> EstimateT:
-    """Solve, then re-solve with the radiator delays at the latest momentum."""
-    extra = _offsets(species, time_offsets)
-    result = estimate(extra)
-    if radiator is None:
-        return result
-    for _ in range(RADIATOR_ITERATIONS):
-        offsets = {
-            name: float(radiator_delay(name, result.p, radiator)) + extra.get(name, 0.0)
-            for name in species
-        }
-        result = estimate(offsets)
-    return result
-
-
-def estimate_pair(
-    phases: Mapping[str, npt.ArrayLike],
-    species: tuple[str, str],
-    length: float,
-    *,
-    period: float = DEFAULT_PERIOD,
-    p_nominal: float | None = None,
-    coarse_times: Mapping[str, npt.ArrayLike] | None = None,
-    time_offsets: Mapping[str, float] | None = None,
-    length_error: float = 0.0,
-    method: Method = "average",
-    radiator: Radiator | None = DEFAULT_RADIATOR,
-) -> PairEstimate:
-    """Momentum from the phases of a light and a heavy species over a known path.
-
-    Parameters
-    ----------
-    phases : mapping of str to array_like
-        Measured phases in [0, 1) per species name.
-    species : (str, str)
-        (light, heavy) species names.
-    length : float
-        The known flight path, mm.
-    period : float
-        RF period, ns.
-    p_nominal : float, optional
-        Nominal momentum of the setting, MeV: fixes the cycle numbers from the nominal
-        flight times (plus offsets). Give this or ``coarse_times``.
-    coarse_times : mapping of str to float or array_like, optional
-        Coarse measured time(s) per species, ns (averaged per species).
-    time_offsets : mapping of str to float, optional
-        Species-dependent delays contained in the measured times (e.g. radiator delay), ns;
-        subtracted before solving.
-    length_error : float
-        Uncertainty of ``length``, mm, propagated into ``p_error_length``.
-    method : {"average", "event"}
-        Average-then-solve (default) or event-by-event.
-    radiator : Radiator or None
-        Radiator whose species-dependent mean delay
-        (:func:`~rfpmt.readout.radiator.radiator_delay`, at the solved momentum) is
-        subtracted in addition to ``time_offsets``; default the paper's 2 mm PbF2 detector.
-        ``None`` switches the correction off.
-
-    Returns
-    -------
-    PairEstimate
-
-    Raises
-    ------
-    BelowThresholdError, TrappedLightError
-        If a species gives no light that leaves the ``radiator`` at the solved momentum.
-    PhysicsValueError
-        For missing species, both or neither cycle source, or measured times that admit no
-        solution (e.g. the heavy species not later than the light one).
-    """
-    return _with_radiator(
-        lambda offsets: _estimate_pair(
-            phases,
-            species,
-            length,
-            period=period,
-            p_nominal=p_nominal,
-            coarse_times=coarse_times,
-            time_offsets=offsets,
-            length_error=length_error,
-            method=method,
-        ),
-        species,
-        time_offsets,
-        radiator,
-    )
-
-
-def estimate_triplet(
-    phases: Mapping[str, npt.ArrayLike],
-    species: tuple[str, str, str],
-    *,
-    period: float = DEFAULT_PERIOD,
-    p_nominal: float | None = None,
-    length_nominal: float | None = None,
-    coarse_times: Mapping[str, npt.ArrayLike] | None = None,
-    time_offsets: Mapping[str, float] | None = None,
-    method: Method = "average",
-    radiator: Radiator | None = DEFAULT_RADIATOR,
-) -> TripletEstimate:
-    """Reference time, path and momentum from the phases of three species.
-
-    Parameters
-    ----------
-    phases : mapping of str to array_like
-        Measured phases in [0, 1) per species name.
-    species : (str, str, str)
-        (reference, species 1, species 2); ``dt_i = t_i - t_ref``.
-    period : float
-        RF period, ns.
-    p_nominal, length_nominal : float, optional
-        Nominal momentum (MeV) and path (mm) of the setting, fixing the cycle numbers. Give
-        these or ``coarse_times``.
-    coarse_times : mapping of str to float or array_like, optional
-        Coarse measured time(s) per species, ns.
-    time_offsets : mapping of str to float, optional
-        Species-dependent delays in the measured times, ns; subtracted before solving.
-    method : {"average", "event"}
-        Average-then-solve (default) or event-by-event (biased, see the module notes).
-    radiator : Radiator or None
-        Radiator whose species-dependent mean delay
-        (:func:`~rfpmt.readout.radiator.radiator_delay`, at the solved momentum) is
-        subtracted in addition to ``time_offsets``; default the paper's 2 mm PbF2 detector.
-        ``None`` switches the correction off.
-
-    Returns
-    -------
-    TripletEstimate
-
-    Raises
-    ------
-    BelowThresholdError, TrappedLightError
-        If a species gives no light that leaves the ``radiator`` at the solved momentum.
-    PhysicsValueError
-        For missing species, both or neither cycle source, or times with no solution (for
-        ``"event"``: a single event tuple without one, i.e. per-event spreads too large).
-
-    Warns
-    -----
-    IllConditionedWarning
-        If the solve at the mean differences is ill-conditioned.
-    """
-    return _with_radiator(
-        lambda offsets: _estimate_triplet(
-            phases,
-            species,
-            period=period,
-            p_nominal=p_nominal,
-            length_nominal=length_nominal,
-            coarse_times=coarse_times,
-            time_offsets=offsets,
-            method=method,
-        ),
-        species,
-        time_offsets,
-        radiator,
     )
