@@ -21,3 +21,7 @@ class CorruptPacketError(DataFileError, FirmwareModelError):
 
 class FirmwareWarning(RfpmtWarning):
     """A soft firmware-model problem (e.g. a FIFO overflow that drops data by design)."""
+
+
+class DeviceStateError(FirmwareModelError, ValueError):
+    """A device model refuses a request in its present state (e.g. HV on while interlocked)."""

@@ -1,0 +1,500 @@
+r"""Reconstruction of photoelectrons from pixel hits: clusters, centroids, times, phases.
+
+Clustering (:func:`label_clusters`)
+    Two hits are neighbours when they are on the same chip, their columns and rows differ by
+    at most ``radius`` pixels and their times by at most ``window``. Clusters are the
+    connected components of that graph. On time-sorted hits a single pass finds them: a map
+    holds the latest hit of every pixel; each new hit is joined (union-find with path
+    halving) to the latest hits of the pixels around it that are within the window. That is
+    exact: an earlier hit of a pixel within the window of the new hit is within the window of
+    the pixel's latest hit too, and was joined to it when that hit came. The cost is
+    ``(2 radius + 1)^2`` map look-ups per hit: linear in the number of hits, no neighbour
+    search between hits. Cluster numbers follow the time of their first hit.
+
+Centroids and times (:func:`clusters_from_hits`)
+    ToT-weighted mean of the pixel centres (chip layout of
+    :class:`~rfpmt.readout.pixel_asic.PixelAsicConfig`), the number of hits, the summed ToT,
+    and the cluster time: the earliest walk-corrected pixel time.
+
+Time walk (:func:`calibrate_time_walk`)
+    From the data themselves: in clusters of at least ``min_size`` hits the pixel with the
+    largest ToT has the least walk; the trimmed mean delay of the other pixels with respect
+    to it, per ToT value, is the walk curve (interpolated over sparse ToT values), relative to
+    the highest-ToT pixels: a common offset is absorbed by the TDC delay. The clock phase of
+    the double columns (a smooth skew of ~1.5 ns along the chip in the model) changes little
+    within a cluster, so it cannot be measured this way; it shifts cluster times by less than
+    the TDC matching window and does not enter the phase, which comes from the position.
+
+RF cycle (:func:`match_tdc`, :func:`absolute_times`)
+    A cluster is paired with the nearest TDC edge (MCP pick-off) within a window; the cycle
+    number comes from the TDC time, the phase within the cycle from the centroid on the
+    scanning circle (:func:`cluster_phases`, through :mod:`rfpmt.calib.circle`):
+    :math:`t = (N + \Phi)\,T` with :math:`N = \operatorname{round}(t_{TDC}/T - \Phi)`.
+
+Units: hepunits (mm, ns); ToT in 25 ns counts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+from hepunits import ns
+
+from rfpmt.calib.circle import SweepEllipse, phase_from_xy
+from rfpmt.calib.cycles import resolve_cycles
+from rfpmt.numba_config import kernel
+from rfpmt.readout.errors import ReadoutValueError
+from rfpmt.readout.pixel_asic import N_PIXELS, PITCH, PixelAsicConfig
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+CLUSTER_DTYPE: Final = np.dtype(
+    [
+        ("chip", np.uint8),
+        ("col", np.float64),
+        ("row", np.float64),
+        ("x", np.float64),
+        ("y", np.float64),
+        ("time", np.float64),
+        ("tot_sum", np.int64),
+        ("tot_max", np.int64),
+        ("n_hits", np.int64),
+    ]
+)
+"""Clusters: chip, ToT-weighted centroid in pixel units (``col``, ``row``: pixel centres at
+``i + 0.5``) and on the detector plane (``x``, ``y``, mm), cluster ``time`` (ns), summed and
+largest ToT (counts), number of hits."""
+
+N_TOT: Final = 1024
+N_DCOL: Final = N_PIXELS // 2
+
+
+@kernel()
+def _find(parent: IntArray, i: int) -> int:
+    """Root of ``i`` with path halving."""
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@kernel()
+def _label_kernel(
+    chip: npt.NDArray[np.integer],
+    col: npt.NDArray[np.integer],
+    row: npt.NDArray[np.integer],
+    time: FloatArray,
+    col_offset: IntArray,
+    row_offset: IntArray,
+    window: float,
+    radius: int,
+    width: int,
+    height: int,
+) -> IntArray:
+    """Cluster number of each time-sorted hit (times and ``window`` in ns).
+
+    Pixel (``chip``, ``col``, ``row``) sits at ``(col + col_offset[chip], row +
+    row_offset[chip])`` of a ``width`` x ``height`` grid. The field arrays may be strided
+    views of a structured array (no copies).
+    """
+    n = time.shape[0]
+    latest = np.zeros(width * height, dtype=np.int32)  # latest hit of each pixel
+    latest_time = np.full(width * height, -np.inf)  # and its time (no look-up of old hits)
+    parent = np.arange(n)
+    for i in range(n):
+        t = time[i]
+        gcol = np.int64(col[i]) + col_offset[chip[i]]
+        grow = np.int64(row[i]) + row_offset[chip[i]]
+        root = i  # root of the set of hit i, kept up to date
+        for c in range(max(gcol - radius, 0), min(gcol + radius, width - 1) + 1):
+            base = c * height
+            for r in range(max(grow - radius, 0), min(grow + radius, height - 1) + 1):
+                if t - latest_time[base + r] <= window:
+                    step = parent[latest[base + r]]
+                    if step == root:  # the usual case inside a cluster: already joined
+                        continue
+                    other = _find(parent, step)
+                    if other < root:  # the earlier hit stays the root: numbering by first hit
+                        parent[root] = other
+                        root = other
+                    elif other > root:
+                        parent[other] = root
+        k = gcol * height + grow
+        latest[k] = i
+        latest_time[k] = t
+    labels = np.empty(n, dtype=np.int64)
+    count = 0
+    for i in range(n):  # roots are the earliest hits of their sets: labels[root] is known
+        step = parent[i]
+        if step == i:
+            labels[i] = count
+            count += 1
+        else:
+            labels[i] = labels[_find(parent, step)]
+    return labels
+
+
+def grid_offsets(config: PixelAsicConfig) -> tuple[IntArray, IntArray, int, int]:
+    """Column and row offsets of each chip on one pixel grid spanning the layout.
+
+    Chip corners are rounded to whole pixels, so chips that abut in the layout are
+    neighbours on the grid and clusters across their edge are joined.
+
+    Returns
+    -------
+    col_offset, row_offset : ndarray of int64, shape (n_chips,)
+    width, height : int
+        Grid size, pixels.
+    """
+    corners = np.asarray(config.chips, dtype=np.float64)
+    steps = np.rint((corners - corners.min(axis=0)) / PITCH).astype(np.int64)
+    width, height = (int(v) + N_PIXELS for v in steps.max(axis=0))
+    return steps[:, 0], steps[:, 1], width, height
+
+
+@kernel()
+def _sum_kernel(
+    labels: IntArray,
+    n_clusters: int,
+    col: IntArray,
+    row: IntArray,
+    tot: IntArray,
+    time: FloatArray,
+) -> tuple[FloatArray, FloatArray, IntArray, IntArray, IntArray, FloatArray, IntArray]:
+    """Per cluster: ToT-weighted col and row sums, ToT sum and max, size, earliest time, and
+    the hit of largest ToT."""
+    wcol = np.zeros(n_clusters)
+    wrow = np.zeros(n_clusters)
+    tot_sum = np.zeros(n_clusters, dtype=np.int64)
+    tot_max = np.full(n_clusters, -1, dtype=np.int64)
+    size = np.zeros(n_clusters, dtype=np.int64)
+    first = np.full(n_clusters, np.inf)
+    brightest = np.zeros(n_clusters, dtype=np.int64)
+    for i in range(labels.shape[0]):
+        k = labels[i]
+        wcol[k] += tot[i] * (col[i] + 0.5)
+        wrow[k] += tot[i] * (row[i] + 0.5)
+        tot_sum[k] += tot[i]
+        size[k] += 1
+        if tot[i] > tot_max[k]:
+            tot_max[k] = tot[i]
+            brightest[k] = i
+        first[k] = min(first[k], time[i])
+    return wcol, wrow, tot_sum, tot_max, size, first, brightest
+
+
+def _check_fields(hits: npt.NDArray[np.void]) -> None:
+    missing = {"chip", "col", "row", "tot", "time"} - set(hits.dtype.names or ())
+    if missing:
+        msg = f"hits need the fields chip, col, row, tot, time; missing {sorted(missing)}"
+        raise ReadoutValueError(msg)
+
+
+def _hit_columns(
+    hits: npt.NDArray[np.void],
+) -> tuple[IntArray, IntArray, IntArray, IntArray, FloatArray]:
+    _check_fields(hits)
+    time = np.asarray(hits["time"], dtype=np.float64)
+    if not np.all(np.isfinite(time)):
+        msg = "hit times must be finite (ns)"
+        raise ReadoutValueError(msg)
+    return (
+        hits["chip"].astype(np.int64),
+        hits["col"].astype(np.int64),
+        hits["row"].astype(np.int64),
+        hits["tot"].astype(np.int64),
+        time,
+    )
+
+
+def time_order(hits: npt.NDArray[np.void]) -> IntArray:
+    """Stable order of hits by time (the input order of :func:`label_clusters`)."""
+    return np.argsort(np.asarray(hits["time"]), kind="stable").astype(np.int64)
+
+
+def label_clusters(
+    hits: npt.NDArray[np.void],
+    *,
+    window: float = 250 * ns,
+    radius: int = 1,
+    config: PixelAsicConfig | None = None,
+) -> IntArray:
+    """Cluster number of each hit.
+
+    Parameters
+    ----------
+    hits : structured ndarray, shape (n,)
+        Time-sorted hits with fields ``chip, col, row, time`` (ns), e.g. from
+        :func:`rfpmt.firmware_models.tpx3.decode_file` after :func:`time_order`.
+    window : float
+        Largest time difference of neighbouring hits, ns (> 0; covers the time walk).
+    radius : int
+        Largest column and row distance of neighbours, pixels (1 = touching, 8-connected).
+    config : PixelAsicConfig, optional
+        Chip layout (default quad): neighbours are found across abutting chips.
+
+    Returns
+    -------
+    ndarray of int64, shape (n,)
+        Cluster numbers 0..n_clusters-1, in the order of the clusters' first hits.
+
+    Raises
+    ------
+    ReadoutValueError
+        If the hits are not sorted by time or a parameter is out of range.
+    """
+    cfg = PixelAsicConfig() if config is None else config
+    _check_fields(hits)
+    time = hits["time"]
+    if not window > 0.0:
+        msg = f"window={window!r} ns must be > 0"
+        raise ReadoutValueError(msg)
+    if not 0 <= radius <= 16:
+        msg = f"radius={radius} must be in 0..16 pixels"
+        raise ReadoutValueError(msg)
+    if not np.all(time[1:] >= time[:-1]):  # also false for NaN
+        msg = "hits must be sorted by time (and finite): apply time_order() first"
+        raise ReadoutValueError(msg)
+    if len(hits) and int(hits["chip"].max()) >= cfg.n_chips:
+        msg = (
+            f"hits have chip index {int(hits['chip'].max())} but the layout has {cfg.n_chips} chips"
+        )
+        raise ReadoutValueError(msg)
+    col_offset, row_offset, width, height = grid_offsets(cfg)
+    return _label_kernel(
+        hits["chip"],
+        hits["col"],
+        hits["row"],
+        time,
+        col_offset,
+        row_offset,
+        float(window),
+        int(radius),
+        width,
+        height,
+    )
+
+
+@dataclass(frozen=True)
+class TimeWalkCalibration:
+    """Time walk measured from data.
+
+    Attributes
+    ----------
+    by_tot : ndarray, shape (1024,)
+        Delay of a pixel with a given ToT relative to the brightest pixel of its cluster, ns.
+    """
+
+    by_tot: FloatArray
+
+    def correct(self, hits: npt.NDArray[np.void]) -> FloatArray:
+        """Walk-corrected hit times, ns."""
+        _, _, _, tot, time = _hit_columns(hits)
+        return time - self.by_tot[np.minimum(tot, N_TOT - 1)]
+
+
+def _grouped_mean(
+    keys: IntArray, values: FloatArray, n_keys: int, min_count: int, clip: float
+) -> FloatArray:
+    """Mean of ``values`` per integer key within ``clip`` of the key's median (NaN where
+    fewer than ``min_count`` values).
+
+    The trimmed mean resolves delays below the 1.5625 ns ToA step: the clock phase of the
+    hits dithers the digitisation, while the median would stick to a step.
+    """
+    result = np.full(n_keys, np.nan)
+    if len(values) == 0:
+        return result
+    order = np.lexsort((values, keys))
+    keys, values = keys[order], values[order]
+    starts = np.searchsorted(keys, np.arange(n_keys), side="left")
+    counts = np.searchsorted(keys, np.arange(n_keys), side="right") - starts
+    last = len(values) - 1
+    median = 0.5 * (
+        values[np.clip(starts + (counts - 1) // 2, 0, last)]
+        + values[np.clip(starts + counts // 2, 0, last)]
+    )
+    inside = np.abs(values - median[keys]) <= clip
+    n = np.bincount(keys[inside], minlength=n_keys)
+    total = np.bincount(keys[inside], weights=values[inside], minlength=n_keys)
+    ok = n >= min_count
+    result[ok] = total[ok] / n[ok]
+    return result
+
+
+def _fill(values: FloatArray) -> FloatArray:
+    """Fill NaNs by linear interpolation, constant beyond the ends."""
+    known = np.flatnonzero(np.isfinite(values))
+    return np.interp(np.arange(len(values)), known, values[known])
+
+
+def calibrate_time_walk(
+    hits: npt.NDArray[np.void],
+    labels: npt.ArrayLike,
+    *,
+    min_size: int = 3,
+    min_count: int = 20,
+    clip: float = 10 * ns,
+) -> TimeWalkCalibration:
+    """Measure the time walk versus ToT from clustered data.
+
+    Parameters
+    ----------
+    hits : structured ndarray, shape (n,)
+        Hits with fields ``chip, col, row, tot, time``.
+    labels : array_like of int, shape (n,)
+        Cluster numbers from :func:`label_clusters`.
+    min_size : int
+        Smallest cluster used (>= 2).
+    min_count : int
+        Fewest pixels for a ToT value to get its own value.
+    clip : float
+        Delays farther than this from the median of their ToT value are left out of its
+        mean (pile-up, merged clusters), ns.
+
+    Returns
+    -------
+    TimeWalkCalibration
+
+    Raises
+    ------
+    ReadoutValueError
+        If no ToT value has ``min_count`` pixels in clusters of ``min_size`` hits.
+    """
+    _, col, row, tot, time = _hit_columns(hits)
+    label = np.asarray(labels, dtype=np.int64)
+    if label.shape != time.shape:
+        msg = f"labels must have the shape of hits {time.shape}; got {label.shape}"
+        raise ReadoutValueError(msg)
+    if min_size < 2:
+        msg = f"min_size={min_size} must be >= 2"
+        raise ReadoutValueError(msg)
+    n_clusters = int(label.max()) + 1 if label.size else 0
+    *_, size, _, brightest = _sum_kernel(label, n_clusters, col, row, tot, time)
+    use = (size[label] >= min_size) & (np.arange(len(label)) != brightest[label])
+    delay = time[use] - time[brightest[label[use]]]
+    by_tot = _grouped_mean(tot[use], delay, N_TOT, min_count, clip)
+    if not np.any(np.isfinite(by_tot)):
+        msg = (
+            f"no ToT value has {min_count} pixels in clusters of >= {min_size} hits "
+            f"({int(use.sum())} usable pixels): too little data for a time-walk calibration"
+        )
+        raise ReadoutValueError(msg)
+    return TimeWalkCalibration(by_tot=_fill(by_tot))
+
+
+def clusters_from_hits(
+    hits: npt.NDArray[np.void],
+    labels: npt.ArrayLike,
+    config: PixelAsicConfig | None = None,
+    calibration: TimeWalkCalibration | None = None,
+) -> npt.NDArray[np.void]:
+    """Centroids, sizes and times of clusters.
+
+    Parameters
+    ----------
+    hits : structured ndarray, shape (n,)
+        Hits with fields ``chip, col, row, tot, time``.
+    labels : array_like of int, shape (n,)
+        Cluster numbers from :func:`label_clusters`.
+    config : PixelAsicConfig, optional
+        Chip layout for the positions in mm (default layout if omitted).
+    calibration : TimeWalkCalibration, optional
+        Corrections applied to the pixel times before the earliest is taken.
+
+    Returns
+    -------
+    ndarray of :data:`CLUSTER_DTYPE`, shape (n_clusters,)
+    """
+    cfg = PixelAsicConfig() if config is None else config
+    chip, col, row, tot, time = _hit_columns(hits)
+    label = np.asarray(labels, dtype=np.int64)
+    if label.shape != time.shape:
+        msg = f"labels must have the shape of hits {time.shape}; got {label.shape}"
+        raise ReadoutValueError(msg)
+    if chip.size and chip.max() >= cfg.n_chips:
+        msg = f"hits have chip index {int(chip.max())} but the layout has {cfg.n_chips} chips"
+        raise ReadoutValueError(msg)
+    corrected = time if calibration is None else calibration.correct(hits)
+    n_clusters = int(label.max()) + 1 if label.size else 0
+    weight = np.maximum(tot, 1)  # a ToT of 0 (not produced in ToA+ToT mode) still counts
+    wcol, wrow, weight_sum, tot_max, size, first, brightest = _sum_kernel(
+        label, n_clusters, col, row, weight, corrected
+    )
+    out = np.empty(n_clusters, dtype=CLUSTER_DTYPE)
+    out["chip"] = chip[brightest]
+    out["col"] = wcol / weight_sum
+    out["row"] = wrow / weight_sum
+    corners = np.asarray(cfg.chips)[chip[brightest]]
+    out["x"] = corners[:, 0] + out["col"] * PITCH
+    out["y"] = corners[:, 1] + out["row"] * PITCH
+    out["time"] = first
+    out["tot_sum"] = np.bincount(label, weights=tot, minlength=n_clusters).astype(np.int64)
+    out["tot_max"] = tot_max
+    out["n_hits"] = size
+    return out
+
+
+def cluster_phases(
+    clusters: npt.NDArray[np.void], ellipse: SweepEllipse, phase_ref: float = 0.0
+) -> FloatArray:
+    """Sweep phases in [0, 1) of cluster centroids (``x``, ``y`` in mm)."""
+    return phase_from_xy(clusters["x"], clusters["y"], ellipse, phase_ref)
+
+
+def match_tdc(
+    cluster_time: npt.ArrayLike, tdc_time: npt.ArrayLike, window: float = 10 * ns
+) -> IntArray:
+    """Index of the nearest TDC edge of each cluster, ``-1`` where none is within ``window``.
+
+    Parameters
+    ----------
+    cluster_time : array_like, shape (n,)
+        Cluster times, ns, corrected for any constant offset to the TDC.
+    tdc_time : array_like, shape (m,)
+        TDC edge times, ns, sorted.
+    window : float
+        Largest accepted time difference, ns.
+    """
+    tc = np.asarray(cluster_time, dtype=np.float64)
+    td = np.asarray(tdc_time, dtype=np.float64)
+    if td.size == 0:
+        return np.full(tc.shape, -1, dtype=np.int64)
+    if np.any(np.diff(td) < 0.0):
+        msg = "tdc_time must be sorted"
+        raise ReadoutValueError(msg)
+    right = np.clip(np.searchsorted(td, tc), 1, max(td.size - 1, 1))
+    left = right - 1
+    nearest = np.where(np.abs(td[right] - tc) < np.abs(td[left] - tc), right, left)
+    nearest = np.minimum(nearest, td.size - 1)
+    return np.where(np.abs(td[nearest] - tc) <= window, nearest, -1).astype(np.int64)
+
+
+def absolute_times(
+    phase: npt.ArrayLike, tdc_time: npt.ArrayLike, period: float, tdc_delay: float = 0.0
+) -> FloatArray:
+    """Absolute times from the phase on the circle and the RF cycle of the TDC time.
+
+    Parameters
+    ----------
+    phase : array_like
+        Sweep phases in [0, 1) (the phase origin at time 0).
+    tdc_time : array_like
+        Matched TDC times, ns; their jitter must stay well inside half a period.
+    period : float
+        RF period, ns.
+    tdc_delay : float
+        Delay of the TDC edge after the photoelectron, ns.
+
+    Returns
+    -------
+    ndarray
+        :math:`(N + \\Phi) T`, ns.
+    """
+    phases = np.asarray(phase, dtype=np.float64)
+    cycles = resolve_cycles(phases, period, np.asarray(tdc_time, dtype=np.float64) - tdc_delay)
+    return (np.asarray(cycles, dtype=np.float64) + phases) * period

@@ -1,0 +1,110 @@
+"""``rfpmt tpx3 cluster``: cluster decoded Timepix3 hits into photoelectron centroids."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from rfpmt.commands._common import add_json_flag, print_json, print_table, quantity
+
+COMMAND = ("tpx3", "cluster")
+HELP = "cluster Timepix3 hits (from 'tpx3 decode' HDF5 or a .tpx3 file) into centroids"
+
+STAGES = ("read", "sort", "label", "time walk", "centroids", "write")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``rfpmt tpx3 cluster``."""
+    parser.add_argument("input", help="hits HDF5 file from 'rfpmt tpx3 decode', or a .tpx3 file")
+    parser.add_argument("-o", "--output", required=True, help="output HDF5 file")
+    parser.add_argument(
+        "--window",
+        type=quantity("time"),
+        default="250 ns",
+        help="largest time difference of neighbouring hits",
+    )
+    parser.add_argument("--radius", type=int, default=1, help="neighbour distance, pixels")
+    parser.add_argument(
+        "--no-walk-correction", action="store_true", help="skip the time-walk calibration"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_json_flag(parser)
+
+
+def _read_hits(path: Path) -> Any:
+    """Hits of a .tpx3 file or of the ``hits`` table of an HDF5 file, as a structured array."""
+    import numpy as np
+
+    from rfpmt import h5io
+    from rfpmt.firmware_models import tpx3
+
+    if path.suffix.lower() == ".tpx3":
+        return tpx3.decode_file(path)
+    with h5io.open_input(path) as file:
+        columns = h5io.read_table(file, "hits")
+    hits = np.zeros(len(next(iter(columns.values()), [])), dtype=tpx3.HIT_DTYPE)
+    for name in tpx3.HIT_DTYPE.names or ():
+        if name in columns:
+            hits[name] = columns[name]
+    return hits
+
+
+def run(args: argparse.Namespace) -> int:
+    """Cluster the hits and print a summary."""
+    import h5py
+    import numpy as np
+    from tqdm import tqdm
+
+    from rfpmt import h5io
+    from rfpmt.readout import pixel_clustering as pc
+    from rfpmt.readout.errors import ReadoutValueError
+
+    source = Path(args.input)
+    notes: list[str] = []
+    with tqdm(total=len(STAGES), disable=args.no_progress or args.json, desc="cluster") as bar:
+        hits = _read_hits(source)
+        bar.update()
+        hits = hits[pc.time_order(hits)]
+        bar.update()
+        labels = pc.label_clusters(hits, window=args.window, radius=args.radius)
+        bar.update()
+        calibration = None
+        if not args.no_walk_correction:
+            try:
+                calibration = pc.calibrate_time_walk(hits, labels)
+            except ReadoutValueError as error:
+                notes.append(f"no time-walk correction: {error}")
+        bar.update()
+        clusters = pc.clusters_from_hits(hits, labels, calibration=calibration)
+        bar.update()
+        config = {
+            "input": str(source),
+            "window_ns": args.window,
+            "radius": args.radius,
+            "walk_correction": calibration is not None,
+        }
+        units = {"x": "mm", "y": "mm", "time": "ns"}
+        with h5io.atomic_output(args.output) as temporary, h5py.File(temporary, "w") as file:
+            h5io.write_provenance(file, config, seed=None)
+            columns = {name: clusters[name] for name in clusters.dtype.names or ()}
+            h5io.create_table(file, "clusters", columns, {k: units.get(k, "") for k in columns})
+            if calibration is not None:
+                walk = {"tot": np.arange(len(calibration.by_tot)), "delay": calibration.by_tot}
+                h5io.create_table(file, "time_walk", walk, {"tot": "", "delay": "ns"})
+        bar.update()
+    sizes = clusters["n_hits"]
+    payload: dict[str, Any] = {
+        "output": args.output,
+        "hits": len(hits),
+        "clusters": len(clusters),
+        "mean_cluster_size": float(sizes.mean()) if len(sizes) else 0.0,
+        "walk_correction": calibration is not None,
+    }
+    if args.json:
+        print_json({**payload, "notes": notes})
+    else:
+        print_table(["quantity", "value"], [[key, value] for key, value in payload.items()])
+        for note in notes:
+            print(f"note: {note}")
+    return 0
