@@ -1,0 +1,340 @@
+"""Run files of digitized waveforms: streaming writer, block reader, digitizer calibration.
+
+Layout
+------
+Root attributes
+    provenance (:func:`rfpmt.h5io.write_provenance`).
+``/waveforms`` (table)
+    ``event`` (int64), ``channel`` (int16), ``t0`` (float64 ns, absolute time of the first
+    sample), ``dt`` (float64 ns, sample spacing), ``values`` (int16 ADC, shape
+    (n_rows, n_samples), chunked along rows), ``saturated`` (bool, a sample was clipped),
+    ``trigger_time`` (float64 ns, MCP time of the hit that opened the record). One row is one
+    record of one channel. Group attributes: ``anode`` (``"resistive"`` | ``"delay-line"``),
+    ``n_channels``, ``n_samples``, ``sampling_rate_GHz``, ``adc_bits``, ``adc_offset`` (code of
+    0 V), ``adc_lsb_mV`` (volts = (values - adc_offset) * adc_lsb_mV mV), ``polarity`` (-1 for
+    negative pulses), plus anode and front-end parameters written by the simulation.
+``/truth`` (table)
+    one row per photoelectron hit: ``event`` (int64: the record whose time span holds the hit),
+    ``time`` (float64 ns, photoelectron time at the MCP input), ``mcp_time`` (float64 ns, anode
+    pulse centroid), ``x``, ``y`` (float64 mm), ``charge`` (float64 pC, delivered by the MCP
+    after gain sag), ``theta`` (float64 rad), and anode-specific columns.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import numpy.typing as npt
+
+from rfpmt.errors import DataFileError
+from rfpmt.h5io import (
+    PathLike,
+    TableAppender,
+    atomic_output,
+    open_input,
+    read_table,
+    table_length,
+    write_provenance,
+)
+
+WAVEFORM_COLUMNS = ("event", "channel", "t0", "dt", "values", "saturated", "trigger_time")
+WAVEFORM_UNITS = {
+    "event": "",
+    "channel": "",
+    "t0": "ns",
+    "dt": "ns",
+    "values": "ADC",
+    "saturated": "",
+    "trigger_time": "ns",
+}
+WAVEFORM_DTYPES: dict[str, Any] = {
+    "event": np.int64,
+    "channel": np.int16,
+    "t0": np.float64,
+    "dt": np.float64,
+    "values": np.int16,
+    "saturated": np.bool_,
+    "trigger_time": np.float64,
+}
+ANODES = ("resistive", "delay-line")
+
+
+@dataclass(frozen=True)
+class DigitizerCalibration:
+    """Digitizer calibration of a run, as stored in the ``/waveforms`` attributes.
+
+    Attributes
+    ----------
+    adc_bits : int
+    adc_offset : float
+        ADC code of 0 V.
+    adc_lsb_mV : float
+        mV per ADC count.
+    polarity : int
+        -1 for negative-going pulses.
+    sampling_rate_GHz : float
+    """
+
+    adc_bits: int
+    adc_offset: float
+    adc_lsb_mV: float
+    polarity: int
+    sampling_rate_GHz: float
+
+    def millivolts(self, values: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Voltages in mV of ADC codes: ``(values - adc_offset) * adc_lsb_mV``."""
+        return (np.asarray(values, dtype=np.float64) - self.adc_offset) * self.adc_lsb_mV
+
+    def attributes(self) -> dict[str, Any]:
+        """The attributes written to ``/waveforms``."""
+        return {
+            "adc_bits": self.adc_bits,
+            "adc_offset": self.adc_offset,
+            "adc_lsb_mV": self.adc_lsb_mV,
+            "polarity": self.polarity,
+            "sampling_rate_GHz": self.sampling_rate_GHz,
+        }
+
+
+@dataclass(frozen=True)
+class WaveformBlock:
+    """Rows ``start:stop`` of ``/waveforms`` (arrays of equal length along axis 0)."""
+
+    start: int
+    event: npt.NDArray[np.int64]
+    channel: npt.NDArray[np.int16]
+    t0: npt.NDArray[np.float64]
+    dt: npt.NDArray[np.float64]
+    values: npt.NDArray[np.int16]
+    saturated: npt.NDArray[np.bool_]
+    trigger_time: npt.NDArray[np.float64]
+
+
+class WaveformWriter:
+    """Streaming writer of ``/waveforms`` and ``/truth`` into an open HDF5 file.
+
+    Use :func:`write_waveform_run`; blocks are appended with :meth:`append_waveforms` and
+    :meth:`append_truth` and never held in memory beyond one block.
+    """
+
+    def __init__(
+        self,
+        file: h5py.File,
+        anode: str,
+        n_channels: int,
+        n_samples: int,
+        calibration: DigitizerCalibration,
+        attributes: Mapping[str, Any],
+        chunk_rows: int,
+    ) -> None:
+        self.file = file
+        self.anode = anode
+        self.n_channels = n_channels
+        self.n_samples = n_samples
+        self.calibration = calibration
+        self.attributes = dict(attributes)
+        self.chunk_rows = chunk_rows
+        self._waveforms: TableAppender | None = None
+        self._truth: TableAppender | None = None
+
+    def append_waveforms(self, block: Mapping[str, npt.ArrayLike]) -> None:
+        """Append rows with exactly the columns :data:`WAVEFORM_COLUMNS`."""
+        if set(block) != set(WAVEFORM_COLUMNS):
+            msg = f"waveform block columns {sorted(block)} differ from {sorted(WAVEFORM_COLUMNS)}"
+            raise ValueError(msg)
+        arrays = {
+            key: np.asarray(block[key], dtype=WAVEFORM_DTYPES[key]) for key in WAVEFORM_COLUMNS
+        }
+        values = arrays["values"]
+        if values.ndim != 2 or values.shape[1] != self.n_samples:
+            msg = f"values must have shape (n_rows, {self.n_samples}); got {values.shape}"
+            raise ValueError(msg)
+        if self._waveforms is None:
+            self._waveforms = TableAppender(
+                self.file, "waveforms", arrays, WAVEFORM_UNITS, chunk_rows=self.chunk_rows
+            )
+            group = self._waveforms.group
+            group.attrs["anode"] = self.anode
+            group.attrs["n_channels"] = self.n_channels
+            group.attrs["n_samples"] = self.n_samples
+            for key, value in {**self.calibration.attributes(), **self.attributes}.items():
+                group.attrs[key] = value
+        else:
+            self._waveforms.append(arrays)
+
+    def append_truth(self, block: Mapping[str, npt.ArrayLike], units: Mapping[str, str]) -> None:
+        """Append truth rows (one per hit); the first block fixes columns and units."""
+        arrays = {key: np.asarray(value) for key, value in block.items()}
+        if self._truth is None:
+            self._truth = TableAppender(self.file, "truth", arrays, units, chunk_rows=65536)
+
+        else:
+            self._truth.append(arrays)
+
+    @property
+    def rows(self) -> int:
+        """Waveform rows written so far."""
+        return 0 if self._waveforms is None else self._waveforms.rows
+
+
+@contextlib.contextmanager
+def write_waveform_run(
+    path: PathLike,
+    *,
+    anode: str,
+    n_channels: int,
+    n_samples: int,
+    calibration: DigitizerCalibration,
+    config: Mapping[str, Any] | None,
+    seed: int | None,
+    attributes: Mapping[str, Any] | None = None,
+    chunk_rows: int = 1024,
+) -> Iterator[WaveformWriter]:
+    """Open a waveform run file for streaming writes; it appears at ``path`` only on success.
+
+    Parameters
+    ----------
+    path : path-like
+        Output file.
+    anode : {"resistive", "delay-line"}
+    n_channels, n_samples : int
+        Channels per event and samples per record.
+    calibration : DigitizerCalibration
+        Written to the ``/waveforms`` attributes.
+    config : mapping, optional
+        Configuration recorded as provenance.
+    seed : int, optional
+        Random seed recorded as provenance.
+    attributes : mapping, optional
+        Further ``/waveforms`` attributes (numbers or strings).
+    chunk_rows : int
+        Rows per HDF5 chunk of the waveform columns.
+
+    Raises
+    ------
+    ValueError
+        If ``anode`` is unknown, the sizes are not positive, or nothing was written.
+    """
+    if anode not in ANODES:
+        msg = f"anode={anode!r} is not known; use one of {ANODES}"
+        raise ValueError(msg)
+    if n_channels < 1 or n_samples < 1 or chunk_rows < 1:
+        msg = (
+            f"n_channels={n_channels}, n_samples={n_samples} and chunk_rows={chunk_rows} "
+            "must all be >= 1"
+        )
+        raise ValueError(msg)
+    with atomic_output(path) as temporary, h5py.File(temporary, "w") as file:
+        write_provenance(file, config, seed)
+        writer = WaveformWriter(
+            file, anode, n_channels, n_samples, calibration, attributes or {}, chunk_rows
+        )
+        yield writer
+        if writer.rows == 0:
+            msg = f"no waveforms were written to {Path(path)}; the file is not created"
+            raise ValueError(msg)
+
+
+def _waveform_group(file: h5py.File) -> h5py.Group:
+    if "waveforms" not in file:
+        msg = f"{file.filename}: no /waveforms table"
+        raise DataFileError(msg)
+    group = file["waveforms"]
+    missing = [key for key in ("event", "channel", "t0", "dt", "values") if key not in group]
+    if missing:
+        msg = f"{file.filename}: /waveforms lacks columns {missing}"
+        raise DataFileError(msg)
+    return group
+
+
+def read_calibration(path: PathLike) -> DigitizerCalibration:
+    """Read the digitizer calibration from the ``/waveforms`` attributes of a run file."""
+    with open_input(path) as file:
+        attrs = _waveform_group(file).attrs
+        try:
+            return DigitizerCalibration(
+                adc_bits=int(attrs["adc_bits"]),
+                adc_offset=float(attrs["adc_offset"]),
+                adc_lsb_mV=float(attrs["adc_lsb_mV"]),
+                polarity=int(attrs["polarity"]),
+                sampling_rate_GHz=float(attrs["sampling_rate_GHz"]),
+            )
+        except KeyError as error:
+            msg = f"{path}: /waveforms lacks the calibration attribute {error}"
+            raise DataFileError(msg) from error
+
+
+def read_attributes(path: PathLike) -> dict[str, Any]:
+    """All ``/waveforms`` attributes of a run file (numpy scalars as Python values)."""
+    with open_input(path) as file:
+        attrs = _waveform_group(file).attrs
+        return {
+            key: value.item() if isinstance(value, np.generic) else value
+            for key, value in attrs.items()
+        }
+
+
+def waveform_rows(path: PathLike) -> int:
+    """Number of rows of ``/waveforms``."""
+    with open_input(path) as file:
+        _waveform_group(file)
+        return table_length(file, "waveforms")
+
+
+def _block(file: h5py.File, start: int, stop: int) -> WaveformBlock:
+    columns = read_table(file, "waveforms", start=start, stop=stop)
+    n = columns["event"].shape[0]
+    return WaveformBlock(
+        start=start,
+        event=columns["event"],
+        channel=columns["channel"],
+        t0=columns["t0"],
+        dt=columns["dt"],
+        values=columns["values"],
+        saturated=columns.get("saturated", np.zeros(n, dtype=bool)),
+        trigger_time=columns.get("trigger_time", columns["t0"]),
+    )
+
+
+def read_waveforms(path: PathLike, start: int = 0, stop: int | None = None) -> WaveformBlock:
+    """Read rows ``start:stop`` of ``/waveforms``.
+
+    Raises
+    ------
+    DataFileError
+        If the file is missing, not HDF5, or has no waveform table.
+    ValueError
+        If ``start`` or ``stop`` is negative.
+    """
+    if start < 0 or (stop is not None and stop < 0):
+        msg = f"start={start} and stop={stop} must be >= 0"
+        raise ValueError(msg)
+    with open_input(path) as file:
+        _waveform_group(file)
+        return _block(file, start, stop if stop is not None else table_length(file, "waveforms"))
+
+
+def iter_waveforms(path: PathLike, block_rows: int = 4096) -> Iterator[WaveformBlock]:
+    """Yield ``/waveforms`` in blocks of ``block_rows`` rows (the last may be shorter)."""
+    if block_rows < 1:
+        msg = f"block_rows={block_rows} must be >= 1"
+        raise ValueError(msg)
+    with open_input(path) as file:
+        _waveform_group(file)
+        total = table_length(file, "waveforms")
+        for start in range(0, total, block_rows):
+            yield _block(file, start, min(start + block_rows, total))
+
+
+def read_truth(
+    path: PathLike, start: int = 0, stop: int | None = None
+) -> dict[str, npt.NDArray[Any]]:
+    """Read rows ``start:stop`` of the ``/truth`` table."""
+    with open_input(path) as file:
+        return read_table(file, "truth", start=start, stop=stop)
