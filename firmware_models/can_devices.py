@@ -1,0 +1,880 @@
+"""Dynamics of the simulated slow-control devices: HV supply, RF driver, environment monitor.
+
+The models know nothing about CAN: :mod:`rfpmt.firmware_models.can_nodes` puts each one behind a
+CANopen node. They live in *simulated time*: absolute times are float64 ns (hepunits) handed in
+by the caller, from a :class:`SimulatedClock` that tests advance by hand, or from a
+:class:`WallClock` when a crate runs for people (``rfpmt sc simulate``).
+
+Values crossing the object-dictionary boundary (:meth:`DeviceModel.read`,
+:meth:`DeviceModel.write`) are plain numbers in the engineering units the EDS files name
+(V, uA, V/s, ms, Hz, deg, mbar, degC); inside, everything is in hepunits. Objects are addressed
+by ``(index, subindex)`` as in the EDS; array sub-index ``n`` is channel (or sensor) ``n``.
+Power-on values of the writable objects come from the EDS ``DefaultValue`` entries, passed in as
+``defaults``, so the EDS is the one place that states them.
+
+Events that a real device reports with an EMCY message are handed to the listeners registered
+with :meth:`DeviceModel.add_emcy_listener` as ``(code, vendor_data)``; code ``0x0000`` is the
+error reset sent when the error register returns to zero.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Final, Protocol
+
+from hepunits import degree, hertz, kelvin, microampere, millibar, ms, ohm, s, volt
+
+from rfpmt.firmware_models.errors import DeviceStateError, FirmwareValueError
+
+ObjectKey = tuple[int, int]
+EmcyListener = Callable[[int, bytes], None]
+Number = int | float
+
+CELSIUS_ZERO: Final[float] = 273.15 * kelvin
+EMCY_RESET: Final[int] = 0x0000
+EMCY_OVER_CURRENT: Final[int] = 0x2310  # CiA 301: continuous over-current, device output side
+EMCY_EXTERNAL: Final[int] = 0x9000  # CiA 301: external error (interlock chain)
+EMCY_PLL_UNLOCK: Final[int] = 0xFF10  # device specific: PLL lost lock to the master reference
+
+ERROR_GENERIC: Final[int] = 0x01
+ERROR_CURRENT: Final[int] = 0x02
+ERROR_TEMPERATURE: Final[int] = 0x08
+ERROR_MANUFACTURER: Final[int] = 0x80
+
+
+class Clock(Protocol):
+    """Source of absolute time in ns."""
+
+    def now(self) -> float:
+        """Return the present time in ns."""
+        ...
+
+
+class SimulatedClock:
+    """A clock that only moves when told to: deterministic tests of ramps and trips.
+
+    Parameters
+    ----------
+    start : float
+        Initial time in ns.
+    """
+
+    def __init__(self, start: float = 0.0) -> None:
+        self._time = float(start)
+        self._lock = threading.Lock()
+
+    def now(self) -> float:
+        """Return the present simulated time in ns."""
+        with self._lock:
+            return self._time
+
+    def advance(self, duration: float) -> float:
+        """Move the clock forward by ``duration`` (ns, >= 0) and return the new time."""
+        if not duration >= 0:
+            msg = f"duration={duration / ms} ms must be >= 0"
+            raise FirmwareValueError(msg)
+        with self._lock:
+            self._time += duration
+            return self._time
+
+
+class WallClock:
+    """Monotonic wall-clock time in ns, for crates that run in real time."""
+
+    def now(self) -> float:
+        """Return ``time.monotonic()`` in ns."""
+        return time.monotonic_ns() * 1.0
+
+
+class DeviceModel:
+    """Common machinery: time keeping, locking, EMCY listeners, error register.
+
+    Subclasses implement ``_step`` (advance the state by at most ``duration`` and return the time
+    actually advanced, so they can stop exactly at an event), ``_max_step``, ``read``, ``_write``,
+    ``_reset`` and ``error_register``.
+    """
+
+    #: object indices whose values this model owns (the rest is plain object-dictionary storage)
+    indices: frozenset[int] = frozenset()
+
+    def __init__(self, defaults: Mapping[ObjectKey, Number]) -> None:
+        self.lock = threading.RLock()
+        self.time: float | None = None
+        self._defaults = dict(defaults)
+        self._emcy_listeners: list[EmcyListener] = []
+        self._last_error_register = 0
+        self._reset()
+
+    def add_emcy_listener(self, listener: EmcyListener) -> None:
+        """Call ``listener(code, vendor_data)`` on every emergency event."""
+        self._emcy_listeners.append(listener)
+
+    def _emcy(self, code: int, data: bytes = b"") -> None:
+        for listener in self._emcy_listeners:
+            listener(code, data)
+
+    def _error_changed(self) -> None:
+        register = self.error_register
+        if register == 0 and self._last_error_register != 0:
+            self._emcy(EMCY_RESET)
+        self._last_error_register = register
+
+    @property
+    def error_register(self) -> int:
+        """CiA 301 error register (object 0x1001) bits."""
+        raise NotImplementedError
+
+    def advance_to(self, t: float) -> None:
+        """Integrate the dynamics up to absolute time ``t`` (ns); earlier times are ignored."""
+        with self.lock:
+            if self.time is None:
+                self.time = t
+                return
+            while self.time < t:
+                remaining = t - self.time
+                taken = self._step(min(remaining, self._max_step()))
+                self.time = t if taken >= remaining else self.time + taken
+                self._after_step()
+
+    def read_at(self, t: float, index: int, subindex: int) -> Number:
+        """Advance to ``t`` and read one object in its EDS units."""
+        with self.lock:
+            self.advance_to(t)
+            return self.read(index, subindex)
+
+    def write_at(self, t: float, index: int, subindex: int, value: Number) -> None:
+        """Advance to ``t`` and write one object (value already range-checked against the EDS).
+
+        Raises
+        ------
+        DeviceStateError
+            If the device refuses the value in its present state.
+        """
+        with self.lock:
+            self.advance_to(t)
+            self._write(index, subindex, value)
+            self._error_changed()
+
+    def reset(self) -> None:
+        """Return to the power-on state (NMT reset node)."""
+        with self.lock:
+            self._reset()
+            self._error_changed()
+
+    def refuse_input(self, index: int, subindex: int) -> None:
+        """Note that a set value for ``(index, subindex)`` was refused (out of range)."""
+        del index, subindex
+
+    def read(self, index: int, subindex: int) -> Number:
+        """Value of one object in its EDS units at the present model time."""
+        raise NotImplementedError
+
+    def _write(self, index: int, subindex: int, value: Number) -> None:
+        raise NotImplementedError
+
+    def _reset(self) -> None:
+        raise NotImplementedError
+
+    def _max_step(self) -> float:
+        raise NotImplementedError
+
+    def _step(self, duration: float) -> float:
+        raise NotImplementedError
+
+    def _after_step(self) -> None:
+        """Hook run once the model time has moved to the end of a step."""
+
+
+def _relax(value: float, target: float, duration: float, tau: float) -> float:
+    """Exact first-order relaxation of ``value`` towards ``target`` over ``duration``."""
+    return target + (value - target) * math.exp(-duration / tau)
+
+
+def _crossing_time(start: float, target: float, level: float, tau: float) -> float:
+    """Time at which a first-order relaxation from ``start`` to ``target`` crosses ``level``."""
+    return tau * math.log((start - target) / (level - target))
+
+
+# ------------------------------------------------------------------------------------------------
+# HV supply
+
+
+HV_CHANNELS: Final[tuple[str, ...]] = ("photocathode", "MCP-in", "MCP-out", "anode gap")
+
+HV_ON: Final[int] = 0x01
+HV_RAMPING: Final[int] = 0x02
+HV_TRIP: Final[int] = 0x04
+HV_INTERLOCK: Final[int] = 0x08
+HV_LIMIT: Final[int] = 0x10
+HV_INPUT_ERROR: Final[int] = 0x20
+HV_STATUS_BITS: Final[dict[str, int]] = {
+    "on": HV_ON,
+    "ramping": HV_RAMPING,
+    "trip": HV_TRIP,
+    "interlock": HV_INTERLOCK,
+    "limit": HV_LIMIT,
+    "input_error": HV_INPUT_ERROR,
+}
+
+HV_COMMAND, HV_STATUS, HV_EVENTS = 0x2000, 0x2001, 0x2002
+HV_VOLTAGE_SET, HV_VOLTAGE, HV_CURRENT = 0x2010, 0x2011, 0x2012
+HV_RAMP_RATE, HV_TRIP_CURRENT, HV_TRIP_TIME = 0x2013, 0x2014, 0x2015
+HV_INTERLOCK_INPUT = 0x2020
+HV_SET_POINTS: Final[frozenset[int]] = frozenset(
+    {HV_COMMAND, HV_VOLTAGE_SET, HV_RAMP_RATE, HV_TRIP_CURRENT, HV_TRIP_TIME}
+)
+
+
+@dataclass(frozen=True)
+class HvLoad:
+    """Electrical load seen by one HV channel.
+
+    Parameters
+    ----------
+    resistance : float
+        Load resistance (hepunits, e.g. ``200e6 * ohm``); the measured current is V / R.
+    discharge_time : float
+        Time constant (ns) of the exponential discharge after a trip or an interlock.
+    """
+
+    resistance: float
+    discharge_time: float
+
+
+#: photocathode gap (10 GOhm), MCP-in (1 GOhm), MCP-out (chevron strip current, 200 MOhm), anode
+DEFAULT_HV_LOADS: Final[tuple[HvLoad, ...]] = (
+    HvLoad(10e9 * ohm, 50 * ms),
+    HvLoad(1e9 * ohm, 50 * ms),
+    HvLoad(200e6 * ohm, 50 * ms),
+    HvLoad(1e9 * ohm, 50 * ms),
+)
+
+
+class _HvChannel:
+    """Mutable state of one HV channel (hepunits)."""
+
+    def __init__(self, load: HvLoad) -> None:
+        self.load = load
+        self.leakage = math.inf  # parallel fault resistance
+        self.voltage_set = 0.0
+        self.voltage = 0.0
+        self.on = False
+        self.ramp_rate = 0.0
+        self.trip_current = 0.0
+        self.trip_time = 0.0
+        self.over_time = 0.0
+        self.tripped = False
+        self.input_error = False
+        self.events = 0
+        self.status = 0
+
+    @property
+    def current(self) -> float:
+        return self.voltage / self.load.resistance + self.voltage / self.leakage
+
+    def target(self, interlock_closed: bool) -> float | None:
+        """Voltage the channel ramps to, or None while it discharges."""
+        if self.tripped or not interlock_closed:
+            return None
+        return self.voltage_set if self.on else 0.0
+
+
+class HvSupply(DeviceModel):
+    """Four-channel HV supply: ramps, current trips, interlock input, latched event bits.
+
+    Channels 1-4 are :data:`HV_CHANNELS`. Voltages are magnitudes (the photocathode and MCP
+    polarity is fixed by the hardware). Semantics of the objects (see ``hv.eds``):
+
+    * a channel that is on ramps its voltage linearly towards the set voltage at the ramp rate;
+      switched off, it ramps down to 0 at the same rate;
+    * while the current exceeds the trip limit the *limit* bit is set; after the trip time the
+      channel *trips*: it switches off, discharges exponentially, latches the trip and sends
+      EMCY 0x2310 (vendor byte 0 = channel). It cannot be switched on again (SDO abort
+      0x08000022) until the trip event bit is cleared by writing 1 to it;
+    * an open interlock input switches every channel off and discharges it (EMCY 0x9000);
+      switching on while the interlock is open is refused;
+    * the event register latches every rising edge of a status bit until written 1;
+    * a refused set value sets the *input error* bit until the next accepted write.
+
+    Parameters
+    ----------
+    defaults : mapping
+        Power-on values ``{(index, subindex): value}`` in EDS units.
+    loads : sequence of HvLoad
+        Load of each channel.
+    """
+
+    indices = frozenset(
+        {
+            HV_COMMAND,
+            HV_STATUS,
+            HV_EVENTS,
+            HV_VOLTAGE_SET,
+            HV_VOLTAGE,
+            HV_CURRENT,
+            HV_RAMP_RATE,
+            HV_TRIP_CURRENT,
+            HV_TRIP_TIME,
+            HV_INTERLOCK_INPUT,
+        }
+    )
+
+    #: integration step (ns) while anything moves; trip times resolve to this step
+    step: Final[float] = 1 * ms
+
+    def __init__(
+        self,
+        defaults: Mapping[ObjectKey, Number],
+        loads: tuple[HvLoad, ...] = DEFAULT_HV_LOADS,
+    ) -> None:
+        if len(loads) != len(HV_CHANNELS):
+            msg = f"loads must have {len(HV_CHANNELS)} entries (one per channel); got {len(loads)}"
+            raise FirmwareValueError(msg)
+        self._loads = loads
+        super().__init__(defaults)
+
+    def _reset(self) -> None:
+        self.interlock_closed = True
+        self.channels = [_HvChannel(load) for load in self._loads]
+        for (index, subindex), value in self._defaults.items():
+            if index in HV_SET_POINTS:
+                self._write(index, subindex, value)
+        self._update_status()
+
+    def channel_number(self, channel: str | int) -> int:
+        """Sub-index (1-4) of a channel given by name or number."""
+        if isinstance(channel, int) and 1 <= channel <= len(HV_CHANNELS):
+            return channel
+        if channel in HV_CHANNELS:
+            return HV_CHANNELS.index(str(channel)) + 1
+        msg = f"channel={channel!r} is not an HV channel; use 1-4 or one of {HV_CHANNELS}"
+        raise FirmwareValueError(msg)
+
+    def _channel(self, subindex: int) -> _HvChannel:
+        if not 1 <= subindex <= len(self.channels):
+            msg = f"HV channel sub-index {subindex} is not in 1..{len(self.channels)}"
+            raise FirmwareValueError(msg)
+        return self.channels[subindex - 1]
+
+    @property
+    def error_register(self) -> int:
+        register = 0
+        if any(ch.tripped for ch in self.channels):
+            register |= ERROR_GENERIC | ERROR_CURRENT
+        if not self.interlock_closed:
+            register |= ERROR_GENERIC | ERROR_MANUFACTURER
+        return register
+
+    def read(self, index: int, subindex: int) -> Number:
+        if index == HV_INTERLOCK_INPUT:
+            return int(self.interlock_closed)
+        ch = self._channel(subindex)
+        values: dict[int, Callable[[], Number]] = {
+            HV_COMMAND: lambda: int(ch.on),
+            HV_STATUS: lambda: ch.status,
+            HV_EVENTS: lambda: ch.events,
+            HV_VOLTAGE_SET: lambda: ch.voltage_set / volt,
+            HV_VOLTAGE: lambda: ch.voltage / volt,
+            HV_CURRENT: lambda: ch.current / microampere,
+            HV_RAMP_RATE: lambda: ch.ramp_rate / (volt / s),
+            HV_TRIP_CURRENT: lambda: ch.trip_current / microampere,
+            HV_TRIP_TIME: lambda: round(ch.trip_time / ms),
+        }
+        return values[index]()
+
+    def _write(self, index: int, subindex: int, value: Number) -> None:
+        ch = self._channel(subindex)
+        name = HV_CHANNELS[subindex - 1]
+        if index == HV_COMMAND:
+            if value and not self.interlock_closed:
+                msg = f"HV channel {name}: cannot switch on while the interlock input is open"
+                raise DeviceStateError(msg)
+            if value and ch.tripped:
+                msg = (
+                    f"HV channel {name}: trip latched; clear the trip event bit before switching on"
+                )
+                raise DeviceStateError(msg)
+            ch.on = bool(value)
+        elif index == HV_EVENTS:
+            ch.events &= ~int(value)
+            if int(value) & HV_TRIP:
+                ch.tripped = False
+            if int(value) & HV_INPUT_ERROR:
+                ch.input_error = False
+        elif index == HV_VOLTAGE_SET:
+            ch.voltage_set = float(value) * volt
+        elif index == HV_RAMP_RATE:
+            ch.ramp_rate = float(value) * volt / s
+        elif index == HV_TRIP_CURRENT:
+            ch.trip_current = float(value) * microampere
+        elif index == HV_TRIP_TIME:
+            ch.trip_time = float(value) * ms
+        else:
+            msg = f"HV object 0x{index:04X} is not writable"
+            raise FirmwareValueError(msg)
+        if index in HV_SET_POINTS:
+            ch.input_error = False
+        self._update_status()
+
+    def refuse_input(self, index: int, subindex: int) -> None:
+        """Set the input-error bit of the channel whose set value was refused."""
+        with self.lock:
+            if index in HV_SET_POINTS and 1 <= subindex <= len(self.channels):
+                self.channels[subindex - 1].input_error = True
+                self._update_status()
+
+    def _update_status(self) -> None:
+        for ch in self.channels:
+            target = ch.target(self.interlock_closed)
+            status = 0
+            if ch.on:
+                status |= HV_ON
+            if target is not None and ch.voltage != target:
+                status |= HV_RAMPING
+            if ch.tripped:
+                status |= HV_TRIP
+            if not self.interlock_closed:
+                status |= HV_INTERLOCK
+            if ch.over_time > 0.0:
+                status |= HV_LIMIT
+            if ch.input_error:
+                status |= HV_INPUT_ERROR
+            ch.events |= status & ~ch.status
+            ch.status = status
+
+    def _max_step(self) -> float:
+        for ch in self.channels:
+            target = ch.target(self.interlock_closed)
+            if ch.voltage != (0.0 if target is None else target) or ch.over_time > 0.0:
+                return self.step
+        return math.inf
+
+    def _step(self, duration: float) -> float:
+        for number, ch in enumerate(self.channels, start=1):
+            target = ch.target(self.interlock_closed)
+            if target is None:
+                ch.voltage = _relax(ch.voltage, 0.0, duration, ch.load.discharge_time)
+                if ch.voltage < 1e-6 * volt:
+                    ch.voltage = 0.0
+            else:
+                change = ch.ramp_rate * duration
+                if abs(target - ch.voltage) <= change:
+                    ch.voltage = target
+                else:
+                    ch.voltage += math.copysign(change, target - ch.voltage)
+            if ch.on and ch.current > ch.trip_current:
+                ch.over_time += duration
+                if ch.over_time >= ch.trip_time:
+                    ch.tripped, ch.on, ch.over_time = True, False, 0.0
+                    self._update_status()
+                    self._emcy(EMCY_OVER_CURRENT, bytes([number]))
+            else:
+                ch.over_time = 0.0
+        self._update_status()
+        self._error_changed()
+        return duration
+
+    # -- hooks for the simulation (not reachable over CAN) ---------------------------------------
+
+    def set_interlock(self, closed: bool, t: float) -> None:
+        """Drive the hard-wired interlock input at time ``t`` (ns)."""
+        with self.lock:
+            self.advance_to(t)
+            if closed == self.interlock_closed:
+                return
+            self.interlock_closed = closed
+            if not closed:
+                for ch in self.channels:
+                    ch.on = False
+                    ch.over_time = 0.0
+            self._update_status()
+            if not closed:
+                self._emcy(EMCY_EXTERNAL)
+            self._error_changed()
+
+    def set_leakage(self, channel: str | int, resistance: float, t: float) -> None:
+        """Put a fault resistance (hepunits; ``math.inf`` removes it) in parallel with a load."""
+        if not resistance > 0:
+            msg = f"resistance={resistance / ohm} ohm must be > 0"
+            raise FirmwareValueError(msg)
+        with self.lock:
+            self.advance_to(t)
+            self.channels[self.channel_number(channel) - 1].leakage = resistance
+
+
+# ------------------------------------------------------------------------------------------------
+# RF driver
+
+RF_MASTER, RF_DIVIDER, RF_FREQUENCY = 0x2000, 0x2001, 0x2002
+RF_AMPLITUDE_SET, RF_AMPLITUDE, RF_PHASE = 0x2010, 0x2011, 0x2012
+RF_COMMAND, RF_LOCK, RF_REFERENCE, RF_LOCK_LOSSES = 0x2020, 0x2021, 0x2022, 0x2023
+
+
+class RfDriver(DeviceModel):
+    """RF deflector driver: output = master / divider, amplitude, phase offset, PLL lock.
+
+    * the output frequency is the 2449 MHz master (object 0x2000) divided by the divider;
+    * changing the divider is refused while the output is on; it relocks the PLL, which takes
+      ``lock_time`` during which the output is muted (no EMCY: the relock was commanded);
+    * losing the master reference unlocks the PLL, mutes the output, counts a lock loss and sends
+      EMCY 0xFF10; when the reference returns the PLL relocks after ``lock_time`` and an EMCY
+      error reset follows;
+    * the measured amplitude follows the set amplitude with the time constant ``settle_time``
+      while the output is on and locked.
+
+    Parameters
+    ----------
+    defaults : mapping
+        Power-on values ``{(index, subindex): value}`` in EDS units (must include 0x2000).
+    lock_time : float
+        PLL lock time (ns).
+    settle_time : float
+        Amplitude-loop time constant (ns).
+    """
+
+    indices = frozenset(
+        {
+            RF_DIVIDER,
+            RF_FREQUENCY,
+            RF_AMPLITUDE_SET,
+            RF_AMPLITUDE,
+            RF_PHASE,
+            RF_COMMAND,
+            RF_LOCK,
+            RF_REFERENCE,
+            RF_LOCK_LOSSES,
+        }
+    )
+
+    def __init__(
+        self,
+        defaults: Mapping[ObjectKey, Number],
+        lock_time: float = 20 * ms,
+        settle_time: float = 2 * ms,
+    ) -> None:
+        self.lock_time = lock_time
+        self.settle_time = settle_time
+        super().__init__(defaults)
+
+    def _reset(self) -> None:
+        self.master_hz = float(self._defaults[(RF_MASTER, 0)])
+        self.on = False
+        self.reference = True
+        self.locked = True
+        self.unexpected_unlock = False
+        self.relock_remaining = 0.0
+        self.lock_losses = 0
+        self.amplitude = 0.0
+        for (index, subindex), value in self._defaults.items():
+            if index in {RF_DIVIDER, RF_AMPLITUDE_SET, RF_PHASE, RF_COMMAND}:
+                self._write(index, subindex, value)
+
+    @property
+    def frequency(self) -> float:
+        """Output frequency (hepunits)."""
+        return self.master_hz / self.divider * hertz
+
+    @property
+    def error_register(self) -> int:
+        return ERROR_GENERIC | ERROR_MANUFACTURER if self.unexpected_unlock else 0
+
+    def read(self, index: int, subindex: int) -> Number:
+        del subindex
+        values: dict[int, Callable[[], Number]] = {
+            RF_DIVIDER: lambda: self.divider,
+            RF_FREQUENCY: lambda: self.master_hz / self.divider,
+            RF_AMPLITUDE_SET: lambda: self.amplitude_set / volt,
+            RF_AMPLITUDE: lambda: self.amplitude / volt,
+            RF_PHASE: lambda: self.phase / degree,
+            RF_COMMAND: lambda: int(self.on),
+            RF_LOCK: lambda: int(self.locked),
+            RF_REFERENCE: lambda: int(self.reference),
+            RF_LOCK_LOSSES: lambda: self.lock_losses,
+        }
+        return values[index]()
+
+    def _write(self, index: int, subindex: int, value: Number) -> None:
+        del subindex
+        if index == RF_DIVIDER:
+            if self.on:
+                msg = "RF driver: switch the output off before changing the divider"
+                raise DeviceStateError(msg)
+            self.divider = int(value)
+            self.locked = False
+            self.relock_remaining = self.lock_time if self.reference else 0.0
+        elif index == RF_AMPLITUDE_SET:
+            self.amplitude_set = float(value) * volt
+        elif index == RF_PHASE:
+            self.phase = float(value) * degree
+        elif index == RF_COMMAND:
+            if value and not self.reference:
+                msg = "RF driver: cannot switch the output on without the master reference"
+                raise DeviceStateError(msg)
+            self.on = bool(value)
+        else:
+            msg = f"RF object 0x{index:04X} is not writable"
+            raise FirmwareValueError(msg)
+
+    def _target_amplitude(self) -> float:
+        return self.amplitude_set if self.on and self.locked else 0.0
+
+    def _max_step(self) -> float:
+        return self.relock_remaining if self.relock_remaining > 0.0 else math.inf
+
+    def _step(self, duration: float) -> float:
+        if self.relock_remaining > 0.0:
+            self.relock_remaining = max(0.0, self.relock_remaining - duration)
+            if self.relock_remaining == 0.0:
+                self.locked = True
+                self.unexpected_unlock = False
+                self._error_changed()
+        target = self._target_amplitude()
+        self.amplitude = _relax(self.amplitude, target, duration, self.settle_time)
+        if abs(self.amplitude - target) < 1e-9 * volt:
+            self.amplitude = target
+        return duration
+
+    def set_reference(self, present: bool, t: float) -> None:
+        """Connect (True) or lose (False) the 2449 MHz master reference at time ``t`` (ns)."""
+        with self.lock:
+            self.advance_to(t)
+            if present == self.reference:
+                return
+            self.reference = present
+            if not present:
+                self.relock_remaining = 0.0
+                if self.locked:
+                    self.locked = False
+                    self.unexpected_unlock = True
+                    self.lock_losses += 1
+                    self._emcy(EMCY_PLL_UNLOCK, bytes([self.divider]))
+                self._error_changed()
+            else:
+                self.relock_remaining = self.lock_time
+                if self.relock_remaining == 0.0:
+                    self.locked = True
+
+
+# ------------------------------------------------------------------------------------------------
+# Environment monitor
+
+ENV_SENSORS: Final[tuple[str, ...]] = ("photocathode", "MCP", "RF driver", "rack")
+ENV_TEMPERATURE, ENV_PRESSURE = 0x2000, 0x2010
+ENV_INPUTS, ENV_CHAIN = 0x2020, 0x2021
+ENV_PRESSURE_LIMIT, ENV_TEMPERATURE_LIMIT, ENV_RESET = 0x2022, 0x2023, 0x2024
+
+ENV_VACUUM_OK: Final[int] = 0x01
+ENV_TEMPERATURE_OK: Final[int] = 0x02
+ENV_DOOR_CLOSED: Final[int] = 0x04
+ENV_ESTOP_RELEASED: Final[int] = 0x08
+ENV_ALL_OK: Final[int] = 0x0F
+
+
+class Environment(DeviceModel):
+    """Temperatures, vacuum pressure and a latching interlock chain.
+
+    Temperatures and the pressure relax exponentially (time constants ``temperature_time`` and
+    ``pressure_time``) towards targets that the simulation sets (:meth:`set_pressure_target`,
+    :meth:`set_temperature_target`). The chain inputs are vacuum ok (p < threshold), temperature
+    ok (every sensor < threshold), door closed and emergency stop released. The chain opens as
+    soon as one input fails (EMCY 0x9000, vendor byte 0 = input bits), at the exact crossing
+    time of the relaxation, and stays open until written 1 to the reset object with every input
+    ok. Chain changes go to the listeners of :meth:`add_chain_listener` (the hard-wired HV
+    interlock in a crate).
+
+    Parameters
+    ----------
+    defaults : mapping
+        Power-on values in EDS units (temperatures 0x2000, pressure 0x2010, thresholds).
+    temperature_time, pressure_time : float
+        Relaxation time constants (ns).
+    """
+
+    indices = frozenset(
+        {
+            ENV_TEMPERATURE,
+            ENV_PRESSURE,
+            ENV_INPUTS,
+            ENV_CHAIN,
+            ENV_PRESSURE_LIMIT,
+            ENV_TEMPERATURE_LIMIT,
+            ENV_RESET,
+        }
+    )
+
+    def __init__(
+        self,
+        defaults: Mapping[ObjectKey, Number],
+        temperature_time: float = 60 * s,
+        pressure_time: float = 10 * s,
+    ) -> None:
+        self.temperature_time = temperature_time
+        self.pressure_time = pressure_time
+        self._chain_listeners: list[Callable[[bool, float], None]] = []
+        super().__init__(defaults)
+
+    def _reset(self) -> None:
+        self.temperatures = [
+            float(self._defaults[(ENV_TEMPERATURE, n)]) * kelvin + CELSIUS_ZERO
+            for n in range(1, len(ENV_SENSORS) + 1)
+        ]
+        self.temperature_targets = list(self.temperatures)
+        self.pressure = float(self._defaults[(ENV_PRESSURE, 0)]) * millibar
+        self.pressure_target = self.pressure
+        self.pressure_limit = float(self._defaults[(ENV_PRESSURE_LIMIT, 0)]) * millibar
+        self.temperature_limit = (
+            float(self._defaults[(ENV_TEMPERATURE_LIMIT, 0)]) * kelvin + CELSIUS_ZERO
+        )
+        self.door_closed = True
+        self.estop_released = True
+        self.chain_closed = self.inputs == ENV_ALL_OK
+
+    def add_chain_listener(self, listener: Callable[[bool, float], None]) -> None:
+        """Call ``listener(closed, t)`` whenever the chain opens or closes."""
+        self._chain_listeners.append(listener)
+
+    @property
+    def inputs(self) -> int:
+        """Interlock input bits (1 = ok)."""
+        bits = 0
+        if self.pressure < self.pressure_limit:
+            bits |= ENV_VACUUM_OK
+        if all(t < self.temperature_limit for t in self.temperatures):
+            bits |= ENV_TEMPERATURE_OK
+        if self.door_closed:
+            bits |= ENV_DOOR_CLOSED
+        if self.estop_released:
+            bits |= ENV_ESTOP_RELEASED
+        return bits
+
+    @property
+    def error_register(self) -> int:
+        register = 0
+        if not self.chain_closed:
+            register |= ERROR_GENERIC | ERROR_MANUFACTURER
+        if not self.inputs & ENV_TEMPERATURE_OK:
+            register |= ERROR_GENERIC | ERROR_TEMPERATURE
+        return register
+
+    def read(self, index: int, subindex: int) -> Number:
+        if index == ENV_TEMPERATURE:
+            if not 1 <= subindex <= len(ENV_SENSORS):
+                msg = f"temperature sensor sub-index {subindex} is not in 1..{len(ENV_SENSORS)}"
+                raise FirmwareValueError(msg)
+            return (self.temperatures[subindex - 1] - CELSIUS_ZERO) / kelvin
+        values: dict[int, Callable[[], Number]] = {
+            ENV_PRESSURE: lambda: self.pressure / millibar,
+            ENV_INPUTS: lambda: self.inputs,
+            ENV_CHAIN: lambda: int(self.chain_closed),
+            ENV_PRESSURE_LIMIT: lambda: self.pressure_limit / millibar,
+            ENV_TEMPERATURE_LIMIT: lambda: (self.temperature_limit - CELSIUS_ZERO) / kelvin,
+            ENV_RESET: lambda: 0,
+        }
+        return values[index]()
+
+    def _write(self, index: int, subindex: int, value: Number) -> None:
+        del subindex
+        if index == ENV_PRESSURE_LIMIT:
+            self.pressure_limit = float(value) * millibar
+        elif index == ENV_TEMPERATURE_LIMIT:
+            self.temperature_limit = float(value) * kelvin + CELSIUS_ZERO
+        elif index == ENV_RESET:
+            if value:
+                self._close_chain()
+            return
+        else:
+            msg = f"environment object 0x{index:04X} is not writable"
+            raise FirmwareValueError(msg)
+        self._check_chain()
+
+    def _close_chain(self) -> None:
+        inputs = self.inputs
+        if inputs != ENV_ALL_OK:
+            msg = f"interlock chain cannot be reset: inputs 0b{inputs:04b} are not all ok"
+            raise DeviceStateError(msg)
+        if not self.chain_closed:
+            self.chain_closed = True
+            self._notify_chain()
+
+    def _check_chain(self) -> None:
+        inputs = self.inputs
+        if self.chain_closed and inputs != ENV_ALL_OK:
+            self.chain_closed = False
+            self._emcy(EMCY_EXTERNAL, bytes([inputs]))
+            self._notify_chain()
+        self._error_changed()
+
+    def _notify_chain(self) -> None:
+        t = self.time if self.time is not None else 0.0
+        for listener in self._chain_listeners:
+            listener(self.chain_closed, t)
+
+    def _levels(self) -> list[tuple[float, float, float, float]]:
+        """(value, target, threshold, tau) of every relaxing quantity with a threshold."""
+        levels = [(self.pressure, self.pressure_target, self.pressure_limit, self.pressure_time)]
+        levels += [
+            (t, target, self.temperature_limit, self.temperature_time)
+            for t, target in zip(self.temperatures, self.temperature_targets, strict=True)
+        ]
+        return levels
+
+    def _max_step(self) -> float:
+        moving = any(value != target for value, target, _, _ in self._levels())
+        return math.inf if not moving else 10 * s
+
+    def _step(self, duration: float) -> float:
+        # stop exactly where a relaxation crosses its interlock threshold
+        for value, target, level, tau in self._levels():
+            after = _relax(value, target, duration, tau)
+            if (value < level) != (after < level) and value != target:
+                # 1 ns past the crossing, so that the next step starts on the far side
+                duration = min(duration, _crossing_time(value, target, level, tau) + 1.0)
+        self.pressure = _relax(self.pressure, self.pressure_target, duration, self.pressure_time)
+        if abs(self.pressure - self.pressure_target) <= 1e-9 * self.pressure_target:
+            self.pressure = self.pressure_target
+        for n, target in enumerate(self.temperature_targets):
+            value = _relax(self.temperatures[n], target, duration, self.temperature_time)
+            self.temperatures[n] = target if abs(value - target) < 1e-9 * kelvin else value
+        return duration
+
+    def _after_step(self) -> None:
+        self._check_chain()
+
+    def set_pressure_target(self, pressure: float, t: float) -> None:
+        """Let the pressure relax towards ``pressure`` (hepunits) from time ``t`` (ns) on."""
+        if not pressure > 0:
+            msg = f"pressure={pressure / millibar} mbar must be > 0"
+            raise FirmwareValueError(msg)
+        with self.lock:
+            self.advance_to(t)
+            self.pressure_target = pressure
+
+    def set_temperature_target(self, sensor: str | int, temperature: float, t: float) -> None:
+        """Let one sensor's temperature (hepunits, K) relax towards ``temperature`` from ``t``."""
+        number = sensor if isinstance(sensor, int) else None
+        if isinstance(sensor, str) and sensor in ENV_SENSORS:
+            number = ENV_SENSORS.index(sensor) + 1
+        if number is None or not 1 <= number <= len(ENV_SENSORS):
+            msg = f"sensor={sensor!r} is not a temperature sensor; use 1-4 or one of {ENV_SENSORS}"
+            raise FirmwareValueError(msg)
+        with self.lock:
+            self.advance_to(t)
+            self.temperature_targets[number - 1] = temperature
+
+    def set_door(self, closed: bool, t: float) -> None:
+        """Open or close the enclosure door at time ``t`` (ns)."""
+        with self.lock:
+            self.advance_to(t)
+            self.door_closed = closed
+            self._check_chain()
+
+    def set_emergency_stop(self, pressed: bool, t: float) -> None:
+        """Press or release the emergency stop at time ``t`` (ns)."""
+        with self.lock:
+            self.advance_to(t)
+            self.estop_released = not pressed
+            self._check_chain()

@@ -1,0 +1,65 @@
+"""``rfpmt sc monitor``: poll a crate, print, and record to HDF5 and a CAN log."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from rfpmt.commands._common import quantity
+from rfpmt.commands._sc_options import add_master_arguments, connect
+from rfpmt.commands.sc_status import status_payload
+
+COMMAND = ("sc", "monitor")
+HELP = "poll the crate periodically; record the time series (HDF5) and raw traffic (ASC/BLF)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add --period, --duration, --output, --traffic, --json and the bus options."""
+    parser.add_argument("--period", type=quantity("time"), default="1 s", help="poll period")
+    parser.add_argument(
+        "--duration", type=quantity("time"), default=None, help="stop after this (default: never)"
+    )
+    parser.add_argument("--output", type=Path, help="HDF5 file for the slow-control time series")
+    parser.add_argument("--traffic", type=Path, help="raw CAN log (.asc or .blf)")
+    parser.add_argument("--json", action="store_true", help="one JSON object per sample")
+    add_master_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Poll until the duration is over (or Ctrl-C), recording as asked."""
+    import contextlib
+
+    from hepunits import microampere, volt
+
+    from rfpmt.readout.slow_control import SlowControlRecorder, TrafficLog, iter_samples
+
+    duration = math.inf if args.duration is None else args.duration
+    with contextlib.ExitStack() as stack:
+        client = stack.enter_context(connect(args))
+        recorder = None
+        if args.output is not None:
+            config = {"command": "sc monitor", "period_ns": args.period}
+            recorder = stack.enter_context(SlowControlRecorder(args.output, config))
+        if args.traffic is not None:
+            stack.callback(TrafficLog(client, args.traffic).close)
+        lost: list[str] = []
+        client.on_node_lost(lost.append)
+        for snapshot in iter_samples(client, args.period, duration):
+            if recorder is not None:
+                recorder.record(snapshot)
+            if args.json:
+                print(json.dumps(status_payload(snapshot)), flush=True)
+            else:
+                hv = "  ".join(
+                    f"{name} {ch.voltage / volt:7.1f} V {ch.current / microampere:7.3f} uA"
+                    for name, ch in snapshot["hv"].items()
+                )
+                lock = "locked" if snapshot["rf"]["lock"].locked else "UNLOCKED"
+                chain = "closed" if snapshot["interlock"].closed else "OPEN"
+                print(f"{hv}  RF {lock}  interlock {chain}", flush=True)
+            for device in lost:
+                print(f"warning: heartbeat of {device} lost", flush=True)
+            lost.clear()
+    return 0

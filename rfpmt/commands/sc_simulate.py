@@ -1,0 +1,64 @@
+"""``rfpmt sc simulate``: run the simulated HV, RF and environment nodes on a bus."""
+
+from __future__ import annotations
+
+import argparse
+
+from rfpmt.commands._common import quantity
+from rfpmt.commands._sc_options import add_bus_arguments
+
+COMMAND = ("sc", "simulate")
+HELP = "run the simulated slow-control crate (nodes 10 HV, 11 RF, 12 environment) on a bus"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add --duration, --heartbeat, --no-broker and the bus options."""
+    parser.add_argument(
+        "--duration", type=quantity("time"), default=None, help="stop after this (default: never)"
+    )
+    parser.add_argument(
+        "--heartbeat", type=quantity("time"), default="100 ms", help="heartbeat period"
+    )
+    parser.add_argument(
+        "--no-broker",
+        action="store_true",
+        help="with --interface socketcand: join a running broker instead of starting one "
+        "(port 0 picks a free port for a new broker)",
+    )
+    add_bus_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the broker (socketcand) and the crate; run until the duration or Ctrl-C."""
+    import contextlib
+    import math
+    import threading
+
+    from hepunits import s
+
+    from rfpmt.firmware_models.can_broker import SocketcandBroker
+    from rfpmt.firmware_models.can_nodes import simulated_crate
+
+    with contextlib.ExitStack() as stack:
+        port = args.port
+        if args.interface == "socketcand" and not args.no_broker:
+            broker = stack.enter_context(SocketcandBroker(args.host, args.port))
+            port = broker.port
+            print(f"socketcand broker listening on {args.host}:{port}", flush=True)
+        stack.enter_context(
+            simulated_crate(
+                args.channel,
+                args.interface,
+                heartbeat_time=args.heartbeat,
+                host=args.host,
+                port=port,
+            )
+        )
+        print(
+            f"crate running on {args.interface} channel {args.channel}: HV node 10, RF node 11, "
+            f"environment node 12 (PRE-OPERATIONAL until started)",
+            flush=True,
+        )
+        duration = math.inf if args.duration is None else args.duration / s
+        threading.Event().wait(None if math.isinf(duration) else duration)
+    return 0

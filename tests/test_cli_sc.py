@@ -1,0 +1,128 @@
+"""``rfpmt sc status|set|ramp|monitor|simulate`` against a simulated crate on a virtual bus."""
+
+from __future__ import annotations
+
+import json
+import logging
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+from hepunits import ms
+
+from rfpmt import h5io
+from rfpmt.cli import main
+from rfpmt.firmware_models.can_nodes import SimulatedCrate, simulated_crate
+
+
+@pytest.fixture(autouse=True)
+def _quiet_canopen() -> Iterator[None]:
+    logger = logging.getLogger("canopen")
+    level = logger.level
+    logger.setLevel(logging.WARNING)
+    yield
+    logger.setLevel(level)
+
+
+@pytest.fixture
+def bus_options() -> Iterator[tuple[list[str], SimulatedCrate]]:
+    channel = f"cli-{uuid.uuid4().hex}"
+    with simulated_crate(channel, heartbeat_time=20 * ms) as crate:  # wall clock
+        yield ["--interface", "virtual", "--channel", channel], crate
+
+
+def test_status_json(
+    bus_options: tuple[list[str], SimulatedCrate], capsys: pytest.CaptureFixture[str]
+) -> None:
+    options, _ = bus_options
+    assert main(["sc", "status", *options, "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert set(payload["hv"]) == {"photocathode", "MCP-in", "MCP-out", "anode gap"}
+    assert payload["rf"]["frequency_Hz"] == 612.25e6
+    assert payload["env"]["interlock_closed"] is True
+
+
+def test_set_then_status_table(
+    bus_options: tuple[list[str], SimulatedCrate], capsys: pytest.CaptureFixture[str]
+) -> None:
+    options, crate = bus_options
+    assert main(["sc", "set", "hv.anode gap.voltage", "150 V", *options]) == 0
+    assert main(["sc", "set", "hv.anode gap.ramp-rate", "40 V/s", *options]) == 0
+    assert main(["sc", "set", "hv.anode gap.trip-current", "20 uA", *options]) == 0
+    assert main(["sc", "set", "rf.phase", "12.5 deg", *options]) == 0
+    assert main(["sc", "set", "env.pressure-threshold", "2e-6 mbar", *options]) == 0
+    assert crate.hv.read(0x2010, 4) == pytest.approx(150.0)
+    assert crate.hv.read(0x2013, 4) == pytest.approx(40.0)
+    assert crate.hv.read(0x2014, 4) == pytest.approx(20.0)
+    assert crate.rf.read(0x2012, 0) == pytest.approx(12.5)
+    assert crate.env.read(0x2022, 0) == pytest.approx(2e-6)
+    capsys.readouterr()
+    assert main(["sc", "status", *options]) == 0
+    out = capsys.readouterr().out
+    assert "anode gap    150.0" in out
+    assert "612.250000 MHz (2449 MHz / 4)" in out
+
+
+def test_refusals_exit_with_status_2(
+    bus_options: tuple[list[str], SimulatedCrate], capsys: pytest.CaptureFixture[str]
+) -> None:
+    options, _ = bus_options
+    assert main(["sc", "set", "hv.anode gap.voltage", "1 V", *options, "--no-start"]) == 2
+    assert "0x08000022" in capsys.readouterr().err  # still PRE-OPERATIONAL
+    assert main(["sc", "set", "hv.photocathode.voltage", "9 kV", *options]) == 2
+    assert "safety limit allows 0 to 3000 V" in capsys.readouterr().err
+    assert main(["sc", "set", "rf.divider", "1", *options]) == 2
+    assert "0x06090032" in capsys.readouterr().err
+    assert main(["sc", "set", "hv.MCP.voltage", "1 V", *options]) == 2
+    assert "not an HV channel" in capsys.readouterr().err
+    assert main(["sc", "set", "rf.colour", "1", *options]) == 2
+    assert "is not known" in capsys.readouterr().err
+
+
+def test_ramp_waits_for_the_voltage(
+    bus_options: tuple[list[str], SimulatedCrate], capsys: pytest.CaptureFixture[str]
+) -> None:
+    options, crate = bus_options
+    assert main(["sc", "ramp", "anode gap", "30 V", "--rate", "100 V/s", *options]) == 0
+    assert "anode gap: 30.0 V" in capsys.readouterr().out
+    assert crate.hv.read(0x2011, 4) == pytest.approx(30.0)
+
+
+def test_monitor_records(
+    bus_options: tuple[list[str], SimulatedCrate],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    options, _ = bus_options
+    output, traffic = tmp_path / "sc.h5", tmp_path / "sc.blf"
+    command = ["sc", "monitor", "--period", "50 ms", "--duration", "120 ms", "--json"]
+    assert main([*command, "--output", str(output), "--traffic", str(traffic), *options]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert 2 <= len(lines) <= 4
+    assert json.loads(lines[0])["rf"]["locked"] in (True, False)
+    with h5io.open_input(output) as file:
+        assert h5io.table_length(file, "slow_control") == len(lines)
+    with can.LogReader(traffic) as reader:
+        assert any(frame.arbitration_id == 0x58A for frame in reader)
+
+
+def test_simulate_for_a_moment(capsys: pytest.CaptureFixture[str]) -> None:
+    channel = f"cli-sim-{uuid.uuid4().hex}"
+    assert (
+        main(
+            [
+                "sc",
+                "simulate",
+                "--interface",
+                "virtual",
+                "--channel",
+                channel,
+                "--duration",
+                "50 ms",
+            ]
+        )
+        == 0
+    )
+    assert "HV node 10, RF node 11, environment node 12" in capsys.readouterr().out
