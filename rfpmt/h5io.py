@@ -149,8 +149,7 @@ def create_table(
         options: dict[str, Any] = {}
         if resizable:
             options["maxshape"] = (None, *array.shape[1:])
-            rows = chunk_rows or 4096
-            options["chunks"] = (max(1, min(rows, max(array.shape[0], 1))), *array.shape[1:])
+            options["chunks"] = (chunk_rows or 4096, *array.shape[1:])
         elif chunk_rows is not None and array.shape[0] > 0:
             options["chunks"] = (min(chunk_rows, array.shape[0]), *array.shape[1:])
         if compression is not None:

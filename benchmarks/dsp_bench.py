@@ -1,0 +1,190 @@
+"""Throughput of the DSP chain versus scipy.signal.lfilter, dspeed and memory bandwidth.
+
+Data: ``--n`` waveforms (default 1e5) x 1024 int16 samples at 5 GS/s: MCP pulses through a
+1 ns CR-RC^2 front end, white noise and 612.25 MHz pickup, 12-bit codes. In one run:
+
+(a) ``scipy.signal.lfilter`` of the shaping filter alone (float32 in, one thread);
+(b) dspeed's chain on the same filter: ``linear_slope_fit`` baseline, ``bl_subtract``,
+    ``recursive_filter``, ``min_max``, ``interpolated_time_point_thresh`` (linear CFD), called
+    on numpy blocks of 4096 waveforms in float32 (one thread); its float64 run gives the CFD
+    times compared with ours (float32 output rounds a time of ~500 samples to 6 fs);
+(c) rfpmt: the same chain (no RF fit, linear CFD, peak = highest sample) and the full default
+    chain (RF fit, cubic CFD, hits, charge, flags), one thread and all threads;
+(d) the memory-bandwidth limit: ``numpy.copyto`` of the same int16 bytes.
+
+The CFD times of (b) and (c, same chain) are compared waveform by waveform. dspeed is a
+benchmark-only dependency (``pip install dspeed``); the package never imports it.
+
+Usage: ``python benchmarks/dsp_bench.py [--n 100000] [--threads N] [--quick]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Callable
+
+import numpy as np
+from hepunits import ns
+
+from rfpmt.dsp import process_waveforms, synthetic
+from rfpmt.dsp.chain import load_chain, stage_sos
+
+DT = 0.2 * ns
+N_SAMPLES = 1024
+BLOCK = 4096
+
+
+def make_data(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Synthetic int16 waveforms and their true pulse starts (ns)."""
+    rng = np.random.default_rng(seed)
+    template = synthetic.mcp_template()
+    starts = 60 * ns + rng.uniform(0, 60 * ns, n)
+    out = np.empty((n, N_SAMPLES), np.int16)
+    for first in range(0, n, 5000):
+        last = min(first + 5000, n)
+        x = synthetic.waveforms(
+            template,
+            N_SAMPLES,
+            DT,
+            starts[first:last],
+            rng.uniform(50, 800, last - first),
+            noise=2.0,
+            pickup=10.0,
+            pickup_phase=rng.uniform(0, 2 * np.pi, last - first),
+            baseline=2048,
+            rng=rng,
+        )
+        out[first:last] = synthetic.quantise(x)
+    return out, starts
+
+
+def best_of(repeats: int, function: Callable[[], object]) -> float:
+    """Shortest wall time of ``repeats`` calls (s)."""
+    times = []
+    for _ in range(repeats):
+        began = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - began)
+    return min(times)
+
+
+def dspeed_chain(
+    raw: np.ndarray, b: np.ndarray, a: np.ndarray, pre: int, dtype: type = np.float32
+) -> np.ndarray:
+    """CFD times (samples) from dspeed's processors, blocks of ``BLOCK`` waveforms."""
+    from dspeed.processors import (
+        bl_subtract,
+        interpolated_time_point_thresh,
+        linear_slope_fit,
+        min_max,
+        recursive_filter,
+    )
+
+    times = np.empty(raw.shape[0], dtype)
+    for first in range(0, raw.shape[0], BLOCK):
+        wf = -raw[first : first + BLOCK].astype(dtype)  # negative pulses made positive
+        mean, _stdev, _slope, _intercept = linear_slope_fit(wf[:, :pre])
+        blsub = bl_subtract(wf, mean)
+        zero = np.zeros(wf.shape[0], dtype)
+        shaped = np.empty_like(blsub)
+        recursive_filter(blsub, b, a, zero, zero, shaped)  # dspeed: a = numerator, b = denominator
+        _t_min, t_max, _a_min, a_max = min_max(shaped)
+        times[first : first + BLOCK] = interpolated_time_point_thresh(
+            shaped, dtype(0.3) * a_max, t_max.astype(np.int64), 0, np.int8(ord("l"))
+        )
+    return times
+
+
+def main() -> None:
+    """Run the benchmark and print samples/s, samples/s/core and ratios."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--n", type=int, default=100_000, help="waveforms (default 1e5)")
+    parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
+    parser.add_argument("--quick", action="store_true", help="1e4 waveforms")
+    parser.add_argument("--repeats", type=int, default=2)
+    args = parser.parse_args()
+    n = 10_000 if args.quick else args.n
+    raw, _ = make_data(n)
+    samples = raw.size
+    print(
+        f"{n} waveforms x {N_SAMPLES} int16 samples at 5 GS/s = {raw.nbytes / 1e6:.0f} MB; "
+        f"{args.threads} threads available"
+    )
+
+    same = {
+        "rf": {"method": "none"},
+        "timing": {"interpolation": "linear", "peak": "sample"},
+        "threads": 1,
+    }
+    chain = load_chain(same)
+    sos = np.concatenate([stage_sos(stage, DT) for stage in chain.shaping])
+    from scipy import signal
+
+    num, den = signal.sos2tf(sos)
+    pre = round(chain.baseline_stop / DT)
+
+    rows: list[tuple[str, float, int]] = []
+    copy = np.empty_like(raw)
+    rows.append(
+        (
+            "memory copy (numpy.copyto, int16)",
+            best_of(args.repeats, lambda: np.copyto(copy, raw)),
+            1,
+        )
+    )
+    as_float = raw[: min(n, 20_000)].astype(np.float32)
+    fraction = as_float.shape[0] / n
+    lfilter = best_of(args.repeats, lambda: signal.lfilter(num, den, as_float, axis=1)) / fraction
+    rows.append(("scipy.signal.lfilter, shaping only", lfilter, 1))
+    try:
+        dspeed_chain(raw[:BLOCK], num, den, pre)  # compile
+        dspeed_time = best_of(args.repeats, lambda: dspeed_chain(raw, num, den, pre))
+        dspeed_times = dspeed_chain(raw, num, den, pre, np.float64)
+    except ImportError:
+        dspeed_time = float("nan")
+        dspeed_times = None
+        print("dspeed is not installed (pip install dspeed): its row is skipped")
+    rows.append(("dspeed chain (baseline, shaping, linear CFD)", dspeed_time, 1))
+
+    full = {"threads": 1}
+    for config in (same, full):
+        process_waveforms(raw[:512], DT, config)  # compile
+    ours_same = best_of(args.repeats, lambda: process_waveforms(raw, DT, same))
+    ours_full = best_of(args.repeats, lambda: process_waveforms(raw, DT, full))
+    rows.append(("rfpmt, same chain as dspeed, 1 thread", ours_same, 1))
+    rows.append(("rfpmt, full default chain, 1 thread", ours_full, 1))
+    threaded = args.threads
+    ours_full_mt = best_of(args.repeats, lambda: process_waveforms(raw, DT, full, threads=threaded))
+    rows.append((f"rfpmt, full default chain, {threaded} threads", ours_full_mt, threaded))
+
+    print(f"\n{'stage':<48} {'time (s)':>9} {'M samples/s':>12} {'M samples/s/core':>17}")
+    for name, seconds, cores in rows:
+        rate = samples / seconds / 1e6
+        print(f"{name:<48} {seconds:9.3f} {rate:12.1f} {rate / cores:17.1f}")
+
+    print("\nratios (time of the other / time of rfpmt, 1 thread):")
+    print(f"  dspeed chain / rfpmt same chain     {dspeed_time / ours_same:6.2f}x")
+    print(f"  dspeed chain / rfpmt full chain     {dspeed_time / ours_full:6.2f}x")
+    print(f"  lfilter alone / rfpmt full chain    {lfilter / ours_full:6.2f}x")
+    print(f"  rfpmt full / memory copy            {ours_full / rows[0][1]:6.2f}x slower")
+    print(f"  rfpmt full, {threaded} threads speed-up  {ours_full / ours_full_mt:6.2f}x\n")
+
+    if dspeed_times is not None:
+        for precision in ("float32", "float64"):
+            pulses, status = process_waveforms(raw, DT, {**same, "precision": precision})
+            single = status["n_hits"] == 1
+            chosen = single[pulses["wf"]]
+            ours = np.zeros(n)
+            ours[pulses["wf"][chosen]] = pulses["time"][chosen]
+            diff = np.abs(ours[single] - dspeed_times[single].astype(np.float64) * DT)
+            print(
+                f"CFD times, rfpmt ({precision} blocks) vs dspeed (float64), same filter, "
+                f"{single.sum()} single-pulse waveforms: max |difference| "
+                f"{diff.max() / 1e-3:.2e} ps, median {np.median(diff) / 1e-3:.2e} ps"
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,239 @@
+"""Per-waveform pulse analysis: hits, time, amplitude, charge and flags.
+
+This is the last stage of every chain, shared by the composable and the fused tier: given the
+shaped waveform ``y`` (hit finding and timing), the unshaped corrected waveform ``x`` (charge)
+and the raw samples (saturation), it fills fixed-size per-waveform hit slots. Thresholds are
+multiples of the shaped pre-trigger noise RMS (floored at ``noise_floor``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from rfpmt.dsp.flags import (
+    NO_PULSE,
+    NOISE_ZERO,
+    SATURATED,
+    TIMING_FAILED,
+    TOO_MANY_HITS,
+    TRUNCATED,
+)
+from rfpmt.dsp.hitfinding import find_hits
+from rfpmt.dsp.timing import (
+    cfd_time,
+    peak_index,
+    peak_value,
+    threshold_crossing,
+    walk_correct,
+)
+from rfpmt.numba_config import kernel
+
+
+class AnalysisParams(NamedTuple):
+    """Numbers of the analysis stage, in samples and noise-RMS units (passed to kernels)."""
+
+    arm: float
+    """Arm threshold (multiples of the shaped noise RMS)."""
+    disarm: float
+    """Disarm threshold (multiples of the shaped noise RMS)."""
+    noise_floor: float
+    """Smallest noise RMS used to scale thresholds (input units)."""
+    min_gap: int
+    """Re-arm gap that continues a hit (samples)."""
+    prominence: float
+    """Dip-and-rise that flags a second pulse (multiples of the noise RMS)."""
+    pre: int
+    """Integration window start before the hit start (samples)."""
+    post: int
+    """Integration window end after the hit stop (samples)."""
+    leading_edge: bool
+    """Leading-edge timing (True) or CFD (False)."""
+    fraction: float
+    """CFD fraction."""
+    cubic: bool
+    """Cubic (True) or linear interpolation."""
+    parabola: bool
+    """Peak height from a parabola through the top three samples (True) or the top sample."""
+    le_threshold: float
+    """Leading-edge threshold (multiples of the noise RMS)."""
+    walk_coefficient: float
+    """Walk-correction coefficient (samples)."""
+    walk_exponent: float
+    """Walk-correction exponent."""
+    sat_low: float
+    """Raw sample value at or below which a sample counts as saturated."""
+    sat_high: float
+    """Raw sample value at or above which a sample counts as saturated."""
+
+
+class HitSlots(NamedTuple):
+    """Fixed-size hit outputs, arrays of shape ``(n_waveforms, max_hits)``."""
+
+    start: npt.NDArray[np.int64]
+    stop: npt.NDArray[np.int64]
+    flags: npt.NDArray[np.uint32]
+    time: npt.NDArray[np.float64]
+    amplitude: npt.NDArray[np.float64]
+    charge: npt.NDArray[np.float64]
+
+
+class WaveformStatus(NamedTuple):
+    """Per-waveform results, arrays of shape ``(n_waveforms,)``."""
+
+    baseline: npt.NDArray[np.float64]
+    rms: npt.NDArray[np.float64]
+    rms_shaped: npt.NDArray[np.float64]
+    rf_amplitude: npt.NDArray[np.float64]
+    n_hits: npt.NDArray[np.int64]
+    flags: npt.NDArray[np.uint32]
+
+
+def allocate(n_waveforms: int, max_hits: int) -> tuple[HitSlots, WaveformStatus]:
+    """Allocate the output arrays for ``n_waveforms`` waveforms of up to ``max_hits`` hits."""
+    shape = (n_waveforms, max_hits)
+    slots = HitSlots(
+        np.zeros(shape, np.int64),
+        np.zeros(shape, np.int64),
+        np.zeros(shape, np.uint32),
+        np.zeros(shape),
+        np.zeros(shape),
+        np.zeros(shape),
+    )
+    status = WaveformStatus(
+        np.zeros(n_waveforms),
+        np.zeros(n_waveforms),
+        np.zeros(n_waveforms),
+        np.zeros(n_waveforms),
+        np.zeros(n_waveforms, np.int64),
+        np.zeros(n_waveforms, np.uint32),
+    )
+    return slots, status
+
+
+@kernel()
+def analyse_waveform(
+    y: npt.NDArray[Any],
+    x: npt.NDArray[Any],
+    raw: npt.NDArray[Any],
+    rms_shaped: float,
+    tile_max: npt.NDArray[Any],
+    tile: int,
+    p: AnalysisParams,
+    slots: HitSlots,
+    row: int,
+) -> tuple[int, np.uint32]:
+    """Find and measure the pulses of one waveform into row ``row`` of ``slots``.
+
+    Parameters
+    ----------
+    y : ndarray, shape (n_samples,)
+        Shaped waveform, positive pulses (may be a strided view).
+    x : ndarray, shape (n_samples,)
+        Baseline- and pickup-corrected unshaped waveform, positive pulses.
+    raw : ndarray, shape (n_samples,)
+        Raw samples (saturation check).
+    rms_shaped : float
+        Noise RMS of ``y`` in the pre-trigger region.
+    tile_max : ndarray, shape (ceil(n_samples / tile),)
+        Upper bounds of ``y`` per tile (``[inf]`` when unknown, with ``tile = n_samples``);
+        tiles below the arm threshold are not scanned (:func:`~rfpmt.dsp.hitfinding.find_hits`).
+    tile : int
+        Tile length in samples.
+    p : AnalysisParams
+    slots : HitSlots
+        Output; times in samples, charges in input units times samples.
+    row : int
+        Waveform row of ``slots`` to fill.
+
+    Returns
+    -------
+    n_hits : int
+    flags : uint32
+        Waveform status bits (``NO_PULSE``, ``TOO_MANY_HITS``, ``NOISE_ZERO``).
+    """
+    status = np.uint32(0)
+    if not rms_shaped > 0.0:
+        status |= NOISE_ZERO
+    sigma = max(rms_shaped, p.noise_floor)
+    if not sigma > 0.0:
+        return 0, status | NO_PULSE
+    n_samples = y.shape[0]
+    starts = slots.start[row]
+    stops = slots.stop[row]
+    flags = slots.flags[row]
+    n, overflow = find_hits(
+        y,
+        tile_max,
+        tile,
+        p.arm * sigma,
+        p.disarm * sigma,
+        p.min_gap,
+        p.prominence * sigma,
+        p.pre + p.post,
+        starts,
+        stops,
+        flags,
+    )
+    for k in range(n):
+        start = starts[k]
+        stop = stops[k]
+        if p.leading_edge:
+            peak = peak_index(y, start, stop)
+            amplitude = peak_value(y, peak, p.parabola)
+            threshold = p.le_threshold * sigma
+            time, ok = threshold_crossing(y, peak, threshold, p.cubic)
+            if ok:
+                time = walk_correct(time, amplitude, threshold, p.walk_coefficient, p.walk_exponent)
+        else:
+            time, amplitude, ok = cfd_time(y, start, stop, p.fraction, p.cubic, p.parabola)
+        if not ok:
+            flags[k] |= TIMING_FAILED
+        low = start - p.pre
+        high = stop + p.post
+        if low < 0 or high > n_samples:
+            flags[k] |= TRUNCATED
+        low = max(low, 0)
+        high = min(high, n_samples)
+        charge = 0.0
+        saturated = False
+        for j in range(low, high):
+            charge += float(x[j])
+            r = float(raw[j])
+            if r >= p.sat_high or r <= p.sat_low:
+                saturated = True
+        if saturated:
+            flags[k] |= SATURATED
+        slots.time[row, k] = time
+        slots.amplitude[row, k] = amplitude
+        slots.charge[row, k] = charge
+    if n == 0:
+        status |= NO_PULSE
+    if overflow:
+        status |= TOO_MANY_HITS
+    return n, status
+
+
+@kernel()
+def analyse_rows(
+    y: npt.NDArray[Any],
+    x: npt.NDArray[Any],
+    raw: npt.NDArray[Any],
+    rms_shaped: npt.NDArray[np.float64],
+    p: AnalysisParams,
+    slots: HitSlots,
+    status: WaveformStatus,
+) -> None:
+    """Run :func:`analyse_waveform` on every row of 2-D arrays ``(n_waveforms, n_samples)``.
+
+    Fills ``slots`` and ``status.n_hits``; ORs the waveform bits into ``status.flags``.
+    """
+    everything = np.full(1, np.inf)
+    for i in range(y.shape[0]):
+        n, bits = analyse_waveform(
+            y[i], x[i], raw[i], rms_shaped[i], everything, y.shape[1], p, slots, i
+        )
+        status.n_hits[i] = n
+        status.flags[i] |= bits

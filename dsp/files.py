@@ -1,0 +1,294 @@
+"""Stream an HDF5 waveform run through the chain into a hit table: :func:`process_file`.
+
+Input layout (written by :mod:`rfpmt.waveform_io`): a table ``/waveforms`` with columns
+``event`` (int64), ``channel`` (int16), ``t0`` (float64 ns, absolute time of the first sample),
+``dt`` (float64 ns) and ``values`` (int16 ADC codes, ``(n_rows, n_samples)``, chunked along
+rows); group attributes ``adc_offset``, ``adc_lsb_mV``, ``polarity`` and ``adc_bits``.
+
+Output: a table ``/hits`` (``event``, ``channel``, ``wf`` = input row, ``time`` = absolute ns,
+``amplitude`` and ``charge`` in ADC units, ``flags``) and a table ``/waveform_status`` (one row
+per input row), with provenance at the root. The run is read ``chunk_rows`` rows at a time, so
+memory stays bounded for any file size, and written through
+:func:`rfpmt.h5io.atomic_output`: a damaged or truncated input raises
+:class:`~rfpmt.dsp.errors.WaveformFileError` and leaves no output file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import tomllib
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import numpy.typing as npt
+
+from rfpmt.dsp.chain import Chain, load_chain
+from rfpmt.dsp.errors import WaveformFileError
+from rfpmt.dsp.flags import count_flags
+from rfpmt.dsp.pulses import ChainLike, process_waveforms
+from rfpmt.errors import DataFileError
+from rfpmt.h5io import TableAppender, atomic_output, open_input, write_provenance
+
+PathLike = str | os.PathLike[str]
+
+WRITE_ROWS = 65536
+"""Hits are buffered and written in blocks of at least this many rows."""
+
+
+def _explicit_polarity(config: ChainLike) -> bool:
+    if config is None:
+        return False
+    if isinstance(config, Chain):
+        return True
+    if isinstance(config, Mapping):
+        return "polarity" in config
+    try:
+        return "polarity" in tomllib.loads(Path(config).read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return True  # load_chain reports the problem
+
+
+class _Buffered:
+    """Collect table blocks and append them to an HDF5 table in large blocks."""
+
+    def __init__(self, parent: h5py.Group, name: str, units: dict[str, str]) -> None:
+        self.parent = parent
+        self.name = name
+        self.units = units
+        self.blocks: list[dict[str, npt.NDArray[Any]]] = []
+        self.rows = 0
+        self.appender: TableAppender | None = None
+
+    def add(self, block: dict[str, npt.NDArray[Any]]) -> None:
+        self.blocks.append(block)
+        self.rows += len(next(iter(block.values())))
+        if self.rows >= WRITE_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.blocks:
+            return
+        merged = {key: np.concatenate([b[key] for b in self.blocks]) for key in self.units}
+        if self.appender is None:
+            rows = max(1024, min(WRITE_ROWS, len(merged["wf"])))
+            self.appender = TableAppender(
+                self.parent, self.name, merged, self.units, chunk_rows=rows
+            )
+        else:
+            self.appender.append(merged)
+        self.blocks = []
+        self.rows = 0
+
+
+def _layout(group: h5py.Group, path: PathLike) -> tuple[int, int]:
+    where = f"{os.fspath(path)}:/waveforms"
+    for key in ("event", "channel", "t0", "dt", "values"):
+        if key not in group or not isinstance(group[key], h5py.Dataset):
+            msg = f"{where} has no column {key!r}; it is not a waveform table"
+            raise WaveformFileError(msg)
+    values = group["values"]
+    if values.ndim != 2 or not np.issubdtype(values.dtype, np.integer):
+        msg = f"{where}/values must be a 2-D integer array, got {values.dtype} {values.shape}"
+        raise WaveformFileError(msg)
+    n_rows = values.shape[0]
+    for key in ("event", "channel", "t0", "dt"):
+        if group[key].shape != (n_rows,):
+            msg = (
+                f"{where}/{key} has shape {group[key].shape}, expected ({n_rows},) like "
+                "values: the file is truncated or damaged"
+            )
+            raise WaveformFileError(msg)
+    return n_rows, int(values.shape[1])
+
+
+def process_file(
+    in_path: PathLike,
+    out_path: PathLike,
+    config: ChainLike = None,
+    *,
+    chunk_rows: int = 16384,
+    threads: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Process a waveform run into a hit file.
+
+    Parameters
+    ----------
+    in_path : path
+        HDF5 waveform file (layout in the module docstring).
+    out_path : path
+        Hit file to write (replaced atomically on success).
+    config : Chain, mapping, path or None
+        Chain configuration; the file's ``polarity`` attribute is used unless the
+        configuration sets ``polarity``, and its ADC range sets the saturation limits unless
+        the configuration has a ``[saturation]`` section.
+    chunk_rows : int
+        Waveforms read and processed at a time (memory ~ ``chunk_rows * n_samples * 12`` B).
+    threads : int, optional
+        Worker threads (default: the chain's).
+    progress : callable, optional
+        Called with the number of waveforms done after every chunk.
+
+    Returns
+    -------
+    dict
+        ``n_waveforms``, ``n_samples``, ``n_hits``, ``flags`` (hit counts per flag),
+        ``waveform_flags``, ``seconds`` and ``samples_per_second``.
+
+    Raises
+    ------
+    WaveformFileError
+        The input is missing, not HDF5, truncated, damaged or not a waveform table.
+    ChainConfigError
+        The configuration is invalid or does not fit the records.
+    """
+    if chunk_rows < 1:
+        msg = f"chunk_rows={chunk_rows!r} must be a positive number of waveforms"
+        raise ValueError(msg)
+    chain = load_chain(config)
+    began = time.perf_counter()
+    try:
+        source = open_input(in_path)
+    except DataFileError as error:
+        raise WaveformFileError(str(error)) from error
+    with source, atomic_output(out_path) as temporary:
+        if "waveforms" not in source or not isinstance(source["waveforms"], h5py.Group):
+            msg = f"{os.fspath(in_path)} has no /waveforms table"
+            raise WaveformFileError(msg)
+        group = source["waveforms"]
+        n_rows, n_samples = _layout(group, in_path)
+        attrs = dict(group.attrs)
+        if "polarity" in attrs and not _explicit_polarity(config):
+            chain = chain.replace(polarity=int(np.sign(attrs["polarity"]) or -1))
+        if chain.saturation is None and "adc_bits" in attrs:
+            chain = chain.replace(saturation=(0.0, float(2 ** int(attrs["adc_bits"]) - 1)))
+        summary = _stream(
+            source, group, temporary, chain, n_rows, n_samples, chunk_rows, threads, progress
+        )
+        with h5py.File(temporary, "a") as out:
+            write_provenance(out, {**chain.source, "input": os.fspath(in_path)}, None)
+            out.attrs["input_config_hash"] = str(source.attrs.get("config_hash", ""))
+            out.attrs["summary_json"] = json.dumps(summary, sort_keys=True)
+    summary["seconds"] = time.perf_counter() - began
+    summary["samples_per_second"] = n_rows * n_samples / max(summary["seconds"], 1e-12)
+    return summary
+
+
+def _stream(
+    source: h5py.File,
+    group: h5py.Group,
+    temporary: Path,
+    chain: Chain,
+    n_rows: int,
+    n_samples: int,
+    chunk_rows: int,
+    threads: int | None,
+    progress: Callable[[int], None] | None,
+) -> dict[str, Any]:
+    adc = "ADC"
+    hit_units = {
+        "event": "",
+        "channel": "",
+        "wf": "",
+        "time": "ns",
+        "amplitude": adc,
+        "charge": f"{adc}*ns",
+        "flags": "",
+    }
+    status_units = {
+        "wf": "",
+        "event": "",
+        "channel": "",
+        "baseline": adc,
+        "rms": adc,
+        "rms_shaped": adc,
+        "rf_amplitude": adc,
+        "n_hits": "",
+        "flags": "",
+    }
+    flag_totals: dict[str, int] = {}
+    wf_totals: dict[str, int] = {}
+    n_hits = 0
+    with h5py.File(temporary, "w") as out:
+        hits = _Buffered(out, "hits", hit_units)
+        statuses = _Buffered(out, "waveform_status", status_units)
+        for start in range(0, n_rows, chunk_rows):
+            stop = min(start + chunk_rows, n_rows)
+            try:
+                values = group["values"][start:stop]
+                event = group["event"][start:stop]
+                channel = group["channel"][start:stop]
+                t0 = group["t0"][start:stop]
+                dt = group["dt"][start:stop]
+            except (OSError, KeyError, ValueError) as error:
+                msg = (
+                    f"{source.filename}: /waveforms rows {start}:{stop} cannot be read "
+                    f"(truncated or damaged file): {error}"
+                )
+                raise WaveformFileError(msg) from error
+            if not (np.all(np.isfinite(dt)) and np.all(dt == dt[0]) and dt[0] > 0):
+                msg = (
+                    f"{source.filename}: /waveforms/dt must be one positive sample spacing; "
+                    f"rows {start}:{stop} hold {np.unique(dt)[:5]} ns"
+                )
+                raise WaveformFileError(msg)
+            if not np.all(np.isfinite(t0)):
+                msg = (
+                    f"{source.filename}: /waveforms/t0 has non-finite values in rows {start}:{stop}"
+                )
+                raise WaveformFileError(msg)
+            pulses, status = process_waveforms(values, float(dt[0]), chain, threads=threads)
+            local = pulses["wf"]
+            hits.add(
+                {
+                    "event": event[local],
+                    "channel": channel[local],
+                    "wf": local + start,
+                    "time": t0[local] + pulses["time"],
+                    "amplitude": pulses["amplitude"],
+                    "charge": pulses["charge"],
+                    "flags": pulses["flags"],
+                }
+            )
+            statuses.add(
+                {
+                    "wf": status["wf"] + start,
+                    "event": event,
+                    "channel": channel,
+                    "baseline": status["baseline"],
+                    "rms": status["rms"],
+                    "rms_shaped": status["rms_shaped"],
+                    "rf_amplitude": status["rf_amplitude"],
+                    "n_hits": status["n_hits"],
+                    "flags": status["flags"],
+                }
+            )
+            for name, value in count_flags(pulses["flags"]).items():
+                flag_totals[name] = flag_totals.get(name, 0) + value
+            for name, value in count_flags(status["flags"]).items():
+                wf_totals[name] = wf_totals.get(name, 0) + value
+            n_hits += len(pulses)
+            if progress is not None:
+                progress(stop - start)
+        if n_rows == 0:
+            empty = {key: np.zeros(0) for key in hit_units}
+            hits.add(empty)
+            statuses.add({key: np.zeros(0) for key in status_units})
+        hits.flush()
+        statuses.flush()
+        for name in ("adc_lsb_mV", "adc_offset"):
+            if name in group.attrs:
+                out["hits"].attrs[name] = group.attrs[name]
+        out["hits"].attrs["polarity"] = chain.polarity
+    return {
+        "n_waveforms": n_rows,
+        "n_samples": n_samples,
+        "n_hits": n_hits,
+        "flags": flag_totals,
+        "waveform_flags": wf_totals,
+    }

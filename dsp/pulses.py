@@ -1,0 +1,248 @@
+"""Waveforms in memory to pulses: :func:`find_pulses` and :func:`process_waveforms`.
+
+The chain runs either fused (:mod:`rfpmt.dsp.fused`, the default for recursive shaping) or
+kernel by kernel (the composable tier below: every stage a 2-D kernel in float64, needed for
+the FIR shapers ``moving_average`` and ``trapezoid``). Both fill the same hit slots and give the
+same table.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from rfpmt.dsp import baseline, rf_removal, shaping
+from rfpmt.dsp.analysis import HitSlots, WaveformStatus, allocate, analyse_rows
+from rfpmt.dsp.chain import Chain, Resolved, load_chain, resolve, stage_sos
+from rfpmt.dsp.errors import DspTypeError, DspValueError
+from rfpmt.dsp.flags import RF_FIT_FAILED
+from rfpmt.dsp.fused import default_threads, run_fused
+from rfpmt.dsp.shaping import FloatArray
+
+PULSE_DTYPE = np.dtype(
+    [
+        ("wf", np.int64),
+        ("time", np.float64),
+        ("amplitude", np.float64),
+        ("charge", np.float64),
+        ("flags", np.uint32),
+    ]
+)
+"""One row per pulse: waveform index, time (ns from the first sample), amplitude (input units,
+positive for pulses of the chain's polarity, on the shaped signal), charge (input units x ns,
+integral of the corrected unshaped signal over the integration window), flags
+(:mod:`rfpmt.dsp.flags`, the waveform's status bits included)."""
+
+STATUS_DTYPE = np.dtype(
+    [
+        ("wf", np.int64),
+        ("baseline", np.float64),
+        ("rms", np.float64),
+        ("rms_shaped", np.float64),
+        ("rf_amplitude", np.float64),
+        ("n_hits", np.int64),
+        ("flags", np.uint32),
+    ]
+)
+"""One row per waveform: baseline and raw noise RMS (input units), shaped noise RMS, fitted RF
+pickup amplitude (input units), number of hits, status flags."""
+
+ChainLike = Chain | Mapping[str, Any] | str | os.PathLike[str] | None
+
+
+def _saturation_default(dtype: np.dtype[Any]) -> tuple[float, float]:
+    if np.issubdtype(dtype, np.integer):
+        info = np.iinfo(dtype)
+        return float(info.min), float(info.max)
+    return -np.inf, np.inf
+
+
+def _check_waveforms(waveforms: Any, dt: float) -> npt.NDArray[Any]:
+    array = np.asarray(waveforms)
+    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        msg = f"waveforms must be an integer or float array, got dtype {array.dtype}"
+        raise DspTypeError(msg)
+    if array.ndim != 2:
+        msg = f"waveforms must be 2-D (n_waveforms, n_samples), got shape {array.shape}"
+        raise DspValueError(msg)
+    if array.shape[1] < 8:
+        msg = f"waveforms must have at least 8 samples, got shape {array.shape}"
+        raise DspValueError(msg)
+    if np.issubdtype(array.dtype, np.floating) and not np.all(np.isfinite(array)):
+        msg = "waveforms contain NaN or infinite samples"
+        raise DspValueError(msg)
+    try:
+        spacing = float(dt)
+    except (TypeError, ValueError):
+        msg = f"dt={dt!r} must be a number (sample spacing in ns)"
+        raise DspTypeError(msg) from None
+    if not (np.isfinite(spacing) and spacing > 0):
+        msg = f"dt={dt!r} must be a positive sample spacing in ns"
+        raise DspValueError(msg)
+    return np.ascontiguousarray(array)
+
+
+def run_composable(
+    raw: npt.NDArray[Any], chain: Chain, resolved: Resolved
+) -> tuple[HitSlots, WaveformStatus]:
+    """Run the chain stage by stage with the composable 2-D kernels (float64).
+
+    Parameters
+    ----------
+    raw : ndarray, shape (n_waveforms, n_samples)
+    chain : Chain
+    resolved : Resolved
+        ``chain`` resolved for the sample spacing and length of ``raw``.
+
+    Returns
+    -------
+    slots, status
+        As :func:`rfpmt.dsp.fused.run_fused`.
+    """
+    r = resolved
+    x = raw.astype(np.float64) * r.sign
+    slots, status = allocate(raw.shape[0], r.max_hits)
+    estimate = baseline.median_mad if r.robust else baseline.mean_rms
+    base, rms = estimate(x, r.pre_start, r.pre_stop)
+    coefficients = np.zeros((raw.shape[0], 3))
+    if r.rf_fit:
+        good = rf_removal.pulse_free_mask(
+            x, base, r.rf_threshold * rms, r.guard_before, r.guard_after
+        )
+        coefficients, ok = rf_removal.rf_fit(x, base, good, r.cos_t, r.sin_t)
+        status.flags[~ok] |= RF_FIT_FAILED
+        status.rf_amplitude[:] = np.hypot(coefficients[:, 0], coefficients[:, 1])
+    corrected: FloatArray = rf_removal.rf_subtract(x, base, coefficients, r.cos_t, r.sin_t)
+    if r.rf_sos.shape[0]:
+        corrected = shaping.sosfilt(r.rf_sos, corrected)
+    y = corrected
+    for stage in chain.shaping:
+        if stage.kind == "moving_average":
+            y = shaping.moving_average(y, max(1, round(stage.params["length"] / r.dt)))
+        elif stage.kind == "trapezoid":
+            rise = max(1, round(stage.params["rise"] / r.dt))
+            y = shaping.trapezoid(y, rise, round(stage.params["flat"] / r.dt))
+        else:
+            y = shaping.sosfilt(stage_sos(stage, r.dt), y)
+    _, rms_shaped = baseline.mean_rms(y, r.pre_start, r.pre_stop)
+    status.baseline[:] = r.sign * (base + coefficients[:, 2])
+    status.rms[:] = rms
+    status.rms_shaped[:] = rms_shaped
+    analyse_rows(y, corrected, raw, rms_shaped, r.analysis, slots, status)
+    return slots, status
+
+
+def process_waveforms(
+    waveforms: npt.ArrayLike,
+    dt: float,
+    config: ChainLike = None,
+    *,
+    threads: int | None = None,
+    saturation: tuple[float, float] | None = None,
+) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
+    """Find the pulses of a batch of waveforms and report every waveform's status.
+
+    Parameters
+    ----------
+    waveforms : array_like, shape (n_waveforms, n_samples)
+        Raw samples (int16 ADC codes or floats), input units.
+    dt : float
+        Sample spacing (ns).
+    config : Chain, mapping, path or None
+        Chain configuration (:func:`rfpmt.dsp.chain.load_chain`); default: the built-in chain.
+    threads : int, optional
+        Worker threads; default: the chain's ``threads`` (0 = one per core).
+    saturation : (float, float), optional
+        Raw values counted as saturated when the chain sets none; default: the dtype limits
+        for integers, none for floats.
+
+    Returns
+    -------
+    pulses : ndarray of :data:`PULSE_DTYPE`, shape (n_pulses,)
+        Sorted by waveform, then time.
+    status : ndarray of :data:`STATUS_DTYPE`, shape (n_waveforms,)
+
+    Raises
+    ------
+    DspTypeError, DspValueError
+        Waveforms of the wrong dtype or shape, or a bad ``dt``.
+    ChainConfigError
+        Invalid configuration, or one that does not fit the record.
+    """
+    raw = _check_waveforms(waveforms, dt)
+    chain = load_chain(config)
+    limits = saturation if saturation is not None else _saturation_default(raw.dtype)
+    resolved = resolve(chain, float(dt), raw.shape[1], limits)
+    if chain.engine == "fused" and chain.fusable:
+        workers = threads if threads is not None else chain.threads or default_threads()
+        slots, status = run_fused(raw, resolved, chain.precision, chain.block, workers)
+    else:
+        slots, status = run_composable(raw, chain, resolved)
+    return pulse_table(slots, status, float(dt)), status_table(status)
+
+
+def pulse_table(slots: HitSlots, status: WaveformStatus, dt: float) -> npt.NDArray[np.void]:
+    """Compact hit slots into a :data:`PULSE_DTYPE` table (times and charges times ``dt``)."""
+    used = np.arange(slots.time.shape[1])[None, :] < status.n_hits[:, None]
+    wf, _ = np.nonzero(used)
+    table = np.empty(wf.size, dtype=PULSE_DTYPE)
+    table["wf"] = wf
+    table["time"] = slots.time[used] * dt
+    table["amplitude"] = slots.amplitude[used]
+    table["charge"] = slots.charge[used] * dt
+    table["flags"] = slots.flags[used] | status.flags[wf]
+    return table
+
+
+def status_table(status: WaveformStatus) -> npt.NDArray[np.void]:
+    """Per-waveform :data:`STATUS_DTYPE` table."""
+    table = np.empty(status.baseline.shape[0], dtype=STATUS_DTYPE)
+    table["wf"] = np.arange(table.shape[0])
+    for name in STATUS_DTYPE.names or ():
+        if name != "wf":
+            table[name] = getattr(status, name)
+    return table
+
+
+def find_pulses(
+    waveforms: npt.ArrayLike, dt: float, config: ChainLike = None
+) -> npt.NDArray[np.void]:
+    """Find the pulses of a batch of digitised waveforms.
+
+    The default chain suits negative-going MCP anode pulses (``polarity = -1``): baseline from
+    the first 40 ns, RF pickup at 612.25 MHz fitted on the pulse-free samples and subtracted,
+    CR-RC^2 shaping, hysteresis hit finding at 5/2 times the shaped noise RMS, CFD at 30 % with
+    cubic interpolation. Set ``{"polarity": 1}`` for positive pulses.
+
+    Parameters
+    ----------
+    waveforms : array_like, shape (n_waveforms, n_samples)
+        Raw samples (int16 ADC codes or floats).
+    dt : float
+        Sample spacing (ns), e.g. ``0.2 * ns`` at 5 GS/s.
+    config : Chain, dict, path or None
+        Chain configuration merged over the defaults (:mod:`rfpmt.dsp.chain`).
+
+    Returns
+    -------
+    ndarray of :data:`PULSE_DTYPE`
+        One row per pulse: ``wf``, ``time`` (ns from the first sample), ``amplitude``,
+        ``charge`` and ``flags`` (:mod:`rfpmt.dsp.flags`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rfpmt.dsp import find_pulses
+    >>> t = np.arange(1024) * 0.2
+    >>> wf = 2000 - 300 * np.exp(-0.5 * ((t - 100) / 0.5) ** 2)
+    >>> rng = np.random.default_rng(0)
+    >>> waves = np.round(wf + rng.normal(0, 3, (4, 1024))).astype(np.int16)
+    >>> pulses = find_pulses(waves, 0.2)
+    >>> len(pulses), bool(np.all(np.abs(pulses["time"] - 99.35) < 0.05))
+    (4, True)
+    """
+    return process_waveforms(waveforms, dt, config)[0]

@@ -1,0 +1,258 @@
+"""Shaping filters: CR-RC^n, second-order sections, pole-zero, trapezoid, moving average.
+
+Recursive filters are described as second-order sections (``sos``, shape ``(n_sections, 6)``,
+rows ``[b0, b1, b2, 1, a1, a2]`` as in :func:`scipy.signal.sosfilt`) and run in direct form II
+transposed from a zero state (waveforms are baseline-subtracted first). The design functions
+discretise the analogue stages exactly at the sampling instants (impulse invariance of the
+exponentials), so a CR-RC^n stage on samples 0.2 ns apart has the poles of the analogue network.
+
+Two memory orders share the same recursion: :func:`sosfilt` runs along each row of a
+``(n_waveforms, n_samples)`` array (the composable tier); :func:`sosfilt_block` runs on a
+sample-major block ``(n_samples, n_lanes)`` with the lane loop innermost, so the compiler turns
+the independent recursions of neighbouring waveforms into SIMD instructions (the fused tier).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy import signal
+
+from rfpmt.dsp.errors import DspValueError
+from rfpmt.numba_config import kernel
+
+FloatArray = npt.NDArray[np.floating[Any]]
+
+
+def _positive(value: float, name: str) -> None:
+    if not (math.isfinite(value) and value > 0):
+        msg = f"{name}={value!r} must be a positive finite time (ns)"
+        raise DspValueError(msg)
+
+
+def crrc_sos(tau_diff: float, tau_int: float, order: int, dt: float) -> npt.NDArray[np.float64]:
+    """Second-order sections of a CR-RC^n shaper (one CR differentiator, n RC integrators).
+
+    Each stage is discretised with the exact exponential of its time constant: an RC stage is
+    ``y[k] = p y[k-1] + (1 - p) x[k]`` with ``p = exp(-dt / tau_int)`` (unit DC gain) and the CR
+    stage is ``y[k] = p_d (y[k-1] + x[k] - x[k-1])`` with ``p_d = exp(-dt / tau_diff)`` (unit gain
+    at high frequency). A ``tau_diff`` of ``inf`` leaves the differentiator out (RC^n).
+
+    Parameters
+    ----------
+    tau_diff : float
+        Differentiation time constant (ns), positive or ``inf``.
+    tau_int : float
+        Integration time constant (ns), positive.
+    order : int
+        Number of integrators n, 0 to 8.
+    dt : float
+        Sample spacing (ns).
+
+    Returns
+    -------
+    ndarray, shape (n_sections, 6)
+        Second-order sections, first-order stages paired two by two.
+    """
+    _positive(dt, "dt")
+    _positive(tau_int, "tau_int")
+    if not (tau_diff == math.inf or (math.isfinite(tau_diff) and tau_diff > 0)):
+        msg = f"tau_diff={tau_diff!r} must be a positive time (ns) or inf"
+        raise DspValueError(msg)
+    if not 0 <= order <= 8:
+        msg = f"order={order!r} must be an integer from 0 to 8"
+        raise DspValueError(msg)
+    stages: list[tuple[float, float, float]] = []  # (b0, b1, a1) of first-order stages
+    if tau_diff != math.inf:
+        p = math.exp(-dt / tau_diff)
+        stages.append((p, -p, -p))
+    p = math.exp(-dt / tau_int)
+    stages.extend([(1.0 - p, 0.0, -p)] * order)
+    return _pair_first_order(stages)
+
+
+def pole_zero_sos(tau: float, dt: float) -> npt.NDArray[np.float64]:
+    """Section that cancels an exponential decay of time constant ``tau`` (pole-zero correction).
+
+    ``y[k] = x[k] - p x[k-1]`` with ``p = exp(-dt / tau)`` turns ``exp(-t / tau)`` tails into a
+    single sample, so a following integrator sees a step-free baseline.
+
+    Parameters
+    ----------
+    tau : float
+        Decay time constant to cancel (ns).
+    dt : float
+        Sample spacing (ns).
+
+    Returns
+    -------
+    ndarray, shape (1, 6)
+    """
+    _positive(dt, "dt")
+    _positive(tau, "tau")
+    p = math.exp(-dt / tau)
+    return np.array([[1.0, -p, 0.0, 1.0, 0.0, 0.0]])
+
+
+def notch_sos(frequency: float, quality: float, dt: float) -> npt.NDArray[np.float64]:
+    """Second-order IIR notch at ``frequency`` (scipy.signal.iirnotch) as one section.
+
+    Parameters
+    ----------
+    frequency : float
+        Notch frequency in hepunits (e.g. ``612.25 * MHz``), below the Nyquist frequency.
+    quality : float
+        Quality factor ``frequency / bandwidth`` (-3 dB), positive.
+    dt : float
+        Sample spacing (ns).
+
+    Returns
+    -------
+    ndarray, shape (1, 6)
+    """
+    _positive(dt, "dt")
+    nyquist = 0.5 / dt
+    if not 0 < frequency < nyquist:
+        msg = f"frequency={frequency!r} must lie in (0, {nyquist!r}) (Nyquist, 1/ns)"
+        raise DspValueError(msg)
+    if not (math.isfinite(quality) and quality > 0):
+        msg = f"quality={quality!r} must be a positive finite number"
+        raise DspValueError(msg)
+    b, a = signal.iirnotch(frequency, quality, fs=1.0 / dt)
+    return np.concatenate([b, a])[None, :].astype(np.float64)
+
+
+def _pair_first_order(stages: list[tuple[float, float, float]]) -> npt.NDArray[np.float64]:
+    sections = []
+    for index in range(0, len(stages), 2):
+        b0, b1, a1 = stages[index]
+        if index + 1 < len(stages):
+            c0, c1, d1 = stages[index + 1]
+            sections.append([b0 * c0, b0 * c1 + b1 * c0, b1 * c1, 1.0, a1 + d1, a1 * d1])
+        else:
+            sections.append([b0, b1, 0.0, 1.0, a1, 0.0])
+    return np.array(sections, dtype=np.float64).reshape(-1, 6)
+
+
+@kernel()
+def sosfilt(sos: npt.NDArray[np.float64], x: FloatArray) -> FloatArray:
+    """Filter every row of ``x`` with second-order sections (direct form II transposed).
+
+    Parameters
+    ----------
+    sos : ndarray, shape (n_sections, 6)
+        Sections ``[b0, b1, b2, 1, a1, a2]``.
+    x : ndarray of float32 or float64, shape (n_waveforms, n_samples)
+        Input waveforms.
+
+    Returns
+    -------
+    ndarray, same shape and dtype as ``x``
+        Filtered waveforms, from a zero initial state.
+    """
+    out = x.copy()
+    for i in range(x.shape[0]):
+        for s in range(sos.shape[0]):
+            b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+            z1 = 0.0
+            z2 = 0.0
+            for j in range(x.shape[1]):
+                v = out[i, j]
+                y = b0 * v + z1
+                z1 = b1 * v - a1 * y + z2
+                z2 = b2 * v - a2 * y
+                out[i, j] = y
+    return out
+
+
+@kernel()
+def sosfilt_block(sos: FloatArray, xt: FloatArray, z1: FloatArray, z2: FloatArray) -> None:
+    """Filter a sample-major block in place with second-order sections.
+
+    Parameters
+    ----------
+    sos : ndarray, shape (n_sections, 6)
+        Sections, in the dtype of ``xt`` (float32 sections run the whole recursion in float32).
+    xt : ndarray of float32 or float64, shape (n_samples, n_lanes)
+        One waveform per column; overwritten by the filtered waveforms.
+    z1, z2 : ndarray, shape (n_sections, n_lanes)
+        Scratch for the two filter states (same dtype as ``xt``); set to zero here.
+    """
+    z1[:] = 0.0
+    z2[:] = 0.0
+    lanes = xt.shape[1]
+    for t in range(xt.shape[0]):
+        for s in range(sos.shape[0]):
+            b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+            for w in range(lanes):
+                v = xt[t, w]
+                y = b0 * v + z1[s, w]
+                z1[s, w] = b1 * v - a1 * y + z2[s, w]
+                z2[s, w] = b2 * v - a2 * y
+                xt[t, w] = y
+
+
+@kernel()
+def moving_average(x: FloatArray, length: int) -> FloatArray:
+    """Causal moving average of ``length`` samples along every row (running sum).
+
+    Parameters
+    ----------
+    x : ndarray of float, shape (n_waveforms, n_samples)
+    length : int
+        Window length in samples, >= 1. The first ``length - 1`` outputs average the samples
+        seen so far padded with zeros (the input is baseline-subtracted).
+
+    Returns
+    -------
+    ndarray, same shape and dtype as ``x``
+    """
+    out = np.empty_like(x)
+    for i in range(x.shape[0]):
+        total = 0.0
+        for j in range(x.shape[1]):
+            total += x[i, j]
+            if j >= length:
+                total -= x[i, j - length]
+            out[i, j] = total / length
+    return out
+
+
+@kernel()
+def trapezoid(x: FloatArray, rise: int, flat: int) -> FloatArray:
+    """Trapezoidal filter: mean of the last ``rise`` samples minus the mean of the ``rise``
+    samples that end ``flat`` samples earlier, along every row.
+
+    A step of height h becomes a trapezoid of height h with ramps of ``rise`` samples and a
+    flat top of ``flat + 1`` samples; a pulse of area q becomes a pulse of area ~0 whose
+    positive lobe holds q.
+
+    Parameters
+    ----------
+    x : ndarray of float, shape (n_waveforms, n_samples)
+    rise : int
+        Ramp length in samples, >= 1.
+    flat : int
+        Flat-top gap in samples, >= 0.
+
+    Returns
+    -------
+    ndarray, same shape and dtype as ``x``
+    """
+    out = np.empty_like(x)
+    lag = rise + flat
+    for i in range(x.shape[0]):
+        total = 0.0
+        for j in range(x.shape[1]):
+            total += x[i, j]
+            if j >= rise:
+                total -= x[i, j - rise]
+            if j >= lag:
+                total -= x[i, j - lag]
+            if j >= lag + rise:
+                total += x[i, j - lag - rise]
+            out[i, j] = total / rise
+    return out

@@ -1,0 +1,173 @@
+"""Pulse timing: digital constant-fraction discrimination and leading edge with walk correction.
+
+All times here are in samples from the first sample of the record (fractional); callers
+multiply by the sample spacing. The crossing search walks *backwards* from the pulse maximum to
+the last sample below the threshold, so noise before the pulse cannot trigger it, and
+interpolates between that sample and the next one, linearly or with the cubic through four
+neighbouring samples (Lagrange, root by safeguarded Newton iteration).
+
+* **CFD**: threshold ``fraction * peak`` of the shaped pulse; amplitude walk cancels to first
+  order. The peak is the highest sample refined by a parabola through its neighbours (or the
+  highest sample alone); with the latter and linear interpolation it is the same algorithm as
+  dspeed's ``interpolated_time_point_thresh(w, f * max, argmax, 0, 'l')``.
+* **Leading edge**: a fixed threshold, then ``t - c (threshold / amplitude)^p`` removes the walk
+  (exact with ``p = 1`` and ``c`` = the 0-to-100 % rise time for a linear edge).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy.typing as npt
+
+from rfpmt.numba_config import kernel
+
+
+@kernel()
+def peak_index(y: npt.NDArray[Any], start: int, stop: int) -> int:
+    """Index of the maximum of ``y[start:stop]`` (first one on ties), ``start < stop``."""
+    best = start
+    value = y[start]
+    for t in range(start + 1, stop):
+        if y[t] > value:
+            value = y[t]
+            best = t
+    return best
+
+
+@kernel()
+def cubic_crossing(y: npt.NDArray[Any], i: int, threshold: float) -> float:
+    """Fraction ``u`` in [0, 1] where the cubic through ``y[i-1:i+3]`` reaches ``threshold``.
+
+    Requires ``1 <= i`` and ``i + 2 < len(y)`` and ``y[i] < threshold <= y[i + 1]``.
+    """
+    ym = float(y[i - 1])
+    y0 = float(y[i])
+    y1 = float(y[i + 1])
+    y2 = float(y[i + 2])
+    c1 = -ym / 3.0 - y0 / 2.0 + y1 - y2 / 6.0
+    c2 = 0.5 * (ym + y1) - y0
+    c3 = (y2 - ym) / 6.0 + 0.5 * (y0 - y1)
+    low = 0.0
+    high = 1.0
+    u = (threshold - y0) / (y1 - y0)
+    for _ in range(30):
+        f = y0 - threshold + u * (c1 + u * (c2 + u * c3))
+        if f < 0.0:
+            low = u
+        else:
+            high = u
+        slope = c1 + u * (2.0 * c2 + 3.0 * u * c3)
+        step = u - f / slope if slope != 0.0 else -1.0
+        if low < step < high:
+            if abs(step - u) < 1e-12:
+                return step
+            u = step
+        else:
+            u = 0.5 * (low + high)
+            if high - low < 1e-12:
+                return u
+    return u
+
+
+@kernel()
+def threshold_crossing(
+    y: npt.NDArray[Any], peak: int, threshold: float, cubic: bool
+) -> tuple[float, bool]:
+    """Time (samples) where ``y`` last rises through ``threshold`` before index ``peak``.
+
+    Parameters
+    ----------
+    y : ndarray, shape (n_samples,)
+        Shaped waveform, positive pulse.
+    peak : int
+        Index of the pulse maximum (the search walks back from here).
+    threshold : float
+        Threshold in the units of ``y``.
+    cubic : bool
+        Cubic (True) or linear (False) interpolation between samples.
+
+    Returns
+    -------
+    time : float
+        Crossing time in samples; ``peak`` when no crossing was found.
+    ok : bool
+        False when no sample before ``peak`` lies below ``threshold``.
+    """
+    for i in range(peak - 1, -1, -1):
+        if y[i] < threshold <= y[i + 1]:
+            if cubic and i >= 1 and i + 2 < y.shape[0]:
+                return i + cubic_crossing(y, i, threshold), True
+            return i + (threshold - y[i]) / (y[i + 1] - y[i]), True
+    return float(peak), False
+
+
+@kernel()
+def peak_value(y: npt.NDArray[Any], peak: int, parabola: bool) -> float:
+    """Height of the maximum at sample ``peak``: the sample, or the vertex of the parabola
+    through it and its two neighbours (removes most of the sampling-phase dependence)."""
+    top = float(y[peak])
+    if not parabola or peak < 1 or peak + 1 >= y.shape[0]:
+        return top
+    left = float(y[peak - 1])
+    right = float(y[peak + 1])
+    curvature = left - 2.0 * top + right
+    if not curvature < 0.0:
+        return top
+    return top - 0.125 * (right - left) ** 2 / curvature
+
+
+@kernel()
+def cfd_time(
+    y: npt.NDArray[Any], start: int, stop: int, fraction: float, cubic: bool, parabola: bool
+) -> tuple[float, float, bool]:
+    """Constant-fraction time of the pulse in ``y[start:stop]``.
+
+    Parameters
+    ----------
+    y : ndarray, shape (n_samples,)
+        Shaped waveform, positive pulse.
+    start, stop : int
+        Hit interval (the crossing may lie before ``start``).
+    fraction : float
+        Constant fraction in (0, 1).
+    cubic : bool
+        Cubic or linear interpolation.
+    parabola : bool
+        Amplitude from the parabola through the three highest samples (True) or the highest
+        sample (False, as dspeed).
+
+    Returns
+    -------
+    time : float
+        Samples from the first sample of the record.
+    amplitude : float
+        Pulse height in the interval (units of ``y``), :func:`peak_value`.
+    ok : bool
+        False when no crossing was found (time is then the peak index).
+    """
+    peak = peak_index(y, start, stop)
+    amplitude = peak_value(y, peak, parabola)
+    time, ok = threshold_crossing(y, peak, fraction * amplitude, cubic)
+    return time, amplitude, ok
+
+
+@kernel()
+def walk_correct(
+    time: float, amplitude: float, threshold: float, coefficient: float, exponent: float
+) -> float:
+    """Leading-edge walk correction ``time - coefficient * (threshold / amplitude)^exponent``.
+
+    Parameters
+    ----------
+    time : float
+        Leading-edge time (samples).
+    amplitude, threshold : float
+        Pulse amplitude and leading-edge threshold (same units, amplitude > 0).
+    coefficient : float
+        Walk at ``amplitude == threshold`` (samples).
+    exponent : float
+        Power of ``threshold / amplitude`` (1 for a linear edge).
+    """
+    correction: float = coefficient * (threshold / amplitude) ** exponent
+    return time - correction

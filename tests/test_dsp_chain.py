@@ -1,0 +1,169 @@
+"""Chain configuration: strict validation with units, TOML files, tiers that agree."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hepunits import MHz, ns
+
+from rfpmt.dsp import find_pulses, synthetic
+from rfpmt.dsp.chain import default_chain_text, load_chain, resolve
+from rfpmt.dsp.errors import ChainConfigError, DspTypeError, DspValueError
+from rfpmt.dsp.pulses import process_waveforms
+
+DT = 0.2 * ns
+
+
+def test_default_chain_values() -> None:
+    chain = load_chain()
+    assert chain.polarity == -1
+    assert chain.rf_method == "fit"
+    assert chain.rf_frequency == pytest.approx(612.25 * MHz)
+    assert chain.baseline_stop == pytest.approx(40 * ns)
+    assert chain.shaping[0].kind == "crrc"
+    assert chain.fusable
+    assert load_chain(chain) is chain
+    assert "612.25 MHz" in default_chain_text()
+
+
+@pytest.mark.parametrize(
+    ("config", "match"),
+    [
+        ({"colour": 1}, "colour"),
+        ({"hits": {"arms": 5}}, "arms"),
+        ({"hits": {"min_gap": "2 MHz"}}, "hits.min_gap"),
+        ({"hits": {"min_gap": 2}}, "hits.min_gap"),
+        ({"hits": {"pre": "-1 ns"}}, "hits.pre"),
+        ({"hits": {"disarm": 6.0}}, "hits.disarm"),
+        ({"hits": {"max_hits": 0}}, "hits.max_hits"),
+        ({"rf": {"frequency": "612.25 ns"}}, "rf.frequency"),
+        ({"rf": {"method": "wavelet"}}, "rf.method"),
+        ({"timing": {"fraction": 1.5}}, "timing.fraction"),
+        ({"timing": {"interpolation": "spline"}}, "timing.interpolation"),
+        ({"polarity": 0}, "polarity"),
+        ({"precision": "float16"}, "precision"),
+        ({"baseline": {"start": "50 ns"}}, "baseline.stop"),
+        ({"shaping": [{"type": "crrc", "tau_int": "1 ns"}]}, r"shaping\[0\].*tau_diff"),
+        (
+            {"shaping": [{"type": "crrc", "tau_diff": "inf", "tau_int": "0 ns", "order": 2}]},
+            r"shaping\[0\].tau_int",
+        ),
+        ({"shaping": [{"type": "bessel"}]}, r"shaping\[0\].type"),
+        ({"shaping": [{"type": "sos", "sos": [[1, 0, 0]]}]}, r"shaping\[0\].sos"),
+        ({"shaping": {"type": "crrc"}}, "shaping"),
+        ({"saturation": {"low": 10, "high": 5}}, "saturation.high"),
+    ],
+)
+def test_invalid_configurations_name_the_key(config: dict, match: str) -> None:
+    with pytest.raises(ChainConfigError, match=match):
+        load_chain(config)
+
+
+def test_resolve_checks_the_record() -> None:
+    chain = load_chain()
+    with pytest.raises(ChainConfigError, match=r"baseline\.stop"):
+        resolve(chain, DT, 100, (0.0, 1.0))  # 40 ns is 200 samples
+    with pytest.raises(ChainConfigError, match="Nyquist"):
+        resolve(chain, 1.0 * ns, 1000, (0.0, 1.0))  # 612 MHz above 500 MHz
+
+
+def test_toml_file_round_trip(tmp_path: Path) -> None:
+    path = tmp_path / "chain.toml"
+    path.write_text(
+        'polarity = 1\n[hits]\narm = 7.0\n[[shaping]]\ntype = "moving_average"\nlength = "1 ns"\n'
+    )
+    chain = load_chain(path)
+    assert chain.polarity == 1
+    assert chain.arm == 7.0
+    assert chain.disarm == 2.0
+    assert chain.shaping[0].params["length"] == pytest.approx(1 * ns)
+    assert not chain.fusable
+    (tmp_path / "bad.toml").write_text("polarity = = 1")
+    with pytest.raises(ChainConfigError, match="not valid TOML"):
+        load_chain(tmp_path / "bad.toml")
+    with pytest.raises(ChainConfigError, match="cannot be read"):
+        load_chain(tmp_path / "missing.toml")
+
+
+def _waves(n: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(4)
+    starts = 60 * ns + rng.uniform(0, 50 * ns, n)
+    x = synthetic.waveforms(
+        synthetic.mcp_template(),
+        768,
+        DT,
+        starts,
+        rng.uniform(50, 500, n),
+        noise=2.0,
+        pickup=15.0,
+        pickup_phase=rng.uniform(0, 2 * math.pi, n),
+        baseline=2000,
+        rng=rng,
+    )
+    return synthetic.quantise(x), starts
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {},
+        {"rf": {"method": "notch"}},
+        {"baseline": {"estimator": "median"}},
+        {"timing": {"method": "leading_edge", "walk_coefficient": "0.5 ns"}},
+        {
+            "shaping": [
+                {"type": "pole_zero", "tau": "30 ns"},
+                {"type": "sos", "sos": [[0.5, 0.5, 0, 1, 0, 0]]},
+            ]
+        },
+    ],
+)
+def test_fused_and_composable_tiers_agree(extra: dict) -> None:
+    raw, _ = _waves()
+    fused, fused_status = process_waveforms(raw, DT, {**extra, "precision": "float64", "block": 16})
+    composable, status = process_waveforms(raw, DT, {**extra, "engine": "composable"})
+    assert np.array_equal(fused["wf"], composable["wf"])
+    assert np.array_equal(fused["flags"], composable["flags"])
+    for name in ("time", "amplitude", "charge"):
+        np.testing.assert_allclose(fused[name], composable[name], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fused_status["rf_amplitude"], status["rf_amplitude"], rtol=1e-9)
+    # float32 blocks, several threads: the same pulses to float32 rounding (< 1 fs)
+    single, _ = process_waveforms(raw, DT, {**extra, "block": 16}, threads=3)
+    assert np.array_equal(single["wf"], fused["wf"])
+    np.testing.assert_allclose(single["time"], fused["time"], atol=1e-5 * ns)
+
+
+@pytest.mark.parametrize(
+    "stage",
+    [
+        {"type": "moving_average", "length": "1 ns"},
+        {"type": "trapezoid", "rise": "1 ns", "flat": "0.4 ns"},
+    ],
+)
+def test_fir_shapers_run_composable(stage: dict) -> None:
+    raw, starts = _waves()
+    pulses = find_pulses(raw, DT, {"shaping": [stage]})
+    assert np.array_equal(np.unique(pulses["wf"]), np.arange(len(starts)))
+    main = pulses[np.r_[True, pulses["wf"][1:] != pulses["wf"][:-1]]]
+    offset = main["time"] - starts
+    assert np.std(offset) < 0.1 * ns  # the same delay for every pulse
+
+
+def test_bad_waveforms() -> None:
+    with pytest.raises(DspValueError, match="2-D"):
+        find_pulses(np.zeros(100), DT)
+    with pytest.raises(DspTypeError, match="dtype"):
+        find_pulses(np.zeros((2, 100), dtype=complex), DT)
+    with pytest.raises(DspValueError, match="dt"):
+        find_pulses(np.zeros((2, 300)), -1.0)
+    with pytest.raises(DspValueError, match="NaN"):
+        find_pulses(np.full((2, 300), np.nan), DT)
+
+
+def test_empty_batch() -> None:
+    pulses, status = process_waveforms(np.zeros((0, 512), np.int16), DT)
+    assert pulses.size == 0
+    assert status.size == 0

@@ -1,0 +1,147 @@
+"""Hit finding: hysteresis intervals (hypothesis), pile-up, saturation and status flags."""
+
+from __future__ import annotations
+
+import numpy as np
+from hepunits import ns
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from rfpmt.dsp import find_pulses, flags, synthetic
+from rfpmt.dsp.hitfinding import find_hits
+from rfpmt.dsp.pulses import process_waveforms
+
+DT = 0.2 * ns
+TEMPLATE = synthetic.mcp_template()
+EVERYTHING = np.array([np.inf])
+
+
+def _hits(y: np.ndarray, arm: float, disarm: float, min_gap: int, capacity: int = 64) -> tuple:
+    starts = np.zeros(capacity, np.int64)
+    stops = np.zeros(capacity, np.int64)
+    bits = np.zeros(capacity, np.uint32)
+    n, overflow = find_hits(
+        y, EVERYTHING, y.size, arm, disarm, min_gap, 1e9, 0, starts, stops, bits
+    )
+    return starts[:n], stops[:n], bits[:n], overflow
+
+
+@given(
+    y=arrays(np.float64, st.integers(1, 300), elements=st.floats(-5, 20)),
+    arm=st.floats(1, 10),
+    hysteresis=st.floats(0, 5),
+    min_gap=st.integers(0, 12),
+)
+def test_hit_intervals(y: np.ndarray, arm: float, hysteresis: float, min_gap: int) -> None:
+    disarm = arm - hysteresis
+    starts, stops, bits, overflow = _hits(y, arm, disarm, min_gap, capacity=y.size)
+    assert not overflow
+    # sorted, disjoint, separated by at least min_gap
+    assert np.all(starts < stops)
+    assert np.all(starts[1:] - stops[:-1] >= max(min_gap, 1))
+    # a hit starts at an arm crossing and ends at the first sample below disarm
+    assert np.all(y[starts] >= arm)
+    inside = stops < y.size
+    assert np.all(y[stops[inside]] < disarm)
+    assert np.array_equal(bits & flags.TRUNCATED > 0, ~inside)
+    # every sample at or above arm is inside a hit
+    covered = np.zeros(y.size, bool)
+    for a, b in zip(starts, stops, strict=True):
+        covered[a:b] = True
+    assert np.all(covered[y >= arm])
+    # between hits nothing reaches arm; with min_gap = 0 nothing inside a hit is below disarm
+    if min_gap <= 1:
+        for a, b in zip(starts, stops, strict=True):
+            assert np.all(y[a:b] >= disarm)
+
+
+@given(
+    y=arrays(np.float64, st.integers(1, 200), elements=st.floats(-5, 20)),
+    capacity=st.integers(1, 4),
+)
+def test_overflow_keeps_the_first_hits(y: np.ndarray, capacity: int) -> None:
+    all_starts, all_stops, _, _ = _hits(y, 6.0, 3.0, 2, capacity=y.size)
+    starts, stops, _, overflow = _hits(y, 6.0, 3.0, 2, capacity=capacity)
+    assert overflow == (all_starts.size > capacity)
+    assert np.array_equal(starts, all_starts[:capacity])
+    assert np.array_equal(stops, all_stops[:capacity])
+
+
+def test_noisy_tail_is_one_hit() -> None:
+    # a pulse whose tail wiggles around the arm threshold: hysteresis plus min_gap keep it one
+    y = np.zeros(200)
+    y[50:60] = 40.0
+    y[60:100] = 5.0 + 3.0 * np.sin(np.arange(40) * 1.3)  # crosses arm = 5 many times
+    starts, stops, _, _ = _hits(y, 5.0, 1.0, 5)
+    assert starts.size == 1
+    assert starts[0] == 50
+    assert stops[0] == 100
+    # without hysteresis (disarm = arm) and no gap the same tail gives many hits
+    assert _hits(y, 5.0, 5.0, 0)[0].size > 5
+
+
+def _record(starts: list[float], amplitude: float = 200.0, n: int = 1024) -> np.ndarray:
+    rng = np.random.default_rng(5)
+    x = sum(
+        synthetic.waveforms(TEMPLATE, n, DT, np.array([s]), amplitude, noise=0.0) for s in starts
+    )
+    return synthetic.quantise(2000 + x + rng.normal(0, 2, (1, n)))
+
+
+def test_one_isolated_pulse_gives_one_hit_over_many_records() -> None:
+    rng = np.random.default_rng(9)
+    starts = 60 * ns + rng.uniform(0, 100 * ns, 300)
+    amplitude = rng.uniform(30, 2000, 300)
+    x = synthetic.waveforms(
+        TEMPLATE, 1024, DT, starts, amplitude, noise=2.0, baseline=2000, rng=rng
+    )
+    pulses = find_pulses(synthetic.quantise(x), DT)
+    assert np.array_equal(pulses["wf"], np.arange(300))
+    assert np.all(pulses["flags"] == 0)
+
+
+def test_close_pulses_are_pileup_far_ones_are_not() -> None:
+    close = find_pulses(_record([60 * ns, 63 * ns]), DT)
+    assert close.size >= 1
+    assert np.all(close["flags"] & flags.PILEUP)
+    far = find_pulses(_record([60 * ns, 120 * ns]), DT)
+    assert far.size == 2
+    assert np.all(far["flags"] == 0)
+    # a second pulse in the integration window of the first (resolution = pre + post)
+    near = find_pulses(_record([60 * ns, 66 * ns]), DT)
+    assert np.all(near["flags"] & flags.PILEUP)
+
+
+def test_saturation_truncation_and_status_flags() -> None:
+    saturated = _record([60 * ns], amplitude=2500.0)  # 2000 - 2500 clips at code 0
+    pulses = find_pulses(saturated, DT, {"saturation": {"low": 0, "high": 4095}})
+    assert pulses.size == 1
+    assert pulses["flags"][0] & flags.SATURATED
+    assert not find_pulses(_record([60 * ns]), DT, {"saturation": {"low": 0, "high": 4095}})[
+        "flags"
+    ].any()
+    truncated = find_pulses(_record([203 * ns]), DT)
+    assert truncated.size == 1
+    assert truncated["flags"][0] & flags.TRUNCATED
+    many = _record([60 * ns, 90 * ns, 120 * ns, 150 * ns])
+    pulses, status = process_waveforms(many, DT, {"hits": {"max_hits": 2}})
+    assert pulses.size == 2
+    assert status["flags"][0] & flags.TOO_MANY_HITS
+    assert np.all(pulses["flags"] & flags.TOO_MANY_HITS)
+    quiet = synthetic.quantise(2000 + np.random.default_rng(1).normal(0, 2, (3, 1024)))
+    pulses, status = process_waveforms(quiet, DT)
+    assert pulses.size == 0
+    assert np.all(status["flags"] == flags.NO_PULSE)
+    masked = {"rf": {"guard_before": "300 ns", "guard_after": "300 ns"}}
+    pulses, status = process_waveforms(_record([60 * ns]), DT, masked)
+    assert status["flags"][0] & flags.RF_FIT_FAILED
+    assert pulses["flags"][0] & flags.RF_FIT_FAILED
+    assert status["rf_amplitude"][0] == 0.0
+
+
+def test_flag_counts() -> None:
+    counts = flags.count_flags([flags.PILEUP | flags.SATURATED, flags.PILEUP, 0])
+    assert counts["pileup"] == 2
+    assert counts["saturated"] == 1
+    assert counts["no_pulse"] == 0

@@ -1,0 +1,385 @@
+"""Every DSP kernel: compiled versus pure-Python form, and against independent references."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from rfpmt.dsp import analysis, baseline, fused, hitfinding, rf_removal, shaping, timing
+from rfpmt.dsp.chain import load_chain, resolve
+from rfpmt.dsp.errors import DspValueError
+from rfpmt.dsp.flags import NO_PULSE, SATURATED
+
+RNG_SEED = 20261213
+FLOATS = [np.float32, np.float64]
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(RNG_SEED)
+
+
+def _close(a: object, b: object, dtype: type = np.float64) -> None:
+    rtol = 2e-5 if dtype == np.float32 else 1e-12
+    np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=rtol, atol=rtol)
+
+
+class TestBaseline:
+    @pytest.mark.parametrize("dtype", [np.int16, *FLOATS])
+    def test_mean_rms_compiled_python_numpy(self, rng: np.random.Generator, dtype: type) -> None:
+        x = (rng.normal(2000, 5, (6, 300))).astype(dtype)
+        mean, rms = baseline.mean_rms(x, 10, 210)
+        py_mean, py_rms = baseline.mean_rms.py_func(x, 10, 210)
+        _close(mean, py_mean)
+        _close(rms, py_rms)
+        _close(mean, x[:, 10:210].astype(float).mean(axis=1))
+        _close(rms, x[:, 10:210].astype(float).std(axis=1, ddof=1))
+
+    def test_median_mad_ignores_a_spike(self, rng: np.random.Generator) -> None:
+        x = rng.normal(100, 2, (4, 401))
+        x[:, 50:60] += 500  # a pulse in the pre-trigger region
+        median, sigma = baseline.median_mad(x, 0, 401)
+        py = baseline.median_mad.py_func(x, 0, 401)
+        _close(median, py[0])
+        _close(sigma, py[1])
+        np.testing.assert_allclose(median, np.median(x, axis=1))
+        # 401 samples: the MAD sigma has ~5 % relative spread; 4 sigma is 20 %
+        assert np.all(np.abs(sigma / 2 - 1) < 0.2)
+        assert np.all(np.abs(median - 100) < 4 * 2 * 1.25 / math.sqrt(401) + 2 * 10 / 401)
+
+    def test_fused_pre_trigger_stats(self, rng: np.random.Generator) -> None:
+        row = rng.normal(1500, 3, 500).astype(np.float32)
+        got = fused.pre_trigger_stats(row, 0, 400)
+        py = fused.pre_trigger_stats.py_func(row, 0, 400)
+        ref = baseline.mean_rms(row[None, :], 0, 400)
+        # fastmath reorders the float64 sums: agreement to rounding of ~1e-12 per term
+        np.testing.assert_allclose(got, py, rtol=1e-8)
+        np.testing.assert_allclose(got, [ref[0][0], ref[1][0]], rtol=1e-8)
+
+
+class TestShaping:
+    def test_crrc_matches_analytic_impulse_response(self) -> None:
+        dt, tau = 0.2, 1.0
+        sos = shaping.crrc_sos(math.inf, tau, 2, dt)
+        x = np.zeros((1, 200))
+        x[0, 0] = 1.0
+        y = shaping.sosfilt(sos, x)[0]
+        p = math.exp(-dt / tau)
+        k = np.arange(200)
+        # two exact RC stages: (1 - p)^2 (k + 1) p^k
+        np.testing.assert_allclose(y, (1 - p) ** 2 * (k + 1) * p**k, rtol=1e-12, atol=1e-15)
+
+    def test_cr_stage_step_response(self) -> None:
+        dt, tau = 0.2, 5.0
+        sos = shaping.crrc_sos(tau, 1.0, 0, dt)
+        y = shaping.sosfilt(sos, np.ones((1, 100)))[0]
+        np.testing.assert_allclose(y, np.exp(-dt / tau) ** (np.arange(100) + 1), rtol=1e-12)
+
+    @pytest.mark.parametrize("dtype", FLOATS)
+    def test_sosfilt_against_scipy_and_python(self, rng: np.random.Generator, dtype: type) -> None:
+        sos = np.concatenate(
+            [shaping.crrc_sos(20.0, 0.4, 3, 0.2), shaping.notch_sos(0.61225, 10.0, 0.2)]
+        )
+        x = rng.normal(0, 1, (3, 400)).astype(dtype)
+        y = shaping.sosfilt(sos, x)
+        _close(y, shaping.sosfilt.py_func(sos, x), dtype)
+        _close(y, signal.sosfilt(sos, x.astype(float), axis=1), dtype)
+        b, a = signal.sos2tf(sos)
+        _close(y, signal.lfilter(b, a, x.astype(float), axis=1), dtype)
+
+    @pytest.mark.parametrize("dtype", FLOATS)
+    def test_sosfilt_block_equals_rows(self, rng: np.random.Generator, dtype: type) -> None:
+        sos = shaping.crrc_sos(50.0, 0.3, 2, 0.2)
+        x = rng.normal(0, 1, (5, 300))
+        xt = np.ascontiguousarray(x.T).astype(dtype)
+        z1 = np.empty((sos.shape[0], 5), dtype)
+        z2 = np.empty_like(z1)
+        ref = xt.copy()
+        shaping.sosfilt_block(sos.astype(dtype), xt, z1, z2)
+        shaping.sosfilt_block.py_func(sos.astype(dtype), ref, z1, z2)
+        _close(xt, ref, dtype)
+        _close(xt.T, signal.sosfilt(sos, x, axis=1), dtype)
+
+    def test_pole_zero_cancels_exponential(self) -> None:
+        dt, tau = 0.2, 7.0
+        x = np.exp(-np.arange(300) * dt / tau)[None, :]
+        y = shaping.sosfilt(shaping.pole_zero_sos(tau, dt), x)[0]
+        assert y[0] == 1.0
+        np.testing.assert_allclose(y[1:], 0.0, atol=1e-14)
+
+    def test_moving_average_and_trapezoid(self, rng: np.random.Generator) -> None:
+        x = rng.normal(0, 1, (2, 200))
+        ma = shaping.moving_average(x, 7)
+        _close(ma, shaping.moving_average.py_func(x, 7))
+        _close(ma, np.array([np.convolve(r, np.ones(7) / 7)[:200] for r in x]))
+        rise, flat = 5, 3
+        kernel = np.concatenate([np.ones(rise), np.zeros(flat), -np.ones(rise)]) / rise
+        tr = shaping.trapezoid(x, rise, flat)
+        _close(tr, shaping.trapezoid.py_func(x, rise, flat))
+        _close(tr, np.array([np.convolve(r, kernel)[:200] for r in x]))
+
+    def test_trapezoid_of_a_step_is_flat_topped(self) -> None:
+        x = np.zeros((1, 60))
+        x[0, 10:] = 2.0
+        y = shaping.trapezoid(x, 5, 4)[0]
+        np.testing.assert_allclose(y[14:19], 2.0)  # flat top of flat + 1 samples
+        np.testing.assert_allclose(y[28:], 0.0, atol=1e-15)
+
+    def test_design_errors_name_the_argument(self) -> None:
+        with pytest.raises(DspValueError, match="tau_int"):
+            shaping.crrc_sos(10.0, -1.0, 2, 0.2)
+        with pytest.raises(DspValueError, match="order"):
+            shaping.crrc_sos(10.0, 1.0, 9, 0.2)
+        with pytest.raises(DspValueError, match="frequency"):
+            shaping.notch_sos(3.0, 10.0, 0.2)
+
+
+class TestRfRemoval:
+    def test_fit_recovers_pickup_next_to_a_pulse(self, rng: np.random.Generator) -> None:
+        n, m, dt, f = 4, 1024, 0.2, 0.61225
+        cos_t, sin_t = rf_removal.rf_basis(m, dt, f)
+        a, b, offset = 12.0, -7.0, 3.0
+        x = 100.0 + offset + a * cos_t + b * sin_t + rng.normal(0, 1, (n, m))
+        x[:, 400:430] += 400.0  # a pulse: must be masked out
+        base = np.full(n, 100.0)
+        good = rf_removal.pulse_free_mask(x, base, np.full(n, 40.0), 10, 75)
+        np.testing.assert_array_equal(
+            good, rf_removal.pulse_free_mask.py_func(x, base, np.full(n, 40.0), 10, 75)
+        )
+        assert not good[:, 384:512].any()
+        assert good[:, :384].all()
+        assert good[:, 512:].all()
+        coefficients, ok = rf_removal.rf_fit(x, base, good, cos_t, sin_t)
+        py = rf_removal.rf_fit.py_func(x, base, good, cos_t, sin_t)
+        _close(coefficients, py[0])
+        assert ok.all()
+        # ~900 samples of unit noise: coefficient errors ~ sqrt(2/900) = 0.05; 4 sigma 0.2
+        np.testing.assert_allclose(coefficients, [[a, b, offset]] * n, atol=0.2)
+        y = rf_removal.rf_subtract(x, base, coefficients, cos_t, sin_t)
+        _close(y, rf_removal.rf_subtract.py_func(x, base, coefficients, cos_t, sin_t))
+        assert abs(y[:, good[0]].std() - 1.0) < 0.05
+
+    def test_solve_and_failure(self) -> None:
+        sums = np.zeros(9)
+        assert rf_removal.solve_rf(sums) == (0.0, 0.0, 0.0, False)
+        assert rf_removal.solve_rf.py_func(sums) == (0.0, 0.0, 0.0, False)
+        good = np.zeros(6, dtype=bool)
+        rf_removal.good_tiles(np.array([0, 0, 5.0, 0, 0, 0]), 1.0, 1, 2, good)
+        np.testing.assert_array_equal(good, [True, False, False, False, False, True])
+        again = np.zeros(6, dtype=bool)
+        rf_removal.good_tiles.py_func(np.array([0, 0, 5.0, 0, 0, 0]), 1.0, 1, 2, again)
+        np.testing.assert_array_equal(good, again)
+
+    def test_basis_rejects_frequency_above_nyquist(self) -> None:
+        with pytest.raises(DspValueError, match="frequency"):
+            rf_removal.rf_basis(100, 1.0, 0.7)
+
+
+class TestTiming:
+    def test_linear_crossing_on_a_ramp(self) -> None:
+        y = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 4.0])
+        for function in (timing.threshold_crossing, timing.threshold_crossing.py_func):
+            time, ok = function(y, 5, 2.5, False)
+            assert ok
+            assert time == pytest.approx(2.5, abs=1e-14)
+
+    def test_cubic_is_exact_for_cubic_signal(self) -> None:
+        t = np.arange(12, dtype=float)
+        y = 0.01 * (t - 1) ** 3 + 0.2 * t
+        threshold = 0.01 * (4.3 - 1) ** 3 + 0.2 * 4.3
+        u = timing.cubic_crossing(y, 4, threshold)
+        assert u == pytest.approx(timing.cubic_crossing.py_func(y, 4, threshold), abs=1e-14)
+        assert 4 + u == pytest.approx(4.3, abs=1e-10)
+
+    @pytest.mark.parametrize("dtype", FLOATS)
+    def test_cfd_compiled_python(self, dtype: type) -> None:
+        t = np.arange(64, dtype=float)
+        y = (100 * np.exp(-0.5 * ((t - 30.37) / 3.0) ** 2)).astype(dtype)
+        for cubic in (False, True):
+            for parabola in (False, True):
+                got = timing.cfd_time(y, 25, 40, 0.3, cubic, parabola)
+                py = timing.cfd_time.py_func(y, 25, 40, 0.3, cubic, parabola)
+                assert got == pytest.approx(py, rel=1e-6 if dtype == np.float32 else 1e-12)
+        # parabola vertex of a Gaussian sampled 3 samples per sigma: within 0.2 % of the peak
+        assert timing.peak_value(y, 30, True) == pytest.approx(100, rel=2e-3)
+        assert timing.peak_value(y, 30, True) == pytest.approx(
+            timing.peak_value.py_func(y, 30, True), rel=1e-12 if dtype == np.float64 else 1e-6
+        )
+        assert timing.peak_index(y, 0, 64) == timing.peak_index.py_func(y, 0, 64) == 30
+
+    def test_no_crossing_is_flagged(self) -> None:
+        y = np.array([5.0, 4.0, 3.0, 2.0])
+        time, amplitude, ok = timing.cfd_time(y, 0, 4, 0.5, True, True)
+        assert not ok
+        assert time == 0.0
+        assert amplitude == 5.0
+
+    def test_walk_correction_of_a_linear_edge(self) -> None:
+        # linear edge from t0 over rise r to height A: crossing = t0 + r * thr / A
+        t0, rise, threshold = 10.0, 4.0, 3.0
+        for amplitude in (5.0, 20.0, 300.0):
+            t = np.arange(40, dtype=float)
+            y = np.clip((t - t0) / rise, 0, 1) * amplitude
+            time, ok = timing.threshold_crossing(y, 30, threshold, False)
+            corrected = timing.walk_correct(time, amplitude, threshold, rise, 1.0)
+            assert ok
+            assert corrected == pytest.approx(t0, abs=1e-12)
+            assert corrected == timing.walk_correct.py_func(time, amplitude, threshold, rise, 1.0)
+
+
+class TestHitFinding:
+    def test_compiled_python(self, rng: np.random.Generator) -> None:
+        y = rng.normal(0, 1, 500)
+        y[100:120] += 30
+        y[300:305] += 8
+        everything = np.array([np.inf])
+        out = [np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.uint32)]
+        ref = [a.copy() for a in out]
+        got = hitfinding.find_hits(y, everything, 500, 5.0, 2.0, 10, 6.0, 20, *out)
+        py = hitfinding.find_hits.py_func(y, everything, 500, 5.0, 2.0, 10, 6.0, 20, *ref)
+        assert got == py
+        assert got[0] >= 2
+        for a, b in zip(out, ref, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+    def test_tiles_skip_without_changing_result(self, rng: np.random.Generator) -> None:
+        y = rng.normal(0, 1, 512)
+        y[200:230] += np.hanning(30) * 40
+        tiles = y.reshape(-1, 16).max(axis=1)
+        a = [np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.uint32)]
+        b = [x.copy() for x in a]
+        n_tiled = hitfinding.find_hits(y, tiles, 16, 5.0, 2.0, 10, 6.0, 20, *a)
+        n_full = hitfinding.find_hits(y, np.array([np.inf]), 512, 5.0, 2.0, 10, 6.0, 20, *b)
+        assert n_tiled == n_full == (1, False)
+        for x, z in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, z)
+
+
+class TestAnalysisAndFused:
+    def _inputs(self, rng: np.random.Generator, dtype: type = np.int16) -> tuple:
+        n, m = 6, 160
+        t = np.arange(m)
+        x = 1000 + rng.normal(0, 2, (n, m)) + 8 * np.cos(0.77 * t)
+        x[:, 80:] -= 150 * np.exp(-(t[80:] - 80) / 6.0)
+        x[2] = 1000 + rng.normal(0, 2, m)  # no pulse
+        x[4, 120:] = 0  # saturated at the ADC floor
+        return np.round(x).astype(dtype)
+
+    @pytest.mark.parametrize("precision", ["float32", "float64"])
+    def test_fused_chain_compiled_python_and_composable(
+        self, rng: np.random.Generator, precision: str
+    ) -> None:
+        from rfpmt.dsp.pulses import run_composable
+
+        raw = self._inputs(rng)
+        config = {
+            "baseline": {"stop": "12 ns"},
+            "rf": {"frequency": "612.7 MHz", "guard_after": "6 ns"},
+            "hits": {"post": "4 ns"},
+        }
+        chain = load_chain(config)
+        resolved = resolve(chain, 0.2, raw.shape[1], (0.0, 4095.0))
+        q = fused.block_params(resolved)
+        work = np.dtype(precision)
+        results = []
+        for function in (fused.fused_chain, fused.fused_chain.py_func):
+            slots, status = analysis.allocate(raw.shape[0], resolved.max_hits)
+            xt = np.empty((raw.shape[1], 4), work)
+            yt = np.empty_like(xt)
+            function(
+                raw,
+                q,
+                resolved.cos_t,
+                resolved.sin_t,
+                resolved.rf_sos.astype(work),
+                resolved.shaping_sos.astype(work),
+                resolved.analysis,
+                xt,
+                yt,
+                slots,
+                status,
+                0,
+                raw.shape[0],
+            )
+            results.append((slots, status))
+        results.append(run_composable(raw, chain, resolved))
+        tolerance = 1e-4 if precision == "float32" else 1e-9
+        for slots, status in results[1:]:
+            np.testing.assert_array_equal(status.n_hits, results[0][1].n_hits)
+            np.testing.assert_array_equal(status.flags, results[0][1].flags)
+            np.testing.assert_array_equal(slots.flags, results[0][0].flags)
+            for name in ("time", "amplitude", "charge"):
+                np.testing.assert_allclose(
+                    getattr(slots, name),
+                    getattr(results[0][0], name),
+                    rtol=tolerance,
+                    atol=tolerance,
+                )
+            np.testing.assert_allclose(status.baseline, results[0][1].baseline, rtol=1e-6)
+        slots, status = results[0]
+        assert status.n_hits[2] == 0
+        assert status.flags[2] & NO_PULSE
+        assert status.n_hits[0] == 1
+        assert slots.flags[0, 0] == 0
+        assert slots.flags[4, 0] & SATURATED
+
+    def test_stage_kernels_compiled_python(self, rng: np.random.Generator) -> None:
+        m, lanes = 64, 4
+        xt = rng.normal(0, 1, (m, lanes)).astype(np.float32)
+        cos_w = np.cos(np.arange(m) * 0.5).astype(np.float32)
+        sin_w = np.sin(np.arange(m) * 0.5).astype(np.float32)
+        base = np.full(lanes, 0.5, np.float32)
+        outs = []
+        for function in (fused.subtract_baseline, fused.subtract_baseline.py_func):
+            x = np.empty_like(xt)
+            tile_abs = np.empty((m // 16, lanes), np.float32)
+            partial = np.empty((3, m // 16, lanes), np.float32)
+            function(xt.T.copy(), x, lanes, -1.0, base, cos_w, sin_w, tile_abs, partial)
+            outs.append((x, tile_abs, partial))
+        for a, b in zip(outs[0], outs[1], strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-6)
+        np.testing.assert_allclose(outs[0][0], -xt - 0.5, rtol=1e-6)
+        np.testing.assert_allclose(
+            outs[0][2][2], (-xt - 0.5).reshape(4, 16, lanes).sum(1), rtol=1e-5
+        )
+        cos_t, sin_t = np.cos(np.arange(m) * 0.5), np.sin(np.arange(m) * 0.5)
+        basis = fused.tile_basis_sums(cos_t, sin_t, 16)
+        np.testing.assert_allclose(basis, fused.tile_basis_sums.py_func(cos_t, sin_t, 16))
+        np.testing.assert_allclose(basis[5], 16.0)
+        sos = shaping.crrc_sos(20.0, 0.4, 2, 0.2).astype(np.float32)
+        shaped = []
+        for function in (fused.subtract_and_shape, fused.subtract_and_shape.py_func):
+            x = xt.copy()
+            y = np.empty_like(x)
+            z1 = np.empty((sos.shape[0], lanes), np.float32)
+            s1 = np.empty(lanes)
+            s2 = np.empty(lanes)
+            tiles = np.empty((m // 16, lanes), np.float32)
+            zero = np.zeros(lanes, np.float32)
+            function(
+                x,
+                y,
+                lanes,
+                base,
+                zero,
+                zero,
+                cos_w,
+                sin_w,
+                sos,
+                z1,
+                z1.copy(),
+                0,
+                32,
+                s1,
+                s2,
+                tiles,
+            )
+            shaped.append((x, y, s1, s2, tiles))
+        for a, b in zip(shaped[0], shaped[1], strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        reference = signal.sosfilt(sos.astype(float), (xt - 0.5).T.astype(float), axis=1).T
+        np.testing.assert_allclose(shaped[0][1], reference, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(shaped[0][4], reference.reshape(4, 16, lanes).max(1), rtol=1e-4)
