@@ -9,6 +9,9 @@ import pytest
 
 from rfpmt.cli import main
 
+CHAIN = ["--particles", "60", "--flat-field", "600", "--no-progress"]
+"""The full-chain stage of the demo at tiny statistics (its results are tested elsewhere)."""
+
 
 def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:  # type: ignore[type-arg]
     assert main(argv) == 0
@@ -84,7 +87,7 @@ def test_mc_triplet_table(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_demo_writes_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--out", str(tmp_path / "run"), "--events", "20000"]) == 0
+    assert main(["demo", "--out", str(tmp_path / "run"), "--events", "20000", *CHAIN]) == 0
     text = capsys.readouterr().out
     assert "triplet e+/p/d" in text
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
@@ -105,7 +108,7 @@ def test_demo_default_folder(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     monkeypatch.chdir(tmp_path)
-    out = _json(capsys, ["demo", "--json", "--events", "2000"])
+    out = _json(capsys, ["demo", "--json", "--events", "2000", *CHAIN])
     folders = list(tmp_path.glob("rfpmt-run-*"))
     assert len(folders) == 1
     assert Path(out["summary_path"]) == folders[0] / "summary.json"

@@ -6,18 +6,22 @@ the FWHM of the 20-photoelectron mean time. Stage 1, a triplet e+/p/d at 800 MeV
 133 MeV/c, gives the absolute momentum with that L, its uncertainty propagated into p. The
 table is printed and ``summary.json`` (the keys of
 :meth:`rfpmt.calib.studies.SpekcCalibration.to_dict`) is written to ``--out``.
+
+Then the same plan through the full detector chain (:func:`rfpmt.pipeline.run_pipeline`:
+radiator, phototube, deflector, MCP, resistive anode, front end, digitizer, DSP, charge
+division, phase, cycles, triplet and pair) at ``--particles`` per species; its results are the
+``chain_*`` keys of ``summary.json``, its HDF5 files and PNG figures are written beside it.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime as dt
-import json
-from pathlib import Path
+import dataclasses
 from typing import Any
 
 from rfpmt.commands._common import add_json_flag, print_json, print_table
 from rfpmt.commands._mc import add_setting_arguments
+from rfpmt.commands.run import add_chain_arguments, chain_rows, default_out, write_summary
 
 COMMAND = ("demo",)
 HELP = "run the SpekC calibration Monte Carlo (triplet -> L, then pair -> p) and print the table"
@@ -25,19 +29,25 @@ HELP = "run the SpekC calibration Monte Carlo (triplet -> L, then pair -> p) and
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt demo``."""
+    from rfpmt.run_config import RunConfig
+
+    defaults = RunConfig()
+    add_chain_arguments(parser)
     parser.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="output folder for summary.json (default: a new rfpmt-run-YYYYmmdd-HHMMSS here)",
+        "--particles",
+        type=int,
+        default=defaults.particles,
+        help=f"full chain: particles per species (default: {defaults.particles})",
+    )
+    parser.add_argument(
+        "--flat-field",
+        type=int,
+        default=defaults.flat_field,
+        help="full chain: records of the charge-division calibration run "
+        f"(default: {defaults.flat_field})",
     )
     add_setting_arguments(parser)
     add_json_flag(parser)
-
-
-def _default_out() -> Path:
-    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path.cwd() / f"rfpmt-run-{stamp}"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     from hepunits import cm, ps
 
     from rfpmt.calib.studies import spekc_calibration
-    from rfpmt.h5io import atomic_output
+    from rfpmt.pipeline import run_pipeline
+    from rfpmt.run_config import from_mapping
 
     detector = _detector_stage(args.seed)
     result = spekc_calibration(
@@ -58,11 +69,30 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         radiator_correction=args.radiator_correction,
     )
-    summary = {"detector": detector, **result.to_dict()}
-    out = args.out if args.out is not None else _default_out()
-    out.mkdir(parents=True, exist_ok=True)
-    with atomic_output(out / "summary.json") as temporary:
-        temporary.write_text(json.dumps(summary, indent=2) + "\n")
+    out = args.out if args.out is not None else default_out()
+    chain_config = from_mapping(
+        {"run": {"seed": args.seed, "particles": args.particles, "flat_field": args.flat_field}}
+    )
+    chain_config = dataclasses.replace(
+        chain_config,
+        radiator_correction=args.radiator_correction,
+        setup=dataclasses.replace(
+            chain_config.setup,
+            length=args.length,
+            sigma_length=args.sigma_length,
+            sigma_p=args.sigma_p,
+            rf_frequency=args.rf,
+        ),
+    )
+    chain = run_pipeline(
+        chain_config,
+        out,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=not args.no_progress,
+    )
+    summary = {"detector": detector, **result.to_dict(), **chain}
+    write_summary(out, summary)
     if args.json:
         print_json({**summary, "summary_path": str(out / "summary.json")})
         return 0
@@ -122,7 +152,13 @@ def run(args: argparse.Namespace) -> int:
         f"p uncertainty: {pe.p_error_stat:.5f} (timing) and {pe.p_error_length:.5f} (path) "
         f"MeV/c, dp/p = {pe.p_error / pe.p:.2e}"
     )
-    print(f"summary written to {out / 'summary.json'}")
+    print()
+    print(
+        f"Full detector chain: {args.particles} particles per species, resistive anode, "
+        "DSP, charge division (stat and listed systematics)"
+    )
+    print_table(["stage", "quantity", "reconstructed", "true", "pull"], chain_rows(summary))
+    print(f"summary, HDF5 files and figures written to {out}")
     return 0
 
 

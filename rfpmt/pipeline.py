@@ -1,0 +1,791 @@
+r"""The toolkit's main job end to end: a simulated SpekC calibration through the whole detector.
+
+Stages (one function each, every stage's output written to the run folder as HDF5 with
+provenance):
+
+1. :func:`simulate_particles`: particles of one species leave the target on MAMI bunches
+   (13.07 ns = 8 RF periods, so the RF phase of a particle is that of its flight time) with a
+   Gaussian momentum and path spread; flight times from :func:`rfpmt.calib.tof.flight_time`.
+2. :func:`photoelectrons`: Cherenkov photons in the stage's radiator (Poisson number with the
+   Frank-Tamm mean, :func:`~rfpmt.readout.radiator.simulate_photons`), photocathode QE and
+   transit-time spread (:func:`~rfpmt.readout.phototube.detect`). Each photoelectron is a hit.
+3. :func:`deflect_photoelectrons`: the 612.25 MHz circular sweep puts each photoelectron on
+   the circle (:func:`~rfpmt.readout.deflector.deflect`, with the spot size).
+4. :func:`simulate_waveforms`: MCP (gain, sag, transit), resistive ring (distributed RC),
+   front end (shaper, noise, RF pickup) and digitizer, streamed to a waveform file. The
+   photoelectrons of one particle arrive within a few ps at nearly one spot, so they add to one
+   anode pulse whose charge-division position is the charge-weighted mean of their positions.
+5. DSP (:func:`rfpmt.dsp.process_file`, spread over files by :mod:`rfpmt.scaleout`).
+6. :func:`record_phases`: charge division (:func:`~rfpmt.readout.resistive_anode.reconstruct`
+   with a :class:`~rfpmt.readout.resistive_anode.FractionCalibration` from a uniform
+   illumination run, :func:`flat_field_calibration`) and the phase on the circle.
+7. :func:`estimate_triplet_stage`, :func:`estimate_pair_stage`: cycles and the triplet (path
+   ``L``) then the pair (momentum with that ``L``), with statistical and systematic errors.
+
+Systematic uncertainties and how each is estimated:
+
+``radiator_model``
+    The radiator delays subtracted come from a model; their uncertainty is taken as the
+    configured fraction (default 10 %) of each species' delay; the estimate is repeated with
+    the delays scaled by ``1 + fraction`` and the shift is the systematic.
+``phase_drift``
+    A constant phase reference (sweep phase) cancels in every time difference; what does not
+    cancel is a drift of the reference between the runs of the species. Each species' time in
+    turn is shifted by the configured drift (default 0.5 ps); the shifts add in quadrature.
+``charge_division``
+    With the default linear charge division (``run.charge_division = "linear"``), the
+    alternative model is the flat-field quantile calibration from the uniform-illumination
+    run: half the shift of the result between the two is the systematic (conservative: the
+    flat field is itself biased by records straddling the ring's cut, see
+    :data:`rfpmt.run_config.CHARGE_DIVISION`). With ``"flat-field"``, the calibration is
+    measured with finite statistics: the phases are reconstructed with calibrations built
+    from each half of the run and half the difference of the two results is the systematic.
+
+Units are hepunits: MeV, mm, ns.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import numpy.typing as npt
+from hepunits import GHz, mm, ns, ps
+
+from rfpmt.calib.circle import SweepEllipse
+from rfpmt.calib.cycles import circular_mean
+from rfpmt.calib.estimators import PairEstimate, TripletEstimate, estimate_pair, estimate_triplet
+from rfpmt.calib.particles import mass as particle_mass
+from rfpmt.calib.studies import PAIR_RADIATOR, TRIPLET_RADIATOR
+from rfpmt.calib.tof import flight_time
+from rfpmt.h5io import atomic_output, create_table, open_input, read_table, write_provenance
+from rfpmt.readout.deflector import Deflector, deflect
+from rfpmt.readout.frontend import MILLIVOLT, Digitizer
+from rfpmt.readout.mcp import MCPChevron
+from rfpmt.readout.phototube import Phototube, QuantumEfficiency, detect
+from rfpmt.readout.radiator import Radiator, photon_yield, radiator_delay, simulate_photons
+from rfpmt.readout.resistive_anode import FractionCalibration, ResistiveRing, reconstruct
+from rfpmt.readout.waveform_sim import (
+    CLOUD_OFFSETS,
+    CLOUD_WEIGHTS,
+    TRUTH_UNITS,
+    WaveformSimConfig,
+    WaveformSimulator,
+    _Hits,
+)
+from rfpmt.run_config import RunConfig, Stage
+from rfpmt.waveform_io import DigitizerCalibration, write_waveform_run
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+TWO_PI = 2.0 * math.pi
+RECORD_GAP = 200.0 * ns
+"""Smallest time between two particles beyond the record length (no overlapping records)."""
+EXHAUSTED = 1e9 * ns
+"""Clock advance after the last given photoelectron (1 s, far beyond any record)."""
+
+
+def file_tag(species: str) -> str:
+    """File-name form of a species name (``"e+"`` -> ``"eplus"``)."""
+    return species.replace("+", "plus").replace("-", "minus")
+
+
+def stage_radiator(stage: str) -> Radiator:
+    """The radiator of a stage: rutile for the triplet, PbF2 for the pair (paper)."""
+    return TRIPLET_RADIATOR if stage == "triplet" else PAIR_RADIATOR
+
+
+# ----------------------------------------------------------------------------- simulation
+
+
+def simulate_particles(
+    species: str,
+    stage: Stage,
+    config: RunConfig,
+    rng: np.random.Generator,
+    *,
+    bunched: bool = True,
+) -> dict[str, npt.NDArray[Any]]:
+    """Particles of one species: emission time, momentum, path and flight time.
+
+    Parameters
+    ----------
+    species : str
+        Species name.
+    stage : Stage
+        The stage (momentum).
+    config : RunConfig
+        Run configuration (number of particles, spreads, spacing).
+    rng : numpy.random.Generator
+        Random source.
+    bunched : bool
+        Emit on the bunch lattice (calibration run) or at uniformly random times (the
+        uniform-illumination run for the charge-division calibration).
+
+    Returns
+    -------
+    dict of ndarray
+        ``t_emit`` (ns), ``p`` (MeV), ``length`` (mm), ``tof`` (ns), one row per particle.
+    """
+    setup = config.setup
+    n = config.particles if bunched else config.flat_field
+    bunch = setup.bunch_spacing
+    minimum = math.ceil((config.detector.record_length + RECORD_GAP) / bunch)
+    gaps = minimum + rng.geometric(min(1.0, bunch / setup.particle_spacing), size=n)
+    t_emit = np.cumsum(gaps).astype(np.float64) * bunch
+    if not bunched:
+        t_emit = t_emit + rng.uniform(0.0, bunch, size=n)
+    p = stage.momentum + setup.sigma_p * rng.standard_normal(n)
+    length = setup.length + setup.sigma_length * rng.standard_normal(n)
+    tof = np.asarray(flight_time(particle_mass(species), p, length), dtype=np.float64)
+    return {"t_emit": t_emit, "p": p, "length": length, "tof": tof}
+
+
+def photoelectrons(
+    species: str,
+    momentum: float,
+    particles: Mapping[str, FloatArray],
+    radiator: Radiator,
+    tube: Phototube,
+    rng: np.random.Generator,
+) -> dict[str, npt.NDArray[Any]]:
+    """Photoelectrons of every particle: Cherenkov photons, QE and transit-time spread.
+
+    Returns
+    -------
+    dict of ndarray
+        ``particle`` (int64 index) and ``time`` (absolute ns at the deflector), sorted by time;
+        and ``n_pe`` (int64, per particle).
+    """
+    n = particles["t_emit"].size
+    counts = rng.poisson(photon_yield(species, momentum, radiator), size=n)
+    photons = simulate_photons(species, momentum, int(counts.sum()), radiator, rng)
+    owner = np.repeat(np.arange(n, dtype=np.int64), counts)
+    # trapped/backward photons are not returned: the escaped ones keep their emission order
+    if photons.n_escaped != owner.size:
+        keep = np.sort(rng.choice(owner.size, size=photons.n_escaped, replace=False))
+        owner = owner[keep]
+    pes = detect(photons.times, photons.wavelengths, tube, rng)
+    particle = owner[pes.photon_index]
+    time = particles["t_emit"][particle] + particles["tof"][particle] + pes.times
+    order = np.argsort(time, kind="stable")
+    return {
+        "particle": particle[order],
+        "time": time[order],
+        "n_pe": np.bincount(particle, minlength=n).astype(np.int64),
+    }
+
+
+def deflect_photoelectrons(
+    times: FloatArray, deflector: Deflector, rng: np.random.Generator
+) -> dict[str, FloatArray]:
+    """Positions of the photoelectrons on the detector (mm) and their ring angle (rad)."""
+    hits = deflect(times, deflector, rng)
+    return {"x": hits.x, "y": hits.y, "theta": np.mod(np.arctan2(hits.y, hits.x), TWO_PI)}
+
+
+def waveform_config(config: RunConfig, sweep_phase: float) -> WaveformSimConfig:
+    """Anode, MCP, front end and digitizer of the run (resistive ring, 5 GS/s, 12 bit)."""
+    digitizer = Digitizer()
+    return WaveformSimConfig(
+        anode=ResistiveRing(),
+        mcp=MCPChevron(mean_gain=config.detector.mcp_gain),
+        digitizer=digitizer,
+        rate=1.0 / config.setup.particle_spacing,
+        rf_frequency=config.setup.rf_frequency,
+        sweep_phase=TWO_PI * sweep_phase,
+        n_samples=round(config.detector.record_length * digitizer.sampling_rate),
+        pretrigger=config.detector.pretrigger,
+    )
+
+
+def deflector_for(config: RunConfig, sweep_phase: float) -> Deflector:
+    """The deflector: a circle of the ring's radius, phase ``sweep_phase`` (turns) at t = 0."""
+    ring = ResistiveRing()
+    return Deflector(
+        frequency=config.setup.rf_frequency,
+        ellipse=SweepEllipse(0.0, 0.0, ring.radius, ring.radius, 0.0),
+        phase0=TWO_PI * sweep_phase,
+        spot_sigma=config.detector.spot_sigma,
+    )
+
+
+class _GivenHits(WaveformSimulator):
+    """The waveform simulator fed with given photoelectrons instead of its Poisson train."""
+
+    def __init__(
+        self, config: WaveformSimConfig, seed: int, time: FloatArray, theta: FloatArray
+    ) -> None:
+        self._time, self._theta, self._next = time, theta, 0
+        super().__init__(config, seed)
+
+    def _generate(self, n: int) -> _Hits:
+        start = self._next
+        stop = min(start + n, self._time.size)
+        self._next = stop
+        time, theta = self._time[start:stop], self._theta[start:stop]
+        if stop > start:
+            # the train ends with the last given hit: past it, the clock jumps far ahead so
+            # that every buffered hit is final
+            last = float(self._time[-1]) + EXHAUSTED
+            self.clock = float(time[-1]) if stop < self._time.size else last
+        config = self.config
+        radius = config.anode.radius
+        count = time.size
+        nominal = config.mcp.sample_gain(count, self.rng)
+        charge = self.sag.apply(time, radius * np.cos(theta), radius * np.sin(theta), nominal)
+        mcp_time = time + config.mcp.sample_transit(count, self.rng)
+        sub_theta = theta[:, None] + CLOUD_OFFSETS[None, :] * (config.mcp.cloud_sigma / radius)
+        sub_u, sub_swap = config.anode.segment(sub_theta)
+        hits = _Hits(
+            time=time,
+            mcp_time=mcp_time,
+            theta=theta,
+            charge=charge,
+            nominal=nominal,
+            sub_u=sub_u,
+            sub_swap=sub_swap,
+            sub_q=charge[:, None] * CLOUD_WEIGHTS[None, :],
+        )
+        return hits.take(np.argsort(mcp_time, kind="stable"))
+
+
+def simulate_waveforms(
+    path: Path,
+    sim: WaveformSimConfig,
+    time: FloatArray,
+    theta: FloatArray,
+    n_records: int,
+    seed: int,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    block_events: int = 500,
+) -> int:
+    """Simulate the records of given photoelectrons (sorted by time) into a waveform file.
+
+    Returns
+    -------
+    int
+        Records written (one per particle that gave light).
+    """
+    simulator = _GivenHits(sim, seed, time, theta)
+    digitizer = sim.digitizer
+    calibration = DigitizerCalibration(
+        adc_bits=digitizer.bits,
+        adc_offset=float(digitizer.baseline_code),
+        adc_lsb_mV=digitizer.lsb / MILLIVOLT,
+        polarity=digitizer.polarity,
+        sampling_rate_GHz=digitizer.sampling_rate / GHz,
+    )
+    with write_waveform_run(
+        path,
+        anode=sim.anode.kind,
+        n_channels=sim.anode.n_channels,
+        n_samples=sim.n_samples,
+        calibration=calibration,
+        config={"waveforms": sim.as_dict(), "run": dict(provenance or {})},
+        seed=seed,
+        attributes=sim.file_attributes(),
+    ) as writer:
+        done = 0
+        while done < n_records:
+            block = simulator.next_block(min(block_events, n_records - done))
+            writer.append_waveforms(block.waveforms)
+            writer.append_truth(block.truth, {k: TRUTH_UNITS[k] for k in block.truth})
+            done += block.waveforms["event"].size // sim.anode.n_channels
+    return done
+
+
+# ----------------------------------------------------------------------------- reconstruction
+
+
+def pulse_charges(hits_path: Path, n_records: int) -> tuple[FloatArray, FloatArray]:
+    """The largest pulse charge per record on channels 0 and 1 (0 where none was found)."""
+    with open_input(hits_path) as file:
+        hits = read_table(file, "hits")
+    charges = np.zeros((2, n_records))
+    event = hits["event"].astype(np.int64)
+    channel = hits["channel"].astype(np.int64)
+    inside = (event >= 0) & (event < n_records) & (channel >= 0) & (channel < 2)
+    np.maximum.at(charges, (channel[inside], event[inside]), hits["charge"][inside])
+    return charges[0], charges[1]
+
+
+def flat_field_calibration(fractions: FloatArray) -> FractionCalibration:
+    """Charge-division calibration from fractions under uniform illumination."""
+    knots = max(3, min(201, fractions.size // 10))
+    return FractionCalibration.from_uniform(fractions, n_knots=knots)
+
+
+def record_phases(
+    q0: FloatArray, q1: FloatArray, calibration: FractionCalibration | None, sweep_phase: float
+) -> dict[str, npt.NDArray[Any]]:
+    """Charge division and the phase on the circle of every record.
+
+    Returns
+    -------
+    dict of ndarray
+        ``fraction``, ``theta`` (rad), ``phase`` (turns in [0, 1)) and ``valid`` (both
+        channels have a pulse).
+    """
+    position = reconstruct(q0, q1, ResistiveRing(), calibration)
+    valid = position.valid & (q0 > 0) & (q1 > 0)
+    fraction = np.divide(q1, q0 + q1, out=np.zeros_like(q0), where=position.valid)
+    phase = np.mod(position.theta / TWO_PI - sweep_phase, 1.0)
+    return {"fraction": fraction, "theta": position.theta, "phase": phase, "valid": valid}
+
+
+# ----------------------------------------------------------------------------- estimation
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """Estimate of one stage with its uncertainties and the truth.
+
+    Attributes
+    ----------
+    stage : str
+        ``"triplet"`` or ``"pair"``.
+    quantity : str
+        ``"length"`` (mm) for the triplet, ``"p"`` (MeV) for the pair.
+    value, stat, truth : float
+        Estimate, statistical uncertainty and simulated truth.
+    systematics : dict of str to float
+        Systematic uncertainties by source.
+    estimate : PairEstimate or TripletEstimate
+        The full estimate.
+    """
+
+    stage: str
+    quantity: str
+    value: float
+    stat: float
+    truth: float
+    systematics: dict[str, float]
+    estimate: PairEstimate | TripletEstimate
+
+    @property
+    def syst(self) -> float:
+        """Systematic uncertainties in quadrature."""
+        return math.sqrt(sum(v * v for v in self.systematics.values()))
+
+    @property
+    def error(self) -> float:
+        """Total uncertainty."""
+        return math.hypot(self.stat, self.syst)
+
+    @property
+    def pull(self) -> float:
+        """``(value - truth) / error``."""
+        return (self.value - self.truth) / self.error
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dictionary with units in the keys."""
+        unit = "mm" if self.quantity == "length" else "MeV"
+        e = self.estimate
+        out: dict[str, Any] = {
+            "species": list(e.species),
+            f"{self.quantity}_{unit}": self.value,
+            f"{self.quantity}_true_{unit}": self.truth,
+            f"{self.quantity}_stat_{unit}": self.stat,
+            f"{self.quantity}_syst_{unit}": self.syst,
+            f"{self.quantity}_error_{unit}": self.error,
+            "systematics": {f"{k}_{unit}": v for k, v in self.systematics.items()},
+            "pull": self.pull,
+            "events": e.events,
+            "time_offsets_ps": {k: v / ps for k, v in e.time_offsets.items()},
+        }
+        if isinstance(e, TripletEstimate):
+            out.update(p_MeV=e.p, p_error_MeV=e.p_error, t_ref_ns=e.t_ref, condition=e.condition)
+            out.update(dt1_ps=e.dt1 / ps, dt2_ps=e.dt2 / ps)
+        else:
+            out.update(dt_ps=e.dt / ps, dt_error_ps=e.dt_error / ps)
+            out.update(length_assumed_mm=e.length, length_error_mm=e.length_error)
+            out.update(p_error_length_MeV=e.p_error_length)
+        return out
+
+
+Estimator = Callable[[Mapping[str, FloatArray], Mapping[str, float] | None], float]
+
+
+def _systematics(
+    estimator: Estimator,
+    phases: Mapping[str, FloatArray],
+    halves: tuple[Mapping[str, FloatArray], Mapping[str, FloatArray]],
+    delays: Mapping[str, float],
+    config: RunConfig,
+) -> dict[str, float]:
+    central = estimator(phases, None)
+    model = config.systematics.radiator_model
+    radiator = abs(estimator(phases, {k: model * v for k, v in delays.items()}) - central)
+    drift = math.sqrt(
+        sum(
+            (estimator(phases, {name: config.systematics.phase_drift}) - central) ** 2
+            for name in phases
+        )
+    )
+    division = abs(estimator(halves[0], None) - estimator(halves[1], None)) / 2.0
+    return {"radiator_model": radiator, "phase_drift": drift, "charge_division": division}
+
+
+def _delays(stage: Stage, radiator: Radiator) -> dict[str, float]:
+    return {s: float(radiator_delay(s, stage.momentum, radiator)) for s in stage.species}
+
+
+def estimate_triplet_stage(
+    phases: Mapping[str, FloatArray],
+    halves: tuple[Mapping[str, FloatArray], Mapping[str, FloatArray]],
+    config: RunConfig,
+) -> StageResult:
+    """The path ``L`` from the triplet phases, with statistical and systematic errors.
+
+    ``halves`` are the same phases reconstructed with the two alternative charge-division
+    models (for the ``charge_division`` systematic, see the module notes).
+    """
+    stage = config.triplet
+    radiator = stage_radiator("triplet")
+    species = (stage.species[0], stage.species[1], stage.species[2])
+
+    def solve(values: Mapping[str, FloatArray], offsets: Mapping[str, float] | None) -> Any:
+        return estimate_triplet(
+            values,
+            species,
+            period=1.0 / config.setup.rf_frequency,
+            p_nominal=stage.momentum,
+            length_nominal=config.setup.length,
+            time_offsets=offsets,
+            radiator=radiator if config.radiator_correction else None,
+        )
+
+    estimate = solve(phases, None)
+    systematics = _systematics(
+        lambda v, o: float(solve(v, o).length), phases, halves, _delays(stage, radiator), config
+    )
+    return StageResult(
+        "triplet",
+        "length",
+        estimate.length,
+        estimate.length_error,
+        config.setup.length,
+        systematics,
+        estimate,
+    )
+
+
+def estimate_pair_stage(
+    phases: Mapping[str, FloatArray],
+    halves: tuple[Mapping[str, FloatArray], Mapping[str, FloatArray]],
+    config: RunConfig,
+    length: float,
+    length_error: float,
+) -> StageResult:
+    """The momentum from the pair phases with the path ``length`` (mm) and its error.
+
+    The statistical uncertainty includes the path's (``p_error`` of the estimate: timing and
+    path in quadrature); the systematics are those of the pair's own measurement.
+    """
+    stage = config.pair
+    radiator = stage_radiator("pair")
+    species = (stage.species[0], stage.species[1])
+
+    def solve(values: Mapping[str, FloatArray], offsets: Mapping[str, float] | None) -> Any:
+        return estimate_pair(
+            values,
+            species,
+            length,
+            period=1.0 / config.setup.rf_frequency,
+            p_nominal=stage.momentum,
+            time_offsets=offsets,
+            length_error=length_error,
+            radiator=radiator if config.radiator_correction else None,
+        )
+
+    estimate = solve(phases, None)
+    systematics = _systematics(
+        lambda v, o: float(solve(v, o).p), phases, halves, _delays(stage, radiator), config
+    )
+    return StageResult(
+        "pair", "p", estimate.p, estimate.p_error, stage.momentum, systematics, estimate
+    )
+
+
+# ----------------------------------------------------------------------------- the chain
+
+
+@dataclass(frozen=True)
+class SpeciesRun:
+    """Files and reconstructed phases of one species of one stage."""
+
+    stage: str
+    species: str
+    waveforms: Path
+    hits: Path
+    positions: Path
+    phase: FloatArray
+    phase_true: FloatArray
+    halves: tuple[FloatArray, FloatArray]
+    n_particles: int
+    n_pe: IntArray
+
+
+def _write_table(
+    path: Path, name: str, columns: Mapping[str, Any], units: Mapping[str, str], config: RunConfig
+) -> None:
+    with atomic_output(path) as temporary, h5py.File(temporary, "w") as file:
+        write_provenance(file, config.to_dict(), config.seed)
+        create_table(file, name, columns, units)
+
+
+def simulate_species(
+    out: Path, stage_name: str, species: str, config: RunConfig, seed: int, *, bunched: bool = True
+) -> tuple[Path, dict[str, npt.NDArray[Any]], int]:
+    """Stages 1-4 for one species: particles, photoelectrons, circle, waveform file.
+
+    Returns the waveform path, the particle table (with ``n_pe`` and the true phase of each
+    particle's mean photoelectron time) and the number of records.
+    """
+    stage = config.triplet if stage_name == "triplet" else config.pair
+    rng = np.random.default_rng(seed)
+    particles = simulate_particles(species, stage, config, rng, bunched=bunched)
+    tube = Phototube(qe=QuantumEfficiency(values=(config.detector.qe,)), tts=config.detector.tts)
+    pes = photoelectrons(species, stage.momentum, particles, stage_radiator(stage_name), tube, rng)
+    on_circle = deflect_photoelectrons(pes["time"], deflector_for(config, stage.sweep_phase), rng)
+    lit = pes["n_pe"] > 0
+    mean_time = np.bincount(pes["particle"], weights=pes["time"], minlength=lit.size)
+    mean_time = np.divide(mean_time, np.maximum(pes["n_pe"], 1))
+    particles = {**particles, "n_pe": pes["n_pe"], "mean_pe_time": mean_time}
+    tag = f"{stage_name}_{file_tag(species)}" if bunched else "flatfield"
+    path = out / f"waveforms_{tag}.h5"
+    records = simulate_waveforms(
+        path,
+        waveform_config(config, stage.sweep_phase),
+        pes["time"],
+        on_circle["theta"],
+        int(np.count_nonzero(lit)),
+        seed,
+        provenance={"stage": stage_name, "species": species, **config.to_dict()},
+    )
+    return path, {k: v[lit] for k, v in particles.items()}, records
+
+
+def reconstruct_species(
+    out: Path,
+    stage_name: str,
+    species: str,
+    hits_path: Path,
+    particles: Mapping[str, npt.NDArray[Any]],
+    calibrations: tuple[FractionCalibration, FractionCalibration, FractionCalibration],
+    config: RunConfig,
+) -> tuple[Path, FloatArray, FloatArray, tuple[FloatArray, FloatArray]]:
+    """Stage 6 for one species: charges, charge division, phases; writes ``positions_*.h5``."""
+    stage = config.triplet if stage_name == "triplet" else config.pair
+    n = particles["t_emit"].size
+    q0, q1 = pulse_charges(hits_path, n)
+    calibrated, half_a, half_b = (record_phases(q0, q1, c, stage.sweep_phase) for c in calibrations)
+    if config.charge_division == "linear":
+        # the flat-field calibration is the alternative model: half the shift it causes is
+        # the charge-division systematic
+        full = record_phases(q0, q1, None, stage.sweep_phase)
+        half_a, half_b = full, calibrated
+    else:
+        full = calibrated
+    phase_true = np.mod(particles["mean_pe_time"] * config.setup.rf_frequency, 1.0)
+    radius = ResistiveRing().radius
+    columns = {
+        "q0": q0,
+        "q1": q1,
+        "fraction": full["fraction"],
+        "theta": full["theta"],
+        "x": radius * np.cos(full["theta"]) / mm,
+        "y": radius * np.sin(full["theta"]) / mm,
+        "phase": full["phase"],
+        "valid": full["valid"],
+        "phase_true": phase_true,
+        "p_true": particles["p"],
+        "length_true": particles["length"] / mm,
+        "tof_true": particles["tof"] / ns,
+        "n_pe": particles["n_pe"],
+    }
+    units = dict.fromkeys(columns, "") | {
+        "q0": "ADC*ns",
+        "q1": "ADC*ns",
+        "theta": "rad",
+        "x": "mm",
+        "y": "mm",
+        "p_true": "MeV",
+        "length_true": "mm",
+        "tof_true": "ns",
+    }
+    path = out / f"positions_{stage_name}_{file_tag(species)}.h5"
+    _write_table(path, "positions", columns, units, config)
+    valid = full["valid"]
+    return (
+        path,
+        full["phase"][valid],
+        phase_true[valid],
+        (half_a["phase"][valid], half_b["phase"][valid]),
+    )
+
+
+def circular_residual(phase: FloatArray, truth: FloatArray) -> FloatArray:
+    """Phase minus truth wrapped to [-0.5, 0.5) turns."""
+    return np.mod(phase - truth + 0.5, 1.0) - 0.5
+
+
+def summary_of(species_runs: Mapping[str, SpeciesRun], config: RunConfig) -> dict[str, Any]:
+    """Per-species numbers for ``summary.json``: photoelectrons, phases, resolution."""
+    period = 1.0 / config.setup.rf_frequency
+    out: dict[str, Any] = {}
+    for key, run in species_runs.items():
+        residual = circular_residual(run.phase, run.phase_true) * period
+        out[key] = {
+            "stage": run.stage,
+            "species": run.species,
+            "particles_with_light": run.n_particles,
+            "reconstructed": int(run.phase.size),
+            "mean_photoelectrons": float(np.mean(run.n_pe)),
+            "mean_phase": circular_mean(run.phase) if run.phase.size else math.nan,
+            "time_resolution_ps": float(np.std(residual)) / ps,
+            "time_bias_ps": float(np.mean(residual)) / ps,
+            "files": {
+                "waveforms": run.waveforms.name,
+                "hits": run.hits.name,
+                "positions": run.positions.name,
+            },
+        }
+    return out
+
+
+def write_results(path: Path, results: list[StageResult], config: RunConfig) -> None:
+    """The stage results as a table (one row per stage) in ``results.h5``."""
+    columns = {
+        "stage": np.array([r.stage for r in results], dtype="S8"),
+        "quantity": np.array([r.quantity for r in results], dtype="S8"),
+        "value": np.array([r.value for r in results]),
+        "stat": np.array([r.stat for r in results]),
+        "syst": np.array([r.syst for r in results]),
+        "truth": np.array([r.truth for r in results]),
+        "pull": np.array([r.pull for r in results]),
+    }
+    units = dict.fromkeys(columns, "")
+    _write_table(path, "results", columns, units, config)
+
+
+def run_pipeline(
+    config: RunConfig,
+    out: Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """The whole chain: both stages, every species, files in ``out``; returns the summary.
+
+    Raises
+    ------
+    DataFileError
+        If the DSP of any waveform file failed (the others are still processed; all failures
+        are named).
+    """
+    from tqdm import tqdm  # noqa: PLC0415 - heavy or optional, imported when used
+
+    from rfpmt.dsp import process_file  # noqa: PLC0415 - heavy or optional, imported when used
+    from rfpmt.errors import DataFileError  # noqa: PLC0415 - heavy or optional, imported when used
+    from rfpmt.scaleout import map_files  # noqa: PLC0415 - heavy or optional, imported when used
+
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [("triplet", s) for s in config.triplet.species] + [
+        ("pair", s) for s in config.pair.species
+    ]
+    simulated: dict[str, tuple[str, str, Path, dict[str, npt.NDArray[Any]], int]] = {}
+    with tqdm(total=len(jobs) + 1, desc="simulate", unit="file", disable=not progress) as bar:
+        flat_path, flat_particles, _ = simulate_species(
+            out, "triplet", config.triplet.species[0], config, config.seed, bunched=False
+        )
+        bar.update(1)
+        for index, (stage_name, species) in enumerate(jobs):
+            key = f"{stage_name}/{species}"
+            path, particles, records = simulate_species(
+                out, stage_name, species, config, config.seed + 1 + index
+            )
+            simulated[key] = (stage_name, species, path, particles, records)
+            bar.update(1)
+    inputs = [flat_path] + [entry[2] for entry in simulated.values()]
+    outputs = [p.with_name(p.name.replace("waveforms_", "hits_")) for p in inputs]
+    with tqdm(total=len(inputs), desc="dsp", unit="file", disable=not progress) as bar:
+        done = map_files(
+            process_file,
+            inputs,
+            outputs,
+            None,
+            workers=workers,
+            scheduler=scheduler,
+            progress=bar.update,
+        )
+    failed = [f"{r.in_path.name}: {r.error}" for r in done if not r.ok]
+    if failed:
+        raise DataFileError("DSP failed for " + "; ".join(failed))
+    q0, q1 = pulse_charges(outputs[0], flat_particles["t_emit"].size)
+    # every record with charge counts, also those near the cut where one contact saw no pulse
+    # (fraction 0 or 1): leaving them out would stretch the calibration over the gap
+    lit = q0 + q1 > 0
+    fractions = q1[lit] / (q0[lit] + q1[lit])
+    calibrations = (
+        flat_field_calibration(fractions),
+        flat_field_calibration(fractions[0::2]),
+        flat_field_calibration(fractions[1::2]),
+    )
+    runs: dict[str, SpeciesRun] = {}
+    for (key, (stage_name, species, path, particles, _)), hits in zip(
+        simulated.items(), outputs[1:], strict=True
+    ):
+        positions, phase, truth, halves = reconstruct_species(
+            out, stage_name, species, hits, particles, calibrations, config
+        )
+        runs[key] = SpeciesRun(
+            stage_name,
+            species,
+            path,
+            hits,
+            positions,
+            phase,
+            truth,
+            halves,
+            int(particles["t_emit"].size),
+            particles["n_pe"],
+        )
+
+    def phases(stage_name: str, which: int | None) -> dict[str, FloatArray]:
+        return {
+            r.species: r.phase if which is None else r.halves[which]
+            for r in runs.values()
+            if r.stage == stage_name
+        }
+
+    triplet = estimate_triplet_stage(
+        phases("triplet", None), (phases("triplet", 0), phases("triplet", 1)), config
+    )
+    pair = estimate_pair_stage(
+        phases("pair", None),
+        (phases("pair", 0), phases("pair", 1)),
+        config,
+        triplet.value,
+        triplet.error,
+    )
+    write_results(out / "results.h5", [triplet, pair], config)
+    summary: dict[str, Any] = {
+        "config": config.to_dict(),
+        "species": summary_of(runs, config),
+        "chain_triplet": triplet.to_dict(),
+        "chain_pair": pair.to_dict(),
+        "flat_field": {"records": int(fractions.size), "knots": calibrations[0].u_knots.size},
+    }
+    from rfpmt.figures import write_figures  # noqa: PLC0415 - heavy or optional, imported when used
+
+    summary["figures"] = [p.name for p in write_figures(out, runs, triplet, pair, config)]
+    return summary

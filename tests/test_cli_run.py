@@ -1,0 +1,29 @@
+"""Tests of ``rfpmt run CONFIG.toml`` (in-process, tiny statistics)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from rfpmt.cli import main
+
+
+def test_cli_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "run.toml"
+    config.write_text("[run]\nparticles = 40\nflat_field = 600\nseed = 5\n")
+    out = tmp_path / "out"
+    assert main(["run", str(config), "--out", str(out), "--no-progress", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert Path(printed["summary_path"]) == out / "summary.json"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["particles"] == 40
+    assert summary["chain_pair"]["species"] == ["e", "pi"]
+
+
+def test_cli_run_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "bad.toml"
+    config.write_text('[setup]\nlength = "3 ns"\n')
+    assert main(["run", str(config), "--out", str(tmp_path / "o")]) == 2
+    assert "setup.length" in capsys.readouterr().err

@@ -1,0 +1,92 @@
+"""Tests of the end-to-end chain (reduced statistics) and its stage functions."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hepunits import MeV
+
+from rfpmt.calib.particles import mass
+from rfpmt.calib.planning import pair_jacobian
+from rfpmt.calib.studies import PAIR_RADIATOR
+from rfpmt.h5io import open_input, read_table
+from rfpmt.pipeline import estimate_pair_stage, photoelectrons, simulate_particles
+from rfpmt.readout.phototube import Phototube
+from rfpmt.readout.radiator import photon_yield, radiator_delay
+from rfpmt.run_config import RunConfig
+
+SMALL = RunConfig(particles=150, flat_field=1200)
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    from rfpmt.pipeline import run_pipeline
+
+    out = tmp_path_factory.mktemp("chain")
+    return out, run_pipeline(SMALL, out, progress=False)
+
+
+def test_outputs_of_every_stage(chain: tuple[Path, dict[str, Any]]) -> None:
+    out, summary = chain
+    for kind in ("waveforms", "hits", "positions"):
+        for name in ("triplet_eplus", "triplet_p", "triplet_d", "pair_e", "pair_pi"):
+            assert (out / f"{kind}_{name}.h5").is_file()
+    assert (out / "results.h5").is_file()
+    for figure in ("hitmap", "phases", "tof", "dt_p", "residuals"):
+        assert (out / f"{figure}.png").read_bytes()[:4] == b"\x89PNG"
+    with open_input(out / "positions_pair_pi.h5") as file:
+        assert "provenance" in json.dumps(dict(file.attrs), default=str) or file.attrs
+        positions = read_table(file, "positions")
+    assert positions["phase"].size == summary["species"]["pair/pi"]["particles_with_light"]
+    for key in ("chain_triplet", "chain_pair"):
+        entry = summary[key]
+        assert set(entry["systematics"]) >= {
+            k + ("_mm" if key == "chain_triplet" else "_MeV")
+            for k in ("radiator_model", "phase_drift", "charge_division")
+        }
+    # the triplet's path and its total uncertainty are what the pair used
+    assert summary["chain_pair"]["length_assumed_mm"] == summary["chain_triplet"]["length_mm"]
+    assert summary["chain_pair"]["length_error_mm"] == pytest.approx(
+        summary["chain_triplet"]["length_error_mm"]
+    )
+
+
+def test_photoelectrons_follow_the_frank_tamm_yield() -> None:
+    rng = np.random.default_rng(3)
+    particles = simulate_particles(
+        "pi", SMALL.pair, dataclasses.replace(SMALL, particles=2000), rng
+    )
+    tube = Phototube()  # flat 25 % QE
+    pes = photoelectrons("pi", SMALL.pair.momentum, particles, PAIR_RADIATOR, tube, rng)
+    expected = photon_yield("pi", SMALL.pair.momentum, PAIR_RADIATOR) * 0.25
+    # Poisson mean of 2000 particles: 4 sigma = 4 sqrt(mean / 2000)
+    assert abs(np.mean(pes["n_pe"]) - expected) < 4 * np.sqrt(expected / 2000)
+    assert np.all(np.diff(pes["time"]) >= 0)
+
+
+def test_radiator_correction_off_gives_the_analytic_bias(
+    chain: tuple[Path, dict[str, Any]],
+) -> None:
+    out, summary = chain
+    phases = {}
+    for name in ("e", "pi"):
+        with open_input(out / f"positions_pair_{name}.h5") as file:
+            table = read_table(file, "positions")
+        phases[name] = table["phase"][table["valid"]]
+    halves = (phases, phases)
+    length = summary["chain_triplet"]["length_mm"]
+    on = estimate_pair_stage(phases, halves, SMALL, length, 0.0)
+    off = estimate_pair_stage(
+        phases, halves, dataclasses.replace(SMALL, radiator_correction=False), length, 0.0
+    )
+    p = 133.0 * MeV
+    delay = radiator_delay("pi", p, PAIR_RADIATOR) - radiator_delay("e", p, PAIR_RADIATOR)
+    expected = pair_jacobian(p, length, mass("e"), mass("pi")).dp_ddt * delay
+    # linear response over a 2 ps shift: curvature terms are ~1e-4 of it
+    assert off.value - on.value == pytest.approx(expected, rel=0.02)
+    assert expected > 0  # the radiator delays the electron more: ignoring it lowers Delta T

@@ -1,0 +1,69 @@
+"""Tests of the run configuration (TOML with units, strict validation)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hepunits import MeV, MHz, cm, ps
+
+from rfpmt.errors import ConfigError
+from rfpmt.run_config import RunConfig, from_mapping, load
+
+
+def test_defaults_are_the_spekc_case() -> None:
+    config = RunConfig()
+    assert config.setup.length == pytest.approx(853 * cm)
+    assert config.setup.rf_frequency == pytest.approx(612.25 * MHz)
+    assert config.triplet.species == ("e+", "p", "d")
+    assert config.triplet.momentum == pytest.approx(800 * MeV)
+    assert config.pair.species == ("e", "pi")
+    assert config.pair.momentum == pytest.approx(133 * MeV)
+    assert from_mapping({}) == config
+
+
+def test_file_with_units(tmp_path: Path) -> None:
+    path = tmp_path / "run.toml"
+    path.write_text(
+        '[run]\nseed = 7\nparticles = 50\n[setup]\nlength = "5 m"\n'
+        '[pair]\nspecies = ["pi", "p"]\nmomentum = "400 MeV/c"\n'
+        '[systematics]\nphase_drift = "2 ps"\n'
+    )
+    config = load(path)
+    assert config.seed == 7
+    assert config.particles == 50
+    assert config.setup.length == pytest.approx(500 * cm)
+    assert config.pair.species == ("pi", "p")
+    assert config.pair.momentum == pytest.approx(400 * MeV)
+    assert config.systematics.phase_drift == pytest.approx(2 * ps)
+
+
+@pytest.mark.parametrize(
+    ("table", "match"),
+    [
+        ({"setup": {"lenght": "1 m"}}, "unknown key 'setup.lenght'"),
+        ({"beam": {}}, "unknown section 'beam'"),
+        ({"setup": {"length": "3 ns"}}, "setup.length"),
+        ({"setup": {"length": 853}}, "setup.length=853 must be a string with a unit"),
+        ({"run": {"particles": 5}}, "run.particles=5 must be an integer from 20"),
+        ({"run": {"readout": "magic"}}, "run.readout='magic' is not known"),
+        ({"pair": {"species": ["pi", "e"]}}, "pair.species.*must be \\(light, heavy\\)"),
+        ({"triplet": {"species": ["e+", "p"]}}, "triplet.species.*list of 3"),
+        ({"pair": {"species": ["e", "X"]}}, "pair.species: unknown particle 'X'"),
+        ({"detector": {"qe": 2.0}}, "detector.qe=2.0 is out of range"),
+        ({"run": {"radiator_correction": "no"}}, "run.radiator_correction='no' must be true"),
+        ({"run": {"charge_division": "cubic"}}, "run.charge_division='cubic' is not known"),
+    ],
+)
+def test_bad_configuration_names_the_key(table: dict, match: str) -> None:  # type: ignore[type-arg]
+    with pytest.raises(ConfigError, match=match):
+        from_mapping(table)
+
+
+def test_bad_file(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[run\n")
+    with pytest.raises(ConfigError, match="is not valid TOML"):
+        load(path)
+    with pytest.raises(ConfigError, match="cannot read run configuration"):
+        load(tmp_path / "missing.toml")
