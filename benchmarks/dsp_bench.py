@@ -10,12 +10,17 @@ Data: ``--n`` waveforms (default 1e5) x 1024 int16 samples at 5 GS/s: MCP pulses
     times compared with ours (float32 output rounds a time of ~500 samples to 6 fs);
 (c) rfpmt: the same chain (no RF fit, linear CFD, peak = highest sample) and the full default
     chain (RF fit, cubic CFD, hits, charge, flags), one thread and all threads;
-(d) the memory-bandwidth limit: ``numpy.copyto`` of the same int16 bytes.
+(d) the memory-bandwidth limit: ``numpy.copyto`` of the same int16 bytes;
+(e) with ``--stages``: the stages of the fused kernel (default chain, float32 blocks) timed one
+    by one on every block, in ns per sample, to show where the time goes.
 
 The CFD times of (b) and (c, same chain) are compared waveform by waveform. dspeed is a
 benchmark-only dependency (``pip install dspeed``); the package never imports it.
 
-Usage: ``python benchmarks/dsp_bench.py [--n 100000] [--threads N] [--quick]``
+Times are the best of ``--repeats`` runs in CPU time of this process (``time.process_time``;
+wall time for the multi-threaded row), so other processes sharing the cores inflate them less.
+
+Usage: ``python benchmarks/dsp_bench.py [--n 100000] [--threads N] [--quick] [--stages]``
 """
 
 from __future__ import annotations
@@ -25,11 +30,13 @@ import os
 import time
 from collections.abc import Callable
 
+import numba
 import numpy as np
 from hepunits import ns
 
-from rfpmt.dsp import process_waveforms, synthetic
-from rfpmt.dsp.chain import load_chain, stage_sos
+from rfpmt.dsp import fused, process_waveforms, synthetic
+from rfpmt.dsp.analysis import AnalysisParams, HitSlots, allocate, analyse_waveform
+from rfpmt.dsp.chain import load_chain, resolve, stage_sos
 
 DT = 0.2 * ns
 N_SAMPLES = 1024
@@ -60,13 +67,19 @@ def make_data(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     return out, starts
 
 
-def best_of(repeats: int, function: Callable[[], object]) -> float:
-    """Shortest wall time of ``repeats`` calls (s)."""
+def best_of(
+    repeats: int, function: Callable[[], object], clock: Callable[[], float] = time.process_time
+) -> float:
+    """Shortest time of ``repeats`` calls (s) on ``clock``.
+
+    The default, the CPU time of this process, is not inflated by other processes sharing the
+    cores; runs on several threads must use the wall clock (``time.perf_counter``).
+    """
     times = []
     for _ in range(repeats):
-        began = time.perf_counter()
+        began = clock()
         function()
-        times.append(time.perf_counter() - began)
+        times.append(clock() - began)
     return min(times)
 
 
@@ -97,13 +110,116 @@ def dspeed_chain(
     return times
 
 
+@numba.njit(nogil=True)
+def _stats_stage(raw: np.ndarray, start: int, stop: int, out: np.ndarray) -> None:
+    for i in range(raw.shape[0]):
+        out[i, 0], out[i, 1] = fused.pre_trigger_stats(raw[i], start, stop)
+
+
+@numba.njit(nogil=True)
+def _analysis_stage(
+    xt: np.ndarray,
+    yt: np.ndarray,
+    raw: np.ndarray,
+    rms: np.ndarray,
+    tile_max: np.ndarray,
+    p: AnalysisParams,
+    slots: HitSlots,
+) -> None:
+    for w in range(xt.shape[1]):
+        analyse_waveform(
+            yt[:, w], xt[:, w], raw[w], rms[w], tile_max[:, w], fused.TILE, p, slots, w
+        )
+
+
+def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[str, float]]:
+    """CPU time per sample (s) of each stage of :func:`rfpmt.dsp.fused.fused_chain` over all blocks.
+
+    The default chain in float32 blocks of ``lanes`` waveforms; the stages get the inputs they
+    get inside the kernel (baseline from the pre-trigger stats, RF coefficients zero, which
+    costs the same as fitted ones; the hit analysis of every block runs on the shaped samples
+    of the last block). The RF solve per waveform (a few dozen flops) is left out.
+    """
+    work = np.float32
+    n, n_samples = raw.shape
+    n = n - n % lanes
+    r = resolve(load_chain({}), DT, n_samples, (0.0, 4095.0))
+    q = fused.block_params(r)
+    sos = r.shaping_sos.astype(work)
+    n_tiles = -(-n_samples // fused.TILE)
+    cos_w, sin_w = r.cos_t.astype(work), r.sin_t.astype(work)
+    stats = np.zeros((n, 2))
+    xt = np.zeros((n_samples, lanes), work)
+    yt = np.zeros_like(xt)
+    tile_abs = np.zeros((n_tiles, lanes), work)
+    partial = np.zeros((3, n_tiles, lanes), work)
+    zero = np.zeros(lanes, work)
+    z1 = np.zeros((sos.shape[0], lanes), work)
+    z2 = np.zeros_like(z1)
+    s1 = np.zeros(lanes)
+    s2 = np.zeros(lanes)
+    tile_max = np.zeros((n_tiles, lanes), work)
+    slots, _ = allocate(lanes, r.max_hits)
+    _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats)
+    base = [(-stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
+    n_pre = q.pre_stop - q.pre_start
+
+    def baseline() -> None:
+        for k, w0 in enumerate(range(0, n, lanes)):
+            fused.subtract_baseline(
+                raw[w0 : w0 + lanes], xt, lanes, q.sign, base[k], cos_w, sin_w, tile_abs, partial
+            )
+
+    def shaping() -> None:
+        for _ in range(0, n, lanes):
+            fused.subtract_and_shape(
+                xt,
+                yt,
+                lanes,
+                zero,
+                zero,
+                zero,
+                cos_w,
+                sin_w,
+                sos,
+                z1,
+                z2,
+                q.pre_start,
+                q.pre_stop,
+                s1,
+                s2,
+                tile_max,
+            )
+
+    baseline()
+    shaping()  # the last block, as input of the analysis
+    rms = np.sqrt(np.maximum(s2 - s1 * s1 / n_pre, 0.0) / (n_pre - 1))
+
+    def hits() -> None:
+        for w0 in range(0, n, lanes):
+            _analysis_stage(xt, yt, raw[w0 : w0 + lanes], rms, tile_max, r.analysis, slots)
+
+    hits()
+    stages: list[tuple[str, Callable[[], object]]] = [
+        (
+            "pre-trigger mean and RMS (rows, 200 of 1024 samples)",
+            lambda: _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats),
+        ),
+        ("transpose, baseline, tile max|x|, RF partial sums", baseline),
+        ("RF subtraction, 2 SOS shaping, pre-trigger sums, tile max", shaping),
+        ("hits, cubic CFD, parabola peak, charge, flags", hits),
+    ]
+    return [(name, best_of(repeats, function) / (n * n_samples)) for name, function in stages]
+
+
 def main() -> None:
     """Run the benchmark and print samples/s, samples/s/core and ratios."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--n", type=int, default=100_000, help="waveforms (default 1e5)")
     parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
     parser.add_argument("--quick", action="store_true", help="1e4 waveforms")
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3, help="best of N (CPU time)")
+    parser.add_argument("--stages", action="store_true", help="time the fused kernel's stages")
     args = parser.parse_args()
     n = 10_000 if args.quick else args.n
     raw, _ = make_data(n)
@@ -156,7 +272,11 @@ def main() -> None:
     rows.append(("rfpmt, same chain as dspeed, 1 thread", ours_same, 1))
     rows.append(("rfpmt, full default chain, 1 thread", ours_full, 1))
     threaded = args.threads
-    ours_full_mt = best_of(args.repeats, lambda: process_waveforms(raw, DT, full, threads=threaded))
+    ours_full_mt = best_of(
+        args.repeats,
+        lambda: process_waveforms(raw, DT, full, threads=threaded),
+        time.perf_counter,
+    )
     rows.append((f"rfpmt, full default chain, {threaded} threads", ours_full_mt, threaded))
 
     print(f"\n{'stage':<48} {'time (s)':>9} {'M samples/s':>12} {'M samples/s/core':>17}")
@@ -170,6 +290,15 @@ def main() -> None:
     print(f"  lfilter alone / rfpmt full chain    {lfilter / ours_full:6.2f}x")
     print(f"  rfpmt full / memory copy            {ours_full / rows[0][1]:6.2f}x slower")
     print(f"  rfpmt full, {threaded} threads speed-up  {ours_full / ours_full_mt:6.2f}x\n")
+
+    if args.stages:
+        total = best_of(args.repeats, lambda: process_waveforms(raw, DT, full))
+        print(
+            f"stages of the fused kernel, 1 thread, ns/sample (whole chain {total / samples * 1e9:.2f}):"
+        )
+        for name, seconds in stage_times(raw, args.repeats):
+            print(f"  {name:<60} {seconds * 1e9:6.2f}")
+        print()
 
     if dspeed_times is not None:
         for precision in ("float32", "float64"):

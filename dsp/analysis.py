@@ -113,7 +113,7 @@ def allocate(n_waveforms: int, max_hits: int) -> tuple[HitSlots, WaveformStatus]
     return slots, status
 
 
-@kernel()
+@kernel(inline="always")  # inlined into the block loops: no per-waveform call and refcounts
 def analyse_waveform(
     y: npt.NDArray[Any],
     x: npt.NDArray[Any],

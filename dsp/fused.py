@@ -130,7 +130,9 @@ def subtract_baseline(
             for w in range(width):
                 v = sign_w * xt[t, w] - base[w]
                 xt[t, w] = v
-                tile_abs[j, w] = max(tile_abs[j, w], abs(v))
+                # np.fmax, not max(): LLVM turns the conditional update of max() into
+                # masked stores (vmaskmovps), microcoded and slow on Zen; fmax is a blend
+                tile_abs[j, w] = np.fmax(tile_abs[j, w], abs(v))
                 partial[0, j, w] += v * c
                 partial[1, j, w] += v * s
                 partial[2, j, w] += v
@@ -213,7 +215,7 @@ def subtract_and_shape(
                 s2[w] += d * d
         j = t // TILE
         for w in range(width):
-            tile_max[j, w] = max(tile_max[j, w], yt[t, w])
+            tile_max[j, w] = np.fmax(tile_max[j, w], yt[t, w])  # no masked stores, as above
 
 
 @kernel()

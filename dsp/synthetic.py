@@ -13,12 +13,11 @@ import math
 import os
 from typing import NamedTuple
 
-import h5py
 import numpy as np
 import numpy.typing as npt
 from hepunits import MHz, ns, ps
 
-from rfpmt.h5io import atomic_output, create_table, write_provenance
+from rfpmt.waveform_io import DigitizerCalibration, write_waveform_run
 
 
 class Template(NamedTuple):
@@ -143,12 +142,10 @@ def write_waveform_file(
     polarity: int = -1,
     chunk_rows: int = 256,
 ) -> None:
-    """Write waveforms in the layout :func:`rfpmt.dsp.process_file` reads (tests, benchmarks).
+    """Write waveforms as a one-channel run file of :mod:`rfpmt.waveform_io` (tests, benchmarks).
 
-    A minimal writer of the ``/waveforms`` table of :mod:`rfpmt.waveform_io` (columns
-    ``event``, ``channel``, ``t0``, ``dt``, ``values``; attributes ``adc_offset``,
-    ``adc_lsb_mV``, ``polarity``, ``adc_bits``), so the chain can be exercised without the
-    detector simulation.
+    A thin front of :func:`rfpmt.waveform_io.write_waveform_run`, so the chain can be exercised
+    on synthetic records without the detector simulation.
 
     Parameters
     ----------
@@ -159,30 +156,42 @@ def write_waveform_file(
     dt : float
         Sample spacing (ns).
     t0 : array_like, shape (n,), optional
-        Absolute time of the first sample of each record (ns); default ``1000 ns * row``.
+        Absolute time of the first sample of each record (ns); default ``1000 ns * row``. Also
+        written as the records' trigger times.
     adc_bits, polarity : int
-        Recorded as attributes.
+        Digitizer resolution and pulse polarity, recorded in the calibration attributes
+        (offset ``2^(adc_bits - 1)``, 0.25 mV per code).
     chunk_rows : int
         Rows per HDF5 chunk.
     """
-    n = values.shape[0]
+    n, n_samples = values.shape
     starts = np.arange(n) * 1000.0 * ns if t0 is None else np.asarray(t0, dtype=np.float64)
-    with atomic_output(path) as temporary, h5py.File(temporary, "w") as file:
-        write_provenance(file, {"synthetic": True}, None)
-        group = create_table(
-            file,
-            "waveforms",
+    calibration = DigitizerCalibration(
+        adc_bits=adc_bits,
+        adc_offset=float(2 ** (adc_bits - 1)),
+        adc_lsb_mV=0.25,
+        polarity=polarity,
+        sampling_rate_GHz=1.0 / dt,
+    )
+    top = 2**adc_bits - 1
+    with write_waveform_run(
+        path,
+        anode="resistive",
+        n_channels=1,
+        n_samples=n_samples,
+        calibration=calibration,
+        config={"synthetic": True},
+        seed=None,
+        chunk_rows=chunk_rows,
+    ) as writer:
+        writer.append_waveforms(
             {
                 "event": np.arange(n, dtype=np.int64),
                 "channel": np.zeros(n, dtype=np.int16),
                 "t0": starts,
                 "dt": np.full(n, dt),
                 "values": values,
-            },
-            {"event": "", "channel": "", "t0": "ns", "dt": "ns", "values": "ADC"},
-            chunk_rows=chunk_rows,
+                "saturated": ((values <= 0) | (values >= top)).any(axis=1),
+                "trigger_time": starts,
+            }
         )
-        group.attrs["adc_offset"] = 2 ** (adc_bits - 1)
-        group.attrs["adc_lsb_mV"] = 0.25
-        group.attrs["polarity"] = polarity
-        group.attrs["adc_bits"] = adc_bits

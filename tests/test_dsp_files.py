@@ -136,3 +136,22 @@ def test_bad_config_leaves_no_output(
     with pytest.raises(ChainConfigError, match=r"hits\.arm"):
         process_file(path, tmp_path / "out.h5", {"hits": {"arm": "5 ns"}})
     assert not (tmp_path / "out.h5").exists()
+
+
+def test_synthetic_writer_is_a_waveform_io_run(
+    run_file: tuple[Path, np.ndarray, np.ndarray],
+) -> None:
+    from rfpmt.waveform_io import DigitizerCalibration, read_calibration, waveform_rows
+
+    path, values, t0 = run_file
+    assert waveform_rows(path) == values.shape[0]
+    assert read_calibration(path) == DigitizerCalibration(
+        adc_bits=12, adc_offset=2048.0, adc_lsb_mV=0.25, polarity=-1, sampling_rate_GHz=5.0
+    )
+    with h5py.File(path) as f:
+        columns = read_table(f, "waveforms")
+    np.testing.assert_array_equal(columns["values"], values)
+    np.testing.assert_array_equal(columns["t0"], t0)
+    np.testing.assert_array_equal(columns["dt"], DT)
+    clipped = ((values <= 0) | (values >= 4095)).any(axis=1)
+    np.testing.assert_array_equal(columns["saturated"], clipped)
