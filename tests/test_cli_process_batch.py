@@ -1,0 +1,85 @@
+"""``rfpmt process`` on several files: serial and Dask give the same hits; a bad file is reported."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hepunits import ns
+
+from rfpmt import h5io
+from rfpmt.cli import main
+from rfpmt.dsp import synthetic
+
+
+def _write_run(path: Path, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 80
+    x = synthetic.waveforms(
+        synthetic.mcp_template(),
+        512,
+        0.2 * ns,
+        60 * ns + rng.uniform(0, 20 * ns, n),
+        200.0,
+        noise=2.0,
+        baseline=2048,
+        rng=rng,
+    )
+    synthetic.write_waveform_file(path, synthetic.quantise(x), 0.2 * ns)
+
+
+@pytest.fixture
+def batch(tmp_path: Path) -> list[Path]:
+    paths = [tmp_path / f"run{i}.h5" for i in range(3)]
+    for seed, path in enumerate(paths):
+        _write_run(path, seed)
+    return paths
+
+
+def _hits(path: Path) -> dict[str, np.ndarray]:  # type: ignore[type-arg]
+    with h5io.open_input(path) as file:
+        return h5io.read_table(file, "hits")
+
+
+def test_serial_batch_equals_single_file_runs(
+    batch: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    assert main(["process", *map(str, batch), "-o", str(out), "--json", "--no-progress"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["failed"] == 0
+    for path, entry in zip(batch, report["files"], strict=True):
+        single = tmp_path / f"{path.stem}.single.h5"
+        assert main(["process", str(path), "-o", str(single), "--no-progress"]) == 0
+        expected, got = _hits(single), _hits(Path(entry["output"]))
+        assert entry["n_hits"] == expected["time"].size > 0
+        for key, column in expected.items():
+            np.testing.assert_array_equal(got[key], column)
+
+
+def test_dask_batch_equals_serial_and_reports_a_corrupt_file(
+    batch: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    corrupt = tmp_path / "corrupt.h5"
+    corrupt.write_bytes(batch[0].read_bytes()[:2000])  # truncated HDF5
+    inputs = [str(batch[0]), str(corrupt), str(batch[1])]
+    serial, parallel = tmp_path / "serial", tmp_path / "dask"
+    assert main(["process", *inputs, "-o", str(serial), "--json", "--no-progress"]) == 1
+    serial_report = json.loads(capsys.readouterr().out)
+    status = main(
+        ["process", *inputs, "-o", str(parallel), "--workers", "2", "--json", "--no-progress"]
+    )
+    assert status == 1
+    dask_report = json.loads(capsys.readouterr().out)
+    for report in (serial_report, dask_report):
+        assert report["failed"] == 1
+        assert [f["ok"] for f in report["files"]] == [True, False, True]
+        assert "corrupt.h5" in report["files"][1]["input"]
+        assert report["files"][1]["error"]
+    assert not (parallel / "corrupt.hits.h5").exists()
+    for name in ("run0.hits.h5", "run1.hits.h5"):
+        expected, got = _hits(serial / name), _hits(parallel / name)
+        for key, column in expected.items():
+            np.testing.assert_array_equal(got[key], column)
