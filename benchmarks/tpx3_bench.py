@@ -3,19 +3,35 @@
 Run: ``python3 benchmarks/tpx3_bench.py [--packets N] [--photoelectrons N] [--dbscan-hits N]``
 (``--quick`` for a small run). Needs ``scikit-learn`` (benchmark only; the package does not
 import it). Every timing is the best of ``--repeat`` calls in this process, one thread, in
-CPU time of the process (see :func:`best_of`); DBSCAN runs once (it is slow).
+CPU time of the process (user + system, so page faults count; see :func:`best_of`); DBSCAN
+runs once (it is slow).
 
-Decoding: the real file of ``../shared/data/tpx3`` (when present) and a simulated framed file
-of ``--packets`` pixel packets, both in memory, through :func:`rfpmt.firmware_models.tpx3.
-decode_bytes` (output records allocated per call, as a user gets them). Targets: >= 200 M
-packets/s.
+Decoding, on the real file of ``../shared/data/tpx3`` (when present; 22,216 packets in 20,214
+chunks, most of one packet) and on a simulated framed file of ``--packets`` pixel packets.
+Each row says what it includes:
+
+- ``file``: :func:`~rfpmt.firmware_models.tpx3.decode_records` (read the file + decode).
+- ``memory, new outputs``: :func:`~rfpmt.firmware_models.tpx3.decode_bytes` on bytes in
+  memory; the output arrays (32 bytes per hit) are allocated per call and paged in by the
+  decoder's writes, as a user gets them.
+- ``memory, reused outputs``: :func:`~rfpmt.firmware_models.tpx3.decode_words_into` with
+  ``buffers`` (what ``iter_decode(..., reuse_buffers=True)`` does per block): outputs
+  already paged in.
+- ``kernel alone``: the numba kernel on outputs paged in, no Python around it.
+- ``memory floor``: filling new memory of 32 bytes per packet (``np.full``), the least the
+  ``new outputs`` row can cost on this machine (for the simulated file, all hits).
+
+Target: >= 200 M packets/s.
 
 Clustering: hits of ``--photoelectrons`` simulated photoelectrons on the scanning circle
-(1 MHz), time-sorted, through :func:`rfpmt.readout.pixel_clustering.label_clusters`, against
-DBSCAN on the first ``--dbscan-hits`` hits with the same neighbour definition
-(``min_samples=1``, Chebyshev metric on (column, row, time x radius / window)), which makes
-its clusters the same connected components: the benchmark checks that the partitions agree.
-Targets: >= 10 M hits/s and >= 50 x DBSCAN.
+(1 MHz), through :func:`rfpmt.readout.pixel_clustering.label_clusters` on time-sorted hits
+(``label``), and from readout order (``sort + label``: :func:`~rfpmt.readout.
+pixel_clustering.sort_by_time`, i.e. the stable time sort and the gather of the records,
+then the labelling; the gather is also shown as the plain ``hits[order]``, 3-8 x slower). Against DBSCAN on ``--dbscan-hits`` of the same hits, in readout order
+(DBSCAN needs no order), with the same neighbour definition (``min_samples=1``, Chebyshev
+metric on (global column, global row, time x radius / window), eps = radius), which makes its
+clusters the same connected components: the benchmark checks that the partitions agree.
+DBSCAN's time excludes building its feature array. Targets: >= 10 M hits/s and >= 50 x DBSCAN.
 """
 
 from __future__ import annotations
@@ -70,13 +86,65 @@ def simulated_stream(n: int, seed: int = 1) -> bytes:
     return tpx3.frame_runs(words, chips)
 
 
-def simulated_hits(n_pe: int, seed: int = 2) -> np.ndarray:
-    """Time-sorted hits of photoelectrons at 1 MHz on the 10 mm circle."""
+def simulated_hits(n_pe: int, seed: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Hits of photoelectrons at 1 MHz on the 10 mm circle, in readout order, and their
+    stable time order."""
     rng = np.random.default_rng(seed)
     t = np.sort(rng.uniform(0.0, n_pe * 1e3, n_pe))
     spots = deflect(t, rng=rng)
     out = pa.simulate(spots.x, spots.y, spots.t, rng.gamma(10, 1e4, n_pe), rng=rng)
-    return out.hits[pc.time_order(out.hits)]
+    return out.hits, pc.time_order(out.hits)
+
+
+def rate(count: int, seconds: float, digits: int = 1) -> str:
+    """``count / seconds`` in millions, formatted."""
+    return f"{count / seconds / 1e6:8.{digits}f}"
+
+
+def label_unsorted(hits: np.ndarray) -> np.ndarray:
+    """Labels of hits in readout order, as a user gets them: sort (records gathered in time
+    order) and label; the labels are those of the sorted hits."""
+    return pc.label_clusters(pc.sort_by_time(hits), window=WINDOW, radius=RADIUS)
+
+
+def decode_rows(name: str, raw: bytes, repeat: int) -> list[tuple[str, str]]:
+    """Decode rates of one stream, by what they include (see the module docstring)."""
+    packets = tpx3.decode_bytes(raw).n_packets
+    words = np.frombuffer(raw, dtype="<u8")
+    n = len(words)
+    buffers = [np.zeros(n, dtype) for _, dtype in tpx3._KINDS]  # paged in once, here
+    hits, tdc, gtime, control = buffers
+
+    def kernel_only() -> None:
+        tpx3._decode_kernel(
+            words.view(np.int64),
+            True,
+            np.zeros(tpx3._S_LEN, dtype=np.int64),
+            hits.view(np.int64),
+            hits.view(np.float64),
+            *(tdc[field] for field in tpx3.TDC_DTYPE.names or ()),
+            *(gtime[field] for field in tpx3.GTIME_DTYPE.names or ()),
+            *(control[field] for field in tpx3.CONTROL_DTYPE.names or ()),
+            np.zeros(4, dtype=np.int64),
+        )
+
+    def reused() -> None:
+        tpx3.decode_words_into(
+            words, True, np.zeros(tpx3._S_LEN, dtype=np.int64), 0, buffers=buffers
+        )
+
+    timings = {
+        "memory, new outputs": best_of(lambda: tpx3.decode_bytes(raw), repeat),
+        "memory, reused outputs": best_of(reused, repeat),
+        "kernel alone": best_of(kernel_only, repeat),
+        "memory floor": best_of(lambda: np.full(4 * packets, 1, dtype=np.int64), repeat),
+    }
+    if name == "real file":
+        timings = {"file": best_of(lambda: tpx3.decode_records(REAL_FILE), repeat), **timings}
+    return [
+        (f"decode {name}: {what}", f"{rate(packets, seconds)} M packets/s")
+        for what, seconds in timings.items()
+    ]
 
 
 def same_partition(a: np.ndarray, b: np.ndarray) -> bool:
@@ -99,27 +167,37 @@ def main() -> None:
     from sklearn.cluster import DBSCAN  # benchmark-only dependency
 
     rows: list[tuple[str, str]] = []
-    if REAL_FILE.is_file():
-        raw = REAL_FILE.read_bytes()
-        packets = tpx3.decode_bytes(raw).n_packets
-        seconds = best_of(lambda: tpx3.decode_bytes(raw), args.repeat * 20)
-        rows.append(("decode real file", f"{packets / seconds / 1e6:8.1f} M packets/s"))
-    else:
+    sources = [("real file", REAL_FILE.read_bytes())] if REAL_FILE.is_file() else []
+    if not sources:
         rows.append(("decode real file", f"skipped: {REAL_FILE} absent"))
-    stream = simulated_stream(args.packets)
-    seconds = best_of(lambda: tpx3.decode_bytes(stream), args.repeat)
-    rows.append(("decode simulated", f"{args.packets / seconds / 1e6:8.1f} M packets/s"))
+    sources.append(("simulated", simulated_stream(args.packets)))
+    for name, raw in sources:
+        rows.extend(decode_rows(name, raw, args.repeat * (20 if name == "real file" else 1)))
 
-    hits = simulated_hits(args.photoelectrons)
-    seconds = best_of(lambda: pc.label_clusters(hits, window=WINDOW, radius=RADIUS), args.repeat)
-    rate = len(hits) / seconds
-    rows.append(("cluster (label)", f"{rate / 1e6:8.1f} M hits/s on {len(hits)} hits"))
+    raw_hits, order = simulated_hits(args.photoelectrons)
+    hits = raw_hits[order]
+    n = len(hits)
+    label = best_of(lambda: pc.label_clusters(hits, window=WINDOW, radius=RADIUS), args.repeat)
+    rows.append(("cluster: label (sorted)", f"{rate(n, label)} M hits/s on {n} hits"))
+    sort_label = best_of(lambda: label_unsorted(raw_hits), args.repeat)
+    rows.append(("cluster: sort + label", f"{rate(n, sort_label)} M hits/s"))
+    order_only = best_of(lambda: pc.time_order(raw_hits), args.repeat)
+    rows.append(("  of which time_order", f"{rate(n, order_only)} M hits/s"))
+    gather = best_of(lambda: pc.sort_by_time(raw_hits), args.repeat) - order_only
+    rows.append(("  of which record gather", f"{rate(n, gather)} M hits/s"))
+    plain = best_of(lambda: raw_hits[pc.time_order(raw_hits)], args.repeat) - order_only
+    rows.append(("  (gather as hits[order])", f"{rate(n, plain)} M hits/s"))
     labels = pc.label_clusters(hits, window=WINDOW, radius=RADIUS)
-    full = best_of(lambda: pc.clusters_from_hits(hits[pc.time_order(hits)], labels), args.repeat)
-    rows.append(("sort + centroids", f"{len(hits) / full / 1e6:8.1f} M hits/s"))
+    centroids = best_of(lambda: pc.clusters_from_hits(hits, labels), args.repeat)
+    rows.append(("cluster: centroids", f"{rate(n, centroids)} M hits/s"))
 
-    subset = hits[: args.dbscan_hits]
-    ours = best_of(lambda: pc.label_clusters(subset, window=WINDOW, radius=RADIUS), args.repeat)
+    # the same hits for both: the first --dbscan-hits in time, presented in readout order
+    subset = raw_hits[np.sort(order[: args.dbscan_hits])]
+    ours_sorted = subset[pc.time_order(subset)]
+    ours = best_of(
+        lambda: pc.label_clusters(ours_sorted, window=WINDOW, radius=RADIUS), args.repeat * 4
+    )
+    ours_full = best_of(lambda: label_unsorted(subset), args.repeat * 4)
     offsets = pc.grid_offsets(pa.PixelAsicConfig())
     features = np.column_stack(
         [
@@ -132,9 +210,11 @@ def main() -> None:
     start = time.process_time()
     reference = model.fit_predict(features)
     dbscan = time.process_time() - start
-    agree = same_partition(pc.label_clusters(subset, window=WINDOW, radius=RADIUS), reference)
-    rows.append(("DBSCAN", f"{len(subset) / dbscan / 1e6:8.3f} M hits/s on {len(subset)} hits"))
-    rows.append(("ours / DBSCAN", f"{dbscan / ours:8.1f} x (same clusters: {agree})"))
+    agree = same_partition(label_unsorted(subset), reference[pc.time_order(subset)])
+    m = len(subset)
+    rows.append(("DBSCAN (readout order)", f"{rate(m, dbscan, 3)} M hits/s on {m} hits"))
+    rows.append(("ours label / DBSCAN", f"{dbscan / ours:8.1f} x (same clusters: {agree})"))
+    rows.append(("ours sort+label / DBSCAN", f"{dbscan / ours_full:8.1f} x"))
     width = max(len(name) for name, _ in rows)
     for name, value in rows:
         print(f"{name:<{width}}  {value}")

@@ -205,6 +205,63 @@ _KINDS: Final = (
 
 
 @kernel()
+def _decode_hits(
+    words: npt.NDArray[np.int64],
+    start: int,
+    end: int,
+    chip: int,
+    ext25: int,
+    prev30: int,
+    h_int: npt.NDArray[np.int64],
+    h_float: npt.NDArray[np.float64],
+    nh: np.uint64,
+) -> tuple[np.int64, int, int, np.uint64]:
+    """Decode the run of hits from ``words[start]`` (a hit) to ``end`` or the next word of
+    another kind, into records ``nh``, ``nh + 1``, ... of the :data:`HIT_DTYPE` views
+    ``h_int``, ``h_float`` (see :func:`_decode_kernel`).
+
+    A function of its own, so that the compiled loop keeps its few values in registers.
+    ``ext25`` and ``prev30`` are the extended and raw coarse time (25 ns) of the previous
+    hit. Returns the index of the first word not decoded, the new ``ext25`` and ``prev30``
+    and the next output row.
+    """
+    # unsigned indices: numba then skips its negative-index wraparound on each access
+    j = np.uint64(start)
+    stop = np.uint64(end)
+    one = np.uint64(1)
+    two = np.uint64(2)
+    three = np.uint64(3)
+    four = np.uint64(4)
+    at = four * nh  # the first of the four words of the next output record
+    w = words[j]
+    while True:
+        spidr = w & 0xFFFF
+        toa = (w >> 30) & 0x3FFF
+        ftoa = (w >> 16) & 0xF
+        coarse = (spidr << 14) | toa
+        # nearest epoch to the previous timed word: a prefix sum of signed 30-bit steps
+        ext25 += ((coarse - prev30) << 34) >> 34
+        prev30 = coarse
+        ticks = (ext25 << 4) - ftoa
+        addr = (w >> 44) & 0xFFFF
+        col = ((addr >> 8) & 0xFE) + ((addr >> 2) & 1)
+        row = ((addr >> 1) & 0xFC) + (addr & 3)
+        # the record layout of HIT_DTYPE, as four 64-bit words
+        h_int[at] = chip | (ftoa << 8) | (col << 16) | (row << 32) | (toa << 48)
+        h_int[at + one] = ((w >> 20) & 0x3FF) | (spidr << 16)
+        h_int[at + two] = ticks
+        h_float[at + three] = ticks * 1.5625
+        at += four
+        j += one
+        if j == stop:
+            break
+        w = words[j]
+        if (w >> 60) & 0xF != 0xB:
+            break
+    return np.int64(j), ext25, prev30, at >> two
+
+
+@kernel()
 def _decode_kernel(
     words: npt.NDArray[np.int64],
     framed: bool,
@@ -228,9 +285,10 @@ def _decode_kernel(
 ) -> int:
     """Decode ``words`` (the stream as int64) into the output columns; return a status code.
 
-    ``h_int`` and ``h_float`` are int64 and float64 views, shape (n, 4), of the
-    :data:`HIT_DTYPE` output. ``state`` (int64, length 6, layout ``_S_*``) carries the chunk position, chip and the
-    rollover references between calls and receives the word index where decoding stopped. ``counts`` (int64,
+    ``h_int`` and ``h_float`` are int64 and float64 views, shape (4 n,), of the
+    :data:`HIT_DTYPE` output; runs of hits go to :func:`_decode_hits`. ``state`` (int64,
+    length 6, layout ``_S_*``) carries the chunk position, chip and the rollover references
+    between calls and receives the word index where decoding stopped. ``counts`` (int64,
     length 4) receives the number of hits, TDC, global-time and control records written.
     Times: pixel ``ticks`` in 1.5625 ns, TDC ``ticks`` in 3.125 ns, ``time`` columns in ns.
     Status 0 is success; the others index ``_MESSAGES``.
@@ -274,29 +332,17 @@ def _decode_kernel(
             w = words[j]
             kind = (w >> 60) & 0xF
             if kind == 0xB:
-                addr = (w >> 44) & 0xFFFF
-                pix = addr & 7
-                toa = (w >> 30) & 0x3FFF
-                ftoa = (w >> 16) & 0xF
-                spidr = w & 0xFFFF
-                coarse = (spidr << 14) | toa
                 if last_kind != 1:
+                    coarse = ((w & 0xFFFF) << 14) | ((w >> 30) & 0x3FFF)
                     ext25 = tdc_ext >> 3 if last_kind == 2 else coarse
                     prev30 = ext25 & 0x3FFFFFFF
                     last_kind = 1
-                # nearest epoch to the previous timed word: a prefix sum of signed 30-bit steps
-                ext25 += ((coarse - prev30) << 34) >> 34
-                prev30 = coarse
-                ticks = (ext25 << 4) - ftoa
-                col = ((addr >> 8) & 0xFE) + (pix >> 2)
-                row = ((addr >> 1) & 0xFC) + (pix & 3)
-                # the record layout of HIT_DTYPE, as four 64-bit words
-                h_int[nh, 0] = chip | (ftoa << 8) | (col << 16) | (row << 32) | (toa << 48)
-                h_int[nh, 1] = ((w >> 20) & 0x3FF) | (spidr << 16)
-                h_int[nh, 2] = ticks
-                h_float[nh, 3] = ticks * 1.5625
-                nh += one
-            elif kind == 0x6:
+                stop, ext25, prev30, nh = _decode_hits(
+                    words, j, end, chip, ext25, prev30, h_int, h_float, nh
+                )
+                j = int(stop)
+                continue
+            if kind == 0x6:
                 sub = (w >> 56) & 0xF
                 stamp = (w >> 5) & 0xF
                 if sub not in (0xF, 0xA, 0xE, 0xB):
@@ -376,9 +422,15 @@ class Decoder:
         decide from the first four bytes (``b"TPX3"`` means framed).
     chip : int
         Chip index of a bare stream (0..255); ignored for framed streams.
+    reuse_buffers : bool
+        Decode every block into the same output arrays (grown when a block needs more), so
+        the output memory is paged in once instead of per block. The records returned by
+        :meth:`feed` are then views that the next call overwrites: copy what you keep.
     """
 
-    def __init__(self, *, framed: bool | None = None, chip: int = 0) -> None:
+    def __init__(
+        self, *, framed: bool | None = None, chip: int = 0, reuse_buffers: bool = False
+    ) -> None:
         if not 0 <= chip <= 255:
             msg = f"chip must be in 0..255; got {chip}"
             raise FirmwareValueError(msg)
@@ -386,6 +438,7 @@ class Decoder:
         self._state = np.zeros(_S_LEN, dtype=np.int64)
         self._state[_S_CHIP] = chip
         self._pending = b""
+        self._buffers = [np.empty(0, dtype) for _, dtype in _KINDS] if reuse_buffers else None
         self.offset = 0
         """Bytes of the stream consumed so far (complete words)."""
 
@@ -405,7 +458,9 @@ class Decoder:
         usable = len(data) - len(data) % 8
         self._pending = data[usable:].tobytes()
         words = np.ascontiguousarray(data[:usable]).view("<u8")
-        result = decode_words_into(words, bool(self.framed), self._state, self.offset)
+        result = decode_words_into(
+            words, bool(self.framed), self._state, self.offset, buffers=self._buffers
+        )
         self.offset += usable
         return result
 
@@ -433,7 +488,12 @@ class Decoder:
 
 
 def decode_words_into(
-    words: U64Array, framed: bool, state: npt.NDArray[np.int64], offset: int
+    words: U64Array,
+    framed: bool,
+    state: npt.NDArray[np.int64],
+    offset: int,
+    *,
+    buffers: list[npt.NDArray[np.void]] | None = None,
 ) -> Tpx3Data:
     """Decode an array of words with an explicit decoder state (see :class:`Decoder`).
 
@@ -447,17 +507,29 @@ def decode_words_into(
         Decoder state, updated in place.
     offset : int
         Byte offset of ``words[0]`` in the stream, for error messages.
+    buffers : list of numpy.ndarray, optional
+        Output arrays of the four record kinds (:data:`HIT_DTYPE`, :data:`TDC_DTYPE`,
+        :data:`GTIME_DTYPE`, :data:`CONTROL_DTYPE`) to decode into; one shorter than
+        ``words`` is replaced in the list by one of that length. The records returned are
+        then views of them. Without it, new arrays (the pages they do not use are never
+        touched; small results are copied out).
     """
     n = len(words)
-    buffers = [np.empty(n, dtype) for _, dtype in _KINDS]
-    hits, tdc, gtime, control = buffers
+    if buffers is None:
+        outputs = [np.empty(n, dtype) for _, dtype in _KINDS]
+    else:
+        for k, (_, dtype) in enumerate(_KINDS):
+            if len(buffers[k]) < n:
+                buffers[k] = np.empty(n, dtype)
+        outputs = buffers
+    hits, tdc, gtime, control = outputs
     counts = np.zeros(4, dtype=np.int64)
     status = _decode_kernel(
         words.view(np.int64),
         framed,
         state,
-        hits.view(np.int64).reshape(n, 4),
-        hits.view(np.float64).reshape(n, 4),
+        hits.view(np.int64),
+        hits.view(np.float64),
         tdc["chip"],
         tdc["kind"],
         tdc["trigger"],
@@ -481,9 +553,10 @@ def decode_words_into(
             f"{_MESSAGES[int(status)]} (word 0x{value:016x}, packet type 0x{value >> 60:x})"
         )
         raise CorruptPacketError(msg)
-    return Tpx3Data(
-        *(_trimmed(buffer, int(count)) for buffer, count in zip(buffers, counts, strict=True))
-    )
+    sizes = [int(count) for count in counts]
+    if buffers is None:
+        return Tpx3Data(*(_trimmed(out, size) for out, size in zip(outputs, sizes, strict=True)))
+    return Tpx3Data(*(out[:size] for out, size in zip(outputs, sizes, strict=True)))
 
 
 def decode_bytes(
@@ -518,6 +591,7 @@ def iter_decode(
     block_bytes: int = 1 << 26,
     framed: bool | None = None,
     chip: int = 0,
+    reuse_buffers: bool = False,
 ) -> Iterator[Tpx3Data]:
     """Decode a file block by block with bounded memory.
 
@@ -527,8 +601,9 @@ def iter_decode(
         A ``.tpx3`` file or a bare word stream.
     block_bytes : int
         Bytes read per block (>= 8; default 64 MiB). Memory use is a small multiple of it.
-    framed, chip
-        See :class:`Decoder`.
+    framed, chip, reuse_buffers
+        See :class:`Decoder`. With ``reuse_buffers`` each block's records are overwritten by
+        the next block: consume (e.g. write) them before asking for the next.
 
     Yields
     ------
@@ -539,7 +614,7 @@ def iter_decode(
     if block_bytes < 8:
         msg = f"block_bytes must be >= 8; got {block_bytes}"
         raise FirmwareValueError(msg)
-    decoder = Decoder(framed=framed, chip=chip)
+    decoder = Decoder(framed=framed, chip=chip, reuse_buffers=reuse_buffers)
     buffer = bytearray(block_bytes)
     view = memoryview(buffer)
     with Path(path).open("rb") as file:

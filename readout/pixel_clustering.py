@@ -94,39 +94,50 @@ def _label_kernel(
     radius: int,
     width: int,
     height: int,
-) -> IntArray:
-    """Cluster number of each time-sorted hit (times and ``window`` in ns).
+) -> tuple[int, IntArray]:
+    """Status and cluster number of each time-sorted hit (times and ``window`` in ns).
 
     Pixel (``chip``, ``col``, ``row``) sits at ``(col + col_offset[chip], row +
     row_offset[chip])`` of a ``width`` x ``height`` grid. The field arrays may be strided
-    views of a structured array (no copies).
+    views of a structured array (no copies). As the times are sorted, the hits within the
+    window of hit ``i`` are those from a start index that only moves forward: the map of
+    the latest hit per pixel needs no times, a hit index compare replaces the time test.
+    The kernel checks its input as it goes: status 0 is success, 1 a time below the one
+    before (or NaN), 2 a chip without offsets; the labels are then incomplete.
     """
     n = time.shape[0]
-    latest = np.zeros(width * height, dtype=np.int32)  # latest hit of each pixel
-    latest_time = np.full(width * height, -np.inf)  # and its time (no look-up of old hits)
+    latest = np.full(width * height, -1, dtype=np.int32)  # latest hit of each pixel
     parent = np.arange(n)
+    oldest = 0  # earliest hit within the window of hit i (times sorted: a sliding start)
+    n_chips = col_offset.shape[0]
+    labels = np.empty(n, dtype=np.int64)
     for i in range(n):
         t = time[i]
+        if i > 0 and not t >= time[i - 1]:
+            return 1, labels
+        if chip[i] >= n_chips:
+            return 2, labels
+        while t - time[oldest] > window:
+            oldest += 1
         gcol = np.int64(col[i]) + col_offset[chip[i]]
         grow = np.int64(row[i]) + row_offset[chip[i]]
         root = i  # root of the set of hit i, kept up to date
         for c in range(max(gcol - radius, 0), min(gcol + radius, width - 1) + 1):
             base = c * height
             for r in range(max(grow - radius, 0), min(grow + radius, height - 1) + 1):
-                if t - latest_time[base + r] <= window:
-                    step = parent[latest[base + r]]
-                    if step == root:  # the usual case inside a cluster: already joined
-                        continue
+                other = latest[base + r]
+                recent = other >= oldest  # within the window: the same test as on the times
+                # a recent hit not yet joined; one combined test, rarely true inside a
+                # cluster, so it predicts well (parent[i] is a cached stand-in otherwise)
+                step = parent[other if recent else i]
+                if recent & (step != root):
                     other = _find(parent, step)
                     if other < root:  # the earlier hit stays the root: numbering by first hit
                         parent[root] = other
                         root = other
                     elif other > root:
                         parent[other] = root
-        k = gcol * height + grow
-        latest[k] = i
-        latest_time[k] = t
-    labels = np.empty(n, dtype=np.int64)
+        latest[gcol * height + grow] = i
     count = 0
     for i in range(n):  # roots are the earliest hits of their sets: labels[root] is known
         step = parent[i]
@@ -135,7 +146,7 @@ def _label_kernel(
             count += 1
         else:
             labels[i] = labels[_find(parent, step)]
-    return labels
+    return 0, labels
 
 
 def grid_offsets(config: PixelAsicConfig) -> tuple[IntArray, IntArray, int, int]:
@@ -216,6 +227,17 @@ def time_order(hits: npt.NDArray[np.void]) -> IntArray:
     return np.argsort(np.asarray(hits["time"]), kind="stable").astype(np.int64)
 
 
+def sort_by_time(hits: npt.NDArray[np.void]) -> npt.NDArray[np.void]:
+    """The hits in :func:`time_order`, equal to ``hits[time_order(hits)]``.
+
+    Faster for structured arrays: the records are gathered as opaque ``itemsize``-byte
+    blocks, which numpy copies several times faster than records with fields.
+    """
+    records = np.ascontiguousarray(hits)
+    blocks = records.view(np.dtype((np.void, records.dtype.itemsize)))
+    return np.take(blocks, time_order(records)).view(records.dtype)
+
+
 def label_clusters(
     hits: npt.NDArray[np.void],
     *,
@@ -256,16 +278,8 @@ def label_clusters(
     if not 0 <= radius <= 16:
         msg = f"radius={radius} must be in 0..16 pixels"
         raise ReadoutValueError(msg)
-    if not np.all(time[1:] >= time[:-1]):  # also false for NaN
-        msg = "hits must be sorted by time (and finite): apply time_order() first"
-        raise ReadoutValueError(msg)
-    if len(hits) and int(hits["chip"].max()) >= cfg.n_chips:
-        msg = (
-            f"hits have chip index {int(hits['chip'].max())} but the layout has {cfg.n_chips} chips"
-        )
-        raise ReadoutValueError(msg)
     col_offset, row_offset, width, height = grid_offsets(cfg)
-    return _label_kernel(
+    status, labels = _label_kernel(
         hits["chip"],
         hits["col"],
         hits["row"],
@@ -277,6 +291,14 @@ def label_clusters(
         width,
         height,
     )
+    if status != 0:  # the kernel stopped at bad input: say which, in a fixed order
+        if not np.all(time[1:] >= time[:-1]):  # also false for NaN
+            msg = "hits must be sorted by time (and finite): apply time_order() first"
+            raise ReadoutValueError(msg)
+        chip = int(hits["chip"].max())
+        msg = f"hits have chip index {chip} but the layout has {cfg.n_chips} chips"
+        raise ReadoutValueError(msg)
+    return labels
 
 
 @dataclass(frozen=True)

@@ -178,7 +178,9 @@ def test_generated_file_in_chunks_equals_one_shot(tmp_path: Path) -> None:
     assert np.all(np.diff(whole.hits["ticks"] + whole.hits["ftoa"]) >= 0)
 
 
-def test_kernel_matches_python_form() -> None:
+@pytest.mark.parametrize("chunk_bytes", [96, 8 * 64])
+def test_kernel_matches_python_form(chunk_bytes: int) -> None:
+    """Compiled and pure Python, on short chunks and on long ones with runs of hits."""
     rng = np.random.default_rng(5)
     coarse = np.cumsum(rng.integers(0, 1 << 27, 60))
     words, _ = _hits_from_coarse(coarse, rng)
@@ -186,7 +188,7 @@ def test_kernel_matches_python_form() -> None:
         [words[:30], tpx3.encode_tdc([5, 9], [1, 12], [1, 2]), tpx3.encode_global_time([3], [4])]
     )
     mixed = np.concatenate([mixed, np.array([0x71B0 << 48], dtype=np.uint64), words[30:]])
-    stream = np.frombuffer(tpx3.frame_chunks(mixed, chip=7, chunk_bytes=96), dtype="<u8")
+    stream = np.frombuffer(tpx3.frame_chunks(mixed, chip=7, chunk_bytes=chunk_bytes), dtype="<u8")
     results = []
     for function in (tpx3._decode_kernel, tpx3._decode_kernel.py_func):
         outputs = [np.zeros(len(stream), dtype) for _, dtype in tpx3._KINDS]
@@ -197,8 +199,8 @@ def test_kernel_matches_python_form() -> None:
             stream.view(np.int64),
             True,
             state,
-            hits.view(np.int64).reshape(-1, 4),
-            hits.view(np.float64).reshape(-1, 4),
+            hits.view(np.int64),
+            hits.view(np.float64),
             *(tdc[name] for name in tpx3.TDC_DTYPE.names or ()),
             *(gtime[name] for name in tpx3.GTIME_DTYPE.names or ()),
             *(control[name] for name in tpx3.CONTROL_DTYPE.names or ()),
@@ -212,6 +214,85 @@ def test_kernel_matches_python_form() -> None:
     np.testing.assert_array_equal(c1, c2)
     for a, b in zip(o1, o2, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_hit_run_kernel_matches_python_form() -> None:
+    """The run decoder stops at the first word of another kind and continues the epochs."""
+    rng = np.random.default_rng(21)
+    words, _ = _hits_from_coarse(np.cumsum(rng.integers(0, 1 << 28, 50)), rng)
+    stream = np.concatenate([words[:40], tpx3.encode_tdc([7], [3], [0]), words[40:]])
+    results = []
+    for function in (tpx3._decode_hits, tpx3._decode_hits.py_func):
+        hits = np.zeros(50, dtype=tpx3.HIT_DTYPE)
+        stop, ext25, prev30, rows = function(
+            stream.view(np.int64), 3, 45, 9, 1 << 30, 5, hits.view(np.int64),
+            hits.view(np.float64), np.uint64(2),
+        )  # fmt: skip
+        results.append(((int(stop), int(ext25), int(prev30), int(rows)), hits))
+    (state1, hits1), (state2, hits2) = results
+    assert state1 == state2
+    assert state1[0] == 40  # stopped at the TDC word
+    assert state1[3] == 2 + 37
+    np.testing.assert_array_equal(hits1, hits2)
+    assert np.all(hits1["chip"][2:39] == 9)
+    assert np.all(hits1["ticks"][:2] == 0)  # rows before nh untouched
+
+
+@pytest.mark.parametrize("position", [0, 17, 299])
+def test_bad_word_after_a_run_of_hits(position: int) -> None:
+    """A bad word that ends a run of hits in a 300-word chunk stops the decoder there."""
+    words, _ = _hits_from_coarse(np.arange(300) * 7, np.random.default_rng(3))
+    words[position + 1 :] = 0x61 << 56  # later bad words must not be reported
+    words[position] = 0x1 << 60
+    stream = tpx3.frame_chunks(words, chip=2)
+    with pytest.raises(CorruptPacketError, match=rf"byte offset {8 * (position + 1)}: unknown"):
+        tpx3.decode_bytes(stream)
+
+
+def test_long_chunks_of_hits_only_and_mixed() -> None:
+    """Chunks of only hits (vectorised count, no per-word check) and long mixed chunks decode
+    like short chunks of the same packets."""
+    rng = np.random.default_rng(8)
+    words, fields = _hits_from_coarse(np.cumsum(rng.integers(0, 1 << 20, 5000)), rng)
+    words = np.concatenate([words[:2000], tpx3.encode_tdc([1, 2, 3], 4, 5), words[2000:]])
+    long_chunks = tpx3.decode_bytes(tpx3.frame_chunks(words, chip=1))
+    short_chunks = tpx3.decode_bytes(tpx3.frame_chunks(words, chip=1, chunk_bytes=8 * 5))
+    for name in ("hits", "tdc", "gtime", "control"):
+        np.testing.assert_array_equal(getattr(long_chunks, name), getattr(short_chunks, name))
+    np.testing.assert_array_equal(long_chunks.hits["col"], fields["col"])
+    assert len(long_chunks.tdc) == 3
+
+
+def test_reused_buffers_give_the_same_records(tmp_path: Path) -> None:
+    """``reuse_buffers``: blocks are views of one set of arrays (each overwritten by the
+    next), with the records of the fresh decode."""
+    rng = np.random.default_rng(12)
+    words, _ = _hits_from_coarse(np.cumsum(rng.integers(0, 1 << 22, 6000)), rng)
+    path = tmp_path / "run.tpx3"
+    path.write_bytes(
+        tpx3.frame_chunks(words[:3000], chip=1)
+        + tpx3.frame_chunks(tpx3.encode_tdc(np.arange(40) << 20, 1, 0), chip=0)
+        + tpx3.frame_chunks(words[3000:], chip=2)
+    )
+    fresh = list(tpx3.iter_decode(path, block_bytes=8000))
+    copies = []
+    shared = 0  # blocks whose hits lie in the arrays of the block before
+    previous = np.empty(0, dtype=tpx3.HIT_DTYPE)
+    for block in tpx3.iter_decode(path, block_bytes=8000, reuse_buffers=True):
+        shared += bool(np.shares_memory(block.hits, previous))
+        previous = block.hits
+        copies.append(_copy(block))
+    # an array is replaced only when a block has more words than any before it
+    assert len(copies) - 4 <= shared < len(copies)
+    assert len(copies) == len(fresh) > 3
+    for mine, theirs in zip(copies, fresh, strict=True):
+        for name in ("hits", "tdc", "gtime", "control"):
+            np.testing.assert_array_equal(getattr(mine, name), getattr(theirs, name))
+
+
+def _copy(data: tpx3.Tpx3Data) -> tpx3.Tpx3Data:
+    """A copy of decoded records that no later block can overwrite."""
+    return tpx3.Tpx3Data(data.hits.copy(), data.tdc.copy(), data.gtime.copy(), data.control.copy())
 
 
 # --- errors ------------------------------------------------------------------------------

@@ -85,8 +85,9 @@ def test_label_kernel_matches_python_form() -> None:
     time = np.sort(rng.uniform(0, 3000, n))
     offsets = (np.array([0, 256]), np.array([0, 0]), 512, 256)
     args = (chip, col, row, time, offsets[0], offsets[1], 100.0, 1, 512, 256)
-    a = pc._label_kernel(*args)
-    b = pc._label_kernel.py_func(*args)
+    status_a, a = pc._label_kernel(*args)
+    status_b, b = pc._label_kernel.py_func(*args)
+    assert status_a == status_b == 0
     np.testing.assert_array_equal(a, b)
     assert 1 < a.max() < n - 1
     tot = rng.integers(1, 50, n)
@@ -221,6 +222,57 @@ def test_bad_inputs() -> None:
                                              ("time", "f8")]))  # fmt: skip
     with pytest.raises(ReadoutValueError, match=r"too little data"):
         pc.calibrate_time_walk(hits, [0, 0])
+
+
+@pytest.mark.parametrize(
+    ("chip", "time", "status"),
+    [
+        ([0, 1, 0], [1.0, 2.0, 2.0], 0),
+        ([0, 1, 0], [1.0, 3.0, 2.0], 1),  # unsorted
+        ([0, 1, 0], [1.0, np.nan, 2.0], 1),  # NaN fails the order test
+        ([0, 2, 0], [1.0, 2.0, 3.0], 2),  # chip without offsets
+        ([0, 2, 0], [1.0, 2.0, 0.0], 2),  # the first bad hit decides
+    ],
+)
+def test_label_kernel_checks_its_input(chip: list[int], time: list[float], status: int) -> None:
+    args = (
+        np.array(chip),
+        np.array([3, 4, 5]),
+        np.array([3, 3, 3]),
+        np.array(time),
+        np.array([0, 256]),
+        np.array([0, 0]),
+        10.0,
+        1,
+        512,
+        256,
+    )
+    assert pc._label_kernel(*args)[0] == pc._label_kernel.py_func(*args)[0] == status
+
+
+def test_bad_input_messages_keep_their_order() -> None:
+    """Unsorted times are reported before a bad chip, wherever each is."""
+    with pytest.raises(ReadoutValueError, match=r"sorted by time"):
+        pc.label_clusters(_hits([7, 0, 0], [0, 0, 0], [0, 0, 0], [0.0, 2.0, 1.0]))
+    with pytest.raises(ReadoutValueError, match=r"chip index 9 but the layout has 4"):
+        pc.label_clusters(_hits([0, 9, 5], [0, 0, 0], [0, 0, 0], [0.0, 1.0, 2.0]))
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 60))
+def test_sort_by_time_equals_indexing(seed: int, n: int) -> None:
+    """Records gathered as byte blocks equal the fancy-indexed records (ties keep their
+    order), for the decoder's padded dtype and a strided input."""
+    rng = np.random.default_rng(seed)
+    hits = np.zeros(2 * n, dtype=tpx3.HIT_DTYPE)[::2]
+    hits["time"] = rng.integers(0, 5, n) * 1.5625  # many ties
+    hits["col"] = np.arange(n)
+    hits["tot"] = rng.integers(0, 1024, n)
+    sorted_hits = pc.sort_by_time(hits)
+    expected = hits[pc.time_order(hits)]
+    assert sorted_hits.dtype == tpx3.HIT_DTYPE
+    for name in tpx3.HIT_DTYPE.names or ():
+        np.testing.assert_array_equal(sorted_hits[name], expected[name])
+    assert np.all(np.diff(sorted_hits["time"]) >= 0)
 
 
 def test_find_matches_python_form() -> None:
