@@ -171,12 +171,12 @@ def grid_offsets(config: PixelAsicConfig) -> tuple[IntArray, IntArray, int, int]
 def _sum_kernel(
     labels: IntArray,
     n_clusters: int,
-    col: IntArray,
-    row: IntArray,
+    col: FloatArray,
+    row: FloatArray,
     tot: IntArray,
     time: FloatArray,
 ) -> tuple[FloatArray, FloatArray, IntArray, IntArray, IntArray, FloatArray, IntArray]:
-    """Per cluster: ToT-weighted col and row sums, ToT sum and max, size, earliest time, and
+    """Per cluster: ToT-weighted sums of pixel-centre columns and rows (global pixel units), ToT sum and max, size, earliest time, and
     the hit of largest ToT."""
     wcol = np.zeros(n_clusters)
     wrow = np.zeros(n_clusters)
@@ -396,7 +396,9 @@ def calibrate_time_walk(
         msg = f"min_size={min_size} must be >= 2"
         raise ReadoutValueError(msg)
     n_clusters = int(label.max()) + 1 if label.size else 0
-    *_, size, _, brightest = _sum_kernel(label, n_clusters, col, row, tot, time)
+    *_, size, _, brightest = _sum_kernel(
+        label, n_clusters, col.astype(np.float64), row.astype(np.float64), tot, time
+    )
     use = (size[label] >= min_size) & (np.arange(len(label)) != brightest[label])
     delay = time[use] - time[brightest[label[use]]]
     by_tot = _grouped_mean(tot[use], delay, N_TOT, min_count, clip)
@@ -444,16 +446,20 @@ def clusters_from_hits(
     corrected = time if calibration is None else calibration.correct(hits)
     n_clusters = int(label.max()) + 1 if label.size else 0
     weight = np.maximum(tot, 1)  # a ToT of 0 (not produced in ToA+ToT mode) still counts
+    # sum in global pixel units, so that a cluster spanning two chips averages positions, not
+    # raw column numbers of different chips
+    corners = np.asarray(cfg.chips, dtype=np.float64) / PITCH
+    gcol = corners[chip, 0] + col
+    grow = corners[chip, 1] + row
     wcol, wrow, weight_sum, tot_max, size, first, brightest = _sum_kernel(
-        label, n_clusters, col, row, weight, corrected
+        label, n_clusters, gcol, grow, weight, corrected
     )
     out = np.empty(n_clusters, dtype=CLUSTER_DTYPE)
     out["chip"] = chip[brightest]
-    out["col"] = wcol / weight_sum
-    out["row"] = wrow / weight_sum
-    corners = np.asarray(cfg.chips)[chip[brightest]]
-    out["x"] = corners[:, 0] + out["col"] * PITCH
-    out["y"] = corners[:, 1] + out["row"] * PITCH
+    out["x"] = wcol / weight_sum * PITCH
+    out["y"] = wrow / weight_sum * PITCH
+    out["col"] = wcol / weight_sum - corners[chip[brightest], 0]
+    out["row"] = wrow / weight_sum - corners[chip[brightest], 1]
     out["time"] = first
     out["tot_sum"] = np.bincount(label, weights=tot, minlength=n_clusters).astype(np.int64)
     out["tot_max"] = tot_max

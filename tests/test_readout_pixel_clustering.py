@@ -91,8 +91,9 @@ def test_label_kernel_matches_python_form() -> None:
     np.testing.assert_array_equal(a, b)
     assert 1 < a.max() < n - 1
     tot = rng.integers(1, 50, n)
-    sums = pc._sum_kernel(a, int(a.max()) + 1, col, row, tot, time)
-    reference = pc._sum_kernel.py_func(a, int(a.max()) + 1, col, row, tot, time)
+    gcol, grow = col + 256.0 * chip, row.astype(np.float64)
+    sums = pc._sum_kernel(a, int(a.max()) + 1, gcol, grow, tot, time)
+    reference = pc._sum_kernel.py_func(a, int(a.max()) + 1, gcol, grow, tot, time)
     for x, y in zip(sums, reference, strict=True):
         np.testing.assert_allclose(x, y)
 
@@ -109,6 +110,25 @@ def test_centroid_of_a_symmetric_cluster() -> None:
     assert clusters["x"][0] == pytest.approx(corner[0] + 11.5 * PIXEL)
     assert clusters["n_hits"][0] == 9
     assert clusters["tot_sum"][0] == 45
+
+
+def test_centroid_of_a_cluster_across_two_chips() -> None:
+    """A cluster over the edge between chips 0 and 1 averages the pixels' detector positions."""
+    hits = _hits([0, 0, 1, 1], [254, 255, 0, 1], [20] * 4, [0.0] * 4)
+    hits["tot"] = [1, 3, 3, 1]
+    clusters = pc.clusters_from_hits(hits, pc.label_clusters(hits))
+    assert len(clusters) == 1
+    corners = pa.quad_layout()
+    x = [
+        corners[c][0] + (col + 0.5) * PIXEL
+        for c, col in zip(hits["chip"], hits["col"], strict=True)
+    ]
+    expected = float(np.average(x, weights=hits["tot"]))
+    assert clusters["x"][0] == pytest.approx(expected, abs=1e-9 * mm)
+    assert clusters["y"][0] == pytest.approx(corners[0][1] + 20.5 * PIXEL, abs=1e-9 * mm)
+    # local pixel coordinates refer to the brightest pixel's chip
+    chip = clusters["chip"][0]
+    assert corners[chip][0] + clusters["col"][0] * PIXEL == pytest.approx(expected)
 
 
 @pytest.fixture(scope="module")
