@@ -744,7 +744,7 @@ def simulate_pixel(
     q = mcp_charges(config.mcp, times, theta, config.radius, rng, source)
     x, y = config.radius * np.cos(theta), config.radius * np.sin(theta)
     output = pixel_asic.simulate(x, y, times, q, config.asic, rng)
-    hits = output.hits[pixel_clustering.time_order(output.hits)]
+    hits = pixel_clustering.sort_by_time(output.hits)
     labels = pixel_clustering.label_clusters(hits, window=config.cluster_window, config=config.asic)
     clusters = pixel_clustering.clusters_from_hits(hits, labels, config.asic)
     n_clusters = clusters.size

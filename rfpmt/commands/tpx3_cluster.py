@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     with tqdm(total=len(STAGES), disable=args.no_progress or args.json, desc="cluster") as bar:
         hits = _read_hits(source)
         bar.update()
-        hits = hits[pc.time_order(hits)]
+        hits = pc.sort_by_time(hits)
         bar.update()
         labels = pc.label_clusters(hits, window=args.window, radius=args.radius)
         bar.update()

@@ -46,7 +46,11 @@ def decode_to_hdf5(
         h5io.write_provenance(file, config, seed=None)
         file.attrs["source_file"] = in_path.name
         appenders: dict[str, h5io.TableAppender] = {}
-        for block in tpx3.iter_decode(in_path, block_bytes=block_bytes, framed=framed, chip=chip):
+        # each block is written before the next is decoded, so the output buffers can be reused
+        blocks = tpx3.iter_decode(
+            in_path, block_bytes=block_bytes, framed=framed, chip=chip, reuse_buffers=True
+        )
+        for block in blocks:
             for kind in kinds:
                 records = getattr(block, kind)
                 columns = {name: records[name] for name in records.dtype.names or ()}
