@@ -15,10 +15,13 @@ provenance):
    front end (shaper, noise, RF pickup) and digitizer, streamed to a waveform file. The
    photoelectrons of one particle arrive within a few ps at nearly one spot, so they add to one
    anode pulse whose charge-division position is the charge-weighted mean of their positions.
-5. DSP (:func:`rfpmt.dsp.process_file`, spread over files by :mod:`rfpmt.scaleout`).
-6. :func:`record_phases`: charge division (:func:`~rfpmt.readout.resistive_anode.reconstruct`
-   with a :class:`~rfpmt.readout.resistive_anode.FractionCalibration` from a uniform
-   illumination run, :func:`flat_field_calibration`) and the phase on the circle.
+5. DSP (:func:`rfpmt.dsp.process_file` with :data:`DSP_CHAIN`, spread over files by
+   :mod:`rfpmt.scaleout`).
+6. :func:`record_phases`: charge division (:func:`~rfpmt.readout.resistive_anode.reconstruct`,
+   linear or with a :class:`~rfpmt.readout.resistive_anode.FractionCalibration` from a uniform
+   illumination run, :func:`flat_field_calibration`) and the phase on the circle; or, with the
+   delay-line readout, :func:`delay_line_phases`: the time difference of the two ends
+   (:func:`~rfpmt.readout.delay_line.reconstruct_angle`) with the time-sum check.
 7. :func:`estimate_triplet_stage`, :func:`estimate_pair_stage`: cycles and the triplet (path
    ``L``) then the pair (momentum with that ``L``), with statistical and systematic errors.
 
@@ -32,14 +35,32 @@ Systematic uncertainties and how each is estimated:
     A constant phase reference (sweep phase) cancels in every time difference; what does not
     cancel is a drift of the reference between the runs of the species. Each species' time in
     turn is shifted by the configured drift (default 0.5 ps); the shifts add in quadrature.
-``charge_division``
-    With the default linear charge division (``run.charge_division = "linear"``), the
-    alternative model is the flat-field quantile calibration from the uniform-illumination
-    run: half the shift of the result between the two is the systematic (conservative: the
-    flat field is itself biased by records straddling the ring's cut, see
-    :data:`rfpmt.run_config.CHARGE_DIVISION`). With ``"flat-field"``, the calibration is
-    measured with finite statistics: the phases are reconstructed with calibrations built
-    from each half of the run and half the difference of the two results is the systematic.
+``charge_division`` (resistive ring)
+    With the default linear charge division (``run.charge_division = "linear"``), what the
+    linear split misses is the ballistic deficit of the DSP's finite integration window: the
+    far contact's slow diffusion tail is cut, more so for small pulses whose disarm crossing
+    comes early. :func:`rfpmt.charge_window.window_fraction_bias` models it per record from
+    the record's charge, the measured noise and the DSP's thresholds and window; the mean
+    bias of each species is applied as a time offset to all species at once and the shift
+    of the result is the systematic (the model is not used as a correction). With
+    ``"flat-field"``, the calibration is measured with finite statistics: the phases are
+    reconstructed with calibrations built from each half of the run and half the
+    difference of the two results is the systematic.
+``line_velocity`` (delay line)
+    The position scales with the signal speed ``v``; a relative error
+    ``systematics.line_velocity`` moves a species at line position ``u`` by that fraction of
+    ``u - 1/2`` turns. All species are shifted at once and the shift of the result is the
+    systematic.
+``rf_removal``
+    The RF pickup is removed with the notch (:data:`DSP_CHAIN`). The DSP's default
+    least-squares fit masks only excursions above 5 noise RMS, so a small pulse (one or two
+    photoelectrons, the deuterons' far contact) enters the fit and part of its charge is
+    removed with the pickup: on the demo's deuterons (1.9 photoelectrons on average) the fit
+    lowers the far contact's charge of single-photoelectron records by 1.7 % and biases the
+    deuteron phase by -4.7 ps (8 sigma); with the notch the bias is -0.2 +- 0.5 ps. The notch
+    in turn rings beyond the integration window and moves large pulses by a few 0.1 ps.
+    The DSP is repeated with the fit masking from 3 noise RMS (:data:`DSP_ALTERNATIVE`, whose
+    deuteron bias is about -0.8 ps) and the shift of the result is the systematic.
 
 Units are hepunits: MeV, mm, ns.
 """
@@ -55,7 +76,7 @@ from typing import Any
 import h5py
 import numpy as np
 import numpy.typing as npt
-from hepunits import GHz, mm, ns, ps
+from hepunits import GHz, MeV, mm, ns, ps
 
 from rfpmt.calib.circle import SweepEllipse
 from rfpmt.calib.cycles import circular_mean
@@ -63,9 +84,11 @@ from rfpmt.calib.estimators import PairEstimate, TripletEstimate, estimate_pair,
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.studies import PAIR_RADIATOR, TRIPLET_RADIATOR
 from rfpmt.calib.tof import flight_time
+from rfpmt.charge_window import sampled_noise, window_fraction_bias
 from rfpmt.h5io import atomic_output, create_table, open_input, read_table, write_provenance
 from rfpmt.readout.deflector import Deflector, deflect
-from rfpmt.readout.frontend import MILLIVOLT, Digitizer
+from rfpmt.readout.delay_line import DelayLineRing, reconstruct_angle, time_sum, time_sum_ok
+from rfpmt.readout.frontend import MILLIVOLT, Digitizer, Shaper
 from rfpmt.readout.mcp import MCPChevron
 from rfpmt.readout.phototube import Phototube, QuantumEfficiency, detect
 from rfpmt.readout.radiator import Radiator, photon_yield, radiator_delay, simulate_photons
@@ -78,7 +101,7 @@ from rfpmt.readout.waveform_sim import (
     WaveformSimulator,
     _Hits,
 )
-from rfpmt.run_config import RunConfig, Stage
+from rfpmt.run_config import RunConfig, Stage, check_record
 from rfpmt.waveform_io import DigitizerCalibration, write_waveform_run
 
 FloatArray = npt.NDArray[np.float64]
@@ -88,6 +111,15 @@ RECORD_GAP = 200.0 * ns
 """Smallest time between two particles beyond the record length (no overlapping records)."""
 EXHAUSTED = 1e9 * ns
 """Clock advance after the last given photoelectron (1 s, far beyond any record)."""
+DSP_CHAIN: dict[str, Any] = {"rf": {"method": "notch"}}
+"""The DSP chain of the run, over :file:`rfpmt/dsp/default_chain.toml`: the RF pickup is
+removed with the notch, which leaves small pulses whole (see the module notes)."""
+DSP_ALTERNATIVE: dict[str, Any] = {"rf": {"method": "fit", "threshold": 3.0}}
+"""The alternative RF removal for the ``rf_removal`` systematic: the fit, masking pulses from
+3 noise RMS."""
+TIME_SUM_TOLERANCE = 1.0 * ns
+"""Accepted deviation of a delay-line record's time sum from the run's median (pulses of
+two different hits or a missed pulse are tens of ns off)."""
 
 
 def file_tag(species: str) -> str:
@@ -189,11 +221,17 @@ def deflect_photoelectrons(
     return {"x": hits.x, "y": hits.y, "theta": np.mod(np.arctan2(hits.y, hits.x), TWO_PI)}
 
 
+def anode_for(config: RunConfig) -> ResistiveRing | DelayLineRing:
+    """The anode of the run's readout (default geometry: 10 mm radius, cut at angle 0)."""
+    return DelayLineRing() if config.readout == "delay-line" else ResistiveRing()
+
+
 def waveform_config(config: RunConfig, sweep_phase: float) -> WaveformSimConfig:
-    """Anode, MCP, front end and digitizer of the run (resistive ring, 5 GS/s, 12 bit)."""
+    """Anode, MCP, front end and digitizer of the run (resistive ring or delay line, 5 GS/s,
+    12 bit)."""
     digitizer = Digitizer()
     return WaveformSimConfig(
-        anode=ResistiveRing(),
+        anode=anode_for(config),
         mcp=MCPChevron(mean_gain=config.detector.mcp_gain),
         digitizer=digitizer,
         rate=1.0 / config.setup.particle_spacing,
@@ -206,7 +244,7 @@ def waveform_config(config: RunConfig, sweep_phase: float) -> WaveformSimConfig:
 
 def deflector_for(config: RunConfig, sweep_phase: float) -> Deflector:
     """The deflector: a circle of the ring's radius, phase ``sweep_phase`` (turns) at t = 0."""
-    ring = ResistiveRing()
+    ring = anode_for(config)
     return Deflector(
         frequency=config.setup.rf_frequency,
         ellipse=SweepEllipse(0.0, 0.0, ring.radius, ring.radius, 0.0),
@@ -316,6 +354,102 @@ def pulse_charges(hits_path: Path, n_records: int) -> tuple[FloatArray, FloatArr
     return charges[0], charges[1]
 
 
+def record_triggers(waveforms_path: Path, n_records: int) -> FloatArray:
+    """Trigger (MCP) time of every record of a waveform file, ns."""
+    with open_input(waveforms_path) as file:
+        event = file["waveforms/event"][...].astype(np.int64)
+        trigger = file["waveforms/trigger_time"][...]
+    times = np.zeros(n_records)
+    inside = (event >= 0) & (event < n_records)
+    times[event[inside]] = trigger[inside] * ns
+    return times
+
+
+def pulse_times(hits_path: Path, n_records: int) -> tuple[FloatArray, FloatArray]:
+    """Time (ns, the clock of the run) of the largest pulse per record on channels 0 and 1
+    (NaN where none was found)."""
+    with open_input(hits_path) as file:
+        hits = read_table(file, "hits")
+    times = np.full((2, n_records), np.nan)
+    event = hits["event"].astype(np.int64)
+    channel = hits["channel"].astype(np.int64)
+    inside = (event >= 0) & (event < n_records) & (channel >= 0) & (channel < 2)
+    # ascending charge: the largest pulse's time is written last and stays
+    order = np.argsort(hits["charge"][inside], kind="stable")
+    times[channel[inside][order], event[inside][order]] = hits["time"][inside][order] * ns
+    return times[0], times[1]
+
+
+def channel_noise(hits_path: Path) -> tuple[float, float]:
+    """Noise RMS of the hit-finding waveform (ADC) on channels 0 and 1 (medians of the run)."""
+    with open_input(hits_path) as file:
+        status = read_table(file, "waveform_status")
+    channel = status["channel"].astype(np.int64)
+    rms = status["rms_shaped"]
+    return sampled_noise(rms[channel == 0]), sampled_noise(rms[channel == 1])
+
+
+def window_bias(q0: FloatArray, q1: FloatArray, noise: tuple[float, float]) -> float:
+    """Mean fraction bias of the DSP's integration window for records ``q0``, ``q1``.
+
+    The model (:func:`rfpmt.charge_window.window_fraction_bias`) is evaluated at the mean
+    fraction of the records, with the thresholds and window of :data:`DSP_CHAIN`.
+    """
+    from rfpmt.dsp.chain import load_chain  # noqa: PLC0415 - heavy or optional, imported when used
+
+    total = q0 + q1
+    lit = total > 0
+    if not np.any(lit):
+        return 0.0
+    chain = load_chain(DSP_CHAIN)
+    u = float(np.clip(np.mean(q1[lit] / total[lit]), 0.0, 1.0))
+    bias = window_fraction_bias(
+        u,
+        total[lit],
+        noise,
+        ResistiveRing(),
+        Shaper(),
+        arm=chain.arm,
+        disarm=chain.disarm,
+        pre=chain.pre,
+        post=chain.post,
+    )
+    return float(np.mean(bias))
+
+
+def delay_line_phases(
+    t0: FloatArray, t1: FloatArray, t_ref: FloatArray, sweep_phase: float
+) -> dict[str, npt.NDArray[Any]]:
+    """Angle from the end times of the delay line and the phase of every record.
+
+    Parameters
+    ----------
+    t0, t1 : ndarray
+        Pulse times (ns) at the two ends; NaN where a pulse is missing.
+    t_ref : ndarray
+        Time of the trigger (the MCP signal) of each record, ns: the reference of the sum.
+    sweep_phase : float
+        Deflector phase at t = 0 (turns).
+
+    Returns
+    -------
+    dict of ndarray
+        ``time_sum`` (ns, NaN where a pulse is missing), ``theta`` (rad), ``phase`` (turns)
+        and ``valid`` (both pulses and a time sum within :data:`TIME_SUM_TOLERANCE` of the
+        run's median, which calibrates the common electronics delay).
+    """
+    line = DelayLineRing()
+    both = np.isfinite(t0) & np.isfinite(t1)
+    sums = time_sum(t0, t1, t_ref)
+    offset = float(np.median(sums[both])) - line.line_delay if np.any(both) else 0.0
+    valid = both & time_sum_ok(t0, t1, t_ref, line, TIME_SUM_TOLERANCE, offset)
+    theta = np.where(
+        both, reconstruct_angle(np.where(both, t0, 0.0), np.where(both, t1, 0.0), line), 0.0
+    )
+    phase = np.mod(theta / TWO_PI - sweep_phase, 1.0)
+    return {"time_sum": sums, "theta": theta, "phase": phase, "valid": valid}
+
+
 def flat_field_calibration(fractions: FloatArray) -> FractionCalibration:
     """Charge-division calibration from fractions under uniform illumination."""
     knots = max(3, min(201, fractions.size // 10))
@@ -413,12 +547,17 @@ class StageResult:
 Estimator = Callable[[Mapping[str, FloatArray], Mapping[str, float] | None], float]
 
 
+Halves = tuple[Mapping[str, FloatArray], Mapping[str, FloatArray]]
+
+
 def _systematics(
     estimator: Estimator,
     phases: Mapping[str, FloatArray],
-    halves: tuple[Mapping[str, FloatArray], Mapping[str, FloatArray]],
+    halves: Halves | None,
     delays: Mapping[str, float],
     config: RunConfig,
+    position_offsets: Mapping[str, float] | None,
+    alternative: Mapping[str, FloatArray] | None,
 ) -> dict[str, float]:
     central = estimator(phases, None)
     model = config.systematics.radiator_model
@@ -429,8 +568,17 @@ def _systematics(
             for name in phases
         )
     )
-    division = abs(estimator(halves[0], None) - estimator(halves[1], None)) / 2.0
-    return {"radiator_model": radiator, "phase_drift": drift, "charge_division": division}
+    if halves is not None:
+        position = abs(estimator(halves[0], None) - estimator(halves[1], None)) / 2.0
+    elif position_offsets is not None:
+        position = abs(estimator(phases, position_offsets) - central)
+    else:
+        position = 0.0
+    name = "line_velocity" if config.readout == "delay-line" else "charge_division"
+    out = {"radiator_model": radiator, "phase_drift": drift, name: position}
+    if alternative is not None:
+        out["rf_removal"] = abs(estimator(alternative, None) - central)
+    return out
 
 
 def _delays(stage: Stage, radiator: Radiator) -> dict[str, float]:
@@ -439,13 +587,20 @@ def _delays(stage: Stage, radiator: Radiator) -> dict[str, float]:
 
 def estimate_triplet_stage(
     phases: Mapping[str, FloatArray],
-    halves: tuple[Mapping[str, FloatArray], Mapping[str, FloatArray]],
+    halves: Halves | None,
     config: RunConfig,
+    *,
+    position_offsets: Mapping[str, float] | None = None,
+    alternative: Mapping[str, FloatArray] | None = None,
 ) -> StageResult:
     """The path ``L`` from the triplet phases, with statistical and systematic errors.
 
-    ``halves`` are the same phases reconstructed with the two alternative charge-division
-    models (for the ``charge_division`` systematic, see the module notes).
+    ``halves`` are the same phases reconstructed with the calibrations of the two halves of
+    the flat-field run (``"flat-field"`` charge division); otherwise ``position_offsets``
+    are the modelled time biases (ns) of the positions per species (ballistic deficit or
+    line speed); either gives the position systematic (see the module notes).
+    ``alternative`` are the phases from the DSP with :data:`DSP_ALTERNATIVE` (the
+    ``rf_removal`` systematic; none without them).
     """
     stage = config.triplet
     radiator = stage_radiator("triplet")
@@ -464,7 +619,13 @@ def estimate_triplet_stage(
 
     estimate = solve(phases, None)
     systematics = _systematics(
-        lambda v, o: float(solve(v, o).length), phases, halves, _delays(stage, radiator), config
+        lambda v, o: float(solve(v, o).length),
+        phases,
+        halves,
+        _delays(stage, radiator),
+        config,
+        position_offsets,
+        alternative,
     )
     return StageResult(
         "triplet",
@@ -479,15 +640,20 @@ def estimate_triplet_stage(
 
 def estimate_pair_stage(
     phases: Mapping[str, FloatArray],
-    halves: tuple[Mapping[str, FloatArray], Mapping[str, FloatArray]],
+    halves: Halves | None,
     config: RunConfig,
     length: float,
     length_error: float,
+    *,
+    position_offsets: Mapping[str, float] | None = None,
+    alternative: Mapping[str, FloatArray] | None = None,
 ) -> StageResult:
     """The momentum from the pair phases with the path ``length`` (mm) and its error.
 
     The statistical uncertainty includes the path's (``p_error`` of the estimate: timing and
-    path in quadrature); the systematics are those of the pair's own measurement.
+    path in quadrature); the systematics are those of the pair's own measurement
+    (``halves``, ``position_offsets`` and ``alternative`` as in
+    :func:`estimate_triplet_stage`).
     """
     stage = config.pair
     radiator = stage_radiator("pair")
@@ -507,7 +673,13 @@ def estimate_pair_stage(
 
     estimate = solve(phases, None)
     systematics = _systematics(
-        lambda v, o: float(solve(v, o).p), phases, halves, _delays(stage, radiator), config
+        lambda v, o: float(solve(v, o).p),
+        phases,
+        halves,
+        _delays(stage, radiator),
+        config,
+        position_offsets,
+        alternative,
     )
     return StageResult(
         "pair", "p", estimate.p, estimate.p_error, stage.momentum, systematics, estimate
@@ -528,7 +700,8 @@ class SpeciesRun:
     positions: Path
     phase: FloatArray
     phase_true: FloatArray
-    halves: tuple[FloatArray, FloatArray]
+    halves: tuple[FloatArray, FloatArray] | None
+    position_offset: float
     n_particles: int
     n_pe: IntArray
 
@@ -573,47 +746,108 @@ def simulate_species(
     return path, {k: v[lit] for k, v in particles.items()}, records
 
 
+def record_positions(
+    hits_path: Path,
+    waveforms_path: Path,
+    n_records: int,
+    calibration: FractionCalibration | None,
+    config: RunConfig,
+    sweep_phase: float,
+) -> tuple[dict[str, npt.NDArray[Any]], dict[str, FloatArray]]:
+    """Positions and phases of every record from a hit file, for the run's readout.
+
+    The waveform file gives the records' trigger times for the delay line's time sum.
+
+    Returns
+    -------
+    positions, measured
+        :func:`delay_line_phases` or :func:`record_phases`; and the measured inputs: the end
+        times ``t0``, ``t1`` (ns, NaN where missing) or the charges ``q0``, ``q1``.
+    """
+    if config.readout == "delay-line":
+        t0, t1 = pulse_times(hits_path, n_records)
+        t_ref = record_triggers(waveforms_path, n_records)
+        return delay_line_phases(t0, t1, t_ref, sweep_phase), {
+            "t0": t0,
+            "t1": t1,
+        }
+    q0, q1 = pulse_charges(hits_path, n_records)
+    return record_phases(q0, q1, calibration, sweep_phase), {"q0": q0, "q1": q1}
+
+
 def reconstruct_species(
     out: Path,
     stage_name: str,
     species: str,
     hits_path: Path,
+    waveforms_path: Path,
     particles: Mapping[str, npt.NDArray[Any]],
-    calibrations: tuple[FractionCalibration, FractionCalibration, FractionCalibration],
+    calibrations: tuple[FractionCalibration, FractionCalibration, FractionCalibration] | None,
     config: RunConfig,
-) -> tuple[Path, FloatArray, FloatArray, tuple[FloatArray, FloatArray]]:
-    """Stage 6 for one species: charges, charge division, phases; writes ``positions_*.h5``."""
+) -> tuple[Path, FloatArray, FloatArray, tuple[FloatArray, FloatArray] | None, float]:
+    """Stage 6 for one species: positions and phases; writes ``positions_*.h5``.
+
+    ``calibrations`` (full run and its two halves) are needed for the ``"flat-field"`` charge
+    division only.
+
+    Returns
+    -------
+    path, phase, phase_true, halves, position_offset
+        The positions file, the phases and true phases of the valid records, the phases with
+        the two half-run calibrations (``"flat-field"`` only, else None) and the modelled time
+        bias of the species' position (ns, see the module notes).
+    """
     stage = config.triplet if stage_name == "triplet" else config.pair
     n = particles["t_emit"].size
-    q0, q1 = pulse_charges(hits_path, n)
-    calibrated, half_a, half_b = (record_phases(q0, q1, c, stage.sweep_phase) for c in calibrations)
-    if config.charge_division == "linear":
-        # the flat-field calibration is the alternative model: half the shift it causes is
-        # the charge-division systematic
-        full = record_phases(q0, q1, None, stage.sweep_phase)
-        half_a, half_b = full, calibrated
+    period = 1.0 / config.setup.rf_frequency
+    columns: dict[str, npt.NDArray[Any]]
+    units: dict[str, str]
+    halves: tuple[FloatArray, FloatArray] | None = None
+    full, measured = record_positions(
+        hits_path,
+        waveforms_path,
+        n,
+        calibrations[0] if calibrations else None,
+        config,
+        stage.sweep_phase,
+    )
+    valid = full["valid"]
+    if config.readout == "delay-line":
+        t0, t1 = measured["t0"], measured["t1"]
+        u = float(np.mean(full["theta"][valid])) / TWO_PI if np.any(valid) else 0.5
+        offset = config.systematics.line_velocity * (u - 0.5) * period
+        both = np.isfinite(t0) & np.isfinite(t1)
+        columns = {
+            "t0": np.where(both, t0, 0.0) / ns,
+            "t1": np.where(both, t1, 0.0) / ns,
+            "time_sum": np.where(both, full["time_sum"], 0.0) / ns,
+        }
+        units = {"t0": "ns", "t1": "ns", "time_sum": "ns"}
     else:
-        full = calibrated
+        q0, q1 = measured["q0"], measured["q1"]
+        offset = 0.0
+        if config.charge_division == "flat-field" and calibrations is not None:
+            a, b = (record_phases(q0, q1, c, stage.sweep_phase) for c in calibrations[1:])
+            halves = (a["phase"][valid], b["phase"][valid])
+        else:
+            offset = window_bias(q0[valid], q1[valid], channel_noise(hits_path)) * period
+        columns = {"q0": q0, "q1": q1, "fraction": full["fraction"]}
+        units = {"q0": "ADC*ns", "q1": "ADC*ns", "fraction": ""}
     phase_true = np.mod(particles["mean_pe_time"] * config.setup.rf_frequency, 1.0)
-    radius = ResistiveRing().radius
-    columns = {
-        "q0": q0,
-        "q1": q1,
-        "fraction": full["fraction"],
+    radius = anode_for(config).radius
+    columns |= {
         "theta": full["theta"],
         "x": radius * np.cos(full["theta"]) / mm,
         "y": radius * np.sin(full["theta"]) / mm,
         "phase": full["phase"],
-        "valid": full["valid"],
+        "valid": valid,
         "phase_true": phase_true,
-        "p_true": particles["p"],
+        "p_true": particles["p"] / MeV,
         "length_true": particles["length"] / mm,
         "tof_true": particles["tof"] / ns,
         "n_pe": particles["n_pe"],
     }
-    units = dict.fromkeys(columns, "") | {
-        "q0": "ADC*ns",
-        "q1": "ADC*ns",
+    units |= dict.fromkeys(("phase", "valid", "phase_true", "n_pe"), "") | {
         "theta": "rad",
         "x": "mm",
         "y": "mm",
@@ -623,13 +857,7 @@ def reconstruct_species(
     }
     path = out / f"positions_{stage_name}_{file_tag(species)}.h5"
     _write_table(path, "positions", columns, units, config)
-    valid = full["valid"]
-    return (
-        path,
-        full["phase"][valid],
-        phase_true[valid],
-        (half_a["phase"][valid], half_b["phase"][valid]),
-    )
+    return path, full["phase"][valid], phase_true[valid], halves, offset
 
 
 def circular_residual(phase: FloatArray, truth: FloatArray) -> FloatArray:
@@ -652,6 +880,7 @@ def summary_of(species_runs: Mapping[str, SpeciesRun], config: RunConfig) -> dic
             "mean_phase": circular_mean(run.phase) if run.phase.size else math.nan,
             "time_resolution_ps": float(np.std(residual)) / ps,
             "time_bias_ps": float(np.mean(residual)) / ps,
+            "modelled_position_bias_ps": run.position_offset / ps,
             "files": {
                 "waveforms": run.waveforms.name,
                 "hits": run.hits.name,
@@ -688,6 +917,8 @@ def run_pipeline(
 
     Raises
     ------
+    ConfigError
+        If the record cannot hold the far end's pulse of the delay line.
     DataFileError
         If the DSP of any waveform file failed (the others are still processed; all failures
         are named).
@@ -698,31 +929,50 @@ def run_pipeline(
     from rfpmt.errors import DataFileError  # noqa: PLC0415 - heavy or optional, imported when used
     from rfpmt.scaleout import map_files  # noqa: PLC0415 - heavy or optional, imported when used
 
+    check_record(config.detector, config.readout)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [("triplet", s) for s in config.triplet.species] + [
         ("pair", s) for s in config.pair.species
     ]
+    flat_field = config.readout == "resistive" and config.charge_division == "flat-field"
     simulated: dict[str, tuple[str, str, Path, dict[str, npt.NDArray[Any]], int]] = {}
-    with tqdm(total=len(jobs) + 1, desc="simulate", unit="file", disable=not progress) as bar:
-        flat_path, flat_particles, _ = simulate_species(
-            out, "triplet", config.triplet.species[0], config, config.seed, bunched=False
-        )
-        bar.update(1)
+    inputs: list[Path] = []
+    with tqdm(
+        total=len(jobs) + flat_field, desc="simulate", unit="file", disable=not progress
+    ) as bar:
+        if flat_field:
+            flat_path, flat_particles, _ = simulate_species(
+                out, "triplet", config.triplet.species[0], config, config.seed, bunched=False
+            )
+            inputs.append(flat_path)
+            bar.update(1)
         for index, (stage_name, species) in enumerate(jobs):
             key = f"{stage_name}/{species}"
             path, particles, records = simulate_species(
                 out, stage_name, species, config, config.seed + 1 + index
             )
             simulated[key] = (stage_name, species, path, particles, records)
+            inputs.append(path)
             bar.update(1)
-    inputs = [flat_path] + [entry[2] for entry in simulated.values()]
     outputs = [p.with_name(p.name.replace("waveforms_", "hits_")) for p in inputs]
     with tqdm(total=len(inputs), desc="dsp", unit="file", disable=not progress) as bar:
         done = map_files(
             process_file,
             inputs,
             outputs,
-            None,
+            DSP_CHAIN,
+            workers=workers,
+            scheduler=scheduler,
+            progress=bar.update,
+        )
+    bunched = inputs[len(inputs) - len(simulated) :]
+    alternatives = [p.with_name(p.name.replace("waveforms_", "hits-rf-fit_")) for p in bunched]
+    with tqdm(total=len(bunched), desc="dsp (rf fit)", unit="file", disable=not progress) as bar:
+        done += map_files(
+            process_file,
+            bunched,
+            alternatives,
+            DSP_ALTERNATIVE,
             workers=workers,
             scheduler=scheduler,
             progress=bar.update,
@@ -730,23 +980,41 @@ def run_pipeline(
     failed = [f"{r.in_path.name}: {r.error}" for r in done if not r.ok]
     if failed:
         raise DataFileError("DSP failed for " + "; ".join(failed))
-    q0, q1 = pulse_charges(outputs[0], flat_particles["t_emit"].size)
-    # every record with charge counts, also those near the cut where one contact saw no pulse
-    # (fraction 0 or 1): leaving them out would stretch the calibration over the gap
-    lit = q0 + q1 > 0
-    fractions = q1[lit] / (q0[lit] + q1[lit])
-    calibrations = (
-        flat_field_calibration(fractions),
-        flat_field_calibration(fractions[0::2]),
-        flat_field_calibration(fractions[1::2]),
-    )
-    runs: dict[str, SpeciesRun] = {}
-    for (key, (stage_name, species, path, particles, _)), hits in zip(
-        simulated.items(), outputs[1:], strict=True
-    ):
-        positions, phase, truth, halves = reconstruct_species(
-            out, stage_name, species, hits, particles, calibrations, config
+    calibrations = None
+    summary: dict[str, Any] = {"config": config.to_dict()}
+    if flat_field:
+        q0, q1 = pulse_charges(outputs[0], flat_particles["t_emit"].size)
+        # every record with charge counts, also those near the cut where one contact saw no
+        # pulse (fraction 0 or 1): leaving them out would stretch the calibration over the gap
+        lit = q0 + q1 > 0
+        fractions = q1[lit] / (q0[lit] + q1[lit])
+        calibrations = (
+            flat_field_calibration(fractions),
+            flat_field_calibration(fractions[0::2]),
+            flat_field_calibration(fractions[1::2]),
         )
+        summary["flat_field"] = {
+            "records": int(fractions.size),
+            "knots": calibrations[0].u_knots.size,
+        }
+    runs: dict[str, SpeciesRun] = {}
+    alternative: dict[str, dict[str, FloatArray]] = {"triplet": {}, "pair": {}}
+    for (key, (stage_name, species, path, particles, _)), hits, hits_alt in zip(
+        simulated.items(), outputs[len(outputs) - len(simulated) :], alternatives, strict=True
+    ):
+        positions, phase, truth, halves, offset = reconstruct_species(
+            out, stage_name, species, hits, path, particles, calibrations, config
+        )
+        stage = config.triplet if stage_name == "triplet" else config.pair
+        other, _ = record_positions(
+            hits_alt,
+            path,
+            particles["t_emit"].size,
+            calibrations[0] if calibrations else None,
+            config,
+            stage.sweep_phase,
+        )
+        alternative[stage_name][species] = other["phase"][other["valid"]]
         runs[key] = SpeciesRun(
             stage_name,
             species,
@@ -756,34 +1024,38 @@ def run_pipeline(
             phase,
             truth,
             halves,
+            offset,
             int(particles["t_emit"].size),
             particles["n_pe"],
         )
 
-    def phases(stage_name: str, which: int | None) -> dict[str, FloatArray]:
+    def phases(stage_name: str, which: int) -> dict[str, FloatArray]:
         return {
-            r.species: r.phase if which is None else r.halves[which]
+            r.species: r.phase if r.halves is None else r.halves[which]
             for r in runs.values()
             if r.stage == stage_name
         }
 
-    triplet = estimate_triplet_stage(
-        phases("triplet", None), (phases("triplet", 0), phases("triplet", 1)), config
-    )
+    def inputs_of(stage_name: str) -> dict[str, Any]:
+        central = {r.species: r.phase for r in runs.values() if r.stage == stage_name}
+        halves = (phases(stage_name, 0), phases(stage_name, 1)) if flat_field else None
+        offsets = {r.species: r.position_offset for r in runs.values() if r.stage == stage_name}
+        return {
+            "phases": central,
+            "halves": halves,
+            "position_offsets": None if flat_field else offsets,
+            "alternative": alternative[stage_name],
+        }
+
+    triplet = estimate_triplet_stage(config=config, **inputs_of("triplet"))
     pair = estimate_pair_stage(
-        phases("pair", None),
-        (phases("pair", 0), phases("pair", 1)),
-        config,
-        triplet.value,
-        triplet.error,
+        config=config, length=triplet.value, length_error=triplet.error, **inputs_of("pair")
     )
     write_results(out / "results.h5", [triplet, pair], config)
-    summary: dict[str, Any] = {
-        "config": config.to_dict(),
+    summary |= {
         "species": summary_of(runs, config),
         "chain_triplet": triplet.to_dict(),
         "chain_pair": pair.to_dict(),
-        "flat_field": {"records": int(fractions.size), "knots": calibrations[0].u_knots.size},
     }
     from rfpmt.figures import write_figures  # noqa: PLC0415 - heavy or optional, imported when used
 

@@ -8,9 +8,11 @@ wrong dimension raises :class:`rfpmt.errors.ConfigError` naming the key.
 ``[run]``
     ``seed`` (int), ``particles`` (particles simulated per species, int >= 20),
     ``flat_field`` (records of the uniform-illumination run for the charge-division
-    calibration, int >= 600), ``readout`` (``"resistive"``), ``radiator_correction`` (bool),
-    ``charge_division`` (``"linear"``, the default: theta = 2 pi Q1/(Q0+Q1), or
-    ``"flat-field"``: the quantile calibration from the uniform-illumination run).
+    calibration, int >= 600), ``readout`` (``"resistive"``: charge division on the resistive
+    ring; ``"delay-line"``: time difference of the two ends of a delay line around the ring,
+    with the time-sum check), ``radiator_correction`` (bool), ``charge_division``
+    (``"linear"``, the default: theta = 2 pi Q1/(Q0+Q1), or ``"flat-field"``: the quantile
+    calibration from the uniform-illumination run).
 ``[setup]``
     ``length`` (flight path), ``sigma_length`` (its spread per particle), ``sigma_p``
     (momentum spread per particle), ``rf_frequency`` (deflector), ``bunch_spacing`` (MAMI
@@ -22,10 +24,12 @@ wrong dimension raises :class:`rfpmt.errors.ConfigError` naming the key.
 ``[detector]``
     ``qe`` (flat quantum efficiency), ``tts`` (phototube transit-time spread), ``spot_sigma``
     (deflector spot), ``mcp_gain`` (mean MCP gain), ``record_length`` (digitizer record),
-    ``pretrigger``.
+    ``pretrigger``. The record must hold the pulse at the far end of a delay line: its
+    default is 64 ns for the resistive ring and :data:`DELAY_LINE_RECORD` for the delay line.
 ``[systematics]``
     ``radiator_model`` (relative uncertainty of the radiator-delay model),
-    ``phase_drift`` (drift of the phase reference between species runs, a time).
+    ``phase_drift`` (drift of the phase reference between species runs, a time),
+    ``line_velocity`` (relative uncertainty of the delay line's signal speed).
 
 Units are hepunits: mm, ns, MeV.
 """
@@ -45,14 +49,20 @@ from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.errors import ConfigError
 from rfpmt.units import parse_quantity
 
-READOUTS = ("resistive",)
+READOUTS = ("resistive", "delay-line")
 CHARGE_DIVISION = ("linear", "flat-field")
 """Charge-division models: the linear split, or the flat-field quantile calibration. The
 flat field is biased by records whose charge cloud straddles the ring's cut (their fraction
 falls anywhere in [0, 1]), which stretches the quantile map by ~1-2 % of the circumference
-(tens of ps) in the interior; the DSP integrates the full pulse, so the linear split is
-unbiased to < 0.3 ps at 20 photoelectrons. Linear is the default until the flat-field
-calibration rejects straddling records."""
+(tens of ps) in the interior, and its statistical precision (binomial quantiles of a few
+thousand records, ~10 ps) is far from the ps needed; the DSP integrates the full pulse, so
+the linear split is unbiased to < 0.5 ps down to 2 photoelectrons (its residual ballistic
+deficit is modelled, :mod:`rfpmt.charge_window`). Linear is the default."""
+DELAY_LINE_RECORD = 128.0 * ns
+"""Default record length with the delay-line readout: the pretrigger plus the line's delay
+(63 ns for the default line) plus the pulse."""
+RECORD_TAIL = 10.0 * ns
+"""Record time needed after the far end's pulse arrival of a delay line (pulse and window)."""
 
 
 @dataclass(frozen=True)
@@ -94,6 +104,7 @@ class Systematics:
 
     radiator_model: float = 0.1
     phase_drift: float = 0.5 * ps
+    line_velocity: float = 0.001
 
 
 @dataclass(frozen=True)
@@ -137,7 +148,7 @@ _DIMENSIONS: dict[str, dict[str, str | None]] = {
         "record_length": "time",
         "pretrigger": "time",
     },
-    "systematics": {"radiator_model": None, "phase_drift": "time"},
+    "systematics": {"radiator_model": None, "phase_drift": "time", "line_velocity": None},
 }
 _RUN_KEYS = (
     "seed",
@@ -246,14 +257,41 @@ def _run(table: Mapping[str, Any], config: RunConfig) -> RunConfig:
     return replace(config, **values)
 
 
-def _detector(table: Mapping[str, Any]) -> Detector:
-    detector: Detector = _section(table, "detector", _DIMENSIONS["detector"], Detector())
+def _detector(table: Mapping[str, Any], readout: str) -> Detector:
+    default = Detector()
+    if readout == "delay-line":
+        default = replace(default, record_length=DELAY_LINE_RECORD)
+    detector: Detector = _section(table, "detector", _DIMENSIONS["detector"], default)
     _number("detector.qe", detector.qe, 1e-3, 1.0)
     _number("detector.mcp_gain", detector.mcp_gain, 1e3, 1e8)
     if not 0.0 < detector.pretrigger < detector.record_length:
         msg = "detector.pretrigger"
         raise _fail(msg, detector.pretrigger / ns, "must lie inside the record (ns)")
+    check_record(detector, readout)
     return replace(detector, qe=float(detector.qe), mcp_gain=float(detector.mcp_gain))
+
+
+def check_record(detector: Detector, readout: str) -> None:
+    """Check that the record holds the far end's pulse of a delay line (no-op otherwise).
+
+    Raises
+    ------
+    ConfigError
+        If ``record_length < pretrigger + line delay + RECORD_TAIL`` for ``"delay-line"``.
+    """
+    if readout != "delay-line":
+        return
+    from rfpmt.readout.delay_line import DelayLineRing  # noqa: PLC0415 - only for this case
+
+    needed = detector.pretrigger + DelayLineRing().line_delay + RECORD_TAIL
+    if detector.record_length < needed:
+        msg = "detector.record_length"
+        raise _fail(
+            msg,
+            detector.record_length / ns,
+            f"is too short for the delay line; valid: >= {needed / ns:.1f} ns "
+            "(pretrigger + line delay + 10 ns)",
+        )
 
 
 def from_mapping(table: Mapping[str, Any]) -> RunConfig:
@@ -283,13 +321,18 @@ def from_mapping(table: Mapping[str, Any]) -> RunConfig:
         table.get("systematics", {}), "systematics", _DIMENSIONS["systematics"], Systematics()
     )
     _number("systematics.radiator_model", systematics.radiator_model, 0.0, 1.0)
+    _number("systematics.line_velocity", systematics.line_velocity, 0.0, 0.5)
     return replace(
         config,
         setup=setup,
         triplet=_stage(table.get("triplet", {}), "triplet", config.triplet),
         pair=_stage(table.get("pair", {}), "pair", config.pair),
-        detector=_detector(table.get("detector", {})),
-        systematics=replace(systematics, radiator_model=float(systematics.radiator_model)),
+        detector=_detector(table.get("detector", {}), config.readout),
+        systematics=replace(
+            systematics,
+            radiator_model=float(systematics.radiator_model),
+            line_velocity=float(systematics.line_velocity),
+        ),
     )
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from hepunits import MeV, MHz, cm, ps
+from hepunits import MeV, MHz, cm, ns, ps
 
 from rfpmt.errors import ConfigError
 from rfpmt.run_config import RunConfig, from_mapping, load
@@ -53,6 +53,8 @@ def test_file_with_units(tmp_path: Path) -> None:
         ({"detector": {"qe": 2.0}}, "detector.qe=2.0 is out of range"),
         ({"run": {"radiator_correction": "no"}}, "run.radiator_correction='no' must be true"),
         ({"run": {"charge_division": "cubic"}}, "run.charge_division='cubic' is not known"),
+        ({"run": {"readout": "pixel"}}, r"valid: \['resistive', 'delay-line'\]"),
+        ({"systematics": {"line_velocity": 0.9}}, "systematics.line_velocity=0.9 is out of"),
     ],
 )
 def test_bad_configuration_names_the_key(table: dict, match: str) -> None:  # type: ignore[type-arg]
@@ -67,3 +69,14 @@ def test_bad_file(tmp_path: Path) -> None:
         load(path)
     with pytest.raises(ConfigError, match="cannot read run configuration"):
         load(tmp_path / "missing.toml")
+
+
+def test_delay_line_readout_gets_a_longer_record() -> None:
+    config = from_mapping(
+        {"run": {"readout": "delay-line"}, "systematics": {"line_velocity": 0.01}}
+    )
+    assert config.readout == "delay-line"
+    # pretrigger 45 ns + line delay 2 pi 10 mm / (1 mm/ns) = 62.8 ns + pulse: 128 ns default
+    assert config.detector.record_length == pytest.approx(128 * ns)
+    assert config.systematics.line_velocity == pytest.approx(0.01)
+    assert RunConfig().detector.record_length == pytest.approx(64 * ns)

@@ -1,0 +1,52 @@
+"""Why the chain removes the RF pickup with the notch: the fit eats part of small pulses.
+
+Deuterons at 800 MeV/c give 1.9 photoelectrons in the rutile radiator; the far contact's
+pulse of a single-photoelectron record stays below the fit's 5-sigma excursion mask, enters
+the least-squares fit of the pickup and loses part of its charge with it, which biases the
+charge-division fraction towards the near contact.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rfpmt.dsp import process_file
+from rfpmt.h5io import open_input, read_table
+from rfpmt.pipeline import DSP_CHAIN, pulse_charges, simulate_species
+from rfpmt.run_config import RunConfig
+
+
+@pytest.fixture(scope="module")
+def deuterons(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int, np.ndarray]:
+    out = tmp_path_factory.mktemp("deuterons")
+    path, _, records = simulate_species(out, "triplet", "d", RunConfig(), seed=3)
+    with open_input(path) as file:
+        truth = read_table(file, "truth")
+    event = truth["event"].astype(np.int64)
+    charge = np.bincount(event, truth["charge"], minlength=records)
+    fraction = np.bincount(event, truth["charge"] * truth["fraction"], minlength=records) / charge
+    return path, records, fraction
+
+
+def _fraction_bias(path: Path, records: int, truth: np.ndarray, chain: object, name: str) -> float:
+    hits = path.with_name(f"hits_{name}.h5")
+    process_file(path, hits, chain)
+    q0, q1 = pulse_charges(hits, records)
+    both = (q0 > 0) & (q1 > 0)
+    assert np.count_nonzero(both) > 0.99 * records
+    residual = q1[both] / (q0[both] + q1[both]) - truth[both]
+    # in units of its standard error
+    return float(np.mean(residual) / (np.std(residual) / math.sqrt(residual.size)))
+
+
+def test_the_notch_keeps_small_pulses_whole(
+    deuterons: tuple[Path, int, np.ndarray],
+) -> None:
+    path, records, truth = deuterons
+    assert abs(_fraction_bias(path, records, truth, DSP_CHAIN, "notch")) < 4
+    # the default fit (mask from 5 noise RMS): about -8 sigma at this statistics
+    assert _fraction_bias(path, records, truth, None, "fit") < -4
