@@ -676,19 +676,45 @@ _MANTISSA_SHIFT: Final = np.uint64(11)
 _TWO_M53: Final = 1.0 / 9007199254740992.0
 
 
-@kernel()
-def _uniform(state: npt.NDArray[np.uint64]) -> float:
-    """One step of xoroshiro128+ (Blackman & Vigna 2018) on ``state`` (2 x uint64, not both 0).
+@kernel("Tuple((float64, uint64, uint64))(uint64, uint64)", inline="always")
+def _next_uniform(s0: np.uint64, s1: np.uint64) -> tuple[float, np.uint64, np.uint64]:
+    """One step of xoroshiro128+ (Blackman & Vigna 2018) on the state ``(s0, s1)`` (not both 0).
 
-    Returns a double in [0, 1) and advances ``state`` in place.
+    Returns a double in [0, 1) from the top 53 bits and the advanced state. The state is passed
+    by value so that the photon kernel keeps it in registers; the explicit signature keeps it
+    uint64 when ``_photon_kernel.py_func`` calls the compiled form with Python integers.
     """
-    s0 = state[0]
-    s1 = state[1]
     result = s0 + s1
     s1 ^= s0
-    state[0] = ((s0 << _ROT_A) | (s0 >> _ROT_A_BACK)) ^ s1 ^ (s1 << _SHIFT_B)
-    state[1] = (s1 << _ROT_C) | (s1 >> _ROT_C_BACK)
-    return float((result >> _MANTISSA_SHIFT) * _TWO_M53)
+    new_s0 = ((s0 << _ROT_A) | (s0 >> _ROT_A_BACK)) ^ s1 ^ (s1 << _SHIFT_B)
+    new_s1 = (s1 << _ROT_C) | (s1 >> _ROT_C_BACK)
+    return float((result >> _MANTISSA_SHIFT) * _TWO_M53), new_s0, new_s1
+
+
+_SIN_TAYLOR: Final = tuple((-1.0) ** k / math.factorial(2 * k + 1) for k in range(10))
+"""Taylor coefficients of sin(x) up to x^19: on |x| <= pi/2 the remainder is below 3e-16."""
+
+
+@kernel(fastmath={"contract"})
+def _cos_two_pi(u: float) -> float:
+    """cos(2 pi u) for u in [0, 1) without a libm call, absolute error below 1e-15.
+
+    cos(2 pi u) = sin(x) with x = 2 pi (|u - 1/2| - 1/4) in [-pi/2, pi/2], by its Taylor
+    polynomial to x^19 (Horner in x^2, multiply-adds fused: ``fastmath="contract"`` on this
+    function only, so the rest of the photon kernel rounds exactly like its ``.py_func``).
+    """
+    x = 2.0 * math.pi * (abs(u - 0.5) - 0.25)
+    x2 = x * x
+    poly = _SIN_TAYLOR[9]
+    poly = poly * x2 + _SIN_TAYLOR[8]
+    poly = poly * x2 + _SIN_TAYLOR[7]
+    poly = poly * x2 + _SIN_TAYLOR[6]
+    poly = poly * x2 + _SIN_TAYLOR[5]
+    poly = poly * x2 + _SIN_TAYLOR[4]
+    poly = poly * x2 + _SIN_TAYLOR[3]
+    poly = poly * x2 + _SIN_TAYLOR[2]
+    poly = poly * x2 + _SIN_TAYLOR[1]
+    return x + x * x2 * poly
 
 
 @kernel()
@@ -717,26 +743,41 @@ def _photon_kernel(
     Lengths in mm, times in ns, ``inv_lo``/``inv_hi`` the band in 1/mm, ``sell_c`` the squared
     Sellmeier wavelengths in mm^2 (empty for a constant index), ``sin2_bound`` an upper bound
     of sin^2(theta_c) for the Frank-Tamm rejection, ``state`` the non-zero state of the
-    xoroshiro128+ generator (advanced in place); Gaussian deviates by Box-Muller. Returns (escaped, trapped,
-    backward).
+    xoroshiro128+ generator (advanced in place when the call returns). The angles enter through
+    :math:`a = n\\beta = 1/\\cos\\theta_c` only, so that the rejection, the escape tests and
+    the time need no division but the one by :math:`a\\cos\\theta_z`, and no trigonometry.
+
+    Random stream, per photon in this order: 1/lambda uniform in the band; with ``sigma_n > 0``
+    one uniform into the tabulated inverse CDF of the truncated normal; unless sin^2(theta_c)
+    reaches ``sin2_bound``, one uniform for the Frank-Tamm acceptance (on rejection the photon
+    restarts from 1/lambda); the emission point s; at oblique incidence one uniform u for the
+    azimuth, cos(phi_c) = cos(2 pi u) (earlier versions drew a point in the unit disc by
+    rejection, 2.5 uniforms on average, so oblique samples for a fixed seed differ from theirs;
+    normal-incidence samples agree to rounding). Returns (escaped, trapped, backward).
     """
     track = thickness / cos_inc
     inv_beta_c = 1.0 / (beta * _C_LIGHT)
     inv_c = 1.0 / _C_LIGHT
     window_sq = window_index * window_index
+    band_width = inv_hi - inv_lo
+    table_scale = float(normal_table.size - 1)
     dispersive = sell_b.size > 0
+    oblique = sin_inc != 0.0
+    s0 = state[0]
+    s1 = state[1]
     n_out = 0
     n_trapped = 0
     n_backward = 0
     for _ in range(n_photons):
         while True:
-            u = _uniform(state)
-            inv_lam = inv_lo + (inv_hi - inv_lo) * u
+            u, s0, s1 = _next_uniform(s0, s1)
+            inv_lam = inv_lo + band_width * u
             if dispersive:
                 n, n_group = _sellmeier_point(inv_lam, sell_b, sell_c)
             elif sigma_n > 0.0:
                 # truncated Gaussian by its tabulated inverse CDF, linearly interpolated
-                position = _uniform(state) * (normal_table.size - 1)
+                u, s0, s1 = _next_uniform(s0, s1)
+                position = u * table_scale
                 k = int(position)
                 z = normal_table[k] + (position - k) * (normal_table[k + 1] - normal_table[k])
                 n = index + sigma_n * z
@@ -744,38 +785,38 @@ def _photon_kernel(
             else:
                 n = index
                 n_group = index
-            cos_c = 1.0 / (n * beta)
-            sin2 = 1.0 - cos_c * cos_c
-            if sin2 >= sin2_bound:
+            # with a = n beta: sin^2(theta_c) = (a^2 - 1) / a^2, tested without a division
+            a = n * beta
+            a2 = a * a
+            excess = a2 - 1.0
+            if excess >= sin2_bound * a2:
                 break
-            u = _uniform(state)
-            if u * sin2_bound < sin2:
+            u, s0, s1 = _next_uniform(s0, s1)
+            if u * sin2_bound * a2 < excess:
                 break
-        u = _uniform(state)
+        u, s0, s1 = _next_uniform(s0, s1)
         s = track * u
-        if sin_inc == 0.0:
-            cos_z = cos_c
+        # a cos(theta_z) = cos(alpha) - sin(alpha) sqrt(a^2 - 1) cos(phi_c)
+        if oblique:
+            u, s0, s1 = _next_uniform(s0, s1)
+            a_cos_z = cos_inc - sin_inc * math.sqrt(excess) * _cos_two_pi(u)
         else:
-            # cos(phi) of a uniform azimuth without trigonometry: phi = 2 * angle of a point
-            # uniform in the unit disc, cos(phi) = (a^2 - c^2) / (a^2 + c^2)
-            r2 = 2.0
-            while r2 >= 1.0 or r2 == 0.0:
-                u1 = _uniform(state)
-                u2 = _uniform(state)
-                a = 2.0 * u1 - 1.0
-                c = 2.0 * u2 - 1.0
-                r2 = a * a + c * c
-            cos_z = cos_inc * cos_c - sin_inc * math.sqrt(sin2) * (a * a - c * c) / r2
-        if cos_z <= 0.0:
+            a_cos_z = cos_inc
+        if a_cos_z <= 0.0:
             n_backward += 1
             continue
-        if n * n * (1.0 - cos_z * cos_z) >= window_sq:
+        # n sin(theta_z) >= window_index, times a^2
+        if n * n * (a2 - a_cos_z * a_cos_z) >= window_sq * a2:
             n_trapped += 1
             continue
         speed_index = n_group if group else n
-        times[n_out] = s * inv_beta_c + (thickness - s * cos_inc) / cos_z * speed_index * inv_c
+        times[n_out] = (
+            s * inv_beta_c + (thickness - s * cos_inc) * a / a_cos_z * speed_index * inv_c
+        )
         wavelengths[n_out] = 1.0 / inv_lam
         n_out += 1
+    state[0] = s0
+    state[1] = s1
     return n_out, n_trapped, n_backward
 
 

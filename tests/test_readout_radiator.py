@@ -274,7 +274,15 @@ class TestMaterial:
 
 @pytest.mark.parametrize(
     "radiator",
-    [rad.DEFAULT_RADIATOR, rad.Radiator(incidence=0.6), rad.Radiator(material=rad.FUSED_SILICA)],
+    [
+        rad.DEFAULT_RADIATOR,
+        rad.Radiator(incidence=0.6),
+        rad.Radiator(material=rad.FUSED_SILICA),
+        # sharp index, oblique, glass window: the trapped branch and the sigma_n = 0 branch
+        rad.Radiator(material=SHARP, incidence=0.6, window_index=rad.GLASS_INDEX),
+        # alpha + theta_c > 90 deg: the backward branch
+        rad.Radiator(incidence=1.2),
+    ],
 )
 def test_kernel_matches_python(radiator: rad.Radiator) -> None:
     *arguments, state = rad.kernel_arguments(
@@ -287,3 +295,41 @@ def test_kernel_matches_python(radiator: rad.Radiator) -> None:
     assert compiled == python
     np.testing.assert_allclose(out[0][0][: compiled[0]], out[1][0][: python[0]], rtol=1e-13)
     np.testing.assert_array_equal(out[0][1][: compiled[0]], out[1][1][: python[0]])
+
+
+def _xoroshiro128plus(s0: int, s1: int) -> tuple[int, int, int]:
+    """Reference xoroshiro128+ (Blackman & Vigna, a = 24, b = 16, c = 37) on Python integers."""
+    mask = (1 << 64) - 1
+
+    def rotl(x: int, k: int) -> int:
+        return ((x << k) | (x >> (64 - k))) & mask
+
+    result = (s0 + s1) & mask
+    s1 ^= s0
+    return result, rotl(s0, 24) ^ s1 ^ ((s1 << 16) & mask), rotl(s1, 37)
+
+
+def test_generator_step_is_xoroshiro128plus() -> None:
+    s0, s1 = 0x9E3779B97F4A7C15, 0xBF58476D1CE4E5B9
+    state = (np.uint64(s0), np.uint64(s1))
+    py_state = state
+    for _ in range(1000):
+        result, s0, s1 = _xoroshiro128plus(s0, s1)
+        u, *state = rad._next_uniform(*state)
+        with np.errstate(over="ignore"):  # the uint64 add wraps by design
+            u_py, *py_state = rad._next_uniform.py_func(*py_state)
+        assert u == u_py == (result >> 11) * 2.0**-53  # exact: 53-bit integer times 2^-53
+        assert [int(v) for v in state] == [int(v) for v in py_state] == [s0, s1]
+
+
+def test_azimuth_cosine_polynomial() -> None:
+    # Taylor remainder of sin to x^19 on |x| <= pi/2 is < 3e-16; a few roundings of O(1) terms
+    u = np.concatenate([np.linspace(0.0, 1.0, 4001)[:-1], [1.0 - 2.0**-53, 0.125, 0.6]])
+    exact = np.cos(2.0 * np.pi * u)
+    compiled = np.array([rad._cos_two_pi(v) for v in u])
+    python = np.array([rad._cos_two_pi.py_func(v) for v in u])
+    np.testing.assert_allclose(compiled, exact, rtol=0.0, atol=1e-15)
+    np.testing.assert_allclose(python, exact, rtol=0.0, atol=1e-15)
+    assert np.all(np.abs(compiled) <= 1.0)
+    # the zeros at phi = pi/2 and 3 pi/2 are exact (x = 0), unlike np.cos at those points
+    assert rad._cos_two_pi(0.25) == rad._cos_two_pi(0.75) == 0.0
