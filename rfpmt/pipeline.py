@@ -25,6 +25,11 @@ provenance):
 7. :func:`estimate_triplet_stage`, :func:`estimate_pair_stage`: cycles and the triplet (path
    ``L``) then the pair (momentum with that ``L``), with statistical and systematic errors.
 
+With ``run.readout = "pixel"`` stages 4-6 are a Timepix3 quad instead of an anode and its
+waveforms: one charge cloud per particle, raw ``.tpx3`` stream, clusters, and the phase of the
+cluster centroid on the ellipse fitted to a uniform-illumination run
+(:mod:`rfpmt.pixel_chain`, with its ``ellipse_fit`` and ``centroid`` systematics).
+
 Systematic uncertainties and how each is estimated:
 
 ``radiator_model``
@@ -544,6 +549,9 @@ class StageResult:
         return out
 
 
+POSITION_SYSTEMATIC = {"delay-line": "line_velocity", "pixel": "ellipse_fit"}
+"""Name of the position systematic by readout (``charge_division`` for the resistive ring)."""
+
 Estimator = Callable[[Mapping[str, FloatArray], Mapping[str, float] | None], float]
 
 
@@ -574,10 +582,11 @@ def _systematics(
         position = abs(estimator(phases, position_offsets) - central)
     else:
         position = 0.0
-    name = "line_velocity" if config.readout == "delay-line" else "charge_division"
+    name = POSITION_SYSTEMATIC.get(config.readout, "charge_division")
     out = {"radiator_model": radiator, "phase_drift": drift, name: position}
     if alternative is not None:
-        out["rf_removal"] = abs(estimator(alternative, None) - central)
+        method = "centroid" if config.readout == "pixel" else "rf_removal"
+        out[method] = abs(estimator(alternative, None) - central)
     return out
 
 
@@ -691,7 +700,12 @@ def estimate_pair_stage(
 
 @dataclass(frozen=True)
 class SpeciesRun:
-    """Files and reconstructed phases of one species of one stage."""
+    """Files and reconstructed phases of one species of one stage.
+
+    With the pixel readout ``waveforms`` is the raw ``.tpx3`` file and ``hits`` the clusters
+    file; ``halves`` are the phases with the two half-run calibrations (flat field or
+    ellipse), None where the run has none.
+    """
 
     stage: str
     species: str
@@ -706,9 +720,10 @@ class SpeciesRun:
     n_pe: IntArray
 
 
-def _write_table(
+def write_table(
     path: Path, name: str, columns: Mapping[str, Any], units: Mapping[str, str], config: RunConfig
 ) -> None:
+    """One table ``name`` in a new HDF5 file with the run's provenance (atomically)."""
     with atomic_output(path) as temporary, h5py.File(temporary, "w") as file:
         write_provenance(file, config.to_dict(), config.seed)
         create_table(file, name, columns, units)
@@ -856,7 +871,7 @@ def reconstruct_species(
         "tof_true": "ns",
     }
     path = out / f"positions_{stage_name}_{file_tag(species)}.h5"
-    _write_table(path, "positions", columns, units, config)
+    write_table(path, "positions", columns, units, config)
     return path, full["phase"][valid], phase_true[valid], halves, offset
 
 
@@ -881,11 +896,15 @@ def summary_of(species_runs: Mapping[str, SpeciesRun], config: RunConfig) -> dic
             "time_resolution_ps": float(np.std(residual)) / ps,
             "time_bias_ps": float(np.mean(residual)) / ps,
             "modelled_position_bias_ps": run.position_offset / ps,
-            "files": {
-                "waveforms": run.waveforms.name,
-                "hits": run.hits.name,
-                "positions": run.positions.name,
-            },
+            "files": dict(
+                zip(
+                    ("raw", "clusters", "positions")
+                    if config.readout == "pixel"
+                    else ("waveforms", "hits", "positions"),
+                    (run.waveforms.name, run.hits.name, run.positions.name),
+                    strict=True,
+                )
+            ),
         }
     return out
 
@@ -902,26 +921,21 @@ def write_results(path: Path, results: list[StageResult], config: RunConfig) -> 
         "pull": np.array([r.pull for r in results]),
     }
     units = dict.fromkeys(columns, "")
-    _write_table(path, "results", columns, units, config)
+    write_table(path, "results", columns, units, config)
 
 
-def run_pipeline(
+def _waveform_runs(
     config: RunConfig,
     out: Path,
     *,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    progress: bool = True,
-) -> dict[str, Any]:
-    """The whole chain: both stages, every species, files in ``out``; returns the summary.
+    workers: int | None,
+    scheduler: str | None,
+    progress: bool,
+) -> tuple[dict[str, SpeciesRun], dict[str, dict[str, FloatArray]], dict[str, Any]]:
+    """Stages 1-6 of the waveform readouts (resistive ring, delay line) for every species.
 
-    Raises
-    ------
-    ConfigError
-        If the record cannot hold the far end's pulse of the delay line.
-    DataFileError
-        If the DSP of any waveform file failed (the others are still processed; all failures
-        are named).
+    Returns the species runs by ``"stage/species"``, the phases with :data:`DSP_ALTERNATIVE`
+    by stage and species, and the summary's ``flat_field`` section (empty without one).
     """
     from tqdm import tqdm  # noqa: PLC0415 - heavy or optional, imported when used
 
@@ -929,8 +943,6 @@ def run_pipeline(
     from rfpmt.errors import DataFileError  # noqa: PLC0415 - heavy or optional, imported when used
     from rfpmt.scaleout import map_files  # noqa: PLC0415 - heavy or optional, imported when used
 
-    check_record(config.detector, config.readout)
-    out.mkdir(parents=True, exist_ok=True)
     jobs = [("triplet", s) for s in config.triplet.species] + [
         ("pair", s) for s in config.pair.species
     ]
@@ -981,7 +993,7 @@ def run_pipeline(
     if failed:
         raise DataFileError("DSP failed for " + "; ".join(failed))
     calibrations = None
-    summary: dict[str, Any] = {"config": config.to_dict()}
+    summary: dict[str, Any] = {}
     if flat_field:
         q0, q1 = pulse_charges(outputs[0], flat_particles["t_emit"].size)
         # every record with charge counts, also those near the cut where one contact saw no
@@ -1028,28 +1040,73 @@ def run_pipeline(
             int(particles["t_emit"].size),
             particles["n_pe"],
         )
+    return runs, alternative, summary
 
-    def phases(stage_name: str, which: int) -> dict[str, FloatArray]:
-        return {
-            r.species: r.phase if r.halves is None else r.halves[which]
-            for r in runs.values()
-            if r.stage == stage_name
-        }
 
-    def inputs_of(stage_name: str) -> dict[str, Any]:
-        central = {r.species: r.phase for r in runs.values() if r.stage == stage_name}
-        halves = (phases(stage_name, 0), phases(stage_name, 1)) if flat_field else None
-        offsets = {r.species: r.position_offset for r in runs.values() if r.stage == stage_name}
-        return {
-            "phases": central,
-            "halves": halves,
-            "position_offsets": None if flat_field else offsets,
-            "alternative": alternative[stage_name],
-        }
+def stage_inputs(
+    runs: Mapping[str, SpeciesRun], alternative: Mapping[str, FloatArray], stage_name: str
+) -> dict[str, Any]:
+    """Keyword arguments of :func:`estimate_triplet_stage` or :func:`estimate_pair_stage`
+    (less ``config``) from the species runs of one stage: the phases, the half-run phases
+    where the runs have them (else the modelled position offsets) and the alternative
+    phases."""
+    chosen = [r for r in runs.values() if r.stage == stage_name]
+    halves: Halves | None = None
+    offsets: dict[str, float] | None = None
+    pairs = [(r.species, r.halves) for r in chosen if r.halves is not None]
+    if len(pairs) == len(chosen):
+        halves = ({k: v[0] for k, v in pairs}, {k: v[1] for k, v in pairs})
+    else:
+        offsets = {r.species: r.position_offset for r in chosen}
+    return {
+        "phases": {r.species: r.phase for r in chosen},
+        "halves": halves,
+        "position_offsets": offsets,
+        "alternative": alternative,
+    }
 
-    triplet = estimate_triplet_stage(config=config, **inputs_of("triplet"))
+
+def run_pipeline(
+    config: RunConfig,
+    out: Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """The whole chain: both stages, every species, files in ``out``; returns the summary.
+
+    With ``config.readout == "pixel"`` stages 4-6 are those of :mod:`rfpmt.pixel_chain`
+    (serial: ``workers`` and ``scheduler`` are for the DSP of waveform files).
+
+    Raises
+    ------
+    ConfigError
+        If the record cannot hold the far end's pulse of the delay line.
+    DataFileError
+        If the DSP of any waveform file failed (the others are still processed; all failures
+        are named).
+    """
+    check_record(config.detector, config.readout)
+    out.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {"config": config.to_dict()}
+    if config.readout == "pixel":
+        from rfpmt.pixel_chain import pixel_runs  # noqa: PLC0415 - imports this module
+
+        runs, alternative, summary["pixel"] = pixel_runs(config, out, progress=progress)
+    else:
+        runs, alternative, extra = _waveform_runs(
+            config, out, workers=workers, scheduler=scheduler, progress=progress
+        )
+        summary |= extra
+    triplet = estimate_triplet_stage(
+        config=config, **stage_inputs(runs, alternative["triplet"], "triplet")
+    )
     pair = estimate_pair_stage(
-        config=config, length=triplet.value, length_error=triplet.error, **inputs_of("pair")
+        config=config,
+        length=triplet.value,
+        length_error=triplet.error,
+        **stage_inputs(runs, alternative["pair"], "pair"),
     )
     write_results(out / "results.h5", [triplet, pair], config)
     summary |= {

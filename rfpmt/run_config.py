@@ -8,23 +8,27 @@ wrong dimension raises :class:`rfpmt.errors.ConfigError` naming the key.
 ``[run]``
     ``seed`` (int), ``particles`` (particles simulated per species, int >= 20),
     ``flat_field`` (records of the uniform-illumination run for the charge-division
-    calibration, int >= 600), ``readout`` (``"resistive"``: charge division on the resistive
-    ring; ``"delay-line"``: time difference of the two ends of a delay line around the ring,
-    with the time-sum check), ``radiator_correction`` (bool), ``charge_division``
+    calibration, or clusters for the pixel readout's ellipse fit, int >= 600), ``readout``
+    (``"resistive"``: charge division on the resistive ring; ``"delay-line"``: time
+    difference of the two ends of a delay line around the ring, with the time-sum check;
+    ``"pixel"``: a Timepix3 quad, the phase from the cluster centroid on the fitted ellipse,
+    see :mod:`rfpmt.pixel_chain`), ``radiator_correction`` (bool), ``charge_division``
     (``"linear"``, the default: theta = 2 pi Q1/(Q0+Q1), or ``"flat-field"``: the quantile
     calibration from the uniform-illumination run).
 ``[setup]``
     ``length`` (flight path), ``sigma_length`` (its spread per particle), ``sigma_p``
     (momentum spread per particle), ``rf_frequency`` (deflector), ``bunch_spacing`` (MAMI
-    bunch period), ``particle_spacing`` (mean time between calibration particles).
+    bunch period), ``particle_spacing`` (mean time between calibration particles; default
+    2 us, :data:`PIXEL_PARTICLE_SPACING` with the pixel readout).
 ``[triplet]``, ``[pair]``
     ``species`` (list of names: reference/1/2, light/heavy), ``momentum``, ``sweep_phase``
     (deflector phase at t = 0 in turns, chosen so that no species sits on the cut of the
     ring).
 ``[detector]``
     ``qe`` (flat quantum efficiency), ``tts`` (phototube transit-time spread), ``spot_sigma``
-    (deflector spot), ``mcp_gain`` (mean MCP gain), ``record_length`` (digitizer record),
-    ``pretrigger``. The record must hold the pulse at the far end of a delay line: its
+    (deflector spot), ``mcp_gain`` (mean MCP gain; default 2e5, :data:`PIXEL_MCP_GAIN` with
+    the pixel readout), ``record_length`` (digitizer record), ``pretrigger`` (both unused
+    by the pixel readout). The record must hold the pulse at the far end of a delay line: its
     default is 64 ns for the resistive ring and :data:`DELAY_LINE_RECORD` for the delay line.
 ``[systematics]``
     ``radiator_model`` (relative uncertainty of the radiator-delay model),
@@ -49,7 +53,7 @@ from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.errors import ConfigError
 from rfpmt.units import parse_quantity
 
-READOUTS = ("resistive", "delay-line")
+READOUTS = ("resistive", "delay-line", "pixel")
 CHARGE_DIVISION = ("linear", "flat-field")
 """Charge-division models: the linear split, or the flat-field quantile calibration. The
 flat field is biased by records whose charge cloud straddles the ring's cut (their fraction
@@ -61,6 +65,23 @@ deficit is modelled, :mod:`rfpmt.charge_window`). Linear is the default."""
 DELAY_LINE_RECORD = 128.0 * ns
 """Default record length with the delay-line readout: the pretrigger plus the line's delay
 (63 ns for the default line) plus the pulse."""
+PIXEL_MCP_GAIN = 3.0e4
+"""Default MCP gain with the pixel readout. The Timepix3 pixels want 1e4-1e5 e above their
+~600 e threshold: a particle's photoelectrons land within ps at one spot as one charge cloud
+(rms 0.1 mm, 1.8 pixels), whose brightest pixel gets ~5 % of the charge. At 3e4 a single
+photoelectron puts ~1.4 ke on its brightest pixel (a cluster of ~18 pixels, so the
+deuterons' one or two photoelectrons are seen: 99.96 % of them give a cluster) and a
+33-photoelectron positron ~45 ke (ToT 4.5 us, ~90 pixels), within the 255 ke ToT range;
+the 2e5 of the waveform readouts would fire hundreds of pixels per particle with ToTs of
+tens of us."""
+PIXEL_PARTICLE_SPACING = 50.0 * 1000.0 * ns
+"""Default mean time between particles with the pixel readout (50 us, 20 kHz). All particles
+of a species hit the same spot, so the same pixels and double columns: a pixel is dead for
+its ToT plus 475 ns (up to ~5 us), and a double column drains 0.62 Mhit/s while a cluster
+puts ~15 hits in each of its ~6 double columns. At 20 kHz 0.2 % of the positrons' hits are
+lost to dead time and none to the FIFOs; at the waveform readouts' 0.5 MHz (gain 3e4) the
+electrons lose 6 % of their hits to dead time and 55 % to the double-column FIFOs, their
+clusters break up (median 1 hit) and the phase resolution per particle is 3 times worse."""
 RECORD_TAIL = 10.0 * ns
 """Record time needed after the far end's pulse arrival of a delay line (pulse and window)."""
 
@@ -261,6 +282,8 @@ def _detector(table: Mapping[str, Any], readout: str) -> Detector:
     default = Detector()
     if readout == "delay-line":
         default = replace(default, record_length=DELAY_LINE_RECORD)
+    elif readout == "pixel":
+        default = replace(default, mcp_gain=PIXEL_MCP_GAIN)
     detector: Detector = _section(table, "detector", _DIMENSIONS["detector"], default)
     _number("detector.qe", detector.qe, 1e-3, 1.0)
     _number("detector.mcp_gain", detector.mcp_gain, 1e3, 1e8)
@@ -312,7 +335,10 @@ def from_mapping(table: Mapping[str, Any]) -> RunConfig:
         if not isinstance(value, Mapping):
             raise _fail(name, value, "must be a table")
     config = _run(table.get("run", {}), config)
-    setup: Setup = _section(table.get("setup", {}), "setup", _DIMENSIONS["setup"], config.setup)
+    default_setup = config.setup
+    if config.readout == "pixel":
+        default_setup = replace(default_setup, particle_spacing=PIXEL_PARTICLE_SPACING)
+    setup: Setup = _section(table.get("setup", {}), "setup", _DIMENSIONS["setup"], default_setup)
     for key in ("length", "rf_frequency", "bunch_spacing", "particle_spacing"):
         if getattr(setup, key) <= 0.0:
             msg_0 = f"setup.{key}"

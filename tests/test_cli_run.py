@@ -27,3 +27,21 @@ def test_cli_run_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     config.write_text('[setup]\nlength = "3 ns"\n')
     assert main(["run", str(config), "--out", str(tmp_path / "o")]) == 2
     assert "setup.length" in capsys.readouterr().err
+
+
+def test_cli_run_pixel_readout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "pixel.toml"
+    config.write_text('[run]\nreadout = "pixel"\nparticles = 40\nflat_field = 600\nseed = 6\n')
+    out = tmp_path / "out"
+    assert main(["run", str(config), "--out", str(out), "--no-progress"]) == 0
+    assert "triplet e+/p/d" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["readout"] == "pixel"
+    files = summary["species"]["pair/pi"]["files"]
+    assert files == {
+        "raw": "pixels_pair_pi.tpx3",
+        "clusters": "clusters_pair_pi.h5",
+        "positions": "positions_pair_pi.h5",
+    }
+    assert all((out / name).is_file() for name in files.values())
+    assert "ellipse_fit_MeV" in summary["chain_pair"]["systematics"]

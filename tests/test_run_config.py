@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from hepunits import MeV, MHz, cm, ns, ps
+from hepunits import MeV, MHz, cm, ns, ps, us
 
 from rfpmt.errors import ConfigError
 from rfpmt.run_config import RunConfig, from_mapping, load
@@ -53,7 +53,7 @@ def test_file_with_units(tmp_path: Path) -> None:
         ({"detector": {"qe": 2.0}}, "detector.qe=2.0 is out of range"),
         ({"run": {"radiator_correction": "no"}}, "run.radiator_correction='no' must be true"),
         ({"run": {"charge_division": "cubic"}}, "run.charge_division='cubic' is not known"),
-        ({"run": {"readout": "pixel"}}, r"valid: \['resistive', 'delay-line'\]"),
+        ({"run": {"readout": "strip"}}, r"valid: \['resistive', 'delay-line', 'pixel'\]"),
         ({"systematics": {"line_velocity": 0.9}}, "systematics.line_velocity=0.9 is out of"),
     ],
 )
@@ -80,3 +80,23 @@ def test_delay_line_readout_gets_a_longer_record() -> None:
     assert config.detector.record_length == pytest.approx(128 * ns)
     assert config.systematics.line_velocity == pytest.approx(0.01)
     assert RunConfig().detector.record_length == pytest.approx(64 * ns)
+
+
+def test_pixel_readout_gets_its_own_gain_and_rate() -> None:
+    config = from_mapping({"run": {"readout": "pixel"}})
+    assert config.readout == "pixel"
+    # Timepix3 pixels want 1e4-1e5 e: the gain is 3e4, not the waveform readouts' 2e5
+    assert config.detector.mcp_gain == pytest.approx(3e4)
+    assert RunConfig().detector.mcp_gain == pytest.approx(2e5)
+    # one spot for a whole species: 20 kHz instead of 0.5 MHz against pixel dead time
+    assert config.setup.particle_spacing == pytest.approx(50 * us)
+    assert RunConfig().setup.particle_spacing == pytest.approx(2 * us)
+    given = from_mapping(
+        {
+            "run": {"readout": "pixel"},
+            "detector": {"mcp_gain": 5e4},
+            "setup": {"particle_spacing": "20 us"},
+        }
+    )
+    assert given.detector.mcp_gain == pytest.approx(5e4)
+    assert given.setup.particle_spacing == pytest.approx(20 * us)

@@ -11,6 +11,8 @@ Then the same plan through the full detector chain (:func:`rfpmt.pipeline.run_pi
 radiator, phototube, deflector, MCP, resistive anode, front end, digitizer, DSP, charge
 division, phase, cycles, triplet and pair) at ``--particles`` per species; its results are the
 ``chain_*`` keys of ``summary.json``, its HDF5 files and PNG figures are written beside it.
+``--readout`` selects the delay-line or pixel readout instead of the resistive anode (with
+their own defaults, :mod:`rfpmt.run_config`).
 """
 
 from __future__ import annotations
@@ -29,10 +31,16 @@ HELP = "run the SpekC calibration Monte Carlo (triplet -> L, then pair -> p) and
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt demo``."""
-    from rfpmt.run_config import RunConfig
+    from rfpmt.run_config import READOUTS, RunConfig
 
     defaults = RunConfig()
     add_chain_arguments(parser)
+    parser.add_argument(
+        "--readout",
+        choices=READOUTS,
+        default=defaults.readout,
+        help=f"full chain: anode readout (default: {defaults.readout})",
+    )
     parser.add_argument(
         "--particles",
         type=int,
@@ -71,7 +79,14 @@ def run(args: argparse.Namespace) -> int:
     )
     out = args.out if args.out is not None else default_out()
     chain_config = from_mapping(
-        {"run": {"seed": args.seed, "particles": args.particles, "flat_field": args.flat_field}}
+        {
+            "run": {
+                "seed": args.seed,
+                "particles": args.particles,
+                "flat_field": args.flat_field,
+                "readout": args.readout,
+            }
+        }
     )
     chain_config = dataclasses.replace(
         chain_config,
@@ -153,9 +168,14 @@ def run(args: argparse.Namespace) -> int:
         f"MeV/c, dp/p = {pe.p_error / pe.p:.2e}"
     )
     print()
+    reconstruction = {
+        "resistive": "resistive anode, DSP, charge division",
+        "delay-line": "delay line, DSP, time difference",
+        "pixel": "Timepix3 quad, clusters, ellipse phase",
+    }[args.readout]
     print(
-        f"Full detector chain: {args.particles} particles per species, resistive anode, "
-        "DSP, charge division (stat and listed systematics)"
+        f"Full detector chain: {args.particles} particles per species, {reconstruction} "
+        "(stat and listed systematics)"
     )
     print_table(["stage", "quantity", "reconstructed", "true", "pull"], chain_rows(summary))
     print(f"summary, HDF5 files and figures written to {out}")

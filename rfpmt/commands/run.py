@@ -3,7 +3,8 @@
 The configuration (:mod:`rfpmt.run_config`) selects species, momenta, statistics and detector;
 every stage's HDF5 file, ``summary.json`` and the PNG figures go to ``--out`` (default a new
 ``rfpmt-run-YYYYmmdd-HHMMSS`` folder here). The DSP of the waveform files runs serially, on a
-local Dask cluster (``--workers N``) or on an existing one (``--scheduler ADDRESS``).
+local Dask cluster (``--workers N``) or on an existing one (``--scheduler ADDRESS``); the
+pixel readout (``run.readout = "pixel"``) has no waveforms and runs serially.
 """
 
 from __future__ import annotations
