@@ -44,7 +44,7 @@ from rfpmt.calib.cycles import DEFAULT_PERIOD, circular_mean, resolve_cycles, un
 from rfpmt.calib.errors import IllConditionedWarning, PhysicsValueError
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time, solve_pair, solve_triplet
-from rfpmt.readout.radiator import DEFAULT_RADIATOR, Radiator, radiator_delay
+from rfpmt.readout.radiator import DEFAULT_RADIATOR, RUTILE_RADIATOR, Radiator, radiator_delay
 
 FloatArray = npt.NDArray[np.float64]
 Method = Literal["average", "event"]
@@ -489,7 +489,7 @@ def estimate_triplet(
     coarse_times: Mapping[str, npt.ArrayLike] | None = None,
     time_offsets: Mapping[str, float] | None = None,
     method: Method = "average",
-    radiator: Radiator | None = DEFAULT_RADIATOR,
+    radiator: Radiator | None = RUTILE_RADIATOR,
 ) -> TripletEstimate:
     """Reference time, path and momentum from the phases of three species.
 
@@ -513,8 +513,9 @@ def estimate_triplet(
     radiator : Radiator or None
         Radiator whose species-dependent mean delay
         (:func:`~rfpmt.readout.radiator.radiator_delay`, at the solved momentum) is
-        subtracted in addition to ``time_offsets``; default the paper's 2 mm PbF2 detector.
-        ``None`` switches the correction off.
+        subtracted in addition to ``time_offsets``; default the paper's triplet radiator,
+        index-matched rutile (:data:`~rfpmt.readout.radiator.RUTILE_RADIATOR`: 800 MeV/c
+        deuterons give no light in PbF2). ``None`` switches the correction off.
 
     Returns
     -------

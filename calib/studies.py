@@ -31,7 +31,7 @@ from rfpmt.calib.estimators import (
 from rfpmt.calib.montecarlo import simulate_run
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time
-from rfpmt.readout.radiator import DEFAULT_RADIATOR, RUTILE, Radiator, radiator_delay
+from rfpmt.readout.radiator import DEFAULT_RADIATOR, RUTILE_RADIATOR, Radiator, radiator_delay
 
 SPEKC_LENGTH: Final = 853.0 * cm
 """Flight path target to Cherenkov detector in SpekC, mm."""
@@ -44,10 +44,8 @@ PAIR_MOMENTA: Final = (132.0 * MeV, 132.5 * MeV, 133.0 * MeV, 133.5 * MeV, 134.0
 """The momenta of the paper's Table 2."""
 TRIPLET_SPECIES: Final = ("e+", "p", "d")
 TRIPLET_MOMENTUM: Final = 800.0 * MeV
-TRIPLET_RADIATOR: Final = Radiator(material=RUTILE, window_index=2.6)
-"""The triplet's radiator: 2 mm rutile (n = 2.6, as in the paper, so that 800 MeV/c deuterons
-radiate) optically matched to its exit (window index 2.6). With a sapphire window (1.77) the
-protons' light (n sin theta_c = 2.1) and the positrons' (2.4) would be trapped."""
+TRIPLET_RADIATOR: Final = RUTILE_RADIATOR
+"""The triplet's radiator: index-matched rutile (:data:`rfpmt.readout.radiator.RUTILE_RADIATOR`)."""
 PAIR_RADIATOR: Final = DEFAULT_RADIATOR
 """The pair's radiator: the paper's 2 mm PbF2 with a sapphire window."""
 

@@ -317,6 +317,11 @@ class Radiator:
 DEFAULT_RADIATOR: Final = Radiator()
 """The paper's detector: 2 mm PbF2, normal incidence, sapphire window, 300-600 nm."""
 
+RUTILE_RADIATOR: Final = Radiator(material=RUTILE, window_index=2.6)
+"""The paper's triplet radiator: 2 mm rutile (n = 2.6, so that 800 MeV/c deuterons radiate),
+optically matched to its exit (window index 2.6). Behind a sapphire window (1.77) the light
+of 800 MeV/c protons (n sin theta_c = 2.1) and positrons (2.4) would be trapped."""
+
 
 @dataclass(frozen=True)
 class PhotonSample:

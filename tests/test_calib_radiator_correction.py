@@ -63,5 +63,25 @@ def test_deuterons_give_no_light_in_pbf2() -> None:
     phases = {name: np.full(10, 0.5) for name in ("e+", "p", "d")}
     with pytest.raises(BelowThresholdError, match=r"below the Cherenkov threshold of PbF2"):
         estimators.estimate_triplet(
-            phases, ("e+", "p", "d"), p_nominal=800 * MeV, length_nominal=853 * cm
+            phases,
+            ("e+", "p", "d"),
+            p_nominal=800 * MeV,
+            length_nominal=853 * cm,
+            radiator=PAIR_RADIATOR,
         )
+
+
+def test_triplet_default_radiator_is_the_rutile_one() -> None:
+    delays = {n: float(radiator_delay(n, 800 * MeV, TRIPLET_RADIATOR)) for n in ("e+", "p", "d")}
+    run = simulate_run(
+        ["e+", "p", "d"], 800 * MeV, 853 * cm, events=50_000, time_offsets=delays, rng=24, **SPEKC
+    )
+    estimate = estimators.estimate_triplet(
+        run.phases(), ("e+", "p", "d"), p_nominal=800 * MeV, length_nominal=853 * cm
+    )
+    assert abs(estimate.length - 853 * cm) < 4 * estimate.length_error
+    at_solution = {
+        n: float(radiator_delay(n, estimate.p, TRIPLET_RADIATOR)) for n in ("e+", "p", "d")
+    }
+    # converged: the delays used are those at the final momentum to well below a fs
+    assert estimate.time_offsets == pytest.approx(at_solution, abs=1e-4 * ps)

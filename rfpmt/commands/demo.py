@@ -26,7 +26,10 @@ from rfpmt.commands._mc import add_setting_arguments
 from rfpmt.commands.run import add_chain_arguments, chain_rows, default_out, write_summary
 
 COMMAND = ("demo",)
-HELP = "run the SpekC calibration Monte Carlo (triplet -> L, then pair -> p) and print the table"
+HELP = (
+    "the main job: SpekC calibration (detector study, parametrised Monte Carlo and the full "
+    "detector chain: triplet -> L, pair -> p) on built-in defaults, with a run folder"
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

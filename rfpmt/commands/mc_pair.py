@@ -61,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Simulate and estimate at each momentum; print a table or JSON."""
     import numpy as np
-    from hepunits import ps
+    from hepunits import cm, ps
 
     from rfpmt.calib.studies import Setting, pair_study
 
@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     light, heavy = species
     print(
-        f"{light}/{heavy} over L = {setting.length / 10:g} cm (sigma_L {setting.sigma_length:g} mm),"
+        f"{light}/{heavy} over L = {setting.length / cm:g} cm (sigma_L {setting.sigma_length:g} mm),"
         f" sigma_p {setting.sigma_p:g} MeV/c, sigma_t {setting.sigma_t / ps:g} ps, "
         f"{setting.events} events per species, {setting.method}"
     )

@@ -46,20 +46,24 @@ def run(args: argparse.Namespace) -> int:
             stack.callback(TrafficLog(client, args.traffic).close)
         lost: list[str] = []
         client.on_node_lost(lost.append)
-        for snapshot in iter_samples(client, args.period, duration):
-            if recorder is not None:
-                recorder.record(snapshot)
-            if args.json:
-                print(json.dumps(status_payload(snapshot)), flush=True)
-            else:
-                hv = "  ".join(
-                    f"{name} {ch.voltage / volt:7.1f} V {ch.current / microampere:7.3f} uA"
-                    for name, ch in snapshot["hv"].items()
-                )
-                lock = "locked" if snapshot["rf"]["lock"].locked else "UNLOCKED"
-                chain = "closed" if snapshot["interlock"].closed else "OPEN"
-                print(f"{hv}  RF {lock}  interlock {chain}", flush=True)
-            for device in lost:
-                print(f"warning: heartbeat of {device} lost", flush=True)
-            lost.clear()
-    return 0
+        interrupted = False
+        try:
+            for snapshot in iter_samples(client, args.period, duration):
+                if recorder is not None:
+                    recorder.record(snapshot)
+                if args.json:
+                    print(json.dumps(status_payload(snapshot)), flush=True)
+                else:
+                    hv = "  ".join(
+                        f"{name} {ch.voltage / volt:7.1f} V {ch.current / microampere:7.3f} uA"
+                        for name, ch in snapshot["hv"].items()
+                    )
+                    lock = "locked" if snapshot["rf"]["lock"].locked else "UNLOCKED"
+                    chain = "closed" if snapshot["interlock"].closed else "OPEN"
+                    print(f"{hv}  RF {lock}  interlock {chain}", flush=True)
+                for device in lost:
+                    print(f"warning: heartbeat of {device} lost", flush=True)
+                lost.clear()
+        except KeyboardInterrupt:  # the documented way to stop: keep what was recorded
+            interrupted = True
+    return 130 if interrupted else 0
