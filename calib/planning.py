@@ -87,7 +87,7 @@ mm, ns.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -168,6 +168,9 @@ class TripletJacobian:
 class ErrorBudget:
     """Uncertainties of a calibration run with given event counts.
 
+    It is also the sequence of events per species (int), in the order of ``species``, so
+    ``n_e, n_pi = events_needed(("e", "pi"), ...)`` unpacks the counts directly.
+
     Inputs called ``sigma_*`` elsewhere in this module are per-particle spreads; the
     ``*_error`` attributes here are uncertainties of the calibrated quantities.
 
@@ -234,6 +237,18 @@ class ErrorBudget:
     def events_by_species(self) -> dict[str, int]:
         """Events keyed by species label."""
         return dict(zip(self.species, self.events, strict=True))
+
+    def __iter__(self) -> Iterator[int]:
+        """Events per species, in the order of ``species``."""
+        return iter(self.events)
+
+    def __len__(self) -> int:
+        """Number of species."""
+        return len(self.events)
+
+    def __getitem__(self, index: int) -> int:
+        """Events of the species at ``index``."""
+        return self.events[index]
 
 
 def _energies(p: float, length: float, masses: Sequence[float]) -> tuple[float, list[float]]:

@@ -419,3 +419,15 @@ class TestEventsNeeded:
     def test_unknown_species(self) -> None:
         with pytest.raises(UnknownParticleError, match=r"unknown particle 'x'.*known species"):
             planning.events_needed(("e", "x"), 133 * MeV, 853 * cm, 10 * ps, target_dp_over_p=1e-4)
+
+
+def test_events_needed_unpacks_as_events_per_species() -> None:
+    """The issue's contract: events_needed returns the events per species (int)."""
+    plan = planning.events_needed(
+        ("e", "pi"), 133 * MeV, 853 * cm, 10 * ps, 1 * cm, 0.1 * MeV, target_dp_over_p=1e-4
+    )
+    n_e, n_pi = plan
+    assert (n_e, n_pi) == plan.events == (plan[0], plan[1])
+    assert isinstance(n_e, int)
+    assert len(plan) == 2
+    assert list(plan) == list(plan.events_by_species.values())

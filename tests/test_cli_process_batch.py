@@ -83,3 +83,16 @@ def test_dask_batch_equals_serial_and_reports_a_corrupt_file(
         expected, got = _hits(serial / name), _hits(parallel / name)
         for key, column in expected.items():
             np.testing.assert_array_equal(got[key], column)
+
+
+def test_inputs_with_the_same_stem_are_refused(
+    batch: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    twin = other / batch[0].name
+    twin.write_bytes(batch[0].read_bytes())
+    status = main(["process", str(batch[0]), str(twin), "-o", str(tmp_path / "out")])
+    assert status == 2
+    assert "would all write" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

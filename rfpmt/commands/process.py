@@ -108,11 +108,19 @@ def _batch(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from rfpmt.dsp import process_file
+    from rfpmt.errors import ConfigError
     from rfpmt.scaleout import map_files
 
     folder: Path = args.output
-    folder.mkdir(parents=True, exist_ok=True)
     outputs = [folder / f"{path.stem}.hits.h5" for path in args.inputs]
+    by_output: dict[Path, list[str]] = {}
+    for path, output in zip(args.inputs, outputs, strict=True):
+        by_output.setdefault(output, []).append(str(path))
+    clashes = [names for names in by_output.values() if len(names) > 1]
+    if clashes:
+        msg = f"inputs {clashes[0]} would all write {folder}/<stem>.hits.h5: rename or split them"
+        raise ConfigError(msg)
+    folder.mkdir(parents=True, exist_ok=True)
     task = functools.partial(process_file, chunk_rows=args.chunk, threads=args.threads)
     with tqdm(
         total=len(args.inputs), unit="file", disable=args.no_progress or args.json, desc="process"
