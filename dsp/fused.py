@@ -25,7 +25,7 @@ import numpy.typing as npt
 from rfpmt.dsp.analysis import AnalysisParams, HitSlots, WaveformStatus, allocate, analyse_waveform
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.flags import RF_FIT_FAILED
-from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, solve_rf
+from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, quiet_tiles, solve_rf, tile_norms
 from rfpmt.dsp.shaping import sosfilt_block
 from rfpmt.numba_config import kernel
 
@@ -164,6 +164,42 @@ def tile_basis_sums(
 
 
 @kernel()
+def fit_tiles(
+    basis: npt.NDArray[np.float64],
+    partial: npt.NDArray[np.floating[Any]],
+    lane: int,
+    good: npt.NDArray[np.bool_],
+    sums: npt.NDArray[np.float64],
+) -> tuple[float, float, float, bool]:
+    """RF fit of one lane from the per-tile sums of the ``good`` tiles (:func:`solve_rf`).
+
+    Parameters
+    ----------
+    basis : ndarray of float64, shape (6, n_tiles)
+        Basis sums per tile (:func:`tile_basis_sums`).
+    partial : ndarray, shape (3, n_tiles, lanes)
+        Data sums per tile (:func:`subtract_baseline`).
+    lane : int
+    good : ndarray of bool, shape (n_tiles,)
+    sums : ndarray of float64, shape (9,)
+        Work space (overwritten).
+
+    Returns
+    -------
+    a, b, c, ok
+        As :func:`rfpmt.dsp.rf_removal.solve_rf`.
+    """
+    sums[:] = 0.0
+    for j in range(good.shape[0]):
+        if good[j]:
+            for k in range(6):
+                sums[k] += basis[k, j]
+            for k in range(3):
+                sums[6 + k] += partial[k, j, lane]
+    return solve_rf(sums)
+
+
+@kernel()
 def subtract_and_shape(
     xt: npt.NDArray[np.floating[Any]],
     yt: npt.NDArray[np.floating[Any]],
@@ -266,10 +302,13 @@ def fused_chain(
     tile_abs = np.zeros((n_tiles, lanes), dtype=xt.dtype)
     partial = np.zeros((3, n_tiles, lanes), dtype=xt.dtype)
     good = np.zeros(n_tiles, dtype=np.bool_)
+    quiet = np.zeros(n_tiles, dtype=np.bool_)
+    residual = np.zeros(n_tiles)
+    solved = np.zeros(9)
     basis = tile_basis_sums(cos_t, sin_t, TILE)
+    norm = tile_norms(basis[5])
     base = np.zeros(lanes, dtype=xt.dtype)
     rms = np.zeros(lanes)
-    solved = np.zeros(9)
     offset = np.zeros(lanes, dtype=xt.dtype)
     ca = np.zeros(lanes, dtype=xt.dtype)
     cb = np.zeros(lanes, dtype=xt.dtype)
@@ -306,18 +345,20 @@ def fused_chain(
             xt[:, width:] = 0.0
         subtract_baseline(block, xt, width, q.sign, base, cos_w, sin_w, tile_abs, partial)
         if q.rf_fit:
-            # least squares on the tiles away from every excursion
+            # least squares on the tiles away from every excursion, then again without the
+            # tiles where the residual's tile sums show a small pulse
             for w in range(width):
                 good_tiles(tile_abs[:, w], q.rf_threshold * rms[w], before, after, good)
-                solved[:] = 0.0
-                for j in range(n_tiles):
-                    if good[j]:
-                        for k in range(6):
-                            solved[k] += basis[k, j]
-                        for k in range(3):
-                            solved[6 + k] += partial[k, j, w]
-                a, b, c0, ok = solve_rf(solved)
+                a, b, c0, ok = fit_tiles(basis, partial, w, good, solved)
                 if ok:
+                    for j in range(n_tiles):
+                        residual[j] = float(partial[2, j, w]) - (
+                            a * basis[3, j] + b * basis[4, j] + c0 * basis[5, j]
+                        )
+                    if quiet_tiles(residual, norm, good, q.rf_threshold, before, after, quiet):
+                        a2, b2, c2, again = fit_tiles(basis, partial, w, quiet, solved)
+                        if again:
+                            a, b, c0 = a2, b2, c2
                     offset[w] = c0
                     ca[w] = a
                     cb[w] = b

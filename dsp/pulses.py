@@ -110,10 +110,9 @@ def run_composable(
     base, rms = estimate(x, r.pre_start, r.pre_stop)
     coefficients = np.zeros((raw.shape[0], 3))
     if r.rf_fit:
-        good = rf_removal.pulse_free_mask(
-            x, base, r.rf_threshold * rms, r.guard_before, r.guard_after
+        coefficients, ok = rf_removal.fit_pickup(
+            x, base, rms, r.rf_threshold, r.guard_before, r.guard_after, r.cos_t, r.sin_t
         )
-        coefficients, ok = rf_removal.rf_fit(x, base, good, r.cos_t, r.sin_t)
         status.flags[~ok] |= RF_FIT_FAILED
         status.rf_amplitude[:] = np.hypot(coefficients[:, 0], coefficients[:, 1])
     corrected: FloatArray = rf_removal.rf_subtract(x, base, coefficients, r.cos_t, r.sin_t)

@@ -57,12 +57,11 @@ Systematic uncertainties and how each is estimated:
     ``u - 1/2`` turns. All species are shifted at once and the shift of the result is the
     systematic.
 ``rf_removal``
-    The RF pickup is removed with the notch (:data:`DSP_CHAIN`). The DSP's default
-    least-squares fit masks only excursions above 5 noise RMS, so a small pulse (one or two
-    photoelectrons, the deuterons' far contact) enters the fit and part of its charge is
-    removed with the pickup: on the demo's deuterons (1.9 photoelectrons on average) the fit
-    lowers the far contact's charge of single-photoelectron records by 1.7 % and biases the
-    deuteron phase by -4.7 ps (8 sigma); with the notch the bias is -0.2 +- 0.5 ps. The notch
+    The RF pickup is removed with the notch (:data:`DSP_CHAIN`). A one-pass least-squares fit
+    masking only excursions above 5 noise RMS let a small pulse (one or two photoelectrons,
+    the deuterons' far contact) enter the fit and lose part of its charge with the pickup
+    (-4.7 ps, 8 sigma, on the demo's deuterons); the DSP's fit now re-masks on tile sums of its
+    residual (-1.6 +- 0.5 ps there), the notch gives -0.2 +- 0.5 ps. The notch
     in turn rings beyond the integration window and moves large pulses by a few 0.1 ps.
     The DSP is repeated with the fit masking from 3 noise RMS (:data:`DSP_ALTERNATIVE`, whose
     deuteron bias is about -0.8 ps) and the shift of the result is the systematic.

@@ -1,9 +1,10 @@
-"""Why the chain removes the RF pickup with the notch: the fit eats part of small pulses.
+"""Small pulses survive the RF-pickup removal on the pipeline's own deuteron records.
 
 Deuterons at 800 MeV/c give 1.9 photoelectrons in the rutile radiator; the far contact's
-pulse of a single-photoelectron record stays below the fit's 5-sigma excursion mask, enters
-the least-squares fit of the pickup and loses part of its charge with it, which biases the
-charge-division fraction towards the near contact.
+pulse of a single-photoelectron record is small and slow. A one-pass least-squares fit with a
+5-sigma excursion mask took part of its charge with the pickup (about -8 sigma on these
+records); the fit now re-masks on tile sums of its residual (``tests/test_dsp_rf_small_pulses.py``
+shows the old bias on synthetic pulses) and the notch never had it.
 """
 
 from __future__ import annotations
@@ -48,5 +49,5 @@ def test_the_notch_keeps_small_pulses_whole(
 ) -> None:
     path, records, truth = deuterons
     assert abs(_fraction_bias(path, records, truth, DSP_CHAIN, "notch")) < 4
-    # the default fit (mask from 5 noise RMS): about -8 sigma at this statistics
-    assert _fraction_bias(path, records, truth, None, "fit") < -4
+    # the default two-pass fit: within 4 standard errors too (it was about -8 before)
+    assert abs(_fraction_bias(path, records, truth, None, "fit")) < 4

@@ -1,0 +1,271 @@
+"""RF pickup fit next to small slow pulses: the far contact of a resistive anode.
+
+A single photoelectron near contact 0 of a resistive ring (line RC 10 ns, injection at 10 % of
+the line) gives the far contact 10 % of its charge as a slow pulse: the MCP pulse of
+:func:`rfpmt.dsp.synthetic.mcp_template` convolved with the far end's current of the RC line
+(:func:`rfpmt.readout.resistive_anode.rc_line_current`), about 4 ns wide. Its height is 2.5
+noise RMS, so no sample of it crosses the 5-sigma excursion mask of the first fit; the pickup
+is a tenth of the undivided single-electron pulse (12 noise RMS) at 612.25 MHz, random phase.
+The first fit alone takes part of the pulse for pickup and offset; the default two-pass fit
+must not.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+from hepunits import ns
+
+from rfpmt.dsp import baseline, find_pulses, fused, rf_removal, synthetic
+from rfpmt.readout.resistive_anode import rc_line_current
+
+DT = 0.2 * ns
+N_SAMPLES = 1024
+FREQUENCY = 0.61225  # 612.25 MHz in 1/ns
+SIGMA = 2.0  # white-noise RMS, ADC codes
+HEIGHT = 2.5 * SIGMA  # far-contact pulse height
+PICKUP = 12 * SIGMA / 10  # a tenth of the undivided single-electron pulse
+GUARD_BEFORE, GUARD_AFTER = 10, 75  # the default 2 ns / 15 ns at 5 GS/s
+
+
+def far_contact_template() -> synthetic.Template:
+    """Peak-normalised far-contact pulse (RC line 10 ns, injection at u = 0.1)."""
+    mcp = synthetic.mcp_template()
+    t = np.arange(1, 40_000) * mcp.step
+    _, far = rc_line_current([0.1], t, 10 * ns)
+    shape = np.convolve(mcp.value, far[0] * mcp.step)[: t.size]
+    return synthetic.Template(mcp.step, shape / shape.max())
+
+
+class Records(NamedTuple):
+    raw: np.ndarray  # int16 ADC codes with pickup
+    clean: np.ndarray  # float64 records without pickup: baseline + pulse + noise
+    pickup: np.ndarray  # float64 pickup of each record
+    truth: np.ndarray  # float64: pulse + noise, baseline subtracted, pulses positive
+    window: np.ndarray  # bool: the samples of the charge window
+    starts: np.ndarray  # pulse starts (ns)
+
+
+@pytest.fixture(scope="module")
+def records() -> Records:
+    rng = np.random.default_rng(20261213)
+    n = 4000
+    starts = 80 * ns + rng.uniform(0, 100 * ns, n)
+    clean = synthetic.waveforms(far_contact_template(), N_SAMPLES, DT, starts, HEIGHT)
+    noise = rng.normal(0, SIGMA, clean.shape)
+    t = np.arange(N_SAMPLES) * DT
+    phase = rng.uniform(0, 2 * math.pi, n)
+    pickup = PICKUP * np.cos(2 * math.pi * FREQUENCY * t[None, :] + phase[:, None])
+    k = np.arange(N_SAMPLES)[None, :]
+    first = np.floor(starts / DT)[:, None]
+    window = (k >= first - 10) & (k < first + 150)  # -2 ns .. +30 ns: > 99.99 % of the pulse
+    return Records(
+        raw=synthetic.quantise(2000 + clean + noise + pickup),
+        clean=2000 + clean + noise,
+        pickup=pickup,
+        truth=-(clean + noise),
+        window=window,
+        starts=starts,
+    )
+
+
+def _relative_charge_error(records: Records, coefficients: np.ndarray) -> tuple[float, float]:
+    """Mean and standard error of (window charge after removal - truth) / pulse charge."""
+    x = -records.raw.astype(np.float64)
+    base, _ = baseline.mean_rms(x, 0, 200)
+    cos_t, sin_t = rf_removal.rf_basis(N_SAMPLES, DT, FREQUENCY)
+    corrected = rf_removal.rf_subtract(x, base, coefficients, cos_t, sin_t)
+    pulse = HEIGHT * far_contact_template().value.sum() * synthetic.mcp_template().step / DT
+    error = ((corrected - records.truth) * records.window).sum(axis=1) / pulse
+    return float(error.mean()), float(error.std() / math.sqrt(error.size))
+
+
+def test_pulses_stay_below_the_sample_mask(records: Records) -> None:
+    # the setting of the finding: the first fit's 5-sigma mask sees (almost) none of them
+    x = -records.raw.astype(np.float64)
+    base, rms = baseline.mean_rms(x, 0, 200)
+    good = rf_removal.pulse_free_mask(x, base, 5.0 * rms, GUARD_BEFORE, GUARD_AFTER)
+    assert np.mean(good[records.window]) > 0.9
+
+
+def test_first_fit_alone_eats_the_pulse_and_two_pass_fit_does_not(records: Records) -> None:
+    x = -records.raw.astype(np.float64)
+    base, rms = baseline.mean_rms(x, 0, 200)
+    cos_t, sin_t = rf_removal.rf_basis(N_SAMPLES, DT, FREQUENCY)
+    good = rf_removal.pulse_free_mask(x, base, 5.0 * rms, GUARD_BEFORE, GUARD_AFTER)
+    first, ok = rf_removal.rf_fit(x, base, good, cos_t, sin_t)
+    assert ok.all()
+    old, old_error = _relative_charge_error(records, first)
+    # the pulse's share of the fitted offset alone, ~window / record = 160 / 1024 of it
+    assert old < -0.1
+    assert old < -4 * old_error
+    coefficients, ok = rf_removal.fit_pickup(
+        x, base, rms, 5.0, GUARD_BEFORE, GUARD_AFTER, cos_t, sin_t
+    )
+    assert ok.all()
+    new, new_error = _relative_charge_error(records, coefficients)
+    # unbiased at 4 standard errors (~0.15 % each), and below 1 % of the pulse charge
+    assert abs(new) < 4 * new_error
+    assert abs(new) + 4 * new_error < 0.01
+    # the pickup is still removed: fitted amplitudes within 10 % of the truth on average
+    amplitude = np.hypot(coefficients[:, 0], coefficients[:, 1])
+    assert abs(np.mean(amplitude) / PICKUP - 1) < 0.1
+
+
+def _far_charges(pulses: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Charge of the hit nearest the far pulse's peak in every record (NaN where none)."""
+    charge = np.full(starts.size, np.nan)
+    peak = starts + 3 * ns
+    for row in pulses:
+        wf = int(row["wf"])
+        if abs(row["time"] - peak[wf]) < 5 * ns and np.isnan(charge[wf]):
+            charge[wf] = row["charge"]
+    return charge
+
+
+def _chain_charge_error(records: Records, engine: str) -> tuple[float, float]:
+    """Mean and standard error of the far hit's charge change by pickup and its removal.
+
+    The reference is the same record without pickup, processed without RF removal; both are
+    left unquantised so that only the pickup and its removal differ.
+    """
+    reference = find_pulses(records.clean, DT, {"rf": {"method": "none"}, "engine": engine})
+    pulses = find_pulses(records.clean + records.pickup, DT, {"engine": engine})
+    q_ref = _far_charges(reference, records.starts)
+    q = _far_charges(pulses, records.starts)
+    both = np.isfinite(q_ref) & np.isfinite(q)
+    assert np.mean(both) > 0.7  # most 2.5-sigma pulses are found (arm at 5 shaped RMS)
+    difference = (q[both] - q_ref[both]) / np.mean(q_ref[both])
+    return float(difference.mean()), float(difference.std() / math.sqrt(difference.size))
+
+
+def _first_fit_only(
+    x: np.ndarray,
+    base: np.ndarray,
+    rms: np.ndarray,
+    threshold: float,
+    guard_before: int,
+    guard_after: int,
+    cos_t: np.ndarray,
+    sin_t: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The former default: one fit, masked at ``threshold`` noise RMS sample by sample."""
+    good = rf_removal.pulse_free_mask(x, base, threshold * rms, guard_before, guard_after)
+    return rf_removal.rf_fit(x, base, good, cos_t, sin_t)
+
+
+def test_default_chain_keeps_the_far_charge(
+    records: Records, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    fused_mean, fused_error = _chain_charge_error(records, "fused")
+    mean, error = _chain_charge_error(records, "composable")
+    # the default chain, both tiers: no loss within 4 standard errors (~0.2 % each)
+    for m, e in ((fused_mean, fused_error), (mean, error)):
+        assert abs(m) < 4 * e
+        assert abs(m) + 4 * e < 0.015
+    # the former one-pass fit in the same chain loses several per cent, > 4 sigma from both
+    monkeypatch.setattr(rf_removal, "fit_pickup", _first_fit_only)
+    old, old_error = _chain_charge_error(records, "composable")
+    assert old < -4 * old_error
+    assert old < mean - 4 * math.hypot(error, old_error)
+
+
+class TestKernels:
+    def test_quiet_tiles_singles_pairs_and_guards(self) -> None:
+        counts = np.full(12, 16.0)
+        good = np.ones(12, dtype=bool)
+        good[0] = False
+        # normalised sums |r| / 4: 1 on quiet tiles, 7.5 and 3.75 on the pulses; the noise
+        # estimate sqrt(pi/2) mean |z| = 2.62 over tiles 1-11 cuts at 7.86, and again over
+        # those is sqrt(pi/2) (8 + 7.5 + 7.5) / 11
+        residual = np.array([0, 4, -4, 4, 4, -4, 30.0, -4, 4, 15.0, 15.0, -4])
+        noise = math.sqrt(math.pi / 2) * 23.0 / 11
+        threshold = 5.0 / noise  # limit of a single tile: |r| / 4 > 5
+        norm = rf_removal.tile_norms(counts)
+        np.testing.assert_array_equal(norm, rf_removal.tile_norms.py_func(counts))
+        np.testing.assert_allclose(norm[0], 0.25, rtol=1e-15)
+        np.testing.assert_allclose(norm[1], [1 / math.sqrt(32)] * 11 + [0], rtol=1e-15)
+        quiet = np.zeros(12, dtype=bool)
+        assert rf_removal.quiet_tiles(residual, norm, good, threshold, 1, 0, quiet)
+        # tile 6 (30 / 4 = 7.5 > 5) and the pair 9 + 10 (30 / sqrt(32) = 5.3 > 5, singles
+        # 3.75) are excursions; one tile before each is left out; tile 0 stays out
+        expected = np.array([0, 1, 1, 1, 1, 0, 0, 1, 0, 0, 0, 1], dtype=bool)
+        np.testing.assert_array_equal(quiet, expected)
+        again = np.zeros(12, dtype=bool)
+        assert rf_removal.quiet_tiles.py_func(residual, norm, good, threshold, 1, 0, again)
+        np.testing.assert_array_equal(again, expected)
+        # too few quiet tiles to know the noise: the first mask is kept
+        few = np.zeros(12, dtype=bool)
+        few[:3] = True
+        assert not rf_removal.quiet_tiles(residual, norm, few, threshold, 1, 0, quiet)
+        np.testing.assert_array_equal(quiet, few)
+        # nothing beyond the limit: unchanged, and said so
+        calm = np.where(np.abs(residual) > 5, 4.0, residual)
+        assert not rf_removal.quiet_tiles(calm, norm, good, threshold, 1, 0, quiet)
+        np.testing.assert_array_equal(quiet, good)
+
+    def test_refine_mask_compiled_and_python(self, records: Records) -> None:
+        x = -records.raw.astype(np.float64)
+        base, rms = baseline.mean_rms(x, 0, 200)
+        cos_t, sin_t = rf_removal.rf_basis(N_SAMPLES, DT, FREQUENCY)
+        good = rf_removal.pulse_free_mask(x, base, 5.0 * rms, GUARD_BEFORE, GUARD_AFTER)
+        first, _ = rf_removal.rf_fit(x, base, good, cos_t, sin_t)
+        guards = (5.0, GUARD_BEFORE, GUARD_AFTER)
+        refined = rf_removal.refine_mask(x, base, good, first, cos_t, sin_t, *guards)
+        python = rf_removal.refine_mask.py_func(
+            x[:50], base[:50], good[:50], first[:50], cos_t, sin_t, *guards
+        )
+        np.testing.assert_array_equal(refined[:50], python)
+        assert not (refined & ~good).any()  # only ever narrows the mask
+        # the pulses are found: of their cores (start to 6 ns after it, 74 % of the charge)
+        # the first fit takes > 90 %, the second < 5 %; fewer than 1 % of the records keep
+        # more than half of the core in the second fit
+        k = np.arange(N_SAMPLES)[None, :]
+        start = np.floor(records.starts / DT)[:, None]
+        core = (k >= start) & (k < start + 30)
+        assert np.mean(good[core]) > 0.9
+        assert np.mean(refined[core]) < 0.05
+        assert np.mean((refined & core).sum(axis=1) > 15) < 0.01
+
+    def test_second_fit_without_samples_keeps_the_first(self) -> None:
+        m = 1024
+        cos_t, sin_t = rf_removal.rf_basis(m, DT, FREQUENCY)
+        x = 1.0 * cos_t - 0.5 * sin_t
+        x[480:496] += 3.0  # a step below the 5-sigma sample mask, plain in the tile sums
+        x = x[None, :]
+        base, rms = np.zeros(1), np.ones(1)
+        good = rf_removal.pulse_free_mask(x, base, 5.0 * rms, m, m)
+        assert good.all()
+        first, _ = rf_removal.rf_fit(x, base, good, cos_t, sin_t)
+        # the guards of the step's tiles cover the whole record: no second fit possible
+        coefficients, ok = rf_removal.fit_pickup(x, base, rms, 5.0, m, m, cos_t, sin_t)
+        assert ok.all()
+        np.testing.assert_array_equal(coefficients, first)
+
+    @pytest.mark.parametrize("dtype", [np.float32, np.float64])
+    def test_fit_tiles_compiled_python_and_samplewise(self, records: Records, dtype: type) -> None:
+        x = -records.raw[0].astype(np.float64)
+        cos_t, sin_t = rf_removal.rf_basis(N_SAMPLES, DT, FREQUENCY)
+        basis = fused.tile_basis_sums(cos_t, sin_t, rf_removal.MASK_TILE)
+        n_tiles = basis.shape[1]
+        v = (x - x[:200].mean()).reshape(n_tiles, rf_removal.MASK_TILE)
+        c = cos_t.reshape(v.shape)
+        s = sin_t.reshape(v.shape)
+        partial = np.stack([(v * c).sum(1), (v * s).sum(1), v.sum(1)])[:, :, None].astype(dtype)
+        good = np.ones(n_tiles, dtype=bool)
+        good[5:12] = False
+        sums = np.zeros(9)
+        compiled = fused.fit_tiles(basis, partial, 0, good, sums)
+        python = fused.fit_tiles.py_func(basis, partial, 0, good, np.zeros(9))
+        np.testing.assert_allclose(compiled[:3], python[:3], rtol=1e-12)
+        samples = np.repeat(good, rf_removal.MASK_TILE)[None, :]
+        reference, ok = rf_removal.rf_fit(
+            x[None, :], np.array([x[:200].mean()]), samples, cos_t, sin_t
+        )
+        assert compiled[3]
+        assert ok[0]
+        rtol = 1e-5 if dtype == np.float32 else 1e-10
+        np.testing.assert_allclose(compiled[:3], reference[0], rtol=rtol, atol=rtol)
