@@ -45,3 +45,23 @@ def test_cli_run_pixel_readout(tmp_path: Path, capsys: pytest.CaptureFixture[str
     }
     assert all((out / name).is_file() for name in files.values())
     assert "ellipse_fit_MeV" in summary["chain_pair"]["systematics"]
+
+
+def test_cli_run_several_configs_with_a_bad_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    good = tmp_path / "good.toml"
+    good.write_text("[run]\nparticles = 40\nflat_field = 600\nseed = 7\n")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[setup]\nlength = "3 ns"\n')
+    out = tmp_path / "runs"
+    status = main(["run", str(bad), str(good), "--out", str(out), "--no-progress", "--json"])
+    assert status == 1
+    report = json.loads(capsys.readouterr().out)
+    assert report["failed"] == 1
+    first, second = report["runs"]
+    assert not first["ok"]
+    assert "setup.length" in first["error"]
+    assert second["ok"]
+    assert (out / "good" / "summary.json").is_file()
+    assert not (out / "bad").exists()

@@ -5,6 +5,10 @@ every stage's HDF5 file, ``summary.json`` and the PNG figures go to ``--out`` (d
 ``rfpmt-run-YYYYmmdd-HHMMSS`` folder here). The DSP of the waveform files runs serially, on a
 local Dask cluster (``--workers N``) or on an existing one (``--scheduler ADDRESS``); the
 pixel readout (``run.readout = "pixel"``) has no waveforms and runs serially.
+
+Several configurations (``rfpmt run a.toml b.toml ...``) run one after the other, each into
+``--out/<config stem>``; a configuration that fails (invalid, or its run raises) is reported
+and the others still complete (exit status 1 then).
 """
 
 from __future__ import annotations
@@ -40,7 +44,9 @@ def add_chain_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt run``."""
-    parser.add_argument("config", type=Path, help="run configuration (TOML)")
+    parser.add_argument(
+        "configs", type=Path, nargs="+", help="run configuration(s) (TOML)", metavar="CONFIG"
+    )
     add_chain_arguments(parser)
     add_json_flag(parser)
 
@@ -94,19 +100,60 @@ def write_summary(out: Path, summary: dict[str, Any]) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the chain, print the results (or JSON) and write summary.json."""
+    """Run the chain for each configuration, print the results (or JSON), write summaries."""
+    if len(args.configs) == 1:
+        return _single(args, args.configs[0])
+    return _many(args)
+
+
+def _run_one(args: argparse.Namespace, config_path: Path, out: Path) -> dict[str, Any]:
     from rfpmt.pipeline import run_pipeline
     from rfpmt.run_config import load
 
-    config = load(args.config)
-    out = args.out if args.out is not None else default_out()
+    config = load(config_path)
     summary = run_pipeline(
         config, out, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress
     )
-    path = write_summary(out, summary)
+    return {**summary, "summary_path": str(write_summary(out, summary))}
+
+
+def _single(args: argparse.Namespace, config_path: Path) -> int:
+    out = args.out if args.out is not None else default_out()
+    summary = _run_one(args, config_path, out)
     if args.json:
-        print_json({**summary, "summary_path": str(path)})
+        print_json(summary)
         return 0
     print_table(["stage", "quantity", "reconstructed", "true", "pull"], chain_rows(summary))
     print(f"files, figures and summary written to {out}")
     return 0
+
+
+def _many(args: argparse.Namespace) -> int:
+    from rfpmt.errors import ConfigError, RfpmtError
+
+    parent = args.out if args.out is not None else default_out()
+    stems = [path.stem for path in args.configs]
+    if len(set(stems)) != len(stems):
+        msg = f"configurations {[str(p) for p in args.configs]} must have distinct file names"
+        raise ConfigError(msg)
+    results: list[dict[str, Any]] = []
+    for path in args.configs:
+        try:
+            summary = _run_one(args, path, parent / path.stem)
+        except RfpmtError as error:
+            results.append({"config": str(path), "ok": False, "error": str(error)})
+            continue
+        results.append({"config": str(path), "ok": True, "summary": summary})
+    failed = sum(not r["ok"] for r in results)
+    if args.json:
+        print_json({"runs": results, "failed": failed})
+    else:
+        for result in results:
+            print(f"== {result['config']}")
+            if result["ok"]:
+                rows = chain_rows(result["summary"])
+                print_table(["stage", "quantity", "reconstructed", "true", "pull"], rows)
+            else:
+                print(f"FAILED: {result['error']}")
+        print(f"{len(results) - failed} of {len(results)} runs written under {parent}")
+    return 1 if failed else 0
