@@ -28,7 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.dsp.chain import Chain, load_chain
-from rfpmt.dsp.errors import WaveformFileError
+from rfpmt.dsp.errors import DspValueError, WaveformFileError
 from rfpmt.dsp.flags import count_flags
 from rfpmt.dsp.pulses import ChainLike, process_waveforms
 from rfpmt.errors import DataFileError
@@ -149,7 +149,7 @@ def process_file(
     """
     if chunk_rows < 1:
         msg = f"chunk_rows={chunk_rows!r} must be a positive number of waveforms"
-        raise ValueError(msg)
+        raise DspValueError(msg)
     chain = load_chain(config)
     began = time.perf_counter()
     try:

@@ -155,3 +155,11 @@ def test_synthetic_writer_is_a_waveform_io_run(
     np.testing.assert_array_equal(columns["dt"], DT)
     clipped = ((values <= 0) | (values >= 4095)).any(axis=1)
     np.testing.assert_array_equal(columns["saturated"], clipped)
+
+
+def test_chunk_rows_must_be_positive(tmp_path: Path) -> None:
+    from rfpmt.dsp.errors import DspValueError
+
+    with pytest.raises(DspValueError, match=r"chunk_rows=0 must be a positive number"):
+        process_file(tmp_path / "in.h5", tmp_path / "out.h5", chunk_rows=0)
+    assert not (tmp_path / "out.h5").exists()
