@@ -475,9 +475,32 @@ class WaveformSimulator:
         theta = np.mod(
             config.sweep_phase + 2 * math.pi * np.mod(config.rf_frequency * time, 1.0), 2 * math.pi
         )
+        return self.hits_at(time, theta, sag_time)
+
+    def hits_at(
+        self, time: FloatArray, theta: FloatArray, sag_time: FloatArray | None = None
+    ) -> _Hits:
+        """MCP response to photoelectrons at given times and ring angles, in MCP-time order.
+
+        Draws the gain (with the rate sag evaluated at ``sag_time``, default ``time``), the
+        transit time and the charge cloud's segments on the anode.
+
+        Parameters
+        ----------
+        time : ndarray, shape (n,)
+            Photoelectron arrival times at the MCP, ns.
+        theta : ndarray, shape (n,)
+            Ring angles of the hits, rad.
+        sag_time : ndarray, shape (n,), optional
+            Times at which the gain sag is evaluated (e.g. the bunch time of a synchronized
+            source), ns.
+        """
+        config = self.config
         radius = config.anode.radius
+        n = time.size
         nominal = config.mcp.sample_gain(n, self.rng)
-        charge = self.sag.apply(sag_time, radius * np.cos(theta), radius * np.sin(theta), nominal)
+        at = time if sag_time is None else sag_time
+        charge = self.sag.apply(at, radius * np.cos(theta), radius * np.sin(theta), nominal)
         mcp_time = time + config.mcp.sample_transit(n, self.rng)
         sub_theta = theta[:, None] + CLOUD_OFFSETS[None, :] * (config.mcp.cloud_sigma / radius)
         sub_u, sub_swap = config.anode.segment(sub_theta)

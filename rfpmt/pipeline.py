@@ -98,8 +98,6 @@ from rfpmt.readout.phototube import Phototube, QuantumEfficiency, detect
 from rfpmt.readout.radiator import Radiator, photon_yield, radiator_delay, simulate_photons
 from rfpmt.readout.resistive_anode import FractionCalibration, ResistiveRing, reconstruct
 from rfpmt.readout.waveform_sim import (
-    CLOUD_OFFSETS,
-    CLOUD_WEIGHTS,
     TRUTH_UNITS,
     WaveformSimConfig,
     WaveformSimulator,
@@ -276,25 +274,7 @@ class _GivenHits(WaveformSimulator):
             # that every buffered hit is final
             last = float(self._time[-1]) + EXHAUSTED
             self.clock = float(time[-1]) if stop < self._time.size else last
-        config = self.config
-        radius = config.anode.radius
-        count = time.size
-        nominal = config.mcp.sample_gain(count, self.rng)
-        charge = self.sag.apply(time, radius * np.cos(theta), radius * np.sin(theta), nominal)
-        mcp_time = time + config.mcp.sample_transit(count, self.rng)
-        sub_theta = theta[:, None] + CLOUD_OFFSETS[None, :] * (config.mcp.cloud_sigma / radius)
-        sub_u, sub_swap = config.anode.segment(sub_theta)
-        hits = _Hits(
-            time=time,
-            mcp_time=mcp_time,
-            theta=theta,
-            charge=charge,
-            nominal=nominal,
-            sub_u=sub_u,
-            sub_swap=sub_swap,
-            sub_q=charge[:, None] * CLOUD_WEIGHTS[None, :],
-        )
-        return hits.take(np.argsort(mcp_time, kind="stable"))
+        return self.hits_at(time, theta)
 
 
 def simulate_waveforms(
