@@ -9,6 +9,7 @@ from rfpmt.commands._common import quantity
 from rfpmt.units import parse_quantity
 
 if TYPE_CHECKING:
+    from rfpmt.calib.studies import Setting
     from rfpmt.readout.radiator import Radiator
 
 # defaults of the reference paper's SpekC setup (strings, parsed like user input)
@@ -115,4 +116,32 @@ def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
         dest="radiator_correction",
         action="store_false",
         help="do not subtract the species-dependent radiator delay (shows the bias it causes)",
+    )
+
+
+def add_method_argument(parser: argparse.ArgumentParser, note: str = "") -> None:
+    """Add ``--method`` (average-then-solve or event-by-event)."""
+    parser.add_argument(
+        "--method",
+        choices=("average", "event"),
+        default="average",
+        help=f"average-then-solve (default) or event-by-event{note}",
+    )
+
+
+def setting_from_args(args: argparse.Namespace, species: tuple[str, ...]) -> Setting:
+    """The study setting given by the options of :func:`add_setting_arguments`."""
+    from rfpmt.calib.studies import Setting
+
+    return Setting(
+        species=species,
+        length=args.length,
+        sigma_length=args.sigma_length,
+        sigma_p=args.sigma_p,
+        sigma_t=args.sigma_t,
+        period=1.0 / args.rf,
+        events=args.events,
+        seed=args.seed,
+        method=args.method,
+        radiator_correction=args.radiator_correction,
     )

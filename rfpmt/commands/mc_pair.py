@@ -17,10 +17,12 @@ import argparse
 
 from rfpmt.commands._common import add_json_flag, print_json, print_table
 from rfpmt.commands._mc import (
+    add_method_argument,
     add_radiator_argument,
     add_setting_arguments,
     momentum,
     radiator_choice,
+    setting_from_args,
 )
 
 COMMAND = ("mc", "pair")
@@ -49,12 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_setting_arguments(parser)
     add_radiator_argument(parser, "pbf2")
-    parser.add_argument(
-        "--method",
-        choices=("average", "event"),
-        default="average",
-        help="average-then-solve (default) or event-by-event",
-    )
+    add_method_argument(parser)
     add_json_flag(parser)
 
 
@@ -63,22 +60,11 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from hepunits import cm, ps
 
-    from rfpmt.calib.studies import Setting, pair_study
+    from rfpmt.calib.studies import pair_study
 
     species = (args.species[0], args.species[1])
     rng = np.random.default_rng(args.seed)
-    setting = Setting(
-        species=species,
-        length=args.length,
-        sigma_length=args.sigma_length,
-        sigma_p=args.sigma_p,
-        sigma_t=args.sigma_t,
-        period=1.0 / args.rf,
-        events=args.events,
-        seed=args.seed,
-        method=args.method,
-        radiator_correction=args.radiator_correction,
-    )
+    setting = setting_from_args(args, species)
     studies = [
         pair_study(
             p,

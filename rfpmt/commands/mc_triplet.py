@@ -16,10 +16,12 @@ import argparse
 
 from rfpmt.commands._common import add_json_flag, print_json, print_table
 from rfpmt.commands._mc import (
+    add_method_argument,
     add_radiator_argument,
     add_setting_arguments,
     momentum,
     radiator_choice,
+    setting_from_args,
 )
 
 COMMAND = ("mc", "triplet")
@@ -43,12 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_setting_arguments(parser)
     add_radiator_argument(parser, "rutile")
-    parser.add_argument(
-        "--method",
-        choices=("average", "event"),
-        default="average",
-        help="average-then-solve (default) or event-by-event (biased)",
-    )
+    add_method_argument(parser, " (biased)")
     add_json_flag(parser)
 
 
@@ -56,21 +53,10 @@ def run(args: argparse.Namespace) -> int:
     """Simulate and estimate; print a table or JSON."""
     from hepunits import cm, ps
 
-    from rfpmt.calib.studies import Setting, triplet_study
+    from rfpmt.calib.studies import triplet_study
 
     species = (args.species[0], args.species[1], args.species[2])
-    setting = Setting(
-        species=species,
-        length=args.length,
-        sigma_length=args.sigma_length,
-        sigma_p=args.sigma_p,
-        sigma_t=args.sigma_t,
-        period=1.0 / args.rf,
-        events=args.events,
-        seed=args.seed,
-        method=args.method,
-        radiator_correction=args.radiator_correction,
-    )
+    setting = setting_from_args(args, species)
     study = triplet_study(
         args.p,
         species=species,
