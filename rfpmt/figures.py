@@ -34,14 +34,21 @@ if TYPE_CHECKING:
     from rfpmt.run_config import RunConfig
 
 
-def _save(figure: Figure, path: Path) -> Path:
+def save_png(figure: Figure, path: Path, dpi: int = 110) -> Path:
+    """Lay out a figure, write it as PNG atomically (temporary name, then rename), close it."""
     import matplotlib.pyplot as plt  # noqa: PLC0415 - heavy or optional, imported when used
 
-    figure.tight_layout()
-    with atomic_output(path) as temporary:
-        figure.savefig(temporary, format="png", dpi=90)
-    plt.close(figure)
+    try:
+        figure.tight_layout()
+        with atomic_output(path) as temporary:
+            figure.savefig(temporary, format="png", dpi=dpi)
+    finally:
+        plt.close(figure)
     return path
+
+
+def _save(figure: Figure, path: Path) -> Path:
+    return save_png(figure, path, dpi=90)
 
 
 def _times(run: SpeciesRun, result: StageResult, period: float) -> np.ndarray:

@@ -101,7 +101,7 @@ def _plot(results: list[WidthResult], max_extra: float | None, path: Path) -> No
     import matplotlib.pyplot as plt
     from hepunits import ps
 
-    from rfpmt.h5io import atomic_output
+    from rfpmt.figures import save_png
 
     bits = [r.bits for r in results]
     figure, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
@@ -115,10 +115,7 @@ def _plot(results: list[WidthResult], max_extra: float | None, path: Path) -> No
         right.axhline(max_extra / ps, color="grey", linestyle=":", label="allowed extra")
     right.set(xlabel="input word width (bits)", ylabel="fixed minus float (ps)")
     right.legend()
-    figure.tight_layout()
-    with atomic_output(path) as temporary:
-        figure.savefig(temporary, format="png", dpi=110)
-    plt.close(figure)
+    save_png(figure, path)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -72,7 +72,7 @@ def plot_study(study: RateStudy, path: Path) -> Path:
     from hepunits import hertz, mm, ps
     from matplotlib import pyplot as plt
 
-    from rfpmt.h5io import atomic_output
+    from rfpmt.figures import save_png
 
     hz = study.rates / hertz
     figure, axes = plt.subplots(3, 1, figsize=(7.0, 9.0), sharex=True)
@@ -107,9 +107,7 @@ def plot_study(study: RateStudy, path: Path) -> Path:
     bottom.legend(loc="upper left", fontsize=7)
     twin.legend(loc="upper right", fontsize=7)
     figure.subplots_adjust(left=0.12, right=0.88, top=0.95, bottom=0.07, hspace=0.08)
-    with atomic_output(path) as temporary:
-        figure.savefig(temporary, format="png", dpi=110)
-    plt.close(figure)
+    save_png(figure, path)
     return path
 
 

@@ -137,7 +137,7 @@ def _plot(study: SpeciesStudy, path: Path) -> None:
     import matplotlib.pyplot as plt
     from hepunits import ps
 
-    from rfpmt.h5io import atomic_output
+    from rfpmt.figures import save_png
 
     label = study.species if isinstance(study.species, str) else f"m={study.species:g} MeV"
     figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
@@ -154,10 +154,7 @@ def _plot(study: SpeciesStudy, path: Path) -> None:
     figure.suptitle(
         f"{label}, p = {study.p:.4g} MeV/c: FWHM of the mean {study.mean_fwhm / ps:.2f} ps"
     )
-    figure.tight_layout()
-    with atomic_output(path) as temporary:
-        figure.savefig(temporary, format="png", dpi=110)
-    plt.close(figure)
+    save_png(figure, path)
 
 
 def run(args: argparse.Namespace) -> int:
