@@ -65,6 +65,19 @@ class Setting:
     method: Method
     radiator_correction: bool = True
 
+    def study_options(self) -> dict[str, Any]:
+        """The keywords that :func:`pair_study` and :func:`triplet_study` take from a setting."""
+        return {
+            "length": self.length,
+            "sigma_length": self.sigma_length,
+            "sigma_p": self.sigma_p,
+            "sigma_t": self.sigma_t,
+            "period": self.period,
+            "events": self.events,
+            "method": self.method,
+            "radiator_correction": self.radiator_correction,
+        }
+
     def to_dict(self) -> dict[str, Any]:
         """Plain dictionary with units in the keys."""
         return {
@@ -179,6 +192,19 @@ class TripletStudy:
         }
 
 
+def _spreads(
+    sigma_p: float, sigma_length: float, sigma_t: float, period: float, events: int
+) -> dict[str, Any]:
+    """The run-size and spread keywords of :func:`~rfpmt.calib.montecarlo.simulate_run`."""
+    return {
+        "sigma_p": sigma_p,
+        "sigma_length": sigma_length,
+        "sigma_t": sigma_t,
+        "period": period,
+        "events": events,
+    }
+
+
 def _simulated_offsets(
     species: Sequence[str],
     p: float,
@@ -250,11 +276,7 @@ def pair_study(
         species,
         p,
         length,
-        sigma_p=sigma_p,
-        sigma_length=sigma_length,
-        sigma_t=sigma_t,
-        period=period,
-        events=events,
+        **_spreads(sigma_p, sigma_length, sigma_t, period, events),
         time_offsets=_simulated_offsets(species, p, radiator, time_offsets),
         rng=rng,
     )
@@ -303,11 +325,7 @@ def triplet_study(
         species,
         p,
         length,
-        sigma_p=sigma_p,
-        sigma_length=sigma_length,
-        sigma_t=sigma_t,
-        period=period,
-        events=events,
+        **_spreads(sigma_p, sigma_length, sigma_t, period, events),
         time_offsets=_simulated_offsets(species, p, radiator, time_offsets),
         rng=rng,
     )

@@ -69,15 +69,8 @@ def run(args: argparse.Namespace) -> int:
         pair_study(
             p,
             species=species,
-            length=setting.length,
-            sigma_length=setting.sigma_length,
-            sigma_p=setting.sigma_p,
-            sigma_t=setting.sigma_t,
-            period=setting.period,
-            events=setting.events,
-            method=setting.method,
             radiator=radiator_choice(args.radiator),
-            radiator_correction=setting.radiator_correction,
+            **setting.study_options(),
             rng=rng,
         )
         for p in args.p
