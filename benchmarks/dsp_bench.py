@@ -117,6 +117,25 @@ def _stats_stage(raw: np.ndarray, start: int, stop: int, out: np.ndarray) -> Non
 
 
 @numba.njit(nogil=True)
+def _row_stage(
+    raw: np.ndarray,
+    sign: float,
+    stats: np.ndarray,
+    cos_w: np.ndarray,
+    sin_w: np.ndarray,
+    tile_sum: np.ndarray,
+    tile_abs: np.ndarray,
+) -> float:
+    total = 0.0
+    for i in range(raw.shape[0]):
+        sum_c, _ = fused.row_sums(
+            raw[i], sign, sign * stats[i, 0], cos_w, sin_w, tile_sum, tile_abs
+        )
+        total += sum_c
+    return total
+
+
+@numba.njit(nogil=True)
 def _analysis_stage(
     xt: np.ndarray,
     yt: np.ndarray,
@@ -138,7 +157,8 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     The default chain in float32 blocks of ``lanes`` waveforms; the stages get the inputs they
     get inside the kernel (baseline from the pre-trigger stats, RF coefficients zero, which
     costs the same as fitted ones; the hit analysis of every block runs on the shaped samples
-    of the last block). The RF solve per waveform (a few dozen flops) is left out.
+    of the last block). The RF fit from the sums (masks, left-out tiles, solves, the second
+    fit) is the whole chain with the fit minus the whole chain without it, less the row sums.
     """
     work = np.float32
     n, n_samples = raw.shape
@@ -146,41 +166,42 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     r = resolve(load_chain({}), DT, n_samples, (0.0, 4095.0))
     q = fused.block_params(r)
     sos = r.shaping_sos.astype(work)
+    rf_sos = r.rf_sos.astype(work)
     n_tiles = -(-n_samples // fused.TILE)
     cos_w, sin_w = r.cos_t.astype(work), r.sin_t.astype(work)
     stats = np.zeros((n, 2))
     xt = np.zeros((n_samples, lanes), work)
     yt = np.zeros_like(xt)
-    tile_abs = np.zeros((n_tiles, lanes), work)
-    partial = np.zeros((3, n_tiles, lanes), work)
+    tile_sum = np.zeros(n_tiles)
+    tile_abs = np.zeros(n_tiles)
     zero = np.zeros(lanes, work)
     z1 = np.zeros((sos.shape[0], lanes), work)
     z2 = np.zeros_like(z1)
+    z_rf = np.zeros((0, lanes), work)
     s1 = np.zeros(lanes)
     s2 = np.zeros(lanes)
     tile_max = np.zeros((n_tiles, lanes), work)
     slots, _ = allocate(lanes, r.max_hits)
     _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats)
-    base = [(-stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
+    level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
     n_pre = q.pre_stop - q.pre_start
 
-    def baseline() -> None:
-        for k, w0 in enumerate(range(0, n, lanes)):
-            fused.subtract_baseline(
-                raw[w0 : w0 + lanes], xt, lanes, q.sign, base[k], cos_w, sin_w, tile_abs, partial
-            )
-
     def shaping() -> None:
-        for _ in range(0, n, lanes):
-            fused.subtract_and_shape(
+        for k, w0 in enumerate(range(0, n, lanes)):
+            fused.transpose_and_shape(
+                raw[w0 : w0 + lanes],
                 xt,
                 yt,
                 lanes,
-                zero,
+                q.sign,
+                level[k],
                 zero,
                 zero,
                 cos_w,
                 sin_w,
+                rf_sos,
+                z_rf,
+                z_rf,
                 sos,
                 z1,
                 z2,
@@ -191,7 +212,6 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
                 tile_max,
             )
 
-    baseline()
     shaping()  # the last block, as input of the analysis
     rms = np.sqrt(np.maximum(s2 - s1 * s1 / n_pre, 0.0) / (n_pre - 1))
 
@@ -199,17 +219,28 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
         for w0 in range(0, n, lanes):
             _analysis_stage(xt, yt, raw[w0 : w0 + lanes], rms, tile_max, r.analysis, slots)
 
+    def rows() -> None:
+        _row_stage(raw[:n], q.sign, stats, cos_w, sin_w, tile_sum, tile_abs)
+
     hits()
+    rows()
     stages: list[tuple[str, Callable[[], object]]] = [
         (
             "pre-trigger mean and RMS (rows, 200 of 1024 samples)",
             lambda: _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats),
         ),
-        ("transpose, baseline, tile max|x|, RF partial sums", baseline),
-        ("RF subtraction, 2 SOS shaping, pre-trigger sums, tile max", shaping),
+        ("RF-fit row sums (tile sums and maxima, basis products)", rows),
+        ("transpose, RF subtraction, 2 SOS shaping, sums, tile max", shaping),
         ("hits, cubic CFD, parabola peak, charge, flags", hits),
     ]
-    return [(name, best_of(repeats, function) / (n * n_samples)) for name, function in stages]
+    times = [(name, best_of(repeats, function) / (n * n_samples)) for name, function in stages]
+    with_fit = best_of(repeats, lambda: process_waveforms(raw[:n], DT, {"threads": 1}))
+    without = best_of(
+        repeats, lambda: process_waveforms(raw[:n], DT, {"threads": 1, "rf": {"method": "none"}})
+    )
+    fit = (with_fit - without) / (n * n_samples) - times[1][1]
+    times.insert(2, ("RF fit from the sums (masks, left-out tiles, solves)", fit))
+    return times
 
 
 def main() -> None:

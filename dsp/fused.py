@@ -1,15 +1,22 @@
-"""The fused kernel of the standard chain, on sample-major blocks of waveforms.
+"""The fused kernel of the standard chain, on blocks of waveforms.
 
 baseline -> RF pickup fit and subtraction (or notch) -> recursive shaping -> hits -> CFD or
-leading-edge time -> amplitude, charge and flags, in one pass over the data per block.
+leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256):
 
-A block of ``lanes`` waveforms (64-256) is transposed to ``(n_samples, lanes)`` in the working
-precision (float32 or float64); every stage then loops over samples outside and waveforms
-inside, so the recursions that are sequential in time run side by side for neighbouring
-waveforms and LLVM emits SIMD code for them. The block stays in the L2 cache between stages.
-Only the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) runs per waveform, on the
-columns of the block. The kernel releases the GIL; :func:`run_fused` spreads blocks over
-threads. Results equal the composable chain of :mod:`rfpmt.dsp.pulses` to rounding.
+1. row by row (contiguous, vectorised along time): pre-trigger mean and RMS, then for the RF
+   fit the per-tile sums and maxima of the baseline-subtracted samples and the record sums of
+   their products with the RF basis (:func:`row_sums`); the fit over the pulse-free tiles
+   takes the few left-out tiles off those totals (:func:`drop_tiles`);
+2. sample-major (:func:`transpose_and_shape`): the raw block is transposed 8 x 8 tiles at a
+   time into ``(n_samples, lanes)`` in the working precision (float32 or float64) and, while
+   those rows are in L1, corrected and shaped with samples outside and waveforms inside, so
+   the recursions that are sequential in time run side by side for neighbouring waveforms
+   and LLVM emits SIMD code for them;
+3. per waveform: the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) on the
+   columns of the block, skipping the tiles whose maximum is below the arm threshold.
+
+The kernel releases the GIL; :func:`run_fused` spreads blocks over threads. Results equal the
+composable chain of :mod:`rfpmt.dsp.pulses` to rounding.
 """
 
 from __future__ import annotations
@@ -26,7 +33,6 @@ from rfpmt.dsp.analysis import AnalysisParams, HitSlots, WaveformStatus, allocat
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, quiet_tiles, solve_rf, tile_norms
-from rfpmt.dsp.shaping import sosfilt_block
 from rfpmt.numba_config import kernel
 
 if TYPE_CHECKING:
@@ -80,65 +86,6 @@ def pre_trigger_stats(row: npt.NDArray[Any], start: int, stop: int) -> tuple[flo
 
 
 @kernel()
-def subtract_baseline(
-    block: npt.NDArray[Any],
-    xt: npt.NDArray[np.floating[Any]],
-    width: int,
-    sign: float,
-    base: npt.NDArray[np.floating[Any]],
-    cos_w: npt.NDArray[np.floating[Any]],
-    sin_w: npt.NDArray[np.floating[Any]],
-    tile_abs: npt.NDArray[np.floating[Any]],
-    partial: npt.NDArray[np.floating[Any]],
-) -> None:
-    """Transpose ``block`` into ``xt = sign * block.T - base``, tile by tile of :data:`TILE`
-    rows (each tile is still in L1 when it is processed); per tile keep ``max |xt|`` and the
-    partial sums ``xt cos``, ``xt sin``, ``xt`` of the RF fit.
-
-    Parameters
-    ----------
-    block : ndarray, shape (width, n_samples)
-        Raw waveforms (row-major).
-    xt : ndarray, shape (n_samples, lanes)
-        Sample-major output block.
-    width : int
-        Lanes in use.
-    sign : float
-        Polarity factor.
-    base : ndarray, shape (lanes,)
-        Baseline (after the sign flip).
-    cos_w, sin_w : ndarray, shape (n_samples,)
-        RF basis in the working precision.
-    tile_abs : ndarray, shape (n_tiles, lanes)
-        Output: largest ``|xt|`` per tile.
-    partial : ndarray, shape (3, n_tiles, lanes)
-        Output: per-tile sums of ``xt * cos``, ``xt * sin`` and ``xt``.
-    """
-    tile_abs[:] = 0.0
-    partial[:] = 0.0
-    sign_w = xt.dtype.type(sign)
-    n_samples = xt.shape[0]
-    for t0 in range(0, n_samples, TILE):
-        t1 = min(t0 + TILE, n_samples)
-        for w in range(width):
-            for t in range(t0, t1):
-                xt[t, w] = block[w, t]
-        j = t0 // TILE
-        for t in range(t0, t1):
-            c = cos_w[t]
-            s = sin_w[t]
-            for w in range(width):
-                v = sign_w * xt[t, w] - base[w]
-                xt[t, w] = v
-                # np.fmax, not max(): LLVM turns the conditional update of max() into
-                # masked stores (vmaskmovps), microcoded and slow on Zen; fmax is a blend
-                tile_abs[j, w] = np.fmax(tile_abs[j, w], abs(v))
-                partial[0, j, w] += v * c
-                partial[1, j, w] += v * s
-                partial[2, j, w] += v
-
-
-@kernel()
 def tile_basis_sums(
     cos_t: npt.NDArray[np.float64], sin_t: npt.NDArray[np.float64], tile: int
 ) -> npt.NDArray[np.float64]:
@@ -163,52 +110,165 @@ def tile_basis_sums(
     return sums
 
 
-@kernel()
-def fit_tiles(
-    basis: npt.NDArray[np.float64],
-    partial: npt.NDArray[np.floating[Any]],
-    lane: int,
-    good: npt.NDArray[np.bool_],
-    sums: npt.NDArray[np.float64],
-) -> tuple[float, float, float, bool]:
-    """RF fit of one lane from the per-tile sums of the ``good`` tiles (:func:`solve_rf`).
+@kernel(fastmath=True)
+def row_sums(
+    row: npt.NDArray[Any],
+    sign: float,
+    base: float,
+    cos_w: npt.NDArray[np.floating[Any]],
+    sin_w: npt.NDArray[np.floating[Any]],
+    tile_sum: npt.NDArray[np.float64],
+    tile_abs: npt.NDArray[np.float64],
+) -> tuple[float, float]:
+    """Sums of one raw waveform for the RF fit, in one pass along the (contiguous) row.
+
+    With ``v = sign * row - base`` in the precision of ``cos_w``: per tile of :data:`TILE`
+    samples the sum of ``v`` and the largest ``|v|``; over the whole record the sums of
+    ``v cos`` and ``v sin``. The fit over the pulse-free tiles subtracts the left-out tiles
+    from these totals (:func:`fit_excluding`), so no per-tile products are needed.
 
     Parameters
     ----------
-    basis : ndarray of float64, shape (6, n_tiles)
-        Basis sums per tile (:func:`tile_basis_sums`).
-    partial : ndarray, shape (3, n_tiles, lanes)
-        Data sums per tile (:func:`subtract_baseline`).
-    lane : int
-    good : ndarray of bool, shape (n_tiles,)
-    sums : ndarray of float64, shape (9,)
-        Work space (overwritten).
+    row : ndarray, shape (n_samples,)
+        Raw samples.
+    sign, base : float
+        Polarity factor and baseline (after the sign flip), input units.
+    cos_w, sin_w : ndarray, shape (n_samples,)
+        RF basis in the working precision.
+    tile_sum, tile_abs : ndarray of float64, shape (n_tiles,)
+        Output: per-tile sum of ``v`` and largest ``|v|``.
 
     Returns
     -------
-    a, b, c, ok
-        As :func:`rfpmt.dsp.rf_removal.solve_rf`.
+    sum_c, sum_s : float
+        ``sum(v cos)`` and ``sum(v sin)`` over the record.
     """
-    sums[:] = 0.0
-    for j in range(good.shape[0]):
-        if good[j]:
-            for k in range(6):
-                sums[k] += basis[k, j]
-            for k in range(3):
-                sums[6 + k] += partial[k, j, lane]
-    return solve_rf(sums)
+    work = cos_w.dtype.type
+    sign_w = work(sign)
+    base_w = work(base)
+    n = row.shape[0]
+    whole = n // TILE
+    for j in range(whole):  # whole tiles: a constant trip count that LLVM unrolls
+        s = work(0.0)
+        m = work(0.0)
+        for k in range(TILE):
+            v = sign_w * row[j * TILE + k] - base_w
+            s += v
+            m = max(m, abs(v))
+        tile_sum[j] = s
+        tile_abs[j] = m
+    if whole < tile_sum.shape[0]:  # the ragged last tile, in a loop of its own
+        s = work(0.0)
+        m = work(0.0)
+        for t in range(whole * TILE, n):
+            v = sign_w * row[t] - base_w
+            s += v
+            m = max(m, abs(v))
+        tile_sum[whole] = s
+        tile_abs[whole] = m
+    sum_c = work(0.0)
+    sum_s = work(0.0)
+    for t in range(n):
+        v = sign_w * row[t] - base_w
+        sum_c += v * cos_w[t]
+        sum_s += v * sin_w[t]
+    return float(sum_c), float(sum_s)
+
+
+@kernel(fastmath=True)
+def drop_tiles(
+    row: npt.NDArray[Any],
+    sign: float,
+    base: float,
+    cos_w: npt.NDArray[np.floating[Any]],
+    sin_w: npt.NDArray[np.floating[Any]],
+    basis: npt.NDArray[np.float64],
+    tile_sum: npt.NDArray[np.float64],
+    kept: npt.NDArray[np.bool_],
+    keep: npt.NDArray[np.bool_],
+    sums: npt.NDArray[np.float64],
+) -> None:
+    """Take the tiles of ``kept`` that are not in ``keep`` out of the RF-fit sums.
+
+    ``sums`` (the 9 sums of :func:`rfpmt.dsp.rf_removal.solve_rf`) holds the sums over the
+    tiles of ``kept``; on return, over the tiles of ``kept & keep``. Starting from the record
+    totals, the fit over the pulse-free tiles costs only the few left-out tiles (the pulses
+    and their guards), whose products are summed here from the raw samples; the second fit
+    takes out only the tiles that the first one kept.
+
+    Parameters
+    ----------
+    row, sign, base, cos_w, sin_w
+        As :func:`row_sums`.
+    basis : ndarray of float64, shape (6, n_tiles)
+        Basis sums per tile (:func:`tile_basis_sums`).
+    tile_sum : ndarray of float64, shape (n_tiles,)
+        Per-tile sums of ``v`` (:func:`row_sums`).
+    kept, keep : ndarray of bool, shape (n_tiles,)
+    sums : ndarray of float64, shape (9,)
+        Updated in place.
+    """
+    work = cos_w.dtype.type
+    sign_w = work(sign)
+    base_w = work(base)
+    n = row.shape[0]
+    for j in range(keep.shape[0]):
+        if keep[j] or not kept[j]:
+            continue
+        for k in range(6):
+            sums[k] -= basis[k, j]
+        sums[8] -= tile_sum[j]
+        sum_c = work(0.0)
+        sum_s = work(0.0)
+        for t in range(j * TILE, min((j + 1) * TILE, n)):
+            v = sign_w * row[t] - base_w
+            sum_c += v * cos_w[t]
+            sum_s += v * sin_w[t]
+        sums[6] -= sum_c
+        sums[7] -= sum_s
+
+
+@kernel(inline="always")
+def transpose_rows(
+    block: npt.NDArray[Any], xt: npt.NDArray[np.floating[Any]], width: int, t0: int
+) -> int:
+    """Copy ``block[:width, t0:t0 + 8]`` transposed into ``xt[t0:t0 + 8, :width]``.
+
+    Whole 8 x 8 tiles run in loops of constant length, which LLVM unrolls into register
+    transposes; the last lanes and a last group of fewer than 8 rows take plain loops.
+    Returns the number of rows copied (8, or fewer at the end of the record).
+    """
+    rows: int = min(8, xt.shape[0] - t0)
+    whole = width // 8 * 8
+    if rows == 8:
+        for w0 in range(0, whole, 8):
+            for i in range(8):
+                for k in range(8):
+                    xt[t0 + k, w0 + i] = block[w0 + i, t0 + k]
+        first = whole
+    else:
+        first = 0
+    for w in range(first, width):
+        for k in range(rows):
+            xt[t0 + k, w] = block[w, t0 + k]
+    return rows
 
 
 @kernel()
-def subtract_and_shape(
+def transpose_and_shape(
+    block: npt.NDArray[Any],
     xt: npt.NDArray[np.floating[Any]],
     yt: npt.NDArray[np.floating[Any]],
     width: int,
-    offset: npt.NDArray[np.floating[Any]],
+    sign: float,
+    level: npt.NDArray[np.floating[Any]],
     ca: npt.NDArray[np.floating[Any]],
     cb: npt.NDArray[np.floating[Any]],
     cos_w: npt.NDArray[np.floating[Any]],
     sin_w: npt.NDArray[np.floating[Any]],
+    rf_sos: npt.NDArray[np.floating[Any]],
+    zr1: npt.NDArray[np.floating[Any]],
+    zr2: npt.NDArray[np.floating[Any]],
     sos: npt.NDArray[np.floating[Any]],
     z1: npt.NDArray[np.floating[Any]],
     z2: npt.NDArray[np.floating[Any]],
@@ -218,40 +278,91 @@ def subtract_and_shape(
     s2: npt.NDArray[np.float64],
     tile_max: npt.NDArray[np.floating[Any]],
 ) -> None:
-    """Subtract ``offset + ca cos + cb sin`` from ``xt`` in place and shape it into ``yt``.
+    """Transpose the raw ``block`` and run the sample-major stages on it, 8 rows at a time.
 
+    ``xt = sign * block.T - (level + ca cos + cb sin)``, then the notch sections ``rf_sos``
+    in place on ``xt`` (none with the RF fit), then the shaping sections ``sos`` into ``yt``.
     In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger rows into ``s1``, ``s2``
     and keeps the maximum of every lane over tiles of :data:`TILE` rows in ``tile_max``
     (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles.
+    Each group of 8 rows is transposed from the raw rows (still in the cache from the
+    row-wise sums) and processed while it is in L1.
+
+    Parameters
+    ----------
+    block : ndarray, shape (width, n_samples)
+        Raw waveforms (row-major).
+    xt, yt : ndarray, shape (n_samples, lanes)
+        Output blocks: corrected unshaped and shaped samples (lanes ``>= width``).
+    width : int
+        Lanes in use.
+    sign : float
+        Polarity factor.
+    level, ca, cb : ndarray, shape (lanes,)
+        Baseline plus fitted offset, and the fitted cosine and sine amplitudes.
+    cos_w, sin_w : ndarray, shape (n_samples,)
+        RF basis in the working precision.
+    rf_sos, sos : ndarray, shape (n_sections, 6)
+        Notch sections (may be empty) and shaping sections.
+    zr1, zr2, z1, z2 : ndarray, shape (n_sections, lanes)
+        Filter states (reset here).
+    pre_start, pre_stop : int
+        Pre-trigger rows of the shaped noise sums.
+    s1, s2 : ndarray of float64, shape (lanes,)
+        Output sums.
+    tile_max : ndarray, shape (n_tiles, lanes)
+        Output tile maxima of ``yt``.
     """
+    zr1[:] = 0.0
+    zr2[:] = 0.0
     z1[:] = 0.0
     z2[:] = 0.0
     s1[:] = 0.0
     s2[:] = 0.0
     tile_max[:] = -np.inf
-    for t in range(xt.shape[0]):
-        c = cos_w[t]
-        s = sin_w[t]
-        for w in range(width):
-            v = xt[t, w] - (offset[w] + ca[w] * c + cb[w] * s)
-            xt[t, w] = v
-            yt[t, w] = v
-        for k in range(sos.shape[0]):
-            b0, b1, b2, a1, a2 = sos[k, 0], sos[k, 1], sos[k, 2], sos[k, 4], sos[k, 5]
+    sign_w = xt.dtype.type(sign)
+    n_samples = xt.shape[0]
+    for t0 in range(0, n_samples, 8):
+        rows = transpose_rows(block, xt, width, t0)
+        for t in range(t0, t0 + rows):
+            c = cos_w[t]
+            s = sin_w[t]
             for w in range(width):
-                v = yt[t, w]
-                y = b0 * v + z1[k, w]
-                z1[k, w] = b1 * v - a1 * y + z2[k, w]
-                z2[k, w] = b2 * v - a2 * y
-                yt[t, w] = y
-        if pre_start <= t < pre_stop:
+                xt[t, w] = sign_w * xt[t, w] - (level[w] + ca[w] * c + cb[w] * s)
+            # one loop per section: loops over more arrays defeat the vectoriser (it gives up
+            # on the run-time alias checks), and the coefficients stay scalars
+            for k in range(rf_sos.shape[0]):
+                b0, b1, b2, a1, a2 = (
+                    rf_sos[k, 0],
+                    rf_sos[k, 1],
+                    rf_sos[k, 2],
+                    rf_sos[k, 4],
+                    rf_sos[k, 5],
+                )
+                for w in range(width):
+                    v = xt[t, w]
+                    y = b0 * v + zr1[k, w]
+                    zr1[k, w] = b1 * v - a1 * y + zr2[k, w]
+                    zr2[k, w] = b2 * v - a2 * y
+                    xt[t, w] = y
             for w in range(width):
-                d = float(yt[t, w])
-                s1[w] += d
-                s2[w] += d * d
-        j = t // TILE
-        for w in range(width):
-            tile_max[j, w] = np.fmax(tile_max[j, w], yt[t, w])  # no masked stores, as above
+                yt[t, w] = xt[t, w]
+            for k in range(sos.shape[0]):
+                b0, b1, b2, a1, a2 = sos[k, 0], sos[k, 1], sos[k, 2], sos[k, 4], sos[k, 5]
+                for w in range(width):
+                    v = yt[t, w]
+                    y = b0 * v + z1[k, w]
+                    z1[k, w] = b1 * v - a1 * y + z2[k, w]
+                    z2[k, w] = b2 * v - a2 * y
+                    yt[t, w] = y
+            if pre_start <= t < pre_stop:
+                for w in range(width):
+                    d = float(yt[t, w])
+                    s1[w] += d
+                    s2[w] += d * d
+            j = t // TILE
+            for w in range(width):
+                tile_max[j, w] = np.fmax(tile_max[j, w], yt[t, w])  # no masked stores
 
 
 @kernel()
@@ -299,83 +410,95 @@ def fused_chain(
     z1 = np.zeros((sos.shape[0], lanes), dtype=xt.dtype)
     z2 = np.zeros((sos.shape[0], lanes), dtype=xt.dtype)
     n_tiles = (n_samples + TILE - 1) // TILE
-    tile_abs = np.zeros((n_tiles, lanes), dtype=xt.dtype)
-    partial = np.zeros((3, n_tiles, lanes), dtype=xt.dtype)
+    tile_sum = np.zeros(n_tiles)
+    tile_abs = np.zeros(n_tiles)
+    every = np.ones(n_tiles, dtype=np.bool_)
     good = np.zeros(n_tiles, dtype=np.bool_)
     quiet = np.zeros(n_tiles, dtype=np.bool_)
     residual = np.zeros(n_tiles)
     solved = np.zeros(9)
     basis = tile_basis_sums(cos_t, sin_t, TILE)
+    basis_total = basis.sum(axis=1)
     norm = tile_norms(basis[5])
-    base = np.zeros(lanes, dtype=xt.dtype)
-    rms = np.zeros(lanes)
-    offset = np.zeros(lanes, dtype=xt.dtype)
+    centre = np.zeros(lanes)
+    spread = np.zeros(lanes)
+    level = np.zeros(lanes, dtype=xt.dtype)
     ca = np.zeros(lanes, dtype=xt.dtype)
     cb = np.zeros(lanes, dtype=xt.dtype)
     s1 = np.zeros(lanes)
     s2 = np.zeros(lanes)
-    tile_max = np.zeros(((n_samples + TILE - 1) // TILE, lanes), dtype=xt.dtype)
+    tile_max = np.zeros((n_tiles, lanes), dtype=xt.dtype)
     cos_w = cos_t.astype(xt.dtype)
     sin_w = sin_t.astype(xt.dtype)
     n_pre = q.pre_stop - q.pre_start
-    sign = work(q.sign)
     before = -(-q.guard_before // TILE)
     after = -(-q.guard_after // TILE)
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
-        # baseline and noise RMS of the pre-trigger region (row-major, contiguous)
+        # baseline and noise RMS of the pre-trigger region, then the RF fit: row by row
         if q.robust:
             median, sigma = median_mad(block, q.pre_start, q.pre_stop)
-            for w in range(width):
-                base[w] = sign * median[w]
-                rms[w] = sigma[w]
+            centre[:width] = median
+            spread[:width] = sigma
         else:
             for w in range(width):
-                level, noise = pre_trigger_stats(block[w], q.pre_start, q.pre_stop)
-                base[w] = sign * level
-                rms[w] = noise
+                centre[w], spread[w] = pre_trigger_stats(block[w], q.pre_start, q.pre_stop)
         for w in range(width):
-            offset[w] = 0.0
-            ca[w] = 0.0
-            cb[w] = 0.0
+            noise = spread[w]
+            base = float(work(q.sign * centre[w]))  # the baseline as the block stores it
+            offset = 0.0
+            a = 0.0
+            b = 0.0
             status.rf_amplitude[w0 + w] = 0.0
-        # transpose to sample-major, baseline subtracted, pulses positive
-        if width < lanes:
-            xt[:, width:] = 0.0
-        subtract_baseline(block, xt, width, q.sign, base, cos_w, sin_w, tile_abs, partial)
-        if q.rf_fit:
-            # least squares on the tiles away from every excursion, then again without the
-            # tiles where the residual's tile sums show a small pulse
-            for w in range(width):
-                good_tiles(tile_abs[:, w], q.rf_threshold * rms[w], before, after, good)
-                a, b, c0, ok = fit_tiles(basis, partial, w, good, solved)
-                if ok:
+            if q.rf_fit:
+                # least squares on the tiles away from every excursion, then again without
+                # the tiles where the residual's tile sums show a small pulse
+                row = block[w]
+                sum_c, sum_s = row_sums(row, q.sign, base, cos_w, sin_w, tile_sum, tile_abs)
+                good_tiles(tile_abs, q.rf_threshold * noise, before, after, good)
+                solved[:6] = basis_total
+                solved[6] = sum_c
+                solved[7] = sum_s
+                solved[8] = tile_sum.sum()
+                drop_tiles(row, q.sign, base, cos_w, sin_w, basis, tile_sum, every, good, solved)
+                fit = solve_rf(solved)
+                if fit[3]:
                     for j in range(n_tiles):
-                        residual[j] = float(partial[2, j, w]) - (
-                            a * basis[3, j] + b * basis[4, j] + c0 * basis[5, j]
+                        residual[j] = tile_sum[j] - (
+                            fit[0] * basis[3, j] + fit[1] * basis[4, j] + fit[2] * basis[5, j]
                         )
                     if quiet_tiles(residual, norm, good, q.rf_threshold, before, after, quiet):
-                        a2, b2, c2, again = fit_tiles(basis, partial, w, quiet, solved)
-                        if again:
-                            a, b, c0 = a2, b2, c2
-                    offset[w] = c0
-                    ca[w] = a
-                    cb[w] = b
+                        drop_tiles(
+                            row, q.sign, base, cos_w, sin_w, basis, tile_sum, good, quiet, solved
+                        )
+                        again = solve_rf(solved)
+                        if again[3]:
+                            fit = again
+                    a, b, offset = fit[0], fit[1], fit[2]
                     status.rf_amplitude[w0 + w] = math.hypot(a, b)
                 else:
                     status.flags[w0 + w] |= RF_FIT_FAILED
-        if rf_sos.shape[0] > 0:
-            sosfilt_block(rf_sos, xt, z_rf1, z_rf2)
-        subtract_and_shape(
+            level[w] = base + offset
+            ca[w] = a
+            cb[w] = b
+            status.baseline[w0 + w] = q.sign * (base + offset)
+            status.rms[w0 + w] = noise
+        # sample-major: transpose, subtract, notch, shape
+        transpose_and_shape(
+            block,
             xt,
             yt,
             width,
-            offset,
+            q.sign,
+            level,
             ca,
             cb,
             cos_w,
             sin_w,
+            rf_sos,
+            z_rf1,
+            z_rf2,
             sos,
             z1,
             z2,
@@ -389,8 +512,6 @@ def fused_chain(
             i = w0 + w
             mean = s1[w] / n_pre
             shaped = math.sqrt(max(s2[w] - s1[w] * mean, 0.0) / (n_pre - 1))
-            status.baseline[i] = q.sign * (float(base[w]) + float(offset[w]))
-            status.rms[i] = rms[w]
             status.rms_shaped[i] = shaped
             n, bits = analyse_waveform(
                 yt[:, w], xt[:, w], raw[i], shaped, tile_max[:, w], TILE, p, slots, i

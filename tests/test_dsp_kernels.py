@@ -326,60 +326,95 @@ class TestAnalysisAndFused:
         assert slots.flags[0, 0] == 0
         assert slots.flags[4, 0] & SATURATED
 
-    def test_stage_kernels_compiled_python(self, rng: np.random.Generator) -> None:
-        m, lanes = 64, 4
-        xt = rng.normal(0, 1, (m, lanes)).astype(np.float32)
+    @pytest.mark.parametrize("m", [64, 70])  # whole tiles and groups, and ragged ones
+    def test_row_sums_compiled_python_and_numpy(self, rng: np.random.Generator, m: int) -> None:
+        row = rng.integers(1900, 2200, m).astype(np.int16)
         cos_w = np.cos(np.arange(m) * 0.5).astype(np.float32)
         sin_w = np.sin(np.arange(m) * 0.5).astype(np.float32)
-        base = np.full(lanes, 0.5, np.float32)
+        n_tiles = -(-m // 16)
         outs = []
-        for function in (fused.subtract_baseline, fused.subtract_baseline.py_func):
-            x = np.empty_like(xt)
-            tile_abs = np.empty((m // 16, lanes), np.float32)
-            partial = np.empty((3, m // 16, lanes), np.float32)
-            function(xt.T.copy(), x, lanes, -1.0, base, cos_w, sin_w, tile_abs, partial)
-            outs.append((x, tile_abs, partial))
+        for function in (fused.row_sums, fused.row_sums.py_func):
+            tile_sum = np.full(n_tiles, np.nan)
+            tile_abs = np.full(n_tiles, np.nan)
+            totals = function(row, -1.0, -2040.0, cos_w, sin_w, tile_sum, tile_abs)
+            outs.append((np.array(totals), tile_sum, tile_abs))
         for a, b in zip(outs[0], outs[1], strict=True):
-            np.testing.assert_allclose(a, b, rtol=1e-6)
-        np.testing.assert_allclose(outs[0][0], -xt - 0.5, rtol=1e-6)
-        np.testing.assert_allclose(
-            outs[0][2][2], (-xt - 0.5).reshape(4, 16, lanes).sum(1), rtol=1e-5
-        )
+            np.testing.assert_allclose(a, b, rtol=1e-5)
+        v = -row.astype(float) + 2040.0
+        padded = np.pad(v, (0, 16 * n_tiles - m))  # zeros count neither in sums nor maxima
+        np.testing.assert_allclose(outs[0][1], padded.reshape(n_tiles, 16).sum(1), rtol=1e-6)
+        np.testing.assert_allclose(outs[0][2], np.abs(padded).reshape(n_tiles, 16).max(1))
+        # float32 sums of ~|v| <= 300 over m samples: 1e-6 of the sum of magnitudes
+        scale = 1e-6 * np.abs(v).sum()
+        np.testing.assert_allclose(outs[0][0], [v @ cos_w, v @ sin_w], atol=scale)
+
+    @pytest.mark.parametrize("m", [64, 70])
+    @pytest.mark.parametrize("notch", [False, True])
+    def test_transpose_and_shape_compiled_python_and_scipy(
+        self, rng: np.random.Generator, m: int, notch: bool
+    ) -> None:
+        lanes, width = 16, 11  # a whole 8-lane group, a ragged one, unused lanes
+        block = rng.integers(1900, 2200, (width, m)).astype(np.int16)
         cos_t, sin_t = np.cos(np.arange(m) * 0.5), np.sin(np.arange(m) * 0.5)
-        basis = fused.tile_basis_sums(cos_t, sin_t, 16)
-        np.testing.assert_allclose(basis, fused.tile_basis_sums.py_func(cos_t, sin_t, 16))
-        np.testing.assert_allclose(basis[5], 16.0)
-        sos = shaping.crrc_sos(20.0, 0.4, 2, 0.2).astype(np.float32)
-        shaped = []
-        for function in (fused.subtract_and_shape, fused.subtract_and_shape.py_func):
-            x = xt.copy()
-            y = np.empty_like(x)
-            z1 = np.empty((sos.shape[0], lanes), np.float32)
-            s1 = np.empty(lanes)
-            s2 = np.empty(lanes)
-            tiles = np.empty((m // 16, lanes), np.float32)
-            zero = np.zeros(lanes, np.float32)
+        cos_w, sin_w = cos_t.astype(np.float32), sin_t.astype(np.float32)
+        level = np.zeros(lanes, np.float32)
+        level[:width] = rng.uniform(-2100, -2000, width)
+        ca = np.zeros(lanes, np.float32)
+        cb = np.zeros(lanes, np.float32)
+        ca[:width] = rng.normal(0, 3, width)
+        cb[:width] = rng.normal(0, 3, width)
+        rf_sos = shaping.notch_sos(0.1, 5.0, 1.0) if notch else np.zeros((0, 6))
+        sos = shaping.crrc_sos(20.0, 0.4, 2, 0.2)
+        n_tiles = -(-m // 16)
+        outs = []
+        for function in (fused.transpose_and_shape, fused.transpose_and_shape.py_func):
+            xt = np.full((m, lanes), np.nan, np.float32)
+            yt = np.full((m, lanes), np.nan, np.float32)
+            z_rf = np.full((rf_sos.shape[0], lanes), np.nan, np.float32)
+            z = np.full((sos.shape[0], lanes), np.nan, np.float32)
+            s1 = np.full(lanes, np.nan)
+            s2 = np.full(lanes, np.nan)
+            tiles = np.full((n_tiles, lanes), np.nan, np.float32)
             function(
-                x,
-                y,
-                lanes,
-                base,
-                zero,
-                zero,
+                block,
+                xt,
+                yt,
+                width,
+                -1.0,
+                level,
+                ca,
+                cb,
                 cos_w,
                 sin_w,
-                sos,
-                z1,
-                z1.copy(),
-                0,
-                32,
+                rf_sos.astype(np.float32),
+                z_rf,
+                z_rf.copy(),
+                sos.astype(np.float32),
+                z,
+                z.copy(),
+                4,
+                36,
                 s1,
                 s2,
                 tiles,
             )
-            shaped.append((x, y, s1, s2, tiles))
-        for a, b in zip(shaped[0], shaped[1], strict=True):
-            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-        reference = signal.sosfilt(sos.astype(float), (xt - 0.5).T.astype(float), axis=1).T
-        np.testing.assert_allclose(shaped[0][1], reference, rtol=1e-4, atol=1e-5)
-        np.testing.assert_allclose(shaped[0][4], reference.reshape(4, 16, lanes).max(1), rtol=1e-4)
+            outs.append((xt[:, :width], yt[:, :width], s1[:width], s2[:width], tiles[:, :width]))
+        for a, b in zip(outs[0], outs[1], strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+        w = slice(0, width)
+        corrected = -block.T - (level[w] + np.outer(cos_t, ca[w]) + np.outer(sin_t, cb[w]))
+        if notch:
+            corrected = signal.sosfilt(rf_sos, corrected, axis=0)
+        reference = signal.sosfilt(sos, corrected, axis=0)
+        # float32: an ulp of the raw level (~2048) is 2.4e-4; a few of them through the sections
+        np.testing.assert_allclose(outs[0][0], corrected, rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(outs[0][1], reference, rtol=1e-4, atol=1e-3)
+        np.testing.assert_allclose(outs[0][2], reference[4:36].sum(0), rtol=1e-4, atol=3e-2)
+        np.testing.assert_allclose(outs[0][3], (reference[4:36] ** 2).sum(0), rtol=1e-4)
+        padded = np.pad(reference, ((0, 16 * n_tiles - m), (0, 0)), constant_values=-np.inf)
+        tile_max = padded.reshape(n_tiles, 16, width).max(1)
+        np.testing.assert_allclose(outs[0][4], tile_max, rtol=1e-4, atol=1e-3)
+        cos_t64, sin_t64 = np.cos(np.arange(64) * 0.5), np.sin(np.arange(64) * 0.5)
+        basis = fused.tile_basis_sums(cos_t64, sin_t64, 16)
+        np.testing.assert_allclose(basis, fused.tile_basis_sums.py_func(cos_t64, sin_t64, 16))
+        np.testing.assert_allclose(basis[5], 16.0)

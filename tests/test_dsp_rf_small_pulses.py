@@ -246,26 +246,38 @@ class TestKernels:
         np.testing.assert_array_equal(coefficients, first)
 
     @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-    def test_fit_tiles_compiled_python_and_samplewise(self, records: Records, dtype: type) -> None:
-        x = -records.raw[0].astype(np.float64)
+    def test_drop_tiles_compiled_python_and_samplewise(self, records: Records, dtype: type) -> None:
+        row = records.raw[0]
+        # the baseline in the working precision, as the fused kernel holds it
+        base = float(dtype(-row[:200].astype(np.float64).mean()))
         cos_t, sin_t = rf_removal.rf_basis(N_SAMPLES, DT, FREQUENCY)
+        cos_w, sin_w = cos_t.astype(dtype), sin_t.astype(dtype)
         basis = fused.tile_basis_sums(cos_t, sin_t, rf_removal.MASK_TILE)
         n_tiles = basis.shape[1]
-        v = (x - x[:200].mean()).reshape(n_tiles, rf_removal.MASK_TILE)
-        c = cos_t.reshape(v.shape)
-        s = sin_t.reshape(v.shape)
-        partial = np.stack([(v * c).sum(1), (v * s).sum(1), v.sum(1)])[:, :, None].astype(dtype)
-        good = np.ones(n_tiles, dtype=bool)
+        tile_sum, tile_abs = np.zeros(n_tiles), np.zeros(n_tiles)
+        sum_c, sum_s = fused.row_sums(row, -1.0, base, cos_w, sin_w, tile_sum, tile_abs)
+        every = np.ones(n_tiles, dtype=bool)
+        good = every.copy()
         good[5:12] = False
-        sums = np.zeros(9)
-        compiled = fused.fit_tiles(basis, partial, 0, good, sums)
-        python = fused.fit_tiles.py_func(basis, partial, 0, good, np.zeros(9))
-        np.testing.assert_allclose(compiled[:3], python[:3], rtol=1e-12)
-        samples = np.repeat(good, rf_removal.MASK_TILE)[None, :]
-        reference, ok = rf_removal.rf_fit(
-            x[None, :], np.array([x[:200].mean()]), samples, cos_t, sin_t
-        )
-        assert compiled[3]
-        assert ok[0]
+        quiet = good.copy()
+        quiet[30:33] = False
+        x = -row.astype(np.float64)
         rtol = 1e-5 if dtype == np.float32 else 1e-10
-        np.testing.assert_allclose(compiled[:3], reference[0], rtol=rtol, atol=rtol)
+        for function in (fused.drop_tiles, fused.drop_tiles.py_func):
+            totals = np.array([*basis.sum(axis=1), sum_c, sum_s, tile_sum.sum()])
+            sums = totals.copy()
+            function(row, -1.0, base, cos_w, sin_w, basis, tile_sum, every, good, sums)
+            first = rf_removal.solve_rf(sums)
+            function(row, -1.0, base, cos_w, sin_w, basis, tile_sum, good, quiet, sums)
+            second = rf_removal.solve_rf(sums)
+            direct = totals.copy()  # quiet in one step from all tiles: the same sums
+            function(row, -1.0, base, cos_w, sin_w, basis, tile_sum, every, quiet, direct)
+            np.testing.assert_allclose(sums, direct, rtol=1e-9, atol=1e-6)
+            for fit, keep in ((first, good), (second, quiet)):
+                samples = np.repeat(keep, rf_removal.MASK_TILE)[None, :]
+                reference, ok = rf_removal.rf_fit(
+                    x[None, :], np.array([base]), samples, cos_t, sin_t
+                )
+                assert fit[3]
+                assert ok[0]
+                np.testing.assert_allclose(fit[:3], reference[0], rtol=rtol, atol=rtol)
