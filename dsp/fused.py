@@ -33,6 +33,7 @@ from rfpmt.dsp.analysis import AnalysisParams, HitSlots, WaveformStatus, allocat
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, quiet_tiles, solve_rf, tile_norms
+from rfpmt.dsp.shaping import sosfilt_row
 from rfpmt.numba_config import kernel
 
 if TYPE_CHECKING:
@@ -329,32 +330,10 @@ def transpose_and_shape(
             s = sin_w[t]
             for w in range(width):
                 xt[t, w] = sign_w * xt[t, w] - (level[w] + ca[w] * c + cb[w] * s)
-            # one loop per section: loops over more arrays defeat the vectoriser (it gives up
-            # on the run-time alias checks), and the coefficients stay scalars
-            for k in range(rf_sos.shape[0]):
-                b0, b1, b2, a1, a2 = (
-                    rf_sos[k, 0],
-                    rf_sos[k, 1],
-                    rf_sos[k, 2],
-                    rf_sos[k, 4],
-                    rf_sos[k, 5],
-                )
-                for w in range(width):
-                    v = xt[t, w]
-                    y = b0 * v + zr1[k, w]
-                    zr1[k, w] = b1 * v - a1 * y + zr2[k, w]
-                    zr2[k, w] = b2 * v - a2 * y
-                    xt[t, w] = y
+            sosfilt_row(rf_sos, xt, t, width, zr1, zr2)
             for w in range(width):
                 yt[t, w] = xt[t, w]
-            for k in range(sos.shape[0]):
-                b0, b1, b2, a1, a2 = sos[k, 0], sos[k, 1], sos[k, 2], sos[k, 4], sos[k, 5]
-                for w in range(width):
-                    v = yt[t, w]
-                    y = b0 * v + z1[k, w]
-                    z1[k, w] = b1 * v - a1 * y + z2[k, w]
-                    z2[k, w] = b2 * v - a2 * y
-                    yt[t, w] = y
+            sosfilt_row(sos, yt, t, width, z1, z2)
             if pre_start <= t < pre_stop:
                 for w in range(width):
                     d = float(yt[t, w])

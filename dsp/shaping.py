@@ -7,9 +7,10 @@ discretise the analogue stages exactly at the sampling instants (impulse invaria
 exponentials), so a CR-RC^n stage on samples 0.2 ns apart has the poles of the analogue network.
 
 Two memory orders share the same recursion: :func:`sosfilt` runs along each row of a
-``(n_waveforms, n_samples)`` array (the composable tier); :func:`sosfilt_block` runs on a
-sample-major block ``(n_samples, n_lanes)`` with the lane loop innermost, so the compiler turns
-the independent recursions of neighbouring waveforms into SIMD instructions (the fused tier).
+``(n_waveforms, n_samples)`` array (the composable tier); :func:`sosfilt_row` advances a
+sample-major block ``(n_samples, n_lanes)`` by one row with the lane loop innermost, so the
+compiler turns the independent recursions of neighbouring waveforms into SIMD instructions (the
+fused tier).
 """
 
 from __future__ import annotations
@@ -168,31 +169,38 @@ def sosfilt(sos: npt.NDArray[np.float64], x: FloatArray) -> FloatArray:
     return out
 
 
-@kernel()
-def sosfilt_block(sos: FloatArray, xt: FloatArray, z1: FloatArray, z2: FloatArray) -> None:
-    """Filter a sample-major block in place with second-order sections.
+@kernel(inline="always")  # inlined into the row loop of the fused kernel
+def sosfilt_row(
+    sos: FloatArray, xt: FloatArray, t: int, width: int, z1: FloatArray, z2: FloatArray
+) -> None:
+    """Filter row ``t`` of a sample-major block in place: one step of every section.
+
+    Called for ``t = 0, 1, ...`` from zero states, it equals :func:`sosfilt` along every
+    column. One loop over the lanes per section: the coefficients stay scalars and the loop
+    touches few arrays, which the vectoriser needs (loops over more arrays make it give up on
+    the run-time alias checks).
 
     Parameters
     ----------
     sos : ndarray, shape (n_sections, 6)
         Sections, in the dtype of ``xt`` (float32 sections run the whole recursion in float32).
     xt : ndarray of float32 or float64, shape (n_samples, n_lanes)
-        One waveform per column; overwritten by the filtered waveforms.
+        One waveform per column; row ``t`` is overwritten by its filtered values.
+    t : int
+        Row (sample) to filter.
+    width : int
+        Lanes in use (``<= n_lanes``).
     z1, z2 : ndarray, shape (n_sections, n_lanes)
-        Scratch for the two filter states (same dtype as ``xt``); set to zero here.
+        Filter states (same dtype as ``xt``), zero before the first row.
     """
-    z1[:] = 0.0
-    z2[:] = 0.0
-    lanes = xt.shape[1]
-    for t in range(xt.shape[0]):
-        for s in range(sos.shape[0]):
-            b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
-            for w in range(lanes):
-                v = xt[t, w]
-                y = b0 * v + z1[s, w]
-                z1[s, w] = b1 * v - a1 * y + z2[s, w]
-                z2[s, w] = b2 * v - a2 * y
-                xt[t, w] = y
+    for s in range(sos.shape[0]):
+        b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+        for w in range(width):
+            v = xt[t, w]
+            y = b0 * v + z1[s, w]
+            z1[s, w] = b1 * v - a1 * y + z2[s, w]
+            z2[s, w] = b2 * v - a2 * y
+            xt[t, w] = y
 
 
 @kernel()

@@ -91,17 +91,20 @@ class TestShaping:
         _close(y, signal.lfilter(b, a, x.astype(float), axis=1), dtype)
 
     @pytest.mark.parametrize("dtype", FLOATS)
-    def test_sosfilt_block_equals_rows(self, rng: np.random.Generator, dtype: type) -> None:
+    def test_sosfilt_row_equals_rows(self, rng: np.random.Generator, dtype: type) -> None:
         sos = shaping.crrc_sos(50.0, 0.3, 2, 0.2)
         x = rng.normal(0, 1, (5, 300))
-        xt = np.ascontiguousarray(x.T).astype(dtype)
-        z1 = np.empty((sos.shape[0], 5), dtype)
-        z2 = np.empty_like(z1)
+        xt = np.zeros((300, 7), dtype)  # two lanes more than in use: left alone
+        xt[:, :5] = x.T
         ref = xt.copy()
-        shaping.sosfilt_block(sos.astype(dtype), xt, z1, z2)
-        shaping.sosfilt_block.py_func(sos.astype(dtype), ref, z1, z2)
+        for function, block in ((shaping.sosfilt_row, xt), (shaping.sosfilt_row.py_func, ref)):
+            z1 = np.zeros((sos.shape[0], 7), dtype)
+            z2 = np.zeros_like(z1)
+            for t in range(300):
+                function(sos.astype(dtype), block, t, 5, z1, z2)
         _close(xt, ref, dtype)
-        _close(xt.T, signal.sosfilt(sos, x, axis=1), dtype)
+        _close(xt[:, :5].T, signal.sosfilt(sos, x, axis=1), dtype)
+        assert not xt[:, 5:].any()
 
     def test_pole_zero_cancels_exponential(self) -> None:
         dt, tau = 0.2, 7.0
