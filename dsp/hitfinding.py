@@ -77,9 +77,14 @@ def find_hits(
     valley = 0.0
     overflow = False
     t = 0
+    j = 0  # tile of sample t, followed without divisions (integer division is slow)
+    tile_end = tile
     while t < n_samples:
-        if not armed and tile_max[t // tile] < arm:
-            t = (t // tile + 1) * tile
+        if t == tile_end:  # t moves by one sample or to the end of its tile
+            j += 1
+            tile_end += tile
+        if not armed and tile_max[j] < arm:
+            t = tile_end
             continue
         v = float(y[t])
         t += 1
