@@ -27,7 +27,15 @@ import numpy.typing as npt
 from rfpmt.dsp.analysis import AnalysisParams
 from rfpmt.dsp.errors import ChainConfigError
 from rfpmt.dsp.rf_removal import rf_basis
-from rfpmt.dsp.shaping import crrc_sos, notch_sos, pole_zero_sos
+from rfpmt.dsp.shaping import (
+    FloatArray,
+    crrc_sos,
+    moving_average,
+    notch_sos,
+    pole_zero_sos,
+    sosfilt,
+    trapezoid,
+)
 from rfpmt.errors import UnitError
 from rfpmt.units import parse_quantity
 
@@ -90,7 +98,7 @@ class Chain:
     shaping: tuple[Stage, ...]
     arm: float
     disarm: float
-    noise_floor: float
+    noise_floor: float | None
     min_gap: float
     prominence: float
     pre: float
@@ -252,7 +260,7 @@ def _build(c: dict[str, Any]) -> Chain:
         shaping=tuple(_stage(stage, index) for index, stage in enumerate(shaping)),
         arm=arm,
         disarm=disarm,
-        noise_floor=_number(hits["noise_floor"], "hits.noise_floor", low=0.0, inclusive=True),
+        noise_floor=_noise_floor(hits["noise_floor"]),
         min_gap=_time(hits["min_gap"], "hits.min_gap", minimum=0.0),
         prominence=_number(hits["prominence"], "hits.prominence", low=0.0),
         pre=_time(hits["pre"], "hits.pre", minimum=0.0),
@@ -364,6 +372,61 @@ def _number(
     return number
 
 
+def _noise_floor(value: Any) -> float | None:
+    """``"auto"`` (None: the quantisation noise for integer samples) or a number >= 0."""
+    if value == "auto":
+        return None
+    if isinstance(value, str):
+        msg = f'hits.noise_floor={value!r} must be "auto" or a number >= 0 (input units)'
+        raise ChainConfigError(msg)
+    return _number(value, "hits.noise_floor", low=0.0, inclusive=True)
+
+
+def shape_rows(chain: Chain, dt: float, y: FloatArray) -> FloatArray:
+    """Run the shaping stages of ``chain`` along the rows of ``y`` (float64, composable tier).
+
+    Parameters
+    ----------
+    chain : Chain
+    dt : float
+        Sample spacing (ns).
+    y : ndarray of float, shape (n_waveforms, n_samples)
+
+    Returns
+    -------
+    ndarray of float, shape (n_waveforms, n_samples)
+    """
+    for stage in chain.shaping:
+        if stage.kind == "moving_average":
+            y = moving_average(y, max(1, round(stage.params["length"] / dt)))
+        elif stage.kind == "trapezoid":
+            rise = max(1, round(stage.params["rise"] / dt))
+            y = trapezoid(y, rise, round(stage.params["flat"] / dt))
+        else:
+            y = sosfilt(stage_sos(stage, dt), y)
+    return y
+
+
+QUANTISATION_RMS = math.sqrt(1.0 / 12.0)
+"""RMS of the rounding error of integer samples (LSB): the least noise an ADC record has."""
+
+
+def quantisation_floor(chain: Chain, dt: float, n_samples: int) -> float:
+    """Shaped RMS of the quantisation noise: :data:`QUANTISATION_RMS` times the noise gain.
+
+    The noise gain is the root of the sum of squares of the impulse response of the notch (if
+    any) and the shaping stages over the record (white noise of unit RMS in, RMS out). This is
+    the ``"auto"`` noise floor of integer records, so that a record without noise (a
+    synthetic test pulse, a quiet channel) still gets thresholds of a few LSB.
+    """
+    impulse: FloatArray = np.zeros((1, n_samples))
+    impulse[0, 0] = 1.0
+    if chain.rf_method == "notch":
+        impulse = sosfilt(notch_sos(chain.rf_frequency, chain.rf_quality, dt), impulse)
+    response = shape_rows(chain, dt, impulse)
+    return QUANTISATION_RMS * float(np.sqrt(np.sum(response**2)))
+
+
 def _integer(value: Any, name: str, low: int | None = None, high: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         msg = f"{name}={value!r} must be an integer"
@@ -405,7 +468,14 @@ def _samples(value: float, dt: float, name: str, n_samples: int) -> int:
     return int(count)
 
 
-def resolve(chain: Chain, dt: float, n_samples: int, saturation: tuple[float, float]) -> Resolved:
+def resolve(
+    chain: Chain,
+    dt: float,
+    n_samples: int,
+    saturation: tuple[float, float],
+    *,
+    quantised: bool = False,
+) -> Resolved:
     """Resolve a chain for one sample spacing and record length.
 
     Parameters
@@ -417,6 +487,9 @@ def resolve(chain: Chain, dt: float, n_samples: int, saturation: tuple[float, fl
         Samples per waveform.
     saturation : (float, float)
         Raw values counted as saturated when the chain sets none (e.g. the dtype limits).
+    quantised : bool
+        Integer samples (ADC codes): the ``"auto"`` noise floor is then their quantisation
+        noise after shaping (:func:`quantisation_floor`), else zero.
 
     Returns
     -------
@@ -457,10 +530,14 @@ def resolve(chain: Chain, dt: float, n_samples: int, saturation: tuple[float, fl
     shaping_sos = np.concatenate(recursive) if recursive else np.zeros((0, 6))
     low, high = chain.saturation if chain.saturation is not None else saturation
     timing_dt = chain.walk_coefficient / dt
+    if chain.noise_floor is not None:
+        noise_floor = chain.noise_floor
+    else:
+        noise_floor = quantisation_floor(chain, dt, n_samples) if quantised else 0.0
     analysis = AnalysisParams(
         arm=chain.arm,
         disarm=chain.disarm,
-        noise_floor=chain.noise_floor,
+        noise_floor=noise_floor,
         min_gap=_samples(chain.min_gap, dt, "hits.min_gap", n_samples),
         prominence=chain.prominence,
         pre=_samples(chain.pre, dt, "hits.pre", n_samples),

@@ -9,6 +9,7 @@ same table.
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -17,8 +18,8 @@ import numpy.typing as npt
 
 from rfpmt.dsp import baseline, rf_removal, shaping
 from rfpmt.dsp.analysis import HitSlots, WaveformStatus, allocate, analyse_rows
-from rfpmt.dsp.chain import Chain, Resolved, load_chain, resolve, stage_sos
-from rfpmt.dsp.errors import DspTypeError, DspValueError
+from rfpmt.dsp.chain import Chain, Resolved, load_chain, resolve, shape_rows
+from rfpmt.dsp.errors import DspTypeError, DspValueError, DspWarning
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.fused import default_threads, run_fused
 from rfpmt.dsp.shaping import FloatArray
@@ -118,15 +119,7 @@ def run_composable(
     corrected: FloatArray = rf_removal.rf_subtract(x, base, coefficients, r.cos_t, r.sin_t)
     if r.rf_sos.shape[0]:
         corrected = shaping.sosfilt(r.rf_sos, corrected)
-    y = corrected
-    for stage in chain.shaping:
-        if stage.kind == "moving_average":
-            y = shaping.moving_average(y, max(1, round(stage.params["length"] / r.dt)))
-        elif stage.kind == "trapezoid":
-            rise = max(1, round(stage.params["rise"] / r.dt))
-            y = shaping.trapezoid(y, rise, round(stage.params["flat"] / r.dt))
-        else:
-            y = shaping.sosfilt(stage_sos(stage, r.dt), y)
+    y = shape_rows(chain, r.dt, corrected)
     _, rms_shaped = baseline.mean_rms(y, r.pre_start, r.pre_stop)
     status.baseline[:] = r.sign * (base + coefficients[:, 2])
     status.rms[:] = rms
@@ -175,12 +168,22 @@ def process_waveforms(
     raw = _check_waveforms(waveforms, dt)
     chain = load_chain(config)
     limits = saturation if saturation is not None else _saturation_default(raw.dtype)
-    resolved = resolve(chain, float(dt), raw.shape[1], limits)
+    quantised = bool(np.issubdtype(raw.dtype, np.integer))
+    resolved = resolve(chain, float(dt), raw.shape[1], limits, quantised=quantised)
     if chain.engine == "fused" and chain.fusable:
         workers = threads if threads is not None else chain.threads or default_threads()
         slots, status = run_fused(raw, resolved, chain.precision, chain.block, workers)
     else:
         slots, status = run_composable(raw, chain, resolved)
+    if resolved.analysis.noise_floor == 0.0:
+        silent = int(np.count_nonzero(~(status.rms_shaped > 0.0)))
+        if silent:
+            msg = (
+                f"{silent} of {raw.shape[0]} waveforms have no noise in the pre-trigger region "
+                "and hits.noise_floor is 0: they get no thresholds and no hits (flags NO_PULSE, "
+                "NOISE_ZERO); set hits.noise_floor (input units) for noiseless records"
+            )
+            warnings.warn(msg, DspWarning, stacklevel=2)
     return pulse_table(slots, status, float(dt)), status_table(status)
 
 
