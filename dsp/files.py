@@ -30,7 +30,7 @@ import numpy.typing as npt
 from rfpmt.dsp.chain import Chain, load_chain
 from rfpmt.dsp.errors import DspValueError, WaveformFileError
 from rfpmt.dsp.flags import count_flags
-from rfpmt.dsp.pulses import ChainLike, process_waveforms
+from rfpmt.dsp.pulses import PULSE_DTYPE, STATUS_DTYPE, ChainLike, process_waveforms
 from rfpmt.errors import DataFileError
 from rfpmt.h5io import TableAppender, atomic_output, open_input, write_provenance
 
@@ -275,10 +275,12 @@ def _stream(
             n_hits += len(pulses)
             if progress is not None:
                 progress(stop - start)
-        if n_rows == 0:
-            empty = {key: np.zeros(0) for key in hit_units}
-            hits.add(empty)
-            statuses.add({key: np.zeros(0) for key in status_units})
+        if n_rows == 0:  # empty tables with the column types a non-empty run has
+            types = {"event": group["event"].dtype, "channel": group["channel"].dtype}
+            types.update({name: PULSE_DTYPE[name] for name in PULSE_DTYPE.names or ()})
+            hits.add({key: np.zeros(0, types[key]) for key in hit_units})
+            types.update({name: STATUS_DTYPE[name] for name in STATUS_DTYPE.names or ()})
+            statuses.add({key: np.zeros(0, types[key]) for key in status_units})
         hits.flush()
         statuses.flush()
         for name in ("adc_lsb_mV", "adc_offset"):

@@ -163,3 +163,32 @@ def test_chunk_rows_must_be_positive(tmp_path: Path) -> None:
     with pytest.raises(DspValueError, match=r"chunk_rows=0 must be a positive number"):
         process_file(tmp_path / "in.h5", tmp_path / "out.h5", chunk_rows=0)
     assert not (tmp_path / "out.h5").exists()
+
+
+def test_empty_run_gives_empty_tables_of_the_same_types(
+    run_file: tuple[Path, np.ndarray, np.ndarray], tmp_path: Path
+) -> None:
+    path, _, _ = run_file
+    empty = tmp_path / "empty_run.h5"
+    with h5py.File(path) as full, h5py.File(empty, "w") as out:  # the layout, no rows
+        out.attrs.update(full.attrs)
+
+        def copy(name: str, item: h5py.Group | h5py.Dataset) -> None:
+            if isinstance(item, h5py.Group):
+                out.require_group(name).attrs.update(item.attrs)
+            elif name.startswith("waveforms/"):
+                out.create_dataset(name, shape=(0, *item.shape[1:]), dtype=item.dtype)
+                out[name].attrs.update(item.attrs)
+            else:
+                full.copy(item, out, name)
+
+        full.visititems(copy)
+    summary = process_file(empty, tmp_path / "none.h5")
+    process_file(path, tmp_path / "some.h5")
+    assert summary["n_hits"] == 0
+    with h5py.File(tmp_path / "none.h5") as none, h5py.File(tmp_path / "some.h5") as some:
+        for table in ("hits", "waveform_status"):
+            assert set(none[table]) == set(some[table])
+            for key in some[table]:
+                assert none[table][key].shape == (0,)
+                assert none[table][key].dtype == some[table][key].dtype, (table, key)
