@@ -43,6 +43,9 @@ DEFAULT_RF_FREQUENCY: Final = 612.25 * megahertz
 DEFAULT_PERIOD: Final = 1.0 / DEFAULT_RF_FREQUENCY
 """RF period at the default frequency, 1.6333 ns."""
 
+DEFAULT_BUNCH_SPACING: Final = 8.0 * DEFAULT_PERIOD
+"""MAMI bunch spacing in single-pulse operation: 8 RF periods, 32 / 2449 MHz = 13.07 ns."""
+
 AMBIGUITY_SIGMAS: Final = 4.0
 """A cycle number is ambiguous when the coarse time lies closer than this many standard
 deviations to the boundary half a period away (see :func:`resolve_cycles`)."""

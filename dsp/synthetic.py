@@ -15,8 +15,9 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from hepunits import MHz, ns, ps
+from hepunits import ns, ps
 
+from rfpmt.calib.cycles import DEFAULT_RF_FREQUENCY
 from rfpmt.waveform_io import DigitizerCalibration, write_waveform_run
 
 
@@ -75,7 +76,7 @@ def waveforms(
     noise: float = 0.0,
     pickup: float = 0.0,
     pickup_phase: npt.ArrayLike = 0.0,
-    frequency: float = 612.25 * MHz,
+    frequency: float = DEFAULT_RF_FREQUENCY,
     baseline: float = 0.0,
     polarity: int = -1,
     rng: np.random.Generator | None = None,

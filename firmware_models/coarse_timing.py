@@ -32,9 +32,15 @@ from typing import Final
 
 import numpy as np
 import numpy.typing as npt
-from hepunits import MeV, cm, megahertz, ps
+from hepunits import MeV, cm, ps
 
-from rfpmt.calib.cycles import resolve_cycles, split_time
+from rfpmt.calib.cycles import (
+    DEFAULT_BUNCH_SPACING,
+    DEFAULT_PERIOD,
+    DEFAULT_RF_FREQUENCY,
+    resolve_cycles,
+    split_time,
+)
 from rfpmt.calib.particles import mass
 from rfpmt.calib.tof import flight_time
 from rfpmt.firmware_models.errors import FirmwareValueError
@@ -51,11 +57,11 @@ from rfpmt.firmware_models.tdc import (
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
-LINAC_FREQUENCY: Final = 2449.0 * megahertz
-"""MAMI microwave frequency, 2449 MHz (1/ns)."""
-BUNCH_PERIOD: Final = 32.0 / LINAC_FREQUENCY
+LINAC_FREQUENCY: Final = 4.0 * DEFAULT_RF_FREQUENCY
+"""MAMI microwave frequency, 2449 MHz (1/ns): four times the RFPMT drive."""
+BUNCH_PERIOD: Final = DEFAULT_BUNCH_SPACING
 """Bunch spacing in single-pulse operation, 32 / 2449 MHz = 13.07 ns."""
-RF_PERIOD: Final = 4.0 / LINAC_FREQUENCY
+RF_PERIOD: Final = DEFAULT_PERIOD
 """RFPMT scanning period, 4 / 2449 MHz = 1.633 ns (612.25 MHz)."""
 SPEKC_LENGTH: Final = 853.0 * cm
 """SpekC flight path from target to detector (paper, Sec. 3)."""

@@ -41,6 +41,7 @@ import numpy.typing as npt
 from hepunits import GHz, K, MHz, ampere, coulomb, hertz, k_Boltzmann, ns, ps, volt
 from scipy import signal
 
+from rfpmt.calib.cycles import DEFAULT_RF_FREQUENCY
 from rfpmt.numba_config import kernel
 from rfpmt.readout.errors import ReadoutValueError
 
@@ -204,7 +205,7 @@ class RFPickup:
     """
 
     amplitude: float
-    frequency: float = 612.25 * MHz
+    frequency: float = DEFAULT_RF_FREQUENCY
     harmonics: tuple[float, ...] = (0.3, 0.1)
     phase: float = 0.0
     channel_phases: tuple[float, ...] = (0.0, 0.7)

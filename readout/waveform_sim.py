@@ -51,6 +51,7 @@ import numpy.typing as npt
 from hepunits import GHz, MHz, mm, ns, ps
 from scipy import signal
 
+from rfpmt.calib.cycles import DEFAULT_BUNCH_SPACING, DEFAULT_RF_FREQUENCY
 from rfpmt.h5io import PathLike
 from rfpmt.numba_config import kernel
 from rfpmt.readout.delay_line import DelayLineRing
@@ -122,8 +123,8 @@ class WaveformSimConfig:
     digitizer: Digitizer = field(default_factory=Digitizer)
     rate: float = 1 * MHz
     source: str = "continuous"
-    rf_frequency: float = 612.25 * MHz
-    bunch_spacing: float = 8 / (612.25 * MHz)
+    rf_frequency: float = DEFAULT_RF_FREQUENCY
+    bunch_spacing: float = DEFAULT_BUNCH_SPACING
     bunch_jitter: float = 5 * ps
     sweep_phase: float = 0.0
     pickup_fraction: float = 0.1

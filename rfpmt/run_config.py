@@ -47,8 +47,9 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from hepunits import MeV, MHz, cm, mm, ns, ps
+from hepunits import MeV, cm, mm, ns, ps
 
+from rfpmt.calib.cycles import DEFAULT_BUNCH_SPACING, DEFAULT_RF_FREQUENCY
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.errors import ConfigError
 from rfpmt.units import parse_quantity
@@ -93,8 +94,8 @@ class Setup:
     length: float = 853.0 * cm
     sigma_length: float = 1.0 * cm
     sigma_p: float = 0.1 * MeV
-    rf_frequency: float = 612.25 * MHz
-    bunch_spacing: float = 8 / (612.25 * MHz)
+    rf_frequency: float = DEFAULT_RF_FREQUENCY
+    bunch_spacing: float = DEFAULT_BUNCH_SPACING
     particle_spacing: float = 2000.0 * ns
 
 
