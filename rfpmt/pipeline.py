@@ -44,7 +44,7 @@ Systematic uncertainties and how each is estimated:
     With the default linear charge division (``run.charge_division = "linear"``), what the
     linear split misses is the ballistic deficit of the DSP's finite integration window: the
     far contact's slow diffusion tail is cut, more so for small pulses whose disarm crossing
-    comes early. :func:`rfpmt.charge_window.window_fraction_bias` models it per record from
+    comes early. :func:`rfpmt.readout.charge_window.window_fraction_bias` models it per record from
     the record's charge, the measured noise and the DSP's thresholds and window; the mean
     bias of each species is applied as a time offset to all species at once and the shift
     of the result is the systematic (the model is not used as a correction). With
@@ -88,8 +88,8 @@ from rfpmt.calib.estimators import PairEstimate, TripletEstimate, estimate_pair,
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.studies import PAIR_RADIATOR, TRIPLET_RADIATOR
 from rfpmt.calib.tof import flight_time
-from rfpmt.charge_window import sampled_noise, window_fraction_bias
 from rfpmt.h5io import atomic_output, create_table, open_input, read_table, write_provenance
+from rfpmt.readout.charge_window import sampled_noise, window_fraction_bias
 from rfpmt.readout.deflector import Deflector, deflect
 from rfpmt.readout.delay_line import DelayLineRing, reconstruct_angle, time_sum, time_sum_ok
 from rfpmt.readout.frontend import MILLIVOLT, Digitizer, Shaper
@@ -376,7 +376,7 @@ def channel_noise(hits_path: Path) -> tuple[float, float]:
 def window_bias(q0: FloatArray, q1: FloatArray, noise: tuple[float, float]) -> float:
     """Mean fraction bias of the DSP's integration window for records ``q0``, ``q1``.
 
-    The model (:func:`rfpmt.charge_window.window_fraction_bias`) is evaluated at the mean
+    The model (:func:`rfpmt.readout.charge_window.window_fraction_bias`) is evaluated at the mean
     fraction of the records, with the thresholds and window of :data:`DSP_CHAIN`.
     """
     from rfpmt.dsp.chain import load_chain  # noqa: PLC0415 - heavy or optional, imported when used

@@ -62,7 +62,7 @@ falls anywhere in [0, 1]), which stretches the quantile map by ~1-2 % of the cir
 (tens of ps) in the interior, and its statistical precision (binomial quantiles of a few
 thousand records, ~10 ps) is far from the ps needed; the DSP integrates the full pulse, so
 the linear split is unbiased to < 0.5 ps down to 2 photoelectrons (its residual ballistic
-deficit is modelled, :mod:`rfpmt.charge_window`). Linear is the default."""
+deficit is modelled, :mod:`rfpmt.readout.charge_window`). Linear is the default."""
 DELAY_LINE_RECORD = 128.0 * ns
 """Default record length with the delay-line readout: the pretrigger plus the line's delay
 (63 ns for the default line) plus the pulse."""

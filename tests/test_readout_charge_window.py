@@ -1,4 +1,4 @@
-"""Tests of the ballistic-deficit model of the DSP integration window (rfpmt.charge_window)."""
+"""Tests of the ballistic-deficit model of the DSP integration window (rfpmt.readout.charge_window)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from hepunits import ns
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rfpmt.charge_window import contact_pulses, window_fraction_bias
 from rfpmt.errors import ConfigError
+from rfpmt.readout.charge_window import contact_pulses, window_fraction_bias
 from rfpmt.readout.frontend import Shaper
 from rfpmt.readout.resistive_anode import ResistiveRing
 
