@@ -1,7 +1,8 @@
 """The ``rfpmt`` command line.
 
-Subcommands live in :mod:`rfpmt.commands`, one module each, discovered at start-up. A command
-module defines
+Subcommands live in :mod:`rfpmt.commands`, one module each, discovered at start-up (a module
+that fails to import is reported on stderr and left out; the others work). A command module
+defines
 
 ``COMMAND``
     tuple of words, e.g. ``("mc", "pair")`` for ``rfpmt mc pair``;
@@ -39,11 +40,23 @@ GROUP_HELP = {
 
 
 def _command_modules() -> list[ModuleType]:
+    """The command modules that import; a broken one is reported and left out.
+
+    One module that fails to import (a missing optional dependency, a bug) must not take
+    every other command down with it: it gets a warning on stderr and its command is absent.
+    """
     modules = []
     for info in pkgutil.iter_modules(rfpmt.commands.__path__):
         if info.name.startswith("_"):
             continue
-        modules.append(importlib.import_module(f"rfpmt.commands.{info.name}"))
+        try:
+            modules.append(importlib.import_module(f"rfpmt.commands.{info.name}"))
+        except Exception as error:  # whatever breaks one module is reported, not raised
+            print(
+                f"rfpmt: warning: command module {info.name!r} cannot be loaded "
+                f"({type(error).__name__}: {error}); its command is not available",
+                file=sys.stderr,
+            )
     return sorted(modules, key=lambda m: m.COMMAND)
 
 

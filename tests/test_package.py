@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import importlib
+import json
 import subprocess
 import sys
 from importlib.metadata import entry_points, version
+from pathlib import Path
 
 import pytest
 
@@ -51,3 +53,17 @@ def test_unknown_command_is_a_usage_error(capsys: pytest.CaptureFixture[str]) ->
         main(["no-such-command"])
     assert info.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_a_broken_command_module_leaves_the_others_working(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import rfpmt.commands
+
+    (tmp_path / "zz_broken.py").write_text("import a_module_that_does_not_exist\n")
+    monkeypatch.setattr(rfpmt.commands, "__path__", [*rfpmt.commands.__path__, str(tmp_path)])
+    monkeypatch.delitem(sys.modules, "rfpmt.commands.zz_broken", raising=False)
+    assert main(["mc", "pair", "--json", "--events", "200", "--seed", "1"]) == 0
+    captured = capsys.readouterr()
+    assert "command module 'zz_broken' cannot be loaded (ModuleNotFoundError" in captured.err
+    assert json.loads(captured.out)["setting"]["species"] == ["e", "pi"]
