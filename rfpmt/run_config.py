@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from hepunits import MeV, cm, mm, ns, ps
+from hepunits import MeV, MHz, cm, mm, ns, ps
 
 from rfpmt.calib.cycles import DEFAULT_BUNCH_SPACING, DEFAULT_RF_FREQUENCY
 from rfpmt.calib.particles import mass as particle_mass
@@ -148,8 +148,21 @@ class RunConfig:
     systematics: Systematics = field(default_factory=Systematics)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dictionary (hepunits numbers) for provenance and ``summary.json``."""
-        return asdict(self)
+        """Plain dictionary for provenance and ``summary.json``.
+
+        Quantities with a dimension are numbers in a named unit, the unit in the key (as in
+        the ``--json`` output of the mc commands): ``length_mm``, ``rf_frequency_MHz``,
+        ``tts_ns``, ``momentum_MeV`` (MeV/c); pure numbers and names keep their keys.
+        """
+        plain = asdict(self)
+        for section in ("setup", "triplet", "pair", "detector", "systematics"):
+            kind = "stage" if section in ("triplet", "pair") else section
+            values = plain[section]
+            for key, dimension in _DIMENSIONS[kind].items():
+                if dimension is not None:
+                    name, unit = _REPORT_UNITS[dimension]
+                    values[f"{key}_{name}"] = values.pop(key) / unit
+        return plain
 
 
 _DIMENSIONS: dict[str, dict[str, str | None]] = {
@@ -172,6 +185,13 @@ _DIMENSIONS: dict[str, dict[str, str | None]] = {
     },
     "systematics": {"radiator_model": None, "phase_drift": "time", "line_velocity": None},
 }
+_REPORT_UNITS: dict[str, tuple[str, float]] = {
+    "length": ("mm", mm),
+    "time": ("ns", ns),
+    "momentum": ("MeV", MeV),
+    "frequency": ("MHz", MHz),
+}
+"""Unit (key suffix, hepunits value) of each dimension in :meth:`RunConfig.to_dict`."""
 _RUN_KEYS = (
     "seed",
     "particles",

@@ -100,3 +100,19 @@ def test_pixel_readout_gets_its_own_gain_and_rate() -> None:
     )
     assert given.detector.mcp_gain == pytest.approx(5e4)
     assert given.setup.particle_spacing == pytest.approx(20 * us)
+
+
+def test_to_dict_names_the_unit_of_every_quantity() -> None:
+    config = from_mapping({"setup": {"length": "5 m"}, "systematics": {"phase_drift": "2 ps"}})
+    plain = config.to_dict()
+    assert plain["setup"]["length_mm"] == pytest.approx(5000.0)
+    assert plain["setup"]["rf_frequency_MHz"] == pytest.approx(612.25)
+    assert plain["setup"]["bunch_spacing_ns"] == pytest.approx(8 / 0.61225)
+    assert plain["pair"]["momentum_MeV"] == pytest.approx(133.0)
+    assert plain["detector"]["tts_ns"] == pytest.approx(0.010)
+    assert plain["systematics"]["phase_drift_ns"] == pytest.approx(0.002)
+    # nothing with a dimension is left without its unit; pure numbers keep their names
+    for section in ("setup", "pair", "triplet", "detector", "systematics"):
+        assert not {"length", "momentum", "tts", "phase_drift"} & set(plain[section])
+    assert plain["detector"]["qe"] == config.detector.qe
+    assert list(plain["pair"]["species"]) == ["e", "pi"]
