@@ -38,6 +38,11 @@ def kernel(*signatures: Any, **options: Any) -> Callable[[F], F]:
     settings.update(options)
 
     def decorate(func: F) -> F:
+        if numba.config.DISABLE_JIT:  # type: ignore[attr-defined]
+            # numba then hands back the plain function: give it the ``py_func`` of a
+            # dispatcher, so that code and tests comparing the two forms still run
+            func.py_func = func  # type: ignore[attr-defined]
+            return func
         if signatures:
             return cast(F, numba.njit(list(signatures), **settings)(func))
         return cast(F, numba.njit(**settings)(func))

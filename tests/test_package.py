@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import subprocess
 import sys
 from importlib.metadata import entry_points, version
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import rfpmt
@@ -67,3 +69,21 @@ def test_a_broken_command_module_leaves_the_others_working(
     captured = capsys.readouterr()
     assert "command module 'zz_broken' cannot be loaded (ModuleNotFoundError" in captured.err
     assert json.loads(captured.out)["setting"]["species"] == ["e", "pi"]
+
+
+def test_kernels_keep_py_func_without_the_jit() -> None:
+    # NUMBA_DISABLE_JIT=1 (debugging) hands back plain functions; the kernels still offer
+    # .py_func, so the compiled-versus-Python tests run in that mode too, in pure Python
+    script = (
+        "import numpy as np\n"
+        "from rfpmt.dsp import fused\n"
+        "assert fused.row_sums.py_func is fused.row_sums\n"
+        "assert not hasattr(fused.row_sums, 'signatures')\n"
+        "print(fused.pre_trigger_stats(np.arange(8.0), 0, 8))\n"
+    )
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1", "RFPMT_NUMBA_CACHE": "0"}
+    result = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=env, check=False
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == str((3.5, float(np.std(np.arange(8.0), ddof=1))))
