@@ -13,7 +13,10 @@ monitor, a CLI command) share one bus without any CAN hardware:
   own frames.
 
 Malformed commands are dropped (and counted in :attr:`SocketcandBroker.dropped`). The broker
-binds to a loopback address only.
+binds to a loopback address only. Each client is served by a thread of its own (named
+``socketcand-client-PORT`` after the client's port) that ends, and is forgotten, when the
+client disconnects; the counters are updated under the broker's lock, so they are exact with
+any number of concurrent clients.
 """
 
 from __future__ import annotations
@@ -65,6 +68,13 @@ class SocketcandBroker:
         Loopback address to bind (default ``127.0.0.1``).
     port : int
         TCP port; 0 picks a free one (read it back from :attr:`port`).
+
+    Attributes
+    ----------
+    frames : int
+        Frames forwarded (each counted once, however many clients receive it).
+    dropped : int
+        Malformed commands dropped.
     """
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = 0) -> None:
@@ -74,8 +84,9 @@ class SocketcandBroker:
         self._server.bind((host, port))
         self.port: int = self._server.getsockname()[1]
         self._clients: list[_Client] = []
-        self._lock = threading.Lock()
-        self._threads: list[threading.Thread] = []
+        self._lock = threading.Lock()  # guards _clients, _serving and the counters
+        self._accepting: threading.Thread | None = None
+        self._serving: set[threading.Thread] = set()  # live client threads only
         self._stopping = threading.Event()
         self.frames = 0
         self.dropped = 0
@@ -84,10 +95,17 @@ class SocketcandBroker:
         """Start accepting clients in a background thread."""
         self._server.listen()
         self._server.settimeout(0.1)
-        thread = threading.Thread(target=self._accept_loop, name="socketcand-broker", daemon=True)
-        thread.start()
-        self._threads.append(thread)
+        self._accepting = threading.Thread(
+            target=self._accept_loop, name="socketcand-broker", daemon=True
+        )
+        self._accepting.start()
         return self
+
+    @property
+    def connections(self) -> int:
+        """Number of clients connected now (each has one serving thread)."""
+        with self._lock:
+            return len(self._serving)
 
     def stop(self) -> None:
         """Close every connection and the listening socket, and join the threads."""
@@ -98,7 +116,11 @@ class SocketcandBroker:
             with contextlib.suppress(OSError):
                 client.connection.shutdown(socket.SHUT_RDWR)
             client.connection.close()
-        for thread in self._threads:
+        if self._accepting is not None:
+            self._accepting.join(timeout=2.0)  # then no client thread is added any more
+        with self._lock:
+            serving = list(self._serving)
+        for thread in serving:
             thread.join(timeout=2.0)
         self._server.close()
 
@@ -117,18 +139,23 @@ class SocketcandBroker:
     def _accept_loop(self) -> None:
         while not self._stopping.is_set():
             try:
-                connection, _ = self._server.accept()
+                connection, address = self._server.accept()
             except TimeoutError:
                 continue
             except OSError:
                 return
             connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             client = _Client(connection)
+            thread = threading.Thread(
+                target=self._serve,
+                args=(client,),
+                name=f"socketcand-client-{address[1]}",
+                daemon=True,
+            )
             with self._lock:
                 self._clients.append(client)
-            thread = threading.Thread(target=self._serve, args=(client,), daemon=True)
+                self._serving.add(thread)
             thread.start()
-            self._threads.append(thread)
 
     def _serve(self, client: _Client) -> None:
         try:
@@ -139,13 +166,14 @@ class SocketcandBroker:
             with self._lock:
                 if client in self._clients:
                     self._clients.remove(client)
+                self._serving.discard(threading.current_thread())
             client.connection.close()
 
     def _handle(self, client: _Client, command: str) -> None:
         if client.bus is None:
             match = _OPEN.match(command)
             if match is None:
-                self.dropped += 1
+                self._count_dropped()
                 return
             client.bus = match.group(1)
             client.send_text("< ok >")
@@ -156,15 +184,19 @@ class SocketcandBroker:
             return
         frame = _parse_send(command)
         if frame is None:
-            self.dropped += 1
+            self._count_dropped()
             return
         self._broadcast(client, *frame)
+
+    def _count_dropped(self) -> None:
+        with self._lock:
+            self.dropped += 1
 
     def _broadcast(self, sender: _Client, identifier: str, data: bytes) -> None:
         now = time.time()
         text = f"< frame {identifier} {int(now)}.{int(now % 1 * 1e6):06d} {data.hex().upper()} >"
-        self.frames += 1
         with self._lock:
+            self.frames += 1
             receivers = [
                 c
                 for c in self._clients

@@ -369,7 +369,10 @@ class HvSupplyClient(_NodeClient):
         status = self.status(channel)
         while wait and abs(status.voltage - voltage) > tolerance:
             if status.flags & {"trip", "interlock"}:
-                msg = f"{channel} ramp to {voltage / volt:g} V stopped: {sorted(status.flags)}"
+                msg = (
+                    f"{channel} ramp to {voltage / volt:g} V stopped at "
+                    f"{status.voltage / volt:.1f} V: {sorted(status.flags)}"
+                )
                 raise DeviceRefusedError(msg)
             if time.monotonic() > deadline:
                 msg = (
@@ -647,40 +650,125 @@ class SlowControl:
 
 
 class TrafficLog(can.Listener):
-    """Every frame on a client's bus to a python-can log file (``.asc`` or ``.blf``).
+    """Every frame on a client's bus to a python-can log file (``.asc``, ``.blf``, ...).
+
+    The log is written under a temporary name beside ``path`` and renamed to ``path`` only by
+    a :meth:`close` that succeeds (through :func:`rfpmt.h5io.atomic_output`): a run that fails
+    (an exception in the ``with`` block, :meth:`abort`, or a frame that could not be written)
+    leaves no file under ``path`` and removes the temporary, so no partial log ever remains.
+    Use it as a context manager.
+
+    Frames are delivered by the notifier thread of the client's bus. A write error there
+    (disk full, ...) is kept, not raised in that thread (which would stop the client's
+    reception): the following frames are dropped and :meth:`close` raises it. Writer use is
+    serialised by a lock: closing waits for a frame being written, then detaches the log from
+    the notifier and stops the writer, so no frame ever goes to a closed writer.
 
     Parameters
     ----------
     client : SlowControl
         The client whose bus is recorded (from now until :meth:`close`).
     path : path-like
-        Output file; the suffix selects the format (ASC, BLF, or any python-can log format).
+        Output file; the suffix selects the format (``.asc``, ``.blf``, or another of the
+        python-can log formats in :data:`can.io.MESSAGE_WRITERS`; no compressed ``.gz``).
+
+    Raises
+    ------
+    SlowControlError
+        If the client is not connected or the suffix names no log format.
     """
 
     def __init__(self, client: SlowControl, path: str | Path) -> None:
         self.path = Path(path)
+        suffix = self.path.suffix.lower()
+        if suffix not in can.io.MESSAGE_WRITERS:
+            msg = (
+                f"path={str(self.path)!r}: suffix {suffix!r} is not a CAN log format; use one "
+                f"of {', '.join(sorted(can.io.MESSAGE_WRITERS))}"
+            )
+            raise SlowControlError(msg)
         notifier = client.network.notifier
         if notifier is None:
             msg = "the client is not connected to a bus"
             raise SlowControlError(msg)
         self._notifier = notifier
-        self._writer = can.Logger(self.path)
+        self._lock = threading.Lock()  # writer use: notifier thread against close
+        self._closed = False
+        self._error: Exception | None = None
+        with contextlib.ExitStack() as stack:
+            temporary = stack.enter_context(h5io.atomic_output(self.path))
+            self._writer = can.io.MESSAGE_WRITERS[suffix](temporary)
+            self._output = stack.pop_all()
         self._notifier.add_listener(self)
 
     def on_message_received(self, message: can.Message) -> None:
-        """Write one frame (python-can :class:`can.Listener` protocol)."""
+        """Write one frame (python-can :class:`can.Listener` protocol, notifier thread)."""
         number = can.util.channel2int(message.channel)
         if number is None or not 0 <= number < 255:
             # log formats number their channels 1..255; a bus name like "sc-af31" (or ending in
             # a long number) has no channel number: log it on the default channel
             message = copy.copy(message)
             message.channel = None
-        self._writer.on_message_received(message)
+        with self._lock:
+            if self._closed or self._error is not None:
+                return
+            try:
+                self._writer.on_message_received(message)
+            except Exception as error:  # noqa: BLE001  (raised by close, not in this thread)
+                self._error = error
+
+    def _finish_writing(self) -> bool:
+        """Wait for a frame in flight, detach from the notifier, stop the writer.
+
+        Returns False if the log was already closed or aborted.
+        """
+        with self._lock:
+            if self._closed:
+                return False
+            self._notifier.remove_listener(self)
+            self._closed = True
+            self._writer.stop()
+        return True
 
     def close(self) -> None:
-        """Detach and close the file."""
-        self._notifier.remove_listener(self)
-        self._writer.stop()
+        """Stop recording and move the complete log into place under :attr:`path`.
+
+        Raises
+        ------
+        SlowControlError
+            If a frame could not be written (the log is then discarded).
+        """
+        try:
+            if not self._finish_writing():
+                return
+            if self._error is not None:
+                msg = f"traffic log {self.path}: a frame could not be written ({self._error})"
+                raise SlowControlError(msg) from self._error
+        except BaseException as error:
+            self._output.__exit__(type(error), error, error.__traceback__)
+            raise
+        self._output.close()
+
+    def abort(self) -> None:
+        """Stop recording and discard the log (neither it nor its temporary is left)."""
+        try:
+            self._finish_writing()
+        finally:
+            self._output.__exit__(SlowControlError, SlowControlError("traffic log aborted"), None)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        value: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        if kind is None:
+            self.close()
+        else:
+            self.abort()
 
 
 _COLUMNS: Final[dict[str, str]] = {

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import re
@@ -9,8 +10,10 @@ import selectors
 import socket
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Iterator
+import weakref
+from collections.abc import Callable, Iterator
 
 import can
 import pytest
@@ -79,6 +82,73 @@ def test_python_can_clients_share_the_bus() -> None:
         assert one.recv(timeout=0.1) is None  # no echo to the sender
         one.shutdown()
         two.shutdown()
+
+
+def _open_raw(port: int, bus: str) -> socket.socket:
+    """A socketcand client in raw mode on ``bus`` (protocol by hand)."""
+    sock = socket.create_connection(("127.0.0.1", port), timeout=1)
+    assert _recv_text(sock) == "< hi >"
+    sock.sendall(f"< open {bus} >".encode())
+    assert _recv_text(sock) == "< ok >"
+    sock.sendall(b"< rawmode >")
+    assert _recv_text(sock) == "< ok >"
+    return sock
+
+
+def _wait_until(condition: Callable[[], bool], timeout: float = 2.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return condition()
+
+
+def test_short_connections_leave_no_threads_behind() -> None:
+    with SocketcandBroker() as broker:
+        served: list[weakref.ref[threading.Thread]] = []
+        for _ in range(50):
+            with _open_raw(broker.port, "can0") as sock:
+                name = f"socketcand-client-{sock.getsockname()[1]}"
+                (thread,) = [t for t in threading.enumerate() if t.name == name]
+                served.append(weakref.ref(thread))
+                del thread
+        assert _wait_until(lambda: broker.connections == 0)
+
+        def all_finished() -> bool:
+            return all((t := ref()) is None or not t.is_alive() for ref in served)
+
+        assert _wait_until(all_finished)
+        with _open_raw(broker.port, "can0"):  # a new client: the accept loop moved on
+            assert _wait_until(lambda: broker.connections == 1)
+            gc.collect()
+            # the broker keeps no finished client thread: every one of them is gone
+            assert [ref for ref in served if ref() is not None] == []
+
+
+def test_counters_are_exact_under_concurrent_clients() -> None:
+    clients, frames, junk = 8, 300, 60
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as the interpreter allows
+    try:
+        with SocketcandBroker() as broker:
+            # a bus each, so that nobody has to read the forwarded frames
+            socks = [_open_raw(broker.port, f"bus{n}") for n in range(clients)]
+            text = "".join(f"< send {n % 0x800:03X} 1 {n % 256:X} >" for n in range(frames))
+            text += "< bogus >" * junk
+            senders = [
+                threading.Thread(target=sock.sendall, args=(text.encode(),)) for sock in socks
+            ]
+            for sender in senders:
+                sender.start()
+            for sender in senders:
+                sender.join(timeout=5)
+            expected = (clients * frames, clients * junk)
+            assert _wait_until(lambda: (broker.frames, broker.dropped) == expected, timeout=4.0)
+            time.sleep(0.05)  # and no more than that
+            assert (broker.frames, broker.dropped) == expected
+            for sock in socks:
+                sock.close()
+    finally:
+        sys.setswitchinterval(interval)
 
 
 def test_only_loopback_addresses() -> None:

@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
-from hepunits import ms
+from hepunits import ms, ohm
 
 from rfpmt import h5io
 from rfpmt.cli import main
 from rfpmt.firmware_models.can_nodes import SimulatedCrate, simulated_crate
+from rfpmt.readout import slow_control
 
 
 @pytest.fixture(autouse=True)
@@ -90,6 +93,38 @@ def test_ramp_waits_for_the_voltage(
     assert crate.hv.read(0x2011, 4) == pytest.approx(30.0)
 
 
+def _screen(text: str) -> list[str]:
+    """The lines a terminal shows for ``text``: a carriage return overwrites from column 0."""
+    lines = []
+    for line in text.split("\n"):
+        shown: list[str] = []
+        for part in line.split("\r"):
+            shown[: len(part)] = part
+        lines.append("".join(shown).rstrip())
+    return [line for line in lines if line]
+
+
+def test_failed_ramp_closes_the_bar_once_and_reports_once(
+    bus_options: tuple[list[str], SimulatedCrate], capsys: pytest.CaptureFixture[str]
+) -> None:
+    options, crate = bus_options
+    assert main(["sc", "set", "hv.anode gap.trip-current", "5 uA", *options]) == 0
+    assert main(["sc", "set", "hv.anode gap.trip-time", "10 ms", *options]) == 0
+    crate.hv.set_leakage("anode gap", 4e6 * ohm, crate.clock.now())  # trips above 20 V
+    capsys.readouterr()
+    assert main(["sc", "ramp", "anode gap", "100 V", "--rate", "100 V/s", *options]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    error = r"rfpmt: error: anode gap ramp to 100 V stopped at \d+\.\d V: \['trip'\]"
+    assert len(re.findall(error, captured.err)) == 1
+    # the bar was drawn (progress went to stderr) ...
+    assert re.search(r"\d+/100 \[", captured.err)
+    # ... and closed before the error: all a terminal shows at the end is the error, once
+    screen = _screen(captured.err)
+    assert len(screen) == 1
+    assert re.fullmatch(error, screen[0])
+
+
 def test_monitor_records(
     bus_options: tuple[list[str], SimulatedCrate],
     tmp_path: Path,
@@ -106,6 +141,29 @@ def test_monitor_records(
         assert h5io.table_length(file, "slow_control") == len(lines)
     with can.LogReader(traffic) as reader:
         assert any(frame.arbitration_id == 0x58A for frame in reader)
+
+
+def test_failed_monitor_leaves_no_files(
+    bus_options: tuple[list[str], SimulatedCrate],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    options, crate = bus_options
+    iter_samples = slow_control.iter_samples
+
+    def samples_then_silence(*args: Any) -> Iterator[dict[str, Any]]:
+        for number, sample in enumerate(iter_samples(*args)):
+            yield sample
+            if number == 1:  # two samples recorded, then the HV supply falls silent
+                crate.disconnect("hv")
+
+    monkeypatch.setattr(slow_control, "iter_samples", samples_then_silence)
+    output, traffic = tmp_path / "sc.h5", tmp_path / "sc.asc"
+    command = ["sc", "monitor", "--period", "20 ms", "--duration", "3 s", "--timeout", "50 ms"]
+    assert main([*command, "--output", str(output), "--traffic", str(traffic), *options]) == 2
+    assert re.search(r"HV supply \(node 10\) did not answer", capsys.readouterr().err)
+    assert list(tmp_path.iterdir()) == []  # neither a partial HDF5 file nor a partial log
 
 
 def test_simulate_for_a_moment(capsys: pytest.CaptureFixture[str]) -> None:

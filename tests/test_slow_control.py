@@ -289,3 +289,177 @@ def test_traffic_log_is_readable_by_python_can(
     assert {0x58A, 0x18A, 0x70A} <= ids  # SDO responses, a TPDO, heartbeats
     responses = [f for f in frames if f.arbitration_id == 0x58A]
     assert all(len(f.data) == 8 for f in responses)
+
+
+class _Counter(can.Listener):
+    """Counts the frames with one identifier that the notifier delivered."""
+
+    def __init__(self, identifier: int, wanted: int) -> None:
+        self.identifier = identifier
+        self.wanted = wanted
+        self.count = 0
+        self.done = threading.Event()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id == self.identifier:
+            self.count += 1
+            if self.count >= self.wanted:
+                self.done.set()
+
+
+_PROBE_ID = 0x321  # no CANopen object of the crate uses it
+
+
+def _probe(number: int) -> can.Message:
+    return can.Message(
+        arbitration_id=_PROBE_ID, data=number.to_bytes(4, "little"), is_extended_id=False
+    )
+
+
+def _probe_numbers(path: Path) -> list[int]:
+    with can.LogReader(path) as reader:
+        return [
+            int.from_bytes(frame.data, "little")
+            for frame in reader
+            if frame.arbitration_id == _PROBE_ID
+        ]
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_traffic_log_holds_every_frame(
+    client: SlowControl, channel: str, tmp_path: Path, suffix: str
+) -> None:
+    path = tmp_path / f"traffic{suffix}"
+    notifier = client.network.notifier
+    assert notifier is not None
+    counter = _Counter(_PROBE_ID, 300)
+    sender = can.Bus(interface="virtual", channel=channel)
+    with TrafficLog(client, path) as log:
+        notifier.add_listener(counter)
+        for number in range(300):
+            sender.send(_probe(number))
+        assert counter.done.wait(timeout=2.0)  # every probe went through the notifier
+        assert not path.exists()  # written under a temporary name until closed
+    notifier.remove_listener(counter)
+    sender.shutdown()
+    assert log not in notifier.listeners
+    assert _probe_numbers(path) == list(range(300))  # all of them, in order
+    assert list(tmp_path.iterdir()) == [path]  # no temporary left beside it
+
+
+def test_failed_or_aborted_traffic_log_leaves_no_file(client: SlowControl, tmp_path: Path) -> None:
+    path = tmp_path / "traffic.asc"
+
+    def failing_run() -> None:
+        with TrafficLog(client, path):
+            client.hv.status("MCP-in")  # traffic is being written
+            msg = "run failed"
+            raise RuntimeError(msg)
+
+    with pytest.raises(RuntimeError, match="run failed"):
+        failing_run()
+    assert list(tmp_path.iterdir()) == []
+    log = TrafficLog(client, path)
+    client.hv.status("MCP-in")
+    log.abort()
+    assert list(tmp_path.iterdir()) == []
+    assert client.network.notifier is not None
+    assert log not in client.network.notifier.listeners
+    log.close()  # after abort: nothing left to do, still no file
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(SlowControlError, match=r"suffix '\.h5' .* \.asc, \.blf"):
+        TrafficLog(client, tmp_path / "traffic.h5")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_traffic_log_write_failure_stays_off_the_notifier_thread(
+    client: SlowControl, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def disk_full(self: can.ASCWriter, msg: can.Message) -> None:
+        del self, msg
+        raise OSError(28, "No space left on device")
+
+    path = tmp_path / "traffic.asc"
+    log = TrafficLog(client, path)
+    monkeypatch.setattr(can.ASCWriter, "on_message_received", disk_full)
+    client.hv.status("MCP-in")  # frames arrive, writing fails
+    # the notifier thread survived: the client still gets its SDO answers
+    assert client.hv.status("MCP-in").voltage == 0.0
+    assert client.network.notifier is not None
+    assert client.network.notifier.exception is None
+    with pytest.raises(SlowControlError, match=r"traffic\.asc: a frame could not be written"):
+        log.close()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_traffic_log_closes_while_frames_arrive(
+    client: SlowControl, channel: str, tmp_path: Path
+) -> None:
+    notifier = client.network.notifier
+    assert notifier is not None
+    stop = threading.Event()
+    sent: list[int] = []
+
+    def send() -> None:
+        sender = can.Bus(interface="virtual", channel=channel)
+        number = 0
+        while not stop.is_set():
+            sender.send(_probe(number))
+            sent.append(number)
+            number += 1
+            time.sleep(0.0002)  # a busy bus, not a busy loop
+        sender.shutdown()
+
+    thread = threading.Thread(target=send)
+    thread.start()
+    try:
+        for round_ in range(10):  # each close races the deliveries of the notifier thread
+            path = tmp_path / f"traffic-{round_}.asc"
+            log = TrafficLog(client, path)
+            counter = _Counter(_PROBE_ID, 20)
+            notifier.add_listener(counter)  # after the log: what it counts, the log got first
+            assert counter.done.wait(timeout=2.0)
+            log.close()
+            notifier.remove_listener(counter)
+            numbers = _probe_numbers(path)
+            assert numbers  # some frames made it in ...
+            # ... consecutive ones, each whole: nothing lost or torn in between
+            assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+    assert notifier.exception is None
+    assert len(sent) > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        f"traffic-{n}.asc" for n in range(10)
+    )
+
+
+def test_traffic_log_close_waits_for_the_frame_being_written(
+    client: SlowControl, channel: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    entered, release = threading.Event(), threading.Event()
+    write = can.ASCWriter.on_message_received
+
+    def slow_write(self: can.ASCWriter, msg: can.Message) -> None:
+        if msg.arbitration_id == _PROBE_ID:
+            entered.set()  # the notifier thread is inside the writer ...
+            release.wait(timeout=2.0)  # ... for as long as the test says
+        write(self, msg)
+
+    monkeypatch.setattr(can.ASCWriter, "on_message_received", slow_write)
+    path = tmp_path / "traffic.asc"
+    log = TrafficLog(client, path)
+    sender = can.Bus(interface="virtual", channel=channel)
+    sender.send(_probe(7))
+    assert entered.wait(timeout=2.0)
+    closer = threading.Thread(target=log.close)
+    closer.start()  # close while the frame is being written
+    time.sleep(0.05)
+    release.set()
+    closer.join(timeout=2.0)
+    sender.shutdown()
+    assert not closer.is_alive()
+    assert client.network.notifier is not None
+    assert client.network.notifier.exception is None
+    assert _probe_numbers(path) == [7]  # the frame in flight is in the file, whole

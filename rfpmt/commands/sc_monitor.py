@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
             config = {"command": "sc monitor", "period_ns": args.period}
             recorder = stack.enter_context(SlowControlRecorder(args.output, config))
         if args.traffic is not None:
-            stack.callback(TrafficLog(client, args.traffic).close)
+            stack.enter_context(TrafficLog(client, args.traffic))
         lost: list[str] = []
         client.on_node_lost(lost.append)
         interrupted = False

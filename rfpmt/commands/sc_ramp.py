@@ -25,19 +25,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Send rate, voltage and on; follow the measured voltage."""
+    """Send rate, voltage and on; follow the measured voltage.
+
+    The progress bar stays on screen when the channel arrives. When the ramp fails it is
+    closed and cleared before the error propagates, so the one-line error (which says where
+    the voltage stopped) is all that remains, printed once.
+    """
     from hepunits import volt
     from tqdm import tqdm
 
     with connect(args) as client:
         start = client.hv.status(args.hv_channel).voltage
         total = abs(args.voltage - start) / volt
-        with tqdm(total=round(total), unit="V", disable=args.no_wait) as bar:
+        bar = tqdm(total=round(total), unit="V", disable=args.no_wait)
 
-            def progress(voltage: float) -> None:
-                bar.n = round(min(total, abs(voltage - start) / volt))
-                bar.refresh()
+        def progress(voltage: float) -> None:
+            bar.n = round(min(total, abs(voltage - start) / volt))
+            bar.refresh()
 
+        try:
             status = client.hv.ramp(
                 args.hv_channel,
                 args.voltage,
@@ -46,6 +52,11 @@ def run(args: argparse.Namespace) -> int:
                 timeout=args.wait_timeout,
                 progress=progress,
             )
+        except BaseException:
+            bar.leave = False  # clear the bar rather than draw it again above the error
+            raise
+        finally:
+            bar.close()
     print(
         f"{args.hv_channel}: {status.voltage / volt:.1f} V (set {status.voltage_set / volt:.1f} V), "
         f"status {','.join(sorted(status.flags)) or '-'}"
