@@ -51,7 +51,7 @@ def _command_modules() -> list[ModuleType]:
             continue
         try:
             modules.append(importlib.import_module(f"rfpmt.commands.{info.name}"))
-        except Exception as error:  # whatever breaks one module is reported, not raised
+        except Exception as error:  # noqa: BLE001 - whatever breaks one module is reported
             print(
                 f"rfpmt: warning: command module {info.name!r} cannot be loaded "
                 f"({type(error).__name__}: {error}); its command is not available",
