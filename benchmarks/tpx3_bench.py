@@ -4,7 +4,8 @@ Run: ``python3 benchmarks/tpx3_bench.py [--packets N] [--photoelectrons N] [--db
 (``--quick`` for a small run). Needs ``scikit-learn`` (benchmark only; the package does not
 import it). Every timing is the best of ``--repeat`` calls in this process, one thread, in
 CPU time of the process (user + system, so page faults count; see :func:`best_of`); DBSCAN
-runs once (it is slow).
+runs three times (it is slow) and its best counts too. On a shared machine the rates move
+by 10-20 % between runs: compare rows of one run.
 
 Decoding, on the real file of ``../shared/data/tpx3`` (when present; 22,216 packets in 20,214
 chunks, most of one packet) and on a simulated framed file of ``--packets`` pixel packets.
@@ -12,26 +13,32 @@ Each row says what it includes:
 
 - ``file``: :func:`~rfpmt.firmware_models.tpx3.decode_records` (read the file + decode).
 - ``memory, new outputs``: :func:`~rfpmt.firmware_models.tpx3.decode_bytes` on bytes in
-  memory; the output arrays (32 bytes per hit) are allocated per call and paged in by the
-  decoder's writes, as a user gets them.
+  memory; the output arrays (24 bytes per hit) are allocated per call and paged in by the
+  decoder's writes, as a user gets them (when the allocator hands out fresh pages, which
+  the kernel zeroes first: for big outputs that costs about as much as the decoding).
 - ``memory, reused outputs``: :func:`~rfpmt.firmware_models.tpx3.decode_words_into` with
   ``buffers`` (what ``iter_decode(..., reuse_buffers=True)`` does per block): outputs
   already paged in.
 - ``kernel alone``: the numba kernel on outputs paged in, no Python around it.
-- ``memory floor``: filling new memory of 32 bytes per packet (``np.full``), the least the
+- ``memory floor``: filling new memory of 24 bytes per packet (``np.full``), the least the
   ``new outputs`` row can cost on this machine (for the simulated file, all hits).
 
 Target: >= 200 M packets/s.
 
 Clustering: hits of ``--photoelectrons`` simulated photoelectrons on the scanning circle
-(1 MHz), through :func:`rfpmt.readout.pixel_clustering.label_clusters` on time-sorted hits
-(``label``), and from readout order (``sort + label``: :func:`~rfpmt.readout.
-pixel_clustering.sort_by_time`, i.e. the stable time sort and the gather of the records,
-then the labelling; the gather is also shown as the plain ``hits[order]``, 3-8 x slower). Against DBSCAN on ``--dbscan-hits`` of the same hits, in readout order
-(DBSCAN needs no order), with the same neighbour definition (``min_samples=1``, Chebyshev
-metric on (global column, global row, time x radius / window), eps = radius), which makes its
-clusters the same connected components: the benchmark checks that the partitions agree.
-DBSCAN's time excludes building its feature array. Targets: >= 10 M hits/s and >= 50 x DBSCAN.
+(1 MHz), as the decoder gives them (24-byte :data:`~rfpmt.firmware_models.tpx3.HIT_DTYPE`
+records; the simulation's truth fields dropped), through :func:`rfpmt.readout.
+pixel_clustering.label_clusters` on time-sorted hits (``label``), and from readout order
+(``sort + label``: :func:`~rfpmt.readout.pixel_clustering.sort_by_time`, i.e. the stable
+time sort, a radix sort on the 1.5625 ns grid shown alone as ``time_order`` next to numpy's
+stable argsort, and the gather of the records, then the labelling; the gather is also shown
+as the plain ``hits[order]``, several times slower). Against DBSCAN on ``--dbscan-hits`` of
+the same hits, in readout order (DBSCAN needs no order), with the same neighbour definition
+(``min_samples=1``, Chebyshev metric on (global column, global row, time x radius /
+window), eps = radius), which makes its clusters the same connected components: the
+benchmark checks that the partitions agree. DBSCAN's time excludes building its feature
+array; ours includes the sort in the ``sort+label`` ratio (the fair comparison, as DBSCAN
+needs no order). Targets: >= 10 M hits/s and >= 50 x DBSCAN.
 """
 
 from __future__ import annotations
@@ -70,6 +77,13 @@ def best_of(func: Callable[[], object], repeat: int) -> float:
     return min(times)
 
 
+def timed(func: Callable[[], object]) -> float:
+    """CPU time of one call, s (no warm-up: for the slow DBSCAN)."""
+    start = time.process_time()
+    func()
+    return time.process_time() - start
+
+
 def simulated_stream(n: int, seed: int = 1) -> bytes:
     """A framed stream of ``n`` pixel packets with times crossing several rollovers."""
     rng = np.random.default_rng(seed)
@@ -87,13 +101,17 @@ def simulated_stream(n: int, seed: int = 1) -> bytes:
 
 
 def simulated_hits(n_pe: int, seed: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Hits of photoelectrons at 1 MHz on the 10 mm circle, in readout order, and their
-    stable time order."""
+    """Hits of photoelectrons at 1 MHz on the 10 mm circle, in readout order, as the decoder
+    gives them (:data:`~rfpmt.firmware_models.tpx3.HIT_DTYPE` records, without the
+    simulation's truth fields), and their stable time order."""
     rng = np.random.default_rng(seed)
     t = np.sort(rng.uniform(0.0, n_pe * 1e3, n_pe))
     spots = deflect(t, rng=rng)
     out = pa.simulate(spots.x, spots.y, spots.t, rng.gamma(10, 1e4, n_pe), rng=rng)
-    return out.hits, pc.time_order(out.hits)
+    hits = np.zeros(len(out.hits), dtype=tpx3.HIT_DTYPE)
+    for name in tpx3.HIT_DTYPE.names or ():
+        hits[name] = out.hits[name]
+    return hits, pc.time_order(hits)
 
 
 def rate(count: int, seconds: float, digits: int = 1) -> str:
@@ -121,7 +139,6 @@ def decode_rows(name: str, raw: bytes, repeat: int) -> list[tuple[str, str]]:
             True,
             np.zeros(tpx3._S_LEN, dtype=np.int64),
             hits.view(np.int64),
-            hits.view(np.float64),
             *(tdc[field] for field in tpx3.TDC_DTYPE.names or ()),
             *(gtime[field] for field in tpx3.GTIME_DTYPE.names or ()),
             *(control[field] for field in tpx3.CONTROL_DTYPE.names or ()),
@@ -137,7 +154,7 @@ def decode_rows(name: str, raw: bytes, repeat: int) -> list[tuple[str, str]]:
         "memory, new outputs": best_of(lambda: tpx3.decode_bytes(raw), repeat),
         "memory, reused outputs": best_of(reused, repeat),
         "kernel alone": best_of(kernel_only, repeat),
-        "memory floor": best_of(lambda: np.full(4 * packets, 1, dtype=np.int64), repeat),
+        "memory floor": best_of(lambda: np.full(3 * packets, 1, dtype=np.int64), repeat),
     }
     if name == "real file":
         timings = {"file": best_of(lambda: tpx3.decode_records(REAL_FILE), repeat), **timings}
@@ -183,6 +200,8 @@ def main() -> None:
     rows.append(("cluster: sort + label", f"{rate(n, sort_label)} M hits/s"))
     order_only = best_of(lambda: pc.time_order(raw_hits), args.repeat)
     rows.append(("  of which time_order", f"{rate(n, order_only)} M hits/s"))
+    argsort = best_of(lambda: np.argsort(raw_hits["time"], kind="stable"), args.repeat)
+    rows.append(("  (np.argsort stable)", f"{rate(n, argsort)} M hits/s"))
     gather = best_of(lambda: pc.sort_by_time(raw_hits), args.repeat) - order_only
     rows.append(("  of which record gather", f"{rate(n, gather)} M hits/s"))
     plain = best_of(lambda: raw_hits[pc.time_order(raw_hits)], args.repeat) - order_only
@@ -207,9 +226,8 @@ def main() -> None:
         ]
     ).astype(np.float64)
     model = DBSCAN(eps=RADIUS, min_samples=1, metric="chebyshev")
-    start = time.process_time()
+    dbscan = min(timed(lambda: model.fit_predict(features)) for _ in range(3))
     reference = model.fit_predict(features)
-    dbscan = time.process_time() - start
     agree = same_partition(label_unsorted(subset), reference[pc.time_order(subset)])
     m = len(subset)
     rows.append(("DBSCAN (readout order)", f"{rate(m, dbscan, 3)} M hits/s on {m} hits"))

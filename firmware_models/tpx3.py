@@ -64,11 +64,14 @@ import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
 from hepunits import ns
+from numba import types
+from numba.core.typing.templates import Signature
+from numba.extending import intrinsic, overload
 
 from rfpmt.firmware_models.errors import CorruptPacketError, FirmwareValueError
 from rfpmt.numba_config import kernel
@@ -101,15 +104,16 @@ GTIME_HIGH: Final = 0x5
 
 HIT_DTYPE: Final = np.dtype(
     {
-        "names": ["chip", "ftoa", "col", "row", "toa", "tot", "spidr", "ticks", "time"],
-        "formats": ["u1", "u1", "<u2", "<u2", "<u2", "<u2", "<u2", "<i8", "<f8"],
-        "offsets": [0, 1, 2, 4, 6, 8, 10, 16, 24],
-        "itemsize": 32,
+        "names": ["chip", "ftoa", "col", "row", "toa", "tot", "spidr", "time"],
+        "formats": ["u1", "u1", "<u2", "<u2", "<u2", "<u2", "<u2", "<f8"],
+        "offsets": [0, 1, 2, 4, 6, 8, 10, 16],
+        "itemsize": 24,
     }
 )
-"""Pixel hits (32-byte records): raw counters, ``ticks`` (extended time in 1.5625 ns steps,
-``16 * coarse - ftoa``) and ``time`` (float64 ns). The layout packs the small fields into two
-little-endian 64-bit words so the decoder writes four words per hit."""
+"""Pixel hits (24-byte records): raw counters and ``time`` (float64 ns, rollover-extended,
+``1.5625 ns * (16 * coarse - ftoa)``; ``time / FTOA_STEP`` is the exact integer count of
+fine steps). The layout packs the small fields into two little-endian 64-bit words (bytes
+12..15 are zero padding) so that the decoder writes three words per hit."""
 
 TDC_DTYPE: Final = np.dtype(
     [
@@ -204,6 +208,36 @@ _KINDS: Final = (
 )
 
 
+def _float_bits(value: float) -> np.int64:
+    """The IEEE-754 bits of a float64 as an int64 (in kernels: one register move), so that
+    a float field is stored through the int64 view of a record."""
+    return np.float64(value).view(np.int64)
+
+
+@intrinsic
+def _bitcast_float(_typingctx: Any, value: types.Type) -> tuple[Signature, Any] | None:
+    """numba intrinsic: reinterpret a float64 as an int64."""
+    if value != types.float64:
+        return None
+
+    def codegen(context: Any, builder: Any, _signature: Signature, args: list[Any]) -> Any:
+        return builder.bitcast(args[0], context.get_value_type(types.int64))
+
+    return types.int64(types.float64), codegen
+
+
+@overload(_float_bits)
+def _float_bits_in_kernels(value: Any) -> Any:  # numba: the same parameters as ``bits``
+    if not isinstance(value, types.Float):
+        return None
+
+    def bits(value: Any) -> np.int64:
+        # numba supplies the typing context argument of the intrinsic
+        return _bitcast_float(np.float64(value))  # type: ignore[call-arg]
+
+    return bits
+
+
 @kernel()
 def _decode_hits(
     words: npt.NDArray[np.int64],
@@ -213,14 +247,14 @@ def _decode_hits(
     ext25: int,
     prev30: int,
     h_int: npt.NDArray[np.int64],
-    h_float: npt.NDArray[np.float64],
     nh: np.uint64,
 ) -> tuple[np.int64, int, int, np.uint64]:
     """Decode the run of hits from ``words[start]`` (a hit) to ``end`` or the next word of
-    another kind, into records ``nh``, ``nh + 1``, ... of the :data:`HIT_DTYPE` views
-    ``h_int``, ``h_float`` (see :func:`_decode_kernel`).
+    another kind, into records ``nh``, ``nh + 1``, ... of the :data:`HIT_DTYPE` view
+    ``h_int`` (see :func:`_decode_kernel`).
 
-    A function of its own, so that the compiled loop keeps its few values in registers.
+    A function of its own, so that the compiled loop keeps its few values in registers
+    (one output array: the time goes in as its bits).
     ``ext25`` and ``prev30`` are the extended and raw coarse time (25 ns) of the previous
     hit. Returns the index of the first word not decoded, the new ``ext25`` and ``prev30``
     and the next output row.
@@ -231,8 +265,7 @@ def _decode_hits(
     one = np.uint64(1)
     two = np.uint64(2)
     three = np.uint64(3)
-    four = np.uint64(4)
-    at = four * nh  # the first of the four words of the next output record
+    at = three * nh  # the first of the three words of the next output record
     w = words[j]
     while True:
         spidr = w & 0xFFFF
@@ -242,23 +275,21 @@ def _decode_hits(
         # nearest epoch to the previous timed word: a prefix sum of signed 30-bit steps
         ext25 += ((coarse - prev30) << 34) >> 34
         prev30 = coarse
-        ticks = (ext25 << 4) - ftoa
         addr = (w >> 44) & 0xFFFF
         col = ((addr >> 8) & 0xFE) + ((addr >> 2) & 1)
         row = ((addr >> 1) & 0xFC) + (addr & 3)
-        # the record layout of HIT_DTYPE, as four 64-bit words
+        # the record layout of HIT_DTYPE, as three 64-bit words
         h_int[at] = chip | (ftoa << 8) | (col << 16) | (row << 32) | (toa << 48)
         h_int[at + one] = ((w >> 20) & 0x3FF) | (spidr << 16)
-        h_int[at + two] = ticks
-        h_float[at + three] = ticks * 1.5625
-        at += four
+        h_int[at + two] = _float_bits(((ext25 << 4) - ftoa) * 1.5625)
+        at += three
         j += one
         if j == stop:
             break
         w = words[j]
         if (w >> 60) & 0xF != 0xB:
             break
-    return np.int64(j), ext25, prev30, at >> two
+    return np.int64(j), ext25, prev30, at // three
 
 
 @kernel()
@@ -267,7 +298,6 @@ def _decode_kernel(
     framed: bool,
     state: npt.NDArray[np.int64],
     h_int: npt.NDArray[np.int64],
-    h_float: npt.NDArray[np.float64],
     t_chip: npt.NDArray[np.uint8],
     t_kind: npt.NDArray[np.uint8],
     t_trigger: npt.NDArray[np.uint16],
@@ -285,13 +315,12 @@ def _decode_kernel(
 ) -> int:
     """Decode ``words`` (the stream as int64) into the output columns; return a status code.
 
-    ``h_int`` and ``h_float`` are int64 and float64 views, shape (4 n,), of the
-    :data:`HIT_DTYPE` output; runs of hits go to :func:`_decode_hits`. ``state`` (int64,
-    length 6, layout ``_S_*``) carries the chunk position, chip and the rollover references
-    between calls and receives the word index where decoding stopped. ``counts`` (int64,
-    length 4) receives the number of hits, TDC, global-time and control records written.
-    Times: pixel ``ticks`` in 1.5625 ns, TDC ``ticks`` in 3.125 ns, ``time`` columns in ns.
-    Status 0 is success; the others index ``_MESSAGES``.
+    ``h_int`` is the int64 view, shape (3 n,), of the :data:`HIT_DTYPE` output; runs of
+    hits go to :func:`_decode_hits`. ``state`` (int64, length 6, layout ``_S_*``) carries
+    the chunk position, chip and the rollover references between calls and receives the
+    word index where decoding stopped. ``counts`` (int64, length 4) receives the number of
+    hits, TDC, global-time and control records written. Times: TDC ``ticks`` in 3.125 ns,
+    ``time`` columns in ns. Status 0 is success; the others index ``_MESSAGES``.
     """
     remaining = state[0]
     chip = state[1]
@@ -338,7 +367,7 @@ def _decode_kernel(
                     prev30 = ext25 & 0x3FFFFFFF
                     last_kind = 1
                 stop, ext25, prev30, nh = _decode_hits(
-                    words, j, end, chip, ext25, prev30, h_int, h_float, nh
+                    words, j, end, chip, ext25, prev30, h_int, nh
                 )
                 j = int(stop)
                 continue
@@ -529,7 +558,6 @@ def decode_words_into(
         framed,
         state,
         hits.view(np.int64),
-        hits.view(np.float64),
         tdc["chip"],
         tdc["kind"],
         tdc["trigger"],
@@ -646,8 +674,8 @@ def decode_file(
     Returns
     -------
     numpy.ndarray of :data:`HIT_DTYPE`, shape (n_hits,)
-        Fields ``chip, col, row, toa, tot, ftoa, spidr`` (raw counters), ``ticks`` (int64,
-        1.5625 ns) and ``time`` (float64 ns), rollover-extended.
+        Fields ``chip, col, row, toa, tot, ftoa, spidr`` (raw counters) and ``time``
+        (float64 ns, rollover-extended).
     """
     return decode_records(path, framed=framed, chip=chip).hits
 

@@ -9,7 +9,15 @@ Clustering (:func:`label_clusters`)
     exact: an earlier hit of a pixel within the window of the new hit is within the window of
     the pixel's latest hit too, and was joined to it when that hit came. The cost is
     ``(2 radius + 1)^2`` map look-ups per hit: linear in the number of hits, no neighbour
-    search between hits. Cluster numbers follow the time of their first hit.
+    search between hits. Cluster numbers follow the time of their first hit. The map also
+    holds the root of each pixel's latest hit, so that most hits join their cluster without
+    union-find steps (see :func:`_label_kernel`).
+
+Time order (:func:`time_order`, :func:`sort_by_time`)
+    Decoded hit times are whole multiples of the 1.5625 ns fine step: they are ordered by a
+    stable LSD radix sort of those integers (usually two counting passes of <= 16 bits,
+    8 bytes per hit, linear in the number of hits). Times off that grid (or not finite)
+    fall back to numpy's stable sort; the order is the same either way.
 
 Centroids and times (:func:`clusters_from_hits`)
     ToT-weighted mean of the pixel centres (chip layout of
@@ -45,6 +53,7 @@ from hepunits import ns
 
 from rfpmt.calib.circle import SweepEllipse, phase_from_xy
 from rfpmt.calib.cycles import resolve_cycles
+from rfpmt.firmware_models.tpx3 import FTOA_STEP
 from rfpmt.numba_config import kernel
 from rfpmt.readout.errors import ReadoutValueError
 from rfpmt.readout.pixel_asic import N_PIXELS, PITCH, PixelAsicConfig
@@ -70,6 +79,9 @@ CLUSTER_DTYPE: Final = np.dtype(
 largest ToT (counts), number of hits."""
 
 N_TOT: Final = 1024
+MAX_LABEL_HITS: Final = 2**31 - 1
+"""Most hits :func:`label_clusters` takes at once (its map packs a hit and a root index, 32
+bits each, per pixel)."""
 N_DCOL: Final = N_PIXELS // 2
 
 
@@ -98,55 +110,94 @@ def _label_kernel(
     """Status and cluster number of each time-sorted hit (times and ``window`` in ns).
 
     Pixel (``chip``, ``col``, ``row``) sits at ``(col + col_offset[chip], row +
-    row_offset[chip])`` of a ``width`` x ``height`` grid. The field arrays may be strided
-    views of a structured array (no copies). As the times are sorted, the hits within the
-    window of hit ``i`` are those from a start index that only moves forward: the map of
-    the latest hit per pixel needs no times, a hit index compare replaces the time test.
-    The kernel checks its input as it goes: status 0 is success, 1 a time below the one
-    before (or NaN), 2 a chip without offsets; the labels are then incomplete.
+    row_offset[chip])`` of a ``width`` x ``height`` grid. The map covers the bounding box
+    of the hits (a first pass; for the scanning circle a fraction of the grid, so that it
+    stays in cache and needs few fresh pages), padded by ``radius`` on every side so that
+    no neighbour look-up needs a bounds test. The field arrays may be strided views of a
+    structured array (no copies); fewer than 2^31 hits. As the times are sorted, the
+    hits within the window of hit ``i`` are those from a start index that only moves
+    forward: a hit index compare replaces the time test.
+
+    Each map cell holds ``hit << 32 | root``: the latest hit of the pixel and the root of its
+    set when it was written (roots only change by linking a root to another, so the root
+    of a hit is that of the root it was written with). Most hits find that all their
+    recent neighbours carry one root: they are all in that root's set, which hit ``i``
+    joins, without a branch per neighbour (no mispredictions on which neighbours are
+    recent). Otherwise (possibly several sets to merge) the union-find step runs on the
+    recent neighbours and rewrites the roots in their cells.
+    Every parent link points to an earlier hit, so one forward pass turns the links into
+    the labels, in place. The kernel checks its input as it goes: status 0 is success, 1 a
+    time below the one before (or NaN), 2 a chip without offsets; the labels are then
+    unusable.
     """
     n = time.shape[0]
-    latest = np.full(width * height, -1, dtype=np.int32)  # latest hit of each pixel
-    parent = np.arange(n)
-    oldest = 0  # earliest hit within the window of hit i (times sorted: a sliding start)
     n_chips = col_offset.shape[0]
-    labels = np.empty(n, dtype=np.int64)
+    first_col, last_col, first_row, last_row = width, 0, height, 0  # the hits' bounding box
+    for i in range(n):
+        k = min(np.int64(chip[i]), n_chips - 1)  # bad chips are reported in the main loop
+        first_col = min(first_col, np.int64(col[i]) + col_offset[k])
+        last_col = max(last_col, np.int64(col[i]) + col_offset[k])
+        first_row = min(first_row, np.int64(row[i]) + row_offset[k])
+        last_row = max(last_row, np.int64(row[i]) + row_offset[k])
+    span = max(last_row - first_row + 1, 0) + 2 * radius
+    latest = np.full((max(last_col - first_col + 1, 0) + 2 * radius) * span, -1, dtype=np.int64)
+    side = 2 * radius + 1
+    around = np.empty(side * side, dtype=np.int64)  # cell offsets of the neighbourhood
+    for a in range(side):
+        for b in range(side):
+            around[a * side + b] = (a - radius) * span + b - radius
+    parent = np.arange(n)  # an earlier hit of the set (or the hit itself: a root)
+    no_root = np.int64(1) << 40  # above any root
+    no_hit = np.int64(-1)  # below any root
+    low = np.int64(0xFFFFFFFF)
+    oldest = 0  # earliest hit within the window of hit i (times sorted: a sliding start)
     for i in range(n):
         t = time[i]
         if i > 0 and not t >= time[i - 1]:
-            return 1, labels
-        if chip[i] >= n_chips:
-            return 2, labels
+            return 1, parent
+        k = chip[i]
+        if k >= n_chips:
+            return 2, parent
         while t - time[oldest] > window:
             oldest += 1
-        gcol = np.int64(col[i]) + col_offset[chip[i]]
-        grow = np.int64(row[i]) + row_offset[chip[i]]
-        root = i  # root of the set of hit i, kept up to date
-        for c in range(max(gcol - radius, 0), min(gcol + radius, width - 1) + 1):
-            base = c * height
-            for r in range(max(grow - radius, 0), min(grow + radius, height - 1) + 1):
-                other = latest[base + r]
-                recent = other >= oldest  # within the window: the same test as on the times
-                # a recent hit not yet joined; one combined test, rarely true inside a
-                # cluster, so it predicts well (parent[i] is a cached stand-in otherwise)
-                step = parent[other if recent else i]
-                if recent & (step != root):
-                    other = _find(parent, step)
+        cell = (np.int64(col[i]) + col_offset[k] - first_col + radius) * span
+        cell += np.int64(row[i]) + row_offset[k] - first_row + radius
+        least = no_root  # smallest and largest root of the recent neighbours
+        most = no_hit
+        recent_from = np.int64(oldest) << 32  # entries of recent hits are >= this
+        for a in range(around.shape[0]):
+            entry = latest[cell + around[a]]
+            recent = entry >= recent_from  # not for empty cells (-1)
+            least = min(least, entry & low if recent else no_root)
+            most = max(most, entry & low if recent else no_hit)
+        root = i  # stays when no neighbour is recent: hit i starts a set
+        if most >= 0 and least == most:  # one set: its root is that of the common root
+            root = _find(parent, int(least))
+            parent[i] = root
+        elif most >= 0:
+            for a in range(around.shape[0]):
+                other = latest[cell + around[a]] >> 32
+                if other >= oldest:
+                    other = _find(parent, other)
                     if other < root:  # the earlier hit stays the root: numbering by first hit
                         parent[root] = other
                         root = other
                     elif other > root:
                         parent[other] = root
-        latest[gcol * height + grow] = i
+            for a in range(around.shape[0]):  # their sets are one now: refresh the roots
+                entry = latest[cell + around[a]]
+                if entry >> 32 >= oldest:
+                    latest[cell + around[a]] = (entry & ~low) | root
+        latest[cell] = (np.int64(i) << 32) | root
     count = 0
-    for i in range(n):  # roots are the earliest hits of their sets: labels[root] is known
+    for i in range(n):  # parents are earlier hits, already turned into their set's label
         step = parent[i]
         if step == i:
-            labels[i] = count
+            parent[i] = count
             count += 1
         else:
-            labels[i] = labels[_find(parent, step)]
-    return 0, labels
+            parent[i] = parent[step]
+    return 0, parent
 
 
 def grid_offsets(config: PixelAsicConfig) -> tuple[IntArray, IntArray, int, int]:
@@ -176,8 +227,8 @@ def _sum_kernel(
     tot: IntArray,
     time: FloatArray,
 ) -> tuple[FloatArray, FloatArray, IntArray, IntArray, IntArray, FloatArray, IntArray]:
-    """Per cluster: ToT-weighted sums of pixel-centre columns and rows (global pixel units), ToT sum and max, size, earliest time, and
-    the hit of largest ToT."""
+    """Per cluster: ToT-weighted sums of pixel-centre columns and rows (global pixel units),
+    ToT sum and max, size, earliest time, and the hit of largest ToT."""
     wcol = np.zeros(n_clusters)
     wrow = np.zeros(n_clusters)
     tot_sum = np.zeros(n_clusters, dtype=np.int64)
@@ -222,9 +273,122 @@ def _hit_columns(
     )
 
 
+@kernel()
+def _count_digits(packed: IntArray, shift: int, mask: int) -> IntArray:
+    """Counts of each digit ``(packed >> shift) & mask`` in the first and the second half
+    of ``packed`` (shape (2, mask + 1); the second half holds the middle element)."""
+    counts = np.zeros((2, mask + 1), dtype=np.int64)
+    half = packed.shape[0] // 2
+    for i in range(packed.shape[0]):
+        counts[np.int64(i >= half), (packed[i] >> shift) & mask] += 1
+    return counts
+
+
+@kernel()
+def _scatter(
+    packed: IntArray, shift: int, mask: int, starts: IntArray, out: IntArray, keep: int
+) -> None:
+    """One stable counting-sort pass on the digit ``(packed >> shift) & mask``.
+
+    Element ``i`` of the first (``starts[0]``) or second half (``starts[1]``, see
+    :func:`_count_digits`) goes to ``out[starts[half, digit]]``, which then advances;
+    what goes is ``packed[i] & keep``. The halves go side by side in one loop: two
+    independent chains of slot updates (one chain stalls on each slot's store).
+    """
+    n = packed.shape[0]
+    half = n // 2
+    for i in range(half):
+        first = packed[i]
+        second = packed[half + i]
+        digit = (first >> shift) & mask
+        at = starts[0, digit]
+        starts[0, digit] = at + 1
+        out[at] = first & keep
+        digit = (second >> shift) & mask
+        at = starts[1, digit]
+        starts[1, digit] = at + 1
+        out[at] = second & keep
+    if n % 2:
+        value = packed[n - 1]
+        out[starts[1, (value >> shift) & mask]] = value & keep
+
+
+@kernel()
+def _time_order_kernel(time: FloatArray, step: float) -> tuple[int, IntArray]:
+    """Status and stable time order of ``time`` (ns, may be a strided view), by LSD radix
+    sort of the integers ``k`` with ``time == t_min + k * step`` (``step`` in ns).
+
+    Each hit is one int64 ``k << b | i`` (``b`` bits for the index ``i``), so that a pass
+    moves 8 bytes per hit; the passes sort on the digits of ``k`` only, and the hits start
+    in index order, so equal ``k`` keep it (stable). Status 1 (order unusable) when a time
+    is not finite, a time is not exactly on the grid, or ``k`` and ``i`` need more than 62
+    bits together (spans of hours). On the grid, ``k`` is a strictly increasing function
+    of the time (equal times, ``-0.0`` and ``0.0`` included, get equal ``k``), so the
+    stable order of ``k`` is the stable order of the times.
+    """
+    n = time.shape[0]
+    packed = np.empty(n, dtype=np.int64)
+    if n == 0:
+        return 0, packed
+    copy = packed.view(np.float64)  # the times, contiguous, until the keys replace them
+    t_min = time[0]
+    t_max = time[0]
+    finite = True
+    for i in range(n):
+        t = time[i]
+        copy[i] = t
+        finite &= t - t == 0.0
+        t_min = min(t_min, t)
+        t_max = max(t_max, t)
+    index_bits = 1
+    while n >> index_bits:
+        index_bits += 1
+    inverse = 1.0 / step
+    if not (finite and (t_max - t_min) * inverse < 2.0 ** (62 - index_bits)):
+        return 1, packed
+    bits = 0
+    while np.int64((t_max - t_min) * inverse + 0.5) >> bits:
+        bits += 1
+    widest = min(max(index_bits + 1, 8), 16)  # digits of up to 16 bits, fewer for few hits
+    passes = max((bits + widest - 1) // widest, 1)
+    width = (bits + passes - 1) // passes
+    mask = (1 << width) - 1
+    exact = True
+    for i in range(n):
+        t = copy[i]
+        k = np.int64((t - t_min) * inverse + 0.5)  # t >= t_min: rounds to nearest
+        exact &= k * step + t_min == t
+        packed[i] = (k << index_bits) | i
+    if not exact:
+        return 1, packed
+    if bits == 0:
+        return 0, np.arange(n)  # all times equal
+    other = np.empty(n, dtype=np.int64)
+    starts = np.empty((2, mask + 1), dtype=np.int64)
+    for p in range(passes):
+        last = p == passes - 1
+        keep = (1 << index_bits) - 1 if last else -1
+        shift = index_bits + p * width
+        counts = _count_digits(packed, shift, mask)
+        total = counts[0] + counts[1]
+        starts[0] = np.cumsum(total) - total
+        starts[1] = starts[0] + counts[0]
+        _scatter(packed, shift, mask, starts, other, keep)
+        packed, other = other, packed
+    return 0, packed
+
+
 def time_order(hits: npt.NDArray[np.void]) -> IntArray:
-    """Stable order of hits by time (the input order of :func:`label_clusters`)."""
-    return np.argsort(np.asarray(hits["time"]), kind="stable").astype(np.int64)
+    """Stable order of hits by time (the input order of :func:`label_clusters`).
+
+    Equal to ``np.argsort(hits["time"], kind="stable")``; a radix sort when the times lie
+    on the 1.5625 ns grid of decoded hits, numpy's sort otherwise.
+    """
+    time = np.asarray(hits["time"], dtype=np.float64)
+    status, order = _time_order_kernel(time, FTOA_STEP)
+    if status != 0:
+        return np.argsort(time, kind="stable").astype(np.int64)
+    return order
 
 
 def sort_by_time(hits: npt.NDArray[np.void]) -> npt.NDArray[np.void]:
@@ -251,7 +415,7 @@ def label_clusters(
     ----------
     hits : structured ndarray, shape (n,)
         Time-sorted hits with fields ``chip, col, row, time`` (ns), e.g. from
-        :func:`rfpmt.firmware_models.tpx3.decode_file` after :func:`time_order`.
+        :func:`rfpmt.firmware_models.tpx3.decode_file` after :func:`sort_by_time`.
     window : float
         Largest time difference of neighbouring hits, ns (> 0; covers the time walk).
     radius : int
@@ -267,7 +431,8 @@ def label_clusters(
     Raises
     ------
     ReadoutValueError
-        If the hits are not sorted by time or a parameter is out of range.
+        If the hits are not sorted by time, a parameter is out of range or there are more
+        than :data:`MAX_LABEL_HITS` hits.
     """
     cfg = PixelAsicConfig() if config is None else config
     _check_fields(hits)
@@ -277,6 +442,12 @@ def label_clusters(
         raise ReadoutValueError(msg)
     if not 0 <= radius <= 16:
         msg = f"radius={radius} must be in 0..16 pixels"
+        raise ReadoutValueError(msg)
+    if len(time) > MAX_LABEL_HITS:
+        msg = (
+            f"label_clusters takes at most {MAX_LABEL_HITS} hits per call; got {len(time)} "
+            "(split the run at a time gap longer than the window)"
+        )
         raise ReadoutValueError(msg)
     col_offset, row_offset, width, height = grid_offsets(cfg)
     status, labels = _label_kernel(

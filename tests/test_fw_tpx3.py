@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import pytest
@@ -32,6 +33,14 @@ def _hits_from_coarse(
         "spidr": (coarse & M30) >> 14,
     }
     return tpx3.encode_hits(**fields), fields
+
+
+def _fine_steps(hits: npt.NDArray[np.void]) -> npt.NDArray[np.int64]:
+    """Hit times in whole fine steps of 1.5625 ns, checked to be exact (the decoder computes
+    ``time`` as an integer number of steps times 1.5625 ns, exact below 2^53)."""
+    steps = (hits["time"] / tpx3.FTOA_STEP).astype(np.int64)
+    np.testing.assert_array_equal(steps * tpx3.FTOA_STEP, hits["time"])
+    return steps
 
 
 # --- real files --------------------------------------------------------------------------
@@ -77,7 +86,7 @@ def test_rollover_file(tpx3_dir: Path) -> None:
         + early
         + [x + epoch1 for x in [262143, 4194303, 67108863, 134217727, 201326591, 268435455]]
     )
-    coarse = (hits["ticks"] + hits["ftoa"]) // 16
+    coarse = (_fine_steps(hits) + hits["ftoa"]) // 16
     np.testing.assert_array_equal(coarse, expected)
     np.testing.assert_allclose(hits["time"], 25.0 * expected - 1.5625 * hits["ftoa"])
 
@@ -121,8 +130,8 @@ def test_hits_round_trip(
         np.testing.assert_array_equal(hits[key], value)
     assert np.all(hits["chip"] == chip)
     first_epoch = (int(coarse[0]) >> 30) << 30  # the decoder starts in epoch 0
-    np.testing.assert_array_equal(hits["ticks"], 16 * (coarse - first_epoch) - fields["ftoa"])
-    np.testing.assert_array_equal(hits["time"], 1.5625 * hits["ticks"])
+    expected = 16 * (coarse - first_epoch) - fields["ftoa"]
+    np.testing.assert_array_equal(_fine_steps(hits), expected)
 
 
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 200))
@@ -148,7 +157,9 @@ def test_mixed_stream_round_trip(seed: int, n: int) -> None:
     assert np.all(data.tdc["kind"] == tpx3.TDC_KINDS["tdc2_fall"])
     # one time base: TDC ticks (3.125 ns) and pixel ticks (1.5625 ns) follow the truth
     np.testing.assert_array_equal(data.tdc["ticks"], truth[is_tdc])
-    np.testing.assert_array_equal(data.hits["ticks"], 16 * (truth[~is_tdc] >> 3) - fields["ftoa"])
+    np.testing.assert_array_equal(
+        _fine_steps(data.hits), 16 * (truth[~is_tdc] >> 3) - fields["ftoa"]
+    )
     np.testing.assert_allclose(
         data.tdc["time"], 3.125 * truth[is_tdc] + 3.125 / 12 * (stamps - 1), rtol=1e-15
     )
@@ -175,7 +186,7 @@ def test_generated_file_in_chunks_equals_one_shot(tmp_path: Path) -> None:
         for name in ("hits", "tdc", "gtime", "control"):
             np.testing.assert_array_equal(getattr(joined, name), getattr(whole, name))
     assert len(whole.hits) == 20_000
-    assert np.all(np.diff(whole.hits["ticks"] + whole.hits["ftoa"]) >= 0)
+    assert np.all(np.diff(_fine_steps(whole.hits) + whole.hits["ftoa"]) >= 0)
 
 
 @pytest.mark.parametrize("chunk_bytes", [96, 8 * 64])
@@ -200,7 +211,6 @@ def test_kernel_matches_python_form(chunk_bytes: int) -> None:
             True,
             state,
             hits.view(np.int64),
-            hits.view(np.float64),
             *(tdc[name] for name in tpx3.TDC_DTYPE.names or ()),
             *(gtime[name] for name in tpx3.GTIME_DTYPE.names or ()),
             *(control[name] for name in tpx3.CONTROL_DTYPE.names or ()),
@@ -225,8 +235,7 @@ def test_hit_run_kernel_matches_python_form() -> None:
     for function in (tpx3._decode_hits, tpx3._decode_hits.py_func):
         hits = np.zeros(50, dtype=tpx3.HIT_DTYPE)
         stop, ext25, prev30, rows = function(
-            stream.view(np.int64), 3, 45, 9, 1 << 30, 5, hits.view(np.int64),
-            hits.view(np.float64), np.uint64(2),
+            stream.view(np.int64), 3, 45, 9, 1 << 30, 5, hits.view(np.int64), np.uint64(2),
         )  # fmt: skip
         results.append(((int(stop), int(ext25), int(prev30), int(rows)), hits))
     (state1, hits1), (state2, hits2) = results
@@ -235,7 +244,7 @@ def test_hit_run_kernel_matches_python_form() -> None:
     assert state1[3] == 2 + 37
     np.testing.assert_array_equal(hits1, hits2)
     assert np.all(hits1["chip"][2:39] == 9)
-    assert np.all(hits1["ticks"][:2] == 0)  # rows before nh untouched
+    assert np.all(hits1["time"][:2] == 0)  # rows before nh untouched
 
 
 @pytest.mark.parametrize("position", [0, 17, 299])
@@ -364,3 +373,15 @@ def test_empty_stream() -> None:
     data = tpx3.decode_bytes(b"")
     assert data.n_packets == 0
     assert data.hits.dtype == tpx3.HIT_DTYPE
+
+
+def test_float_bits_in_python_and_in_kernels() -> None:
+    """The decoder stores times as their IEEE bits; compiled and Python forms agree."""
+
+    @numba.njit
+    def compiled(value: float) -> int:
+        return int(tpx3._float_bits(value))
+
+    for value in np.array([0.0, -0.0, 1.5625, -3.0e9, 2.0**53, np.inf]):
+        expected = value.view(np.int64)
+        assert tpx3._float_bits(float(value)) == compiled(float(value)) == expected

@@ -301,3 +301,98 @@ def test_find_matches_python_form() -> None:
     assert pc._find(parent, 4) == pc._find.py_func(copy, 4) == 0
     np.testing.assert_array_equal(parent, copy)  # the same path halving
     assert pc._find(parent, 5) == 5
+
+
+_GRID_TIMES = st.one_of(
+    st.integers(-(2**40), 2**40).map(lambda k: k * tpx3.FTOA_STEP),  # on the grid: radix
+    st.integers(0, 7).map(lambda k: k * tpx3.FTOA_STEP),  # many ties
+    st.sampled_from([0.0, -0.0, 1.0, 0.1, np.nan, np.inf, -np.inf, 2.0**60]),  # fallback
+)
+
+
+@given(times=st.lists(_GRID_TIMES, max_size=80), start=st.integers(0, 2**44))
+def test_time_order_equals_stable_argsort(times: list[float], start: int) -> None:
+    """Radix order and numpy fallback both equal the stable argsort, for any times."""
+    for time in (np.array(times), start * tpx3.FTOA_STEP + np.array(times)):
+        hits = np.zeros(len(time), dtype=tpx3.HIT_DTYPE)
+        hits["time"] = time
+        np.testing.assert_array_equal(pc.time_order(hits), np.argsort(time, kind="stable"))
+
+
+@pytest.mark.parametrize(
+    "ticks",
+    [
+        np.arange(5000)[::-1],  # reversed
+        np.zeros(3000, dtype=np.int64),  # all equal
+        np.repeat(np.arange(40), 50)[np.random.default_rng(5).permutation(2000)],
+        np.random.default_rng(6).integers(0, 1 << 11, 3001),  # one pass of 11 bits
+        np.random.default_rng(7).integers(0, 1 << 30, 3001),  # three passes of 10 bits
+        np.random.default_rng(8).integers(-(1 << 46), 1 << 46, 3001),  # four passes, < 0
+    ],
+)
+def test_radix_time_order_kernel(ticks: npt.NDArray[np.int64]) -> None:
+    """The radix kernel takes grid times and equals its Python form and the stable argsort;
+    off the grid it declines (status 1)."""
+    time = ticks * tpx3.FTOA_STEP
+    status, order = pc._time_order_kernel(time, tpx3.FTOA_STEP)
+    py_status, py_order = pc._time_order_kernel.py_func(time, tpx3.FTOA_STEP)
+    assert status == py_status == 0
+    np.testing.assert_array_equal(order, py_order)
+    np.testing.assert_array_equal(order, np.argsort(time, kind="stable"))
+    off_grid = time.copy()
+    off_grid[len(time) // 2] += 0.5 * tpx3.FTOA_STEP
+    assert pc._time_order_kernel(off_grid, tpx3.FTOA_STEP)[0] == 1
+
+
+def test_radix_time_order_declines_spans_too_long_to_pack() -> None:
+    """Key and index share one int64: a span of 2^52 steps with 2^12 hits does not fit."""
+    time = np.random.default_rng(10).integers(0, 1 << 20, 3000) * tpx3.FTOA_STEP
+    time[7] = 2.0**52 * tpx3.FTOA_STEP
+    assert pc._time_order_kernel(time, tpx3.FTOA_STEP)[0] == 1
+    hits = np.zeros(len(time), dtype=tpx3.HIT_DTYPE)
+    hits["time"] = time
+    np.testing.assert_array_equal(pc.time_order(hits), np.argsort(time, kind="stable"))
+
+
+@pytest.mark.parametrize("n", [1, 2, 499, 500])
+def test_counting_pass_matches_python_form(n: int) -> None:
+    """Digit counts per half and one counting pass move the packed values stably by their
+    digit, compiled and in Python."""
+    rng = np.random.default_rng(9)
+    packed = rng.integers(0, 1 << 20, n)
+    digit = (packed >> 4) & 0xFF
+    counts = pc._count_digits(packed, 4, 0xFF)
+    np.testing.assert_array_equal(counts, pc._count_digits.py_func(packed, 4, 0xFF))
+    half = n // 2
+    np.testing.assert_array_equal(counts[0], np.bincount(digit[:half], minlength=256))
+    np.testing.assert_array_equal(counts[1], np.bincount(digit[half:], minlength=256))
+    total = counts.sum(axis=0)
+    results = []
+    for function in (pc._scatter, pc._scatter.py_func):
+        starts = np.stack([np.cumsum(total) - total, np.cumsum(total) - total + counts[0]])
+        out = np.empty(n, dtype=np.int64)
+        function(packed, 4, 0xFF, starts, out, 0xFFF)
+        results.append(out)
+    np.testing.assert_array_equal(results[0], results[1])
+    np.testing.assert_array_equal(results[0], packed[np.argsort(digit, kind="stable")] & 0xFFF)
+
+
+def test_label_clusters_rejects_too_many_hits(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(pc, "MAX_LABEL_HITS", 2)
+    with pytest.raises(ReadoutValueError, match=r"at most 2 hits per call; got 3"):
+        pc.label_clusters(_hits([0, 0, 0], [0, 0, 0], [0, 0, 0], [0.0, 1.0, 2.0]))
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 80), radius=st.integers(0, 3))
+def test_labels_at_the_outer_edges_match_brute_force(seed: int, n: int, radius: int) -> None:
+    """Hits on the outer edges of the layout: the map covers their bounding box (the two
+    opposite corners here, so nearly the whole grid), padded, without joins across edges."""
+    rng = np.random.default_rng(seed)
+    chip = rng.choice([0, 3], n)
+    col = np.where(chip == 0, rng.integers(0, 4, n), rng.integers(252, 256, n))
+    row = np.where(chip == 0, rng.integers(0, 4, n), rng.integers(252, 256, n))
+    time = np.sort(rng.uniform(0, 500, n).round(1))
+    hits = _hits(list(chip), list(col), list(row), list(time))
+    config = pa.PixelAsicConfig()
+    labels = pc.label_clusters(hits, window=100.0, radius=radius, config=config)
+    np.testing.assert_array_equal(labels, _brute_force(hits, 100.0, radius, config))
