@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import gzip
 import math
 import threading
 import time
@@ -30,7 +31,7 @@ from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Final, Self
+from typing import Any, Final, Self, cast
 
 import can
 import canopen
@@ -670,7 +671,8 @@ class TrafficLog(can.Listener):
         The client whose bus is recorded (from now until :meth:`close`).
     path : path-like
         Output file; the suffix selects the format (``.asc``, ``.blf``, or another of the
-        python-can log formats in :data:`can.io.MESSAGE_WRITERS`; no compressed ``.gz``).
+        python-can log formats in :data:`can.io.MESSAGE_WRITERS`, optionally gzip-compressed
+        with a further ``.gz``).
 
     Raises
     ------
@@ -680,11 +682,20 @@ class TrafficLog(can.Listener):
 
     def __init__(self, client: SlowControl, path: str | Path) -> None:
         self.path = Path(path)
-        suffix = self.path.suffix.lower()
-        if suffix not in can.io.MESSAGE_WRITERS:
+        suffixes = [suffix.lower() for suffix in self.path.suffixes]
+        compressed = len(suffixes) >= 2 and suffixes[-1] == ".gz"  # the format comes before
+        log_format = suffixes[-2] if compressed else "".join(suffixes[-1:])
+        if log_format not in can.io.MESSAGE_WRITERS:
             msg = (
-                f"path={str(self.path)!r}: suffix {suffix!r} is not a CAN log format; use one "
-                f"of {', '.join(sorted(can.io.MESSAGE_WRITERS))}"
+                f"path={str(self.path)!r} names no CAN log format; end it in one of "
+                f"{', '.join(sorted(can.io.MESSAGE_WRITERS))} (optionally followed by .gz)"
+            )
+            raise SlowControlError(msg)
+        writer = can.io.MESSAGE_WRITERS[log_format]
+        if compressed and not issubclass(writer, can.io.generic.TextIOMessageWriter):
+            msg = (
+                f"path={str(self.path)!r}: {log_format} logs cannot be gzip-compressed; "
+                "compress a text format (.asc, .csv, .log, .trc, .txt)"
             )
             raise SlowControlError(msg)
         notifier = client.network.notifier
@@ -695,9 +706,15 @@ class TrafficLog(can.Listener):
         self._lock = threading.Lock()  # writer use: notifier thread against close
         self._closed = False
         self._error: Exception | None = None
+        self._writer: can.io.generic.MessageWriter
         with contextlib.ExitStack() as stack:
             temporary = stack.enter_context(h5io.atomic_output(self.path))
-            self._writer = can.io.MESSAGE_WRITERS[suffix](temporary)
+            if compressed:  # python-can picks compression by the name; the temporary has none
+                text = cast("type[can.io.generic.TextIOMessageWriter]", writer)  # checked above
+                stream = gzip.open(temporary, "wt", encoding="utf-8")  # noqa: SIM115 - owned by
+                self._writer = text(file=stream)  # the writer, which closes it on stop()
+            else:
+                self._writer = writer(temporary)
             self._output = stack.pop_all()
         self._notifier.add_listener(self)
 

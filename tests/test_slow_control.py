@@ -325,7 +325,7 @@ def _probe_numbers(path: Path) -> list[int]:
         ]
 
 
-@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+@pytest.mark.parametrize("suffix", [".asc", ".blf", ".asc.gz"])
 def test_traffic_log_holds_every_frame(
     client: SlowControl, channel: str, tmp_path: Path, suffix: str
 ) -> None:
@@ -367,7 +367,9 @@ def test_failed_or_aborted_traffic_log_leaves_no_file(client: SlowControl, tmp_p
     assert log not in client.network.notifier.listeners
     log.close()  # after abort: nothing left to do, still no file
     assert list(tmp_path.iterdir()) == []
-    with pytest.raises(SlowControlError, match=r"suffix '\.h5' .* \.asc, \.blf"):
+    with pytest.raises(
+        SlowControlError, match=r"traffic\.h5' names no CAN log format.* \.asc, \.blf"
+    ):
         TrafficLog(client, tmp_path / "traffic.h5")
     assert list(tmp_path.iterdir()) == []
 
@@ -463,3 +465,9 @@ def test_traffic_log_close_waits_for_the_frame_being_written(
     assert client.network.notifier is not None
     assert client.network.notifier.exception is None
     assert _probe_numbers(path) == [7]  # the frame in flight is in the file, whole
+
+
+def test_binary_logs_cannot_be_gzipped(client: SlowControl, tmp_path: Path) -> None:
+    with pytest.raises(SlowControlError, match=r"\.blf logs cannot be gzip-compressed"):
+        TrafficLog(client, tmp_path / "traffic.blf.gz")
+    assert list(tmp_path.iterdir()) == []
