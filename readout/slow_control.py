@@ -671,8 +671,8 @@ class TrafficLog(can.Listener):
         The client whose bus is recorded (from now until :meth:`close`).
     path : path-like
         Output file; the suffix selects the format (``.asc``, ``.blf``, or another of the
-        python-can log formats in :data:`can.io.MESSAGE_WRITERS`, optionally gzip-compressed
-        with a further ``.gz``).
+        python-can log formats in :data:`can.io.MESSAGE_WRITERS`); a text format may be
+        gzip-compressed with a further ``.gz`` (``traffic.asc.gz``).
 
     Raises
     ------
