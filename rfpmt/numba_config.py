@@ -1,21 +1,82 @@
 """One place that decides how numba kernels are compiled.
 
 Every kernel in the toolkit is decorated with :func:`kernel` (``numba.njit`` with ``nogil`` and
-an on-disk cache). Set ``RFPMT_NUMBA_CACHE=0`` to switch the cache off, e.g. on a read-only
-install; ``NUMBA_DISABLE_JIT=1`` (numba's own switch) runs the pure-Python forms.
+an on-disk cache). Set ``RFPMT_NUMBA_CACHE=0`` to switch the cache off; ``NUMBA_DISABLE_JIT=1``
+(numba's own switch) runs the pure-Python forms.
+
+numba's cache notices a change of a kernel's own source file, not of the kernels it calls in
+other modules: after an edit of :mod:`rfpmt.dsp.rf_removal`, say, a cached
+:mod:`rfpmt.dsp.fused` kernel would still run the old code. So the kernels of this package are
+cached in a folder named after a digest of all its sources (:func:`cache_folder`, under
+``NUMBA_CACHE_DIR`` or ``~/.cache/rfpmt/numba``): any change of the package compiles afresh, an
+unchanged install keeps its cache. Folders unused for :data:`CACHE_KEEP_DAYS` are removed.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import shutil
+import time
 from collections.abc import Callable
-from typing import Any, TypeVar, cast
+from pathlib import Path
+from typing import Any, Final, TypeVar, cast
 
 import numba
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 CACHE: bool = os.environ.get("RFPMT_NUMBA_CACHE", "1") not in {"0", "false", "no", "off"}
+
+CACHE_KEEP_DAYS: Final = 30
+"""Cache folders of other source digests unused for this many days are removed."""
+
+PACKAGE: Final = Path(__file__).resolve().parent
+
+
+def source_digest(root: Path = PACKAGE) -> str:
+    """Digest of the names and contents of every ``.py`` file under ``root`` (16 hex digits).
+
+    The package's subpackages may be symbolic links (a development checkout): they are
+    followed.
+    """
+    digest = hashlib.blake2b(digest_size=8)
+    for folder, subfolders, files in os.walk(root, followlinks=True):
+        subfolders[:] = sorted(name for name in subfolders if name != "__pycache__")
+        for name in sorted(files):
+            if name.endswith(".py"):
+                path = Path(folder, name)
+                digest.update(path.relative_to(root).as_posix().encode())
+                digest.update(b"\0")
+                digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def cache_folder(base: Path | None = None) -> Path:
+    """The numba cache folder of this package's sources: ``base / "rfpmt-<digest>"``.
+
+    ``base`` defaults to ``NUMBA_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/rfpmt/numba``
+    (``~/.cache/rfpmt/numba``). Sibling folders of other digests whose last use lies more
+    than :data:`CACHE_KEEP_DAYS` days back are removed.
+    """
+    if base is None:
+        given = os.environ.get("NUMBA_CACHE_DIR")
+        home = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+        base = Path(given) if given else Path(home) / "rfpmt" / "numba"
+    folder = base / f"rfpmt-{source_digest()}"
+    try:  # a read-only or shared base is fine: numba then falls back to its own places
+        if folder.is_dir():
+            os.utime(folder)  # the last use, for the clean-up by other versions
+        limit = time.time() - CACHE_KEEP_DAYS * 86400.0
+        for old in base.glob("rfpmt-*"):
+            if old != folder and old.stat().st_mtime < limit:
+                shutil.rmtree(old, ignore_errors=True)
+    except OSError:
+        pass
+    return folder
+
+
+_FOLDER: Final = str(cache_folder()) if CACHE else ""
 
 
 def kernel(*signatures: Any, **options: Any) -> Callable[[F], F]:
@@ -43,8 +104,15 @@ def kernel(*signatures: Any, **options: Any) -> Callable[[F], F]:
             # dispatcher, so that code and tests comparing the two forms still run
             func.py_func = func  # type: ignore[attr-defined]
             return func
-        if signatures:
-            return cast(F, numba.njit(list(signatures), **settings)(func))
-        return cast(F, numba.njit(**settings)(func))
+        jit = numba.njit(list(signatures), **settings) if signatures else numba.njit(**settings)
+        # numba picks the cache location of a kernel when it is decorated, from its
+        # global CACHE_DIR: point it at this package's folder for that moment only, so
+        # that other numba users in the process keep theirs
+        previous = numba.config.CACHE_DIR  # type: ignore[attr-defined]
+        numba.config.CACHE_DIR = _FOLDER  # type: ignore[attr-defined]
+        try:
+            return cast(F, jit(func))
+        finally:
+            numba.config.CACHE_DIR = previous  # type: ignore[attr-defined]
 
     return decorate

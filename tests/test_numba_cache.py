@@ -1,0 +1,69 @@
+"""The numba cache folder of the package: keyed by a digest of all its sources."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from rfpmt import numba_config
+
+
+def _tree(root: Path) -> None:
+    (root / "sub").mkdir(parents=True)
+    (root / "__pycache__").mkdir()
+    (root / "a.py").write_text("x = 1\n")
+    (root / "sub" / "b.py").write_text("y = 2\n")
+
+
+def test_digest_follows_every_source_and_nothing_else(tmp_path: Path) -> None:
+    _tree(tmp_path)
+    first = numba_config.source_digest(tmp_path)
+    assert len(first) == 16
+    assert numba_config.source_digest(tmp_path) == first
+    (tmp_path / "__pycache__" / "c.py").write_text("ignored\n")
+    (tmp_path / "notes.txt").write_text("not a source\n")
+    assert numba_config.source_digest(tmp_path) == first
+    (tmp_path / "sub" / "b.py").write_text("y = 3\n")  # a callee in another module changed
+    changed = numba_config.source_digest(tmp_path)
+    assert changed != first
+    (tmp_path / "sub" / "b.py").rename(tmp_path / "b.py")  # same content, other place
+    assert numba_config.source_digest(tmp_path) not in {first, changed}
+
+
+def test_cache_folder_prunes_only_long_unused_siblings(tmp_path: Path) -> None:
+    old = tmp_path / "rfpmt-0000000000000000"
+    recent = tmp_path / "rfpmt-1111111111111111"
+    other = tmp_path / "someone-else"
+    for folder in (old, recent, other):
+        folder.mkdir()
+    stale = time.time() - (numba_config.CACHE_KEEP_DAYS + 1) * 86400.0
+    os.utime(old, (stale, stale))
+    os.utime(other, (stale, stale))
+    folder = numba_config.cache_folder(tmp_path)
+    assert folder == tmp_path / f"rfpmt-{numba_config.source_digest()}"
+    assert not old.exists()
+    assert recent.is_dir()
+    assert other.is_dir()  # not ours
+
+
+def test_kernels_cache_in_the_digest_folder_only(tmp_path: Path) -> None:
+    script = (
+        "import numpy as np, numba\n"
+        "from rfpmt.dsp import fused\n"
+        "fused.pre_trigger_stats(np.arange(8.0), 0, 8)\n"
+        "print(numba.config.CACHE_DIR)\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "RFPMT_NUMBA_CACHE": "1"}
+    env.pop("NUMBA_DISABLE_JIT", None)
+    result = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=env, check=True
+    )
+    assert result.stdout.strip() == str(tmp_path)  # numba's own setting is left as it was
+    cached = [path.relative_to(tmp_path) for path in tmp_path.rglob("*.nbi")]
+    assert cached
+    digest = f"rfpmt-{numba_config.source_digest()}"
+    assert all(path.parts[0] == digest for path in cached)
+    assert any("pre_trigger_stats" in path.name for path in cached)
