@@ -121,7 +121,8 @@ class SocketcandBroker:
         with self._lock:
             serving = list(self._serving)
         for thread in serving:
-            thread.join(timeout=2.0)
+            if thread.ident is not None:  # registered but not started if the join timed out
+                thread.join(timeout=2.0)
         self._server.close()
 
     def __enter__(self) -> Self:

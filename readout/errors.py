@@ -41,3 +41,7 @@ class TrappedLightError(ReadoutValueError):
 
 class TrappedLightWarning(RfpmtWarning):
     """A simulated radiator let no photon out (all trapped by total internal reflection)."""
+
+
+class SlowControlValueError(SlowControlError, ValueError):
+    """A slow-control argument out of its valid range (e.g. a log file of no known format)."""

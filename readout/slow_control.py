@@ -54,6 +54,7 @@ from rfpmt.readout.errors import (
     NodeTimeoutError,
     SafetyLimitError,
     SlowControlError,
+    SlowControlValueError,
 )
 
 HV_CHANNELS: Final[tuple[str, ...]] = dev.HV_CHANNELS
@@ -650,6 +651,12 @@ class SlowControl:
         self.close()
 
 
+def _text_log_formats() -> list[str]:
+    """Suffixes of the python-can log formats written as text (those that gzip)."""
+    text = can.io.generic.TextIOMessageWriter
+    return sorted(key for key, kind in can.io.MESSAGE_WRITERS.items() if issubclass(kind, text))
+
+
 class TrafficLog(can.Listener):
     """Every frame on a client's bus to a python-can log file (``.asc``, ``.blf``, ...).
 
@@ -690,14 +697,14 @@ class TrafficLog(can.Listener):
                 f"path={str(self.path)!r} names no CAN log format; end it in one of "
                 f"{', '.join(sorted(can.io.MESSAGE_WRITERS))} (optionally followed by .gz)"
             )
-            raise SlowControlError(msg)
+            raise SlowControlValueError(msg)
         writer = can.io.MESSAGE_WRITERS[log_format]
         if compressed and not issubclass(writer, can.io.generic.TextIOMessageWriter):
             msg = (
                 f"path={str(self.path)!r}: {log_format} logs cannot be gzip-compressed; "
-                "compress a text format (.asc, .csv, .log, .trc, .txt)"
+                f"compress a text format ({', '.join(_text_log_formats())})"
             )
-            raise SlowControlError(msg)
+            raise SlowControlValueError(msg)
         notifier = client.network.notifier
         if notifier is None:
             msg = "the client is not connected to a bus"
@@ -711,8 +718,10 @@ class TrafficLog(can.Listener):
             temporary = stack.enter_context(h5io.atomic_output(self.path))
             if compressed:  # python-can picks compression by the name; the temporary has none
                 text = cast("type[can.io.generic.TextIOMessageWriter]", writer)  # checked above
-                stream = gzip.open(temporary, "wt", encoding="utf-8")  # noqa: SIM115 - owned by
-                self._writer = text(file=stream)  # the writer, which closes it on stop()
+                with contextlib.ExitStack() as opened:  # closed here if the writer fails
+                    stream = opened.enter_context(gzip.open(temporary, "wt", encoding="utf-8"))
+                    self._writer = text(file=stream)
+                    opened.pop_all()  # the writer owns the stream: it closes it on stop()
             else:
                 self._writer = writer(temporary)
             self._output = stack.pop_all()
@@ -744,7 +753,15 @@ class TrafficLog(can.Listener):
                 return False
             self._notifier.remove_listener(self)
             self._closed = True
-            self._writer.stop()
+            try:
+                self._writer.stop()  # the last flush (and a gzip trailer) may fail
+            except OSError as error:
+                file = getattr(self._writer, "file", None)
+                if file is not None:  # the log is discarded: at least release the file
+                    with contextlib.suppress(OSError):
+                        file.close()
+                msg = f"traffic log {self.path}: the log could not be completed ({error})"
+                raise SlowControlError(msg) from error
         return True
 
     def close(self) -> None:

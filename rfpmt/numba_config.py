@@ -61,8 +61,11 @@ def cache_folder(base: Path | None = None) -> Path:
     """
     if base is None:
         given = os.environ.get("NUMBA_CACHE_DIR")
-        home = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-        base = Path(given) if given else Path(home) / "rfpmt" / "numba"
+        if given:
+            base = Path(given)
+        else:
+            home = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+            base = Path(home) / "rfpmt" / "numba"
     folder = base / f"rfpmt-{source_digest()}"
     try:  # a read-only or shared base is fine: numba then falls back to its own places
         if folder.is_dir():
@@ -76,7 +79,19 @@ def cache_folder(base: Path | None = None) -> Path:
     return folder
 
 
-_FOLDER: Final = str(cache_folder()) if CACHE else ""
+def _package_folder() -> str:
+    """:func:`cache_folder`, or ``""`` (numba's own places) when it cannot be found.
+
+    Without a home folder (no ``HOME``, a user unknown to the system, as in some containers)
+    or with unreadable sources, importing the package must still work.
+    """
+    try:
+        return str(cache_folder())
+    except (OSError, RuntimeError):
+        return ""
+
+
+_FOLDER: Final = _package_folder() if CACHE else ""
 
 
 def kernel(*signatures: Any, **options: Any) -> Callable[[F], F]:

@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from rfpmt import numba_config
 
 
@@ -67,3 +69,16 @@ def test_kernels_cache_in_the_digest_folder_only(tmp_path: Path) -> None:
     digest = f"rfpmt-{numba_config.source_digest()}"
     assert all(path.parts[0] == digest for path in cached)
     assert any("pre_trigger_stats" in path.name for path in cached)
+
+
+def test_no_home_folder_falls_back_to_numbas_own_places(monkeypatch: pytest.MonkeyPatch) -> None:
+    def no_home() -> Path:
+        msg = "Could not determine home directory."
+        raise RuntimeError(msg)
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.setattr(Path, "home", staticmethod(no_home))
+    assert numba_config._package_folder() == ""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere")  # given: no home needed
+    assert numba_config._package_folder().startswith("/somewhere/rfpmt-")

@@ -24,6 +24,7 @@ from rfpmt.readout.errors import (
     NodeTimeoutError,
     SafetyLimitError,
     SlowControlError,
+    SlowControlValueError,
 )
 from rfpmt.readout.slow_control import (
     HV_CHANNELS,
@@ -368,7 +369,7 @@ def test_failed_or_aborted_traffic_log_leaves_no_file(client: SlowControl, tmp_p
     log.close()  # after abort: nothing left to do, still no file
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(
-        SlowControlError, match=r"traffic\.h5' names no CAN log format.* \.asc, \.blf"
+        SlowControlValueError, match=r"traffic\.h5' names no CAN log format.* \.asc, \.blf"
     ):
         TrafficLog(client, tmp_path / "traffic.h5")
     assert list(tmp_path.iterdir()) == []
@@ -390,6 +391,22 @@ def test_traffic_log_write_failure_stays_off_the_notifier_thread(
     assert client.network.notifier is not None
     assert client.network.notifier.exception is None
     with pytest.raises(SlowControlError, match=r"traffic\.asc: a frame could not be written"):
+        log.close()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_traffic_log_that_cannot_be_completed_is_discarded(
+    client: SlowControl, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def flush_fails(self: can.ASCWriter) -> None:
+        del self
+        raise OSError(28, "No space left on device")
+
+    path = tmp_path / "traffic.asc"
+    log = TrafficLog(client, path)
+    client.hv.status("MCP-in")
+    monkeypatch.setattr(can.ASCWriter, "stop", flush_fails)
+    with pytest.raises(SlowControlError, match=r"traffic\.asc: the log could not be completed"):
         log.close()
     assert list(tmp_path.iterdir()) == []
 
@@ -468,6 +485,8 @@ def test_traffic_log_close_waits_for_the_frame_being_written(
 
 
 def test_binary_logs_cannot_be_gzipped(client: SlowControl, tmp_path: Path) -> None:
-    with pytest.raises(SlowControlError, match=r"\.blf logs cannot be gzip-compressed"):
+    with pytest.raises(
+        SlowControlValueError, match=r"\.blf logs cannot be gzip-compressed.*\.asc, \.csv"
+    ):
         TrafficLog(client, tmp_path / "traffic.blf.gz")
     assert list(tmp_path.iterdir()) == []
