@@ -30,7 +30,7 @@ import numpy.typing as npt
 from rfpmt.dsp.chain import Chain, load_chain
 from rfpmt.dsp.errors import DspValueError, WaveformFileError
 from rfpmt.dsp.flags import count_flags
-from rfpmt.dsp.pulses import PULSE_DTYPE, STATUS_DTYPE, ChainLike, process_waveforms
+from rfpmt.dsp.pulses import PULSE_DTYPE, STATUS_DTYPE, ChainLike, run_chain, warn_silent
 from rfpmt.errors import DataFileError
 from rfpmt.h5io import TableAppender, atomic_output, open_input, write_provenance
 
@@ -138,7 +138,13 @@ def process_file(
     -------
     dict
         ``n_waveforms``, ``n_samples``, ``n_hits``, ``flags`` (hit counts per flag),
-        ``waveform_flags``, ``seconds`` and ``samples_per_second``.
+        ``waveform_flags``, ``no_thresholds`` (waveforms without pre-trigger noise while
+        ``hits.noise_floor`` is 0), ``seconds`` and ``samples_per_second``.
+
+    Warns
+    -----
+    DspWarning
+        Once per run, if some waveforms got no thresholds (``no_thresholds > 0``).
 
     Raises
     ------
@@ -174,6 +180,7 @@ def process_file(
             write_provenance(out, {**chain.source, "input": os.fspath(in_path)}, None)
             out.attrs["input_config_hash"] = str(source.attrs.get("config_hash", ""))
             out.attrs["summary_json"] = json.dumps(summary, sort_keys=True)
+    warn_silent(summary["no_thresholds"], n_rows, stacklevel=2)  # once for the whole run
     summary["seconds"] = time.perf_counter() - began
     summary["samples_per_second"] = n_rows * n_samples / max(summary["seconds"], 1e-12)
     return summary
@@ -214,6 +221,7 @@ def _stream(
     flag_totals: dict[str, int] = {}
     wf_totals: dict[str, int] = {}
     n_hits = 0
+    n_silent = 0
     with h5py.File(temporary, "w") as out:
         hits = _Buffered(out, "hits", hit_units)
         statuses = _Buffered(out, "waveform_status", status_units)
@@ -242,7 +250,8 @@ def _stream(
                     f"{source.filename}: /waveforms/t0 has non-finite values in rows {start}:{stop}"
                 )
                 raise WaveformFileError(msg)
-            pulses, status = process_waveforms(values, float(dt[0]), chain, threads=threads)
+            pulses, status, silent = run_chain(values, float(dt[0]), chain, threads, None)
+            n_silent += silent
             local = pulses["wf"]
             hits.add(
                 {
@@ -291,6 +300,7 @@ def _stream(
         "n_waveforms": n_rows,
         "n_samples": n_samples,
         "n_hits": n_hits,
+        "no_thresholds": n_silent,
         "flags": flag_totals,
         "waveform_flags": wf_totals,
     }

@@ -165,6 +165,21 @@ def process_waveforms(
     ChainConfigError
         Invalid configuration, or one that does not fit the record.
     """
+    pulses, status, silent = run_chain(waveforms, dt, config, threads, saturation)
+    warn_silent(silent, status.shape[0], stacklevel=2)
+    return pulses, status
+
+
+def run_chain(
+    waveforms: npt.ArrayLike,
+    dt: float,
+    config: ChainLike,
+    threads: int | None,
+    saturation: tuple[float, float] | None,
+) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void], int]:
+    """:func:`process_waveforms` without its warning: also returns the number of waveforms
+    left without thresholds (no pre-trigger noise and ``hits.noise_floor`` 0), for callers
+    that process a run in chunks and warn once (:func:`warn_silent`)."""
     raw = _check_waveforms(waveforms, dt)
     chain = load_chain(config)
     limits = saturation if saturation is not None else _saturation_default(raw.dtype)
@@ -175,16 +190,24 @@ def process_waveforms(
         slots, status = run_fused(raw, resolved, chain.precision, chain.block, workers)
     else:
         slots, status = run_composable(raw, chain, resolved)
+    silent = 0
     if resolved.analysis.noise_floor == 0.0:
         silent = int(np.count_nonzero(~(status.rms_shaped > 0.0)))
-        if silent:
-            msg = (
-                f"{silent} of {raw.shape[0]} waveforms have no noise in the pre-trigger region "
-                "and hits.noise_floor is 0: they get no thresholds and no hits (flags NO_PULSE, "
-                "NOISE_ZERO); set hits.noise_floor (input units) for noiseless records"
-            )
-            warnings.warn(msg, DspWarning, stacklevel=2)
-    return pulse_table(slots, status, float(dt)), status_table(status)
+    return pulse_table(slots, status, float(dt)), status_table(status), silent
+
+
+def warn_silent(silent: int, total: int, stacklevel: int) -> None:
+    """Warn (:class:`DspWarning`) that ``silent`` of ``total`` waveforms got no thresholds.
+
+    ``stacklevel`` as :func:`warnings.warn` sees it from the caller of this function.
+    """
+    if silent:
+        msg = (
+            f"{silent} of {total} waveforms have no noise in the pre-trigger region "
+            "and hits.noise_floor is 0: they get no thresholds and no hits (flags NO_PULSE, "
+            "NOISE_ZERO); set hits.noise_floor (input units) for noiseless records"
+        )
+        warnings.warn(msg, DspWarning, stacklevel=stacklevel + 1)
 
 
 def pulse_table(slots: HitSlots, status: WaveformStatus, dt: float) -> npt.NDArray[np.void]:
@@ -247,4 +270,6 @@ def find_pulses(
     >>> len(pulses), bool(np.all(np.abs(pulses["time"] - 99.35) < 0.05))
     (4, True)
     """
-    return process_waveforms(waveforms, dt, config)[0]
+    pulses, status, silent = run_chain(waveforms, dt, config, None, None)
+    warn_silent(silent, status.shape[0], stacklevel=2)
+    return pulses

@@ -9,13 +9,15 @@ such records get no hits, with a warning that says what to set.
 from __future__ import annotations
 
 import math
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hepunits import ns
 from scipy import signal
 
-from rfpmt.dsp import find_pulses, process_waveforms, synthetic
+from rfpmt.dsp import find_pulses, process_file, process_waveforms, synthetic
 from rfpmt.dsp.chain import load_chain, quantisation_floor, resolve, stage_sos
 from rfpmt.dsp.errors import ChainConfigError, DspWarning
 from rfpmt.dsp.flags import NO_PULSE, NOISE_ZERO
@@ -76,3 +78,21 @@ def test_noiseless_floats_warn_and_give_no_hits() -> None:
 def test_bad_noise_floor_is_refused(value: object) -> None:
     with pytest.raises(ChainConfigError, match=r"hits\.noise_floor"):
         load_chain({"hits": {"noise_floor": value}})
+
+
+def test_a_noiseless_run_without_floor_warns_once_at_the_caller(tmp_path: Path) -> None:
+    raw, _ = _noiseless(12)
+    path = tmp_path / "run.h5"
+    synthetic.write_waveform_file(path, raw, DT)
+    config = {"rf": {"method": "none"}, "hits": {"noise_floor": 0.0}}  # "auto" would floor
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        summary = process_file(path, tmp_path / "hits.h5", config, chunk_rows=5)
+    ours = [w for w in caught if issubclass(w.category, DspWarning)]
+    assert len(ours) == 1  # three chunks, one warning
+    assert "12 of 12 waveforms have no noise" in str(ours[0].message)
+    assert ours[0].filename == __file__  # points at the caller, not into rfpmt
+    assert summary["no_thresholds"] == 12
+    with pytest.warns(DspWarning) as record:
+        find_pulses(raw.astype(np.float64), DT, {"rf": {"method": "none"}})
+    assert record[0].filename == __file__
