@@ -145,3 +145,32 @@ def test_flag_counts() -> None:
     assert counts["pileup"] == 2
     assert counts["saturated"] == 1
     assert counts["no_pulse"] == 0
+
+
+@given(
+    y=arrays(np.float64, st.integers(1, 300), elements=st.floats(-5, 20)),
+    tile=st.integers(1, 40),
+    arm=st.floats(1, 10),
+    hysteresis=st.floats(0, 5),
+    min_gap=st.integers(0, 12),
+    prominence=st.floats(0.5, 30),
+)
+def test_tile_skipping_finds_the_same_hits(
+    y: np.ndarray, tile: int, arm: float, hysteresis: float, min_gap: int, prominence: float
+) -> None:
+    # the tile maxima only let the scan skip tiles that cannot arm: any tile size (a ragged
+    # last tile included) gives the hits of the scan of every sample
+    n_tiles = -(-y.size // tile)
+    padded = np.full(n_tiles * tile, -np.inf)
+    padded[: y.size] = y
+    tile_max = padded.reshape(n_tiles, tile).max(axis=1)
+    results = []
+    for bounds, size in ((EVERYTHING, y.size), (tile_max, tile)):
+        starts = np.zeros(8, np.int64)
+        stops = np.zeros(8, np.int64)
+        bits = np.zeros(8, np.uint32)
+        n, overflow = find_hits(
+            y, bounds, size, arm, arm - hysteresis, min_gap, prominence, 3, starts, stops, bits
+        )
+        results.append((n, overflow, starts[:n].tolist(), stops[:n].tolist(), bits[:n].tolist()))
+    assert results[0] == results[1]

@@ -351,6 +351,17 @@ class TestAnalysisAndFused:
         scale = 1e-6 * np.abs(v).sum()
         np.testing.assert_allclose(outs[0][0], [v @ cos_w, v @ sin_w], atol=scale)
 
+    @pytest.mark.parametrize("width", [3, 8, 11])
+    def test_transpose_rows_compiled_python(self, rng: np.random.Generator, width: int) -> None:
+        m = 21  # two whole groups of 8 rows and a ragged one of 5
+        block = rng.integers(-3000, 3000, (width, m)).astype(np.int16)
+        for function in (fused.transpose_rows, fused.transpose_rows.py_func):
+            xt = np.full((m, 16), np.nan, np.float32)
+            rows = [function(block, xt, width, t0) for t0 in (0, 8, 16)]
+            assert rows == [8, 8, 5]
+            np.testing.assert_array_equal(xt[:, :width], block.T)
+            assert np.isnan(xt[:, width:]).all()  # lanes beyond the width are left alone
+
     @pytest.mark.parametrize("m", [64, 70])
     @pytest.mark.parametrize("notch", [False, True])
     def test_transpose_and_shape_compiled_python_and_scipy(

@@ -21,6 +21,7 @@ from rfpmt.dsp import find_pulses, process_file, process_waveforms, synthetic
 from rfpmt.dsp.chain import load_chain, quantisation_floor, resolve, stage_sos
 from rfpmt.dsp.errors import ChainConfigError, DspWarning
 from rfpmt.dsp.flags import NO_PULSE, NOISE_ZERO
+from rfpmt.dsp.shaping import notch_sos
 
 DT = 0.2 * ns
 N_SAMPLES = 512
@@ -47,6 +48,13 @@ def test_auto_floor_is_the_shaped_quantisation_noise() -> None:
     rng = np.random.default_rng(5)
     shaped = signal.sosfilt(sos, rng.uniform(-0.5, 0.5, 400_000))[N_SAMPLES:]
     assert abs(shaped.std() / floor - 1.0) < 0.02
+    # with the notch, the noise gain is that of notch and shaping in series
+    notched = load_chain({"rf": {"method": "notch"}})
+    both = np.concatenate([notch_sos(notched.rf_frequency, notched.rf_quality, DT), sos])
+    gain = math.sqrt(float(np.sum(signal.sosfilt(both, impulse) ** 2)))
+    np.testing.assert_allclose(
+        quantisation_floor(notched, DT, N_SAMPLES), gain / math.sqrt(12.0), rtol=1e-12
+    )
     resolved = resolve(chain, DT, N_SAMPLES, (0.0, 4095.0), quantised=True)
     assert resolved.analysis.noise_floor == floor
     assert resolve(chain, DT, N_SAMPLES, (0.0, 4095.0)).analysis.noise_floor == 0.0
