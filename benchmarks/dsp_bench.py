@@ -239,7 +239,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
         repeats, lambda: process_waveforms(raw[:n], DT, {"threads": 1, "rf": {"method": "none"}})
     )
     fit = (with_fit - without) / (n * n_samples) - times[1][1]
-    times.insert(2, ("RF fit from the sums (masks, left-out tiles, solves)", fit))
+    times.insert(2, ("RF fit from the sums (estimate: full - no fit - row sums)", fit))
     return times
 
 

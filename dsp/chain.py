@@ -7,7 +7,9 @@ replaces the default one). Every time or frequency is a string with a unit (``"3
 :class:`~rfpmt.dsp.errors.ChainConfigError` naming the key (``hits.arm``, ``shaping[0].order``).
 
 :func:`resolve` turns a chain into the numbers the kernels take for one sample spacing and
-record length: sections, sample counts and an :class:`~rfpmt.dsp.analysis.AnalysisParams`.
+record length: sections, sample counts and an :class:`~rfpmt.dsp.analysis.AnalysisParams`,
+with the ``"auto"`` noise floor of :func:`quantisation_floor` for integer records.
+:func:`shape_rows` runs the chain's shaping stages along rows (the composable tier).
 """
 
 from __future__ import annotations
@@ -79,7 +81,10 @@ class Stage:
 
 @dataclasses.dataclass(frozen=True)
 class Chain:
-    """A validated processing chain (times in ns, frequencies in 1/ns, hepunits)."""
+    """A validated processing chain (times in ns, frequencies in 1/ns, hepunits).
+
+    ``noise_floor`` is None for ``"auto"`` (see :func:`resolve`).
+    """
 
     polarity: int
     precision: str

@@ -123,10 +123,11 @@ def row_sums(
 ) -> tuple[float, float]:
     """Sums of one raw waveform for the RF fit, in one pass along the (contiguous) row.
 
-    With ``v = sign * row - base`` in the precision of ``cos_w``: per tile of :data:`TILE`
+    With ``v = sign * row - base`` (in the precision of ``cos_w`` for int16 and float32
+    samples; numba's promotion makes it float64 for wider ones): per tile of :data:`TILE`
     samples the sum of ``v`` and the largest ``|v|``; over the whole record the sums of
     ``v cos`` and ``v sin``. The fit over the pulse-free tiles subtracts the left-out tiles
-    from these totals (:func:`fit_excluding`), so no per-tile products are needed.
+    from these totals (:func:`drop_tiles`), so no per-tile products are needed.
 
     Parameters
     ----------
@@ -205,7 +206,10 @@ def drop_tiles(
         Basis sums per tile (:func:`tile_basis_sums`).
     tile_sum : ndarray of float64, shape (n_tiles,)
         Per-tile sums of ``v`` (:func:`row_sums`).
-    kept, keep : ndarray of bool, shape (n_tiles,)
+    kept : ndarray of bool, shape (n_tiles,)
+        The tiles that ``sums`` holds now (all of them for the record totals).
+    keep : ndarray of bool, shape (n_tiles,)
+        The tiles to keep; those of ``kept`` outside it are taken out.
     sums : ndarray of float64, shape (9,)
         Updated in place.
     """
@@ -287,7 +291,7 @@ def transpose_and_shape(
     and keeps the maximum of every lane over tiles of :data:`TILE` rows in ``tile_max``
     (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles.
     Each group of 8 rows is transposed from the raw rows (still in the cache from the
-    row-wise sums) and processed while it is in L1.
+    row-wise passes of the baseline and the RF fit) and processed while it is in L1.
 
     Parameters
     ----------

@@ -150,9 +150,9 @@ class RunConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain dictionary for provenance and ``summary.json``.
 
-        Quantities with a dimension are numbers in a named unit, the unit in the key (as in
-        the ``--json`` output of the mc commands): ``length_mm``, ``rf_frequency_MHz``,
-        ``tts_ns``, ``momentum_MeV`` (MeV/c); pure numbers and names keep their keys.
+        Quantities with a dimension are numbers in one unit per dimension, the unit in the
+        key: ``length_mm``, ``rf_frequency_MHz``, ``tts_ns``, ``momentum_MeV`` (MeV/c); pure
+        numbers and names keep their keys.
         """
         plain = asdict(self)
         for section in ("setup", "triplet", "pair", "detector", "systematics"):
