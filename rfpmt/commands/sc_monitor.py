@@ -22,7 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--duration", type=quantity("time"), default=None, help="stop after this (default: never)"
     )
     parser.add_argument("--output", type=Path, help="HDF5 file for the slow-control time series")
-    parser.add_argument("--traffic", type=Path, help="raw CAN log (.asc or .blf)")
+    parser.add_argument(
+        "--traffic",
+        type=Path,
+        help="raw CAN log (.asc, .blf, any python-can format; .asc.gz compressed)",
+    )
     parser.add_argument("--json", action="store_true", help="one JSON object per sample")
     add_master_arguments(parser)
 
