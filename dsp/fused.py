@@ -259,7 +259,7 @@ def transpose_rows(
     return rows
 
 
-@kernel()
+@kernel(fastmath={"contract"})
 def transpose_and_shape(
     block: npt.NDArray[Any],
     xt: npt.NDArray[np.floating[Any]],
