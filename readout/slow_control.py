@@ -21,6 +21,7 @@ CAN tools read.
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import copy
 import gzip
@@ -657,7 +658,37 @@ def _text_log_formats() -> list[str]:
     return sorted(key for key, kind in can.io.MESSAGE_WRITERS.items() if issubclass(kind, text))
 
 
-class TrafficLog(can.Listener):
+class _AtomicRecording(abc.ABC):
+    """A recording that appears under its final name only if it ends well.
+
+    As a context manager: :meth:`close` (complete and move into place) when the block ends
+    normally, :meth:`abort` (discard, no file left) when it raises.
+    """
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Complete the recording and move it into place."""
+
+    @abc.abstractmethod
+    def abort(self) -> None:
+        """Discard the recording."""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        value: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        if kind is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class TrafficLog(_AtomicRecording, can.Listener):
     """Every frame on a client's bus to a python-can log file (``.asc``, ``.blf``, ...).
 
     The log is written under a temporary name beside ``path`` and renamed to ``path`` only by
@@ -790,20 +821,6 @@ class TrafficLog(can.Listener):
         finally:
             self._output.__exit__(SlowControlError, SlowControlError("traffic log aborted"), None)
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        kind: type[BaseException] | None,
-        value: BaseException | None,
-        traceback: TracebackType | None,
-    ) -> None:
-        if kind is None:
-            self.close()
-        else:
-            self.abort()
-
 
 _COLUMNS: Final[dict[str, str]] = {
     "time": "ns",
@@ -850,7 +867,7 @@ def snapshot_row(snapshot: Mapping[str, Any], t: int) -> dict[str, np.ndarray]:
     return {key: np.asarray(value, dtype=dtypes.get(key, np.float64)) for key, value in row.items()}
 
 
-class SlowControlRecorder:
+class SlowControlRecorder(_AtomicRecording):
     """Stream slow-control snapshots to an HDF5 table ``slow_control`` (LH5 style, atomic).
 
     The file appears under ``path`` only when :meth:`close` succeeds; an exception in between
@@ -908,20 +925,6 @@ class SlowControlRecorder:
     def abort(self) -> None:
         """Discard the recording (no file is left behind)."""
         self._stack.__exit__(SlowControlError, SlowControlError("recording aborted"), None)
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        kind: type[BaseException] | None,
-        value: BaseException | None,
-        traceback: TracebackType | None,
-    ) -> None:
-        if kind is None:
-            self.close()
-        else:
-            self.abort()
 
 
 def iter_samples(client: SlowControl, period: float, duration: float) -> Iterator[dict[str, Any]]:
