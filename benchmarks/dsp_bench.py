@@ -172,6 +172,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     stats = np.zeros((n, 2))
     xt = np.zeros((n_samples, lanes), work)
     yt = np.zeros_like(xt)
+    stage = np.zeros((fused.GROUP, lanes), raw.dtype)
     tile_sum = np.zeros(n_tiles)
     tile_abs = np.zeros(n_tiles)
     zero = np.zeros(lanes, work)
@@ -190,6 +191,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
         for k, w0 in enumerate(range(0, n, lanes)):
             fused.transpose_and_shape(
                 raw[w0 : w0 + lanes],
+                stage,
                 xt,
                 yt,
                 lanes,

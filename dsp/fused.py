@@ -4,14 +4,15 @@ baseline -> RF pickup fit and subtraction (or notch) -> recursive shaping -> hit
 leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256):
 
 1. row by row (contiguous, vectorised along time): pre-trigger mean and RMS, then for the RF
-   fit the per-tile sums and maxima of the baseline-subtracted samples and the record sums of
-   their products with the RF basis (:func:`row_sums`); the fit over the pulse-free tiles
-   takes the few left-out tiles off those totals (:func:`drop_tiles`);
-2. sample-major (:func:`transpose_and_shape`): the raw block is transposed 8 x 8 tiles at a
-   time into ``(n_samples, lanes)`` in the working precision (float32 or float64) and, while
-   those rows are in L1, corrected and shaped with samples outside and waveforms inside, so
-   the recursions that are sequential in time run side by side for neighbouring waveforms
-   and LLVM emits SIMD code for them;
+   fit (:func:`fit_block`) the per-tile sums and maxima of the baseline-subtracted samples
+   and the record sums of their products with the RF basis (:func:`row_sums`); the fit over
+   the pulse-free tiles takes the few left-out tiles off those totals (:func:`drop_tiles`);
+   the tile masks are found for all lanes of the block at once;
+2. sample-major (:func:`transpose_and_shape`): the raw block is transposed a few rows at a
+   time (:func:`transpose_group`) into ``(n_samples, lanes)`` in the working precision
+   (float32 or float64) and, while those rows are in L1, corrected and shaped with samples
+   outside and waveforms inside, so the recursions that are sequential in time run side by
+   side for neighbouring waveforms and LLVM emits SIMD code for them;
 3. per waveform: the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) on the
    columns of the block, skipping the tiles whose maximum is below the arm threshold.
 
@@ -195,8 +196,8 @@ def drop_tiles(
     ``sums`` (the 9 sums of :func:`rfpmt.dsp.rf_removal.solve_rf`) holds the sums over the
     tiles of ``kept``; on return, over the tiles of ``kept & keep``. Starting from the record
     totals, the fit over the pulse-free tiles costs only the few left-out tiles (the pulses
-    and their guards), whose products are summed here from the raw samples; the second fit
-    takes out only the tiles that the first one kept.
+    and their guards), whose products are summed here from the raw samples, one loop per run
+    of neighbouring tiles; the second fit takes out only the tiles that the first one kept.
 
     Parameters
     ----------
@@ -217,15 +218,21 @@ def drop_tiles(
     sign_w = work(sign)
     base_w = work(base)
     n = row.shape[0]
-    for j in range(keep.shape[0]):
+    n_tiles = keep.shape[0]
+    j = 0
+    while j < n_tiles:
         if keep[j] or not kept[j]:
+            j += 1
             continue
-        for k in range(6):
-            sums[k] -= basis[k, j]
-        sums[8] -= tile_sum[j]
+        first = j  # a run of tiles to take out: its products in one loop
+        while j < n_tiles and kept[j] and not keep[j]:
+            for k in range(6):
+                sums[k] -= basis[k, j]
+            sums[8] -= tile_sum[j]
+            j += 1
         sum_c = work(0.0)
         sum_s = work(0.0)
-        for t in range(j * TILE, min((j + 1) * TILE, n)):
+        for t in range(first * TILE, min(j * TILE, n)):
             v = sign_w * row[t] - base_w
             sum_c += v * cos_w[t]
             sum_s += v * sin_w[t]
@@ -233,35 +240,86 @@ def drop_tiles(
         sums[7] -= sum_s
 
 
-@kernel(inline="always")
-def transpose_rows(
-    block: npt.NDArray[Any], xt: npt.NDArray[np.floating[Any]], width: int, t0: int
-) -> int:
-    """Copy ``block[:width, t0:t0 + 8]`` transposed into ``xt[t0:t0 + 8, :width]``.
+GROUP = 4
+"""Rows (samples) per transposed group of :func:`transpose_and_shape`."""
 
-    Whole 8 x 8 tiles run in loops of constant length, which LLVM unrolls into register
-    transposes; the last lanes and a last group of fewer than 8 rows take plain loops.
-    Returns the number of rows copied (8, or fewer at the end of the record).
+_LOW16 = np.uint64(0x0000FFFF0000FFFF)
+_HIGH16 = np.uint64(0xFFFF0000FFFF0000)
+_LOW32 = np.uint64(0x00000000FFFFFFFF)
+_HIGH32 = np.uint64(0xFFFFFFFF00000000)
+
+
+@kernel(inline="always")
+def transpose_group(
+    block: npt.NDArray[Any],
+    stage: npt.NDArray[Any],
+    words: npt.NDArray[np.uint64],
+    out: npt.NDArray[np.uint64],
+    width: int,
+    t0: int,
+) -> int:
+    """Copy ``block[:width, t0:t0 + GROUP]`` transposed into ``stage[:GROUP, :width]``.
+
+    Two-byte samples (int16, uint16) of records whose length is a multiple of 4 move as
+    64-bit words (``words``, made once per block by the caller): four lanes of four samples are read as four words, transposed with shifts
+    and masks, and written as four words (LLVM leaves a plain element-wise transpose scalar:
+    one load, convert and store per sample, the largest cost of the shaping pass). Other
+    dtypes, the last lanes and a short last group take plain loops.
+
+    Parameters
+    ----------
+    block : ndarray, shape (width, n_samples)
+        Raw waveforms (row-major).
+    stage : ndarray, shape (GROUP, lanes), dtype of ``block``
+        Output rows; ``lanes`` a multiple of 4, ``>= width``.
+    words : ndarray of uint64, shape (width, n_samples / 4) or (0, 0)
+        ``block.view(np.uint64)`` for two-byte samples and ``n_samples % 4 == 0``, else empty
+        (element-wise path).
+    out : ndarray of uint64
+        ``stage.view(np.uint64)``.
+    width : int
+        Lanes in use.
+    t0 : int
+        First sample of the group.
+
+    Returns
+    -------
+    int
+        Rows copied (``GROUP``, or fewer at the end of the record).
     """
-    rows: int = min(8, xt.shape[0] - t0)
-    whole = width // 8 * 8
-    if rows == 8:
-        for w0 in range(0, whole, 8):
-            for i in range(8):
-                for k in range(8):
-                    xt[t0 + k, w0 + i] = block[w0 + i, t0 + k]
-        first = whole
-    else:
-        first = 0
+    n_samples = block.shape[1]
+    rows: int = min(GROUP, n_samples - t0)
+    first = 0
+    if words.shape[0] > 0:
+        q = t0 // 4
+        s16 = np.uint64(16)
+        s32 = np.uint64(32)
+        for p in range(width // 4):
+            w0 = 4 * p
+            r0 = words[w0, q]
+            r1 = words[w0 + 1, q]
+            r2 = words[w0 + 2, q]
+            r3 = words[w0 + 3, q]
+            # sample k of lane i sits in bits 16 k of r_i; swap 16-bit, then 32-bit fields
+            a0 = (r0 & _LOW16) | ((r1 & _LOW16) << s16)  # samples 0, 2 of lanes 0, 1
+            a1 = ((r0 >> s16) & _LOW16) | (r1 & _HIGH16)  # samples 1, 3 of lanes 0, 1
+            a2 = (r2 & _LOW16) | ((r3 & _LOW16) << s16)
+            a3 = ((r2 >> s16) & _LOW16) | (r3 & _HIGH16)
+            out[0, p] = (a0 & _LOW32) | (a2 << s32)
+            out[1, p] = (a1 & _LOW32) | (a3 << s32)
+            out[2, p] = (a0 >> s32) | (a2 & _HIGH32)
+            out[3, p] = (a1 >> s32) | (a3 & _HIGH32)
+        first = width // 4 * 4
     for w in range(first, width):
         for k in range(rows):
-            xt[t0 + k, w] = block[w, t0 + k]
+            stage[k, w] = block[w, t0 + k]
     return rows
 
 
 @kernel(fastmath={"contract"})
 def transpose_and_shape(
     block: npt.NDArray[Any],
+    stage: npt.NDArray[Any],
     xt: npt.NDArray[np.floating[Any]],
     yt: npt.NDArray[np.floating[Any]],
     width: int,
@@ -283,20 +341,23 @@ def transpose_and_shape(
     s2: npt.NDArray[np.float64],
     tile_max: npt.NDArray[np.floating[Any]],
 ) -> None:
-    """Transpose the raw ``block`` and run the sample-major stages on it, 8 rows at a time.
+    """Transpose the raw ``block`` and run the sample-major stages on it, :data:`GROUP` rows at a time.
 
     ``xt = sign * block.T - (level + ca cos + cb sin)``, then the notch sections ``rf_sos``
     in place on ``xt`` (none with the RF fit), then the shaping sections ``sos`` into ``yt``.
     In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger rows into ``s1``, ``s2``
     and keeps the maximum of every lane over tiles of :data:`TILE` rows in ``tile_max``
     (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles.
-    Each group of 8 rows is transposed from the raw rows (still in the cache from the
-    row-wise passes of the baseline and the RF fit) and processed while it is in L1.
+    Each group of rows is transposed from the raw rows (still in the cache from the row-wise
+    passes of the baseline and the RF fit) into ``stage`` (:func:`transpose_group`) and
+    processed while it is in L1.
 
     Parameters
     ----------
     block : ndarray, shape (width, n_samples)
         Raw waveforms (row-major).
+    stage : ndarray, shape (GROUP, lanes4), dtype of ``block``
+        Work rows of the transpose (``lanes4``: ``lanes`` rounded up to a multiple of 4).
     xt, yt : ndarray, shape (n_samples, lanes)
         Output blocks: corrected unshaped and shaped samples (lanes ``>= width``).
     width : int
@@ -325,15 +386,22 @@ def transpose_and_shape(
     s1[:] = 0.0
     s2[:] = 0.0
     tile_max[:] = -np.inf
-    sign_w = xt.dtype.type(sign)
-    n_samples = xt.shape[0]
-    for t0 in range(0, n_samples, 8):
-        rows = transpose_rows(block, xt, width, t0)
-        for t in range(t0, t0 + rows):
+    sign_w = yt.dtype.type(sign)
+    n_samples = yt.shape[0]
+    work = yt.dtype.type
+    fast = block.itemsize == 2 and n_samples % 4 == 0
+    words = block.view(np.uint64) if fast else np.empty((0, 0), np.uint64)
+    out = stage.view(np.uint64)
+    for t0 in range(0, n_samples, GROUP):
+        rows = transpose_group(block, stage, words, out, width, t0)
+        for r in range(GROUP):  # a constant trip count, unrolled
+            if r == rows:
+                break
+            t = t0 + r
             c = cos_w[t]
             s = sin_w[t]
             for w in range(width):
-                xt[t, w] = sign_w * xt[t, w] - (level[w] + ca[w] * c + cb[w] * s)
+                xt[t, w] = sign_w * work(stage[r, w]) - (level[w] + ca[w] * c + cb[w] * s)
             sosfilt_row(rf_sos, xt, t, width, zr1, zr2)
             for w in range(width):
                 yt[t, w] = xt[t, w]
@@ -346,6 +414,167 @@ def transpose_and_shape(
             j = t // TILE
             for w in range(width):
                 tile_max[j, w] = np.fmax(tile_max[j, w], yt[t, w])  # no masked stores
+
+
+class FitScratch(NamedTuple):
+    """Work arrays of :func:`fit_block`, tile-major: one waveform per column (a lane)."""
+
+    tile_sum: npt.NDArray[np.float64]
+    """``(n_tiles, lanes)``: per-tile sums of the baseline-subtracted samples."""
+    tile_abs: npt.NDArray[np.float64]
+    """``(n_tiles, lanes)``: per-tile largest ``|v|``."""
+    residual: npt.NDArray[np.float64]
+    """``(n_tiles, lanes)``: per-tile sums of the first fit's residual."""
+    good: npt.NDArray[np.bool_]
+    """``(n_tiles, lanes)``: tiles of the first fit."""
+    quiet: npt.NDArray[np.bool_]
+    """``(n_tiles, lanes)``: tiles of the second fit."""
+    every: npt.NDArray[np.bool_]
+    """``(n_tiles, lanes)``: all true (the record totals)."""
+    row_sum: npt.NDArray[np.float64]
+    """``(n_tiles,)``: :func:`row_sums` output of one waveform."""
+    row_abs: npt.NDArray[np.float64]
+    """``(n_tiles,)``: :func:`row_sums` output of one waveform."""
+    threshold: npt.NDArray[np.float64]
+    """``(lanes,)``: excursion thresholds (input units)."""
+    narrowed: npt.NDArray[np.bool_]
+    """``(lanes,)``: the second mask differs from the first."""
+    solved: npt.NDArray[np.float64]
+    """``(9, lanes)``: the sums of :func:`rfpmt.dsp.rf_removal.solve_rf`."""
+    coefficients: npt.NDArray[np.float64]
+    """``(3, lanes)``: output ``a, b, c`` (input units)."""
+    ok: npt.NDArray[np.bool_]
+    """``(lanes,)``: output, the fit succeeded."""
+
+
+@kernel()
+def fit_scratch(n_tiles: int, lanes: int) -> FitScratch:
+    """Allocate a :class:`FitScratch` for records of ``n_tiles`` tiles and ``lanes`` lanes."""
+    shape = (n_tiles, lanes)
+    return FitScratch(
+        np.zeros(shape),
+        np.zeros(shape),
+        np.zeros(shape),
+        np.zeros(shape, np.bool_),
+        np.zeros(shape, np.bool_),
+        np.ones(shape, np.bool_),
+        np.zeros(n_tiles),
+        np.zeros(n_tiles),
+        np.zeros(lanes),
+        np.zeros(lanes, np.bool_),
+        np.zeros((9, lanes)),
+        np.zeros((3, lanes)),
+        np.zeros(lanes, np.bool_),
+    )
+
+
+@kernel(inline="always")
+def refit(
+    row: npt.NDArray[Any],
+    sign: float,
+    base: float,
+    cos_w: npt.NDArray[np.floating[Any]],
+    sin_w: npt.NDArray[np.floating[Any]],
+    basis: npt.NDArray[np.float64],
+    f: FitScratch,
+    w: int,
+    kept: npt.NDArray[np.bool_],
+    keep: npt.NDArray[np.bool_],
+) -> tuple[float, float, float, bool]:
+    """Take the tiles of lane ``w`` in ``kept`` but not in ``keep`` out of its sums
+    ``f.solved[:, w]`` (:func:`drop_tiles`) and solve them (``solve_rf``).
+
+    ``kept`` and ``keep`` are tile-major masks ``(n_tiles, lanes)``.
+    """
+    sums = f.solved[:, w]
+    drop_tiles(row, sign, base, cos_w, sin_w, basis, f.tile_sum[:, w], kept[:, w], keep[:, w], sums)
+    return solve_rf(sums)
+
+
+@kernel(inline="always")
+def fit_block(
+    block: npt.NDArray[Any],
+    width: int,
+    q: BlockParams,
+    base: npt.NDArray[np.float64],
+    noise: npt.NDArray[np.float64],
+    cos_w: npt.NDArray[np.floating[Any]],
+    sin_w: npt.NDArray[np.floating[Any]],
+    basis: npt.NDArray[np.float64],
+    basis_total: npt.NDArray[np.float64],
+    norm: npt.NDArray[np.float64],
+    f: FitScratch,
+) -> None:
+    """RF pickup fit of the ``width`` waveforms of ``block``: least squares on the tiles away
+    from every excursion, then again without the tiles where the residual's tile sums show a
+    small pulse (the rule of :func:`rfpmt.dsp.rf_removal.fit_pickup`).
+
+    The sums come row by row (:func:`row_sums`, :func:`drop_tiles`); the masks and the
+    residual are computed for all lanes at once (:func:`rfpmt.dsp.rf_removal.good_tiles`,
+    :func:`rfpmt.dsp.rf_removal.quiet_tiles`).
+
+    Parameters
+    ----------
+    block : ndarray, shape (width, n_samples)
+        Raw waveforms.
+    width : int
+        Lanes in use.
+    q : BlockParams
+    base, noise : ndarray of float64, shape (lanes,)
+        Baseline after the sign flip, as the working precision holds it, and noise RMS
+        (input units).
+    cos_w, sin_w : ndarray, shape (n_samples,)
+        RF basis in the working precision.
+    basis : ndarray of float64, shape (6, n_tiles)
+        Basis sums per tile (:func:`tile_basis_sums`).
+    basis_total : ndarray of float64, shape (6,)
+        Their sums over the record.
+    norm : ndarray of float64, shape (2, n_tiles)
+        Normalisations of the tile sums (:func:`rfpmt.dsp.rf_removal.tile_norms`).
+    f : FitScratch
+        Work arrays; ``f.coefficients`` and ``f.ok`` are the result for lanes ``:width``.
+    """
+    n_tiles = basis.shape[1]
+    before = -(-q.guard_before // TILE)
+    after = -(-q.guard_after // TILE)
+    for w in range(width):
+        row = block[w]
+        # contiguous outputs (strided ones make row_sums 2.4 times slower), then the columns
+        sum_c, sum_s = row_sums(row, q.sign, base[w], cos_w, sin_w, f.row_sum, f.row_abs)
+        total = 0.0
+        for j in range(n_tiles):
+            f.tile_sum[j, w] = f.row_sum[j]
+            f.tile_abs[j, w] = f.row_abs[j]
+            total += f.row_sum[j]
+        for k in range(6):
+            f.solved[k, w] = basis_total[k]
+        f.solved[6, w] = sum_c
+        f.solved[7, w] = sum_s
+        f.solved[8, w] = total
+        f.threshold[w] = q.rf_threshold * noise[w]
+    good_tiles(f.tile_abs, f.threshold, before, after, f.good)
+    for w in range(width):
+        a, b, c, ok = refit(block[w], q.sign, base[w], cos_w, sin_w, basis, f, w, f.every, f.good)
+        f.coefficients[0, w] = a
+        f.coefficients[1, w] = b
+        f.coefficients[2, w] = c
+        f.ok[w] = ok
+    for j in range(n_tiles):
+        for w in range(width):
+            f.residual[j, w] = f.tile_sum[j, w] - (
+                f.coefficients[0, w] * basis[3, j]
+                + f.coefficients[1, w] * basis[4, j]
+                + f.coefficients[2, w] * basis[5, j]
+            )
+    quiet_tiles(f.residual, norm, f.good, q.rf_threshold, before, after, f.quiet, f.narrowed)
+    for w in range(width):
+        if not (f.ok[w] and f.narrowed[w]):
+            continue
+        a, b, c, ok = refit(block[w], q.sign, base[w], cos_w, sin_w, basis, f, w, f.good, f.quiet)
+        if ok:
+            f.coefficients[0, w] = a
+            f.coefficients[1, w] = b
+            f.coefficients[2, w] = c
 
 
 @kernel()
@@ -386,36 +615,30 @@ def fused_chain(
         Waveform range.
     """
     n_samples = raw.shape[1]
-    lanes = xt.shape[1]
-    work = xt.dtype.type
-    z_rf1 = np.zeros((rf_sos.shape[0], lanes), dtype=xt.dtype)
-    z_rf2 = np.zeros((rf_sos.shape[0], lanes), dtype=xt.dtype)
-    z1 = np.zeros((sos.shape[0], lanes), dtype=xt.dtype)
-    z2 = np.zeros((sos.shape[0], lanes), dtype=xt.dtype)
+    lanes = yt.shape[1]
+    work = yt.dtype.type
+    z_rf1 = np.zeros((rf_sos.shape[0], lanes), dtype=yt.dtype)
+    z_rf2 = np.zeros((rf_sos.shape[0], lanes), dtype=yt.dtype)
+    z1 = np.zeros((sos.shape[0], lanes), dtype=yt.dtype)
+    z2 = np.zeros((sos.shape[0], lanes), dtype=yt.dtype)
     n_tiles = (n_samples + TILE - 1) // TILE
-    tile_sum = np.zeros(n_tiles)
-    tile_abs = np.zeros(n_tiles)
-    every = np.ones(n_tiles, dtype=np.bool_)
-    good = np.zeros(n_tiles, dtype=np.bool_)
-    quiet = np.zeros(n_tiles, dtype=np.bool_)
-    residual = np.zeros(n_tiles)
-    solved = np.zeros(9)
     basis = tile_basis_sums(cos_t, sin_t, TILE)
     basis_total = basis.sum(axis=1)
     norm = tile_norms(basis[5])
+    scratch = fit_scratch(n_tiles, lanes)
     centre = np.zeros(lanes)
     spread = np.zeros(lanes)
-    level = np.zeros(lanes, dtype=xt.dtype)
-    ca = np.zeros(lanes, dtype=xt.dtype)
-    cb = np.zeros(lanes, dtype=xt.dtype)
+    base = np.zeros(lanes)
+    level = np.zeros(lanes, dtype=yt.dtype)
+    ca = np.zeros(lanes, dtype=yt.dtype)
+    cb = np.zeros(lanes, dtype=yt.dtype)
     s1 = np.zeros(lanes)
     s2 = np.zeros(lanes)
-    tile_max = np.zeros((n_tiles, lanes), dtype=xt.dtype)
-    cos_w = cos_t.astype(xt.dtype)
-    sin_w = sin_t.astype(xt.dtype)
+    tile_max = np.zeros((n_tiles, lanes), dtype=yt.dtype)
+    cos_w = cos_t.astype(yt.dtype)
+    sin_w = sin_t.astype(yt.dtype)
+    stage = np.empty((GROUP, -(-lanes // 4) * 4), dtype=raw.dtype)
     n_pre = q.pre_stop - q.pre_start
-    before = -(-q.guard_before // TILE)
-    after = -(-q.guard_after // TILE)
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
@@ -428,48 +651,34 @@ def fused_chain(
             for w in range(width):
                 centre[w], spread[w] = pre_trigger_stats(block[w], q.pre_start, q.pre_stop)
         for w in range(width):
-            noise = spread[w]
-            base = float(work(q.sign * centre[w]))  # the baseline as the block stores it
+            base[w] = float(work(q.sign * centre[w]))  # the baseline as the block stores it
+        if q.rf_fit:
+            fit_block(
+                block, width, q, base, spread, cos_w, sin_w, basis, basis_total, norm, scratch
+            )
+        for w in range(width):
+            i = w0 + w
             offset = 0.0
             a = 0.0
             b = 0.0
-            status.rf_amplitude[w0 + w] = 0.0
+            status.rf_amplitude[i] = 0.0
             if q.rf_fit:
-                # least squares on the tiles away from every excursion, then again without
-                # the tiles where the residual's tile sums show a small pulse
-                row = block[w]
-                sum_c, sum_s = row_sums(row, q.sign, base, cos_w, sin_w, tile_sum, tile_abs)
-                good_tiles(tile_abs, q.rf_threshold * noise, before, after, good)
-                solved[:6] = basis_total
-                solved[6] = sum_c
-                solved[7] = sum_s
-                solved[8] = tile_sum.sum()
-                drop_tiles(row, q.sign, base, cos_w, sin_w, basis, tile_sum, every, good, solved)
-                fit = solve_rf(solved)
-                if fit[3]:
-                    for j in range(n_tiles):
-                        residual[j] = tile_sum[j] - (
-                            fit[0] * basis[3, j] + fit[1] * basis[4, j] + fit[2] * basis[5, j]
-                        )
-                    if quiet_tiles(residual, norm, good, q.rf_threshold, before, after, quiet):
-                        drop_tiles(
-                            row, q.sign, base, cos_w, sin_w, basis, tile_sum, good, quiet, solved
-                        )
-                        again = solve_rf(solved)
-                        if again[3]:
-                            fit = again
-                    a, b, offset = fit[0], fit[1], fit[2]
-                    status.rf_amplitude[w0 + w] = math.hypot(a, b)
+                if scratch.ok[w]:
+                    a = scratch.coefficients[0, w]
+                    b = scratch.coefficients[1, w]
+                    offset = scratch.coefficients[2, w]
+                    status.rf_amplitude[i] = math.hypot(a, b)
                 else:
-                    status.flags[w0 + w] |= RF_FIT_FAILED
-            level[w] = base + offset
+                    status.flags[i] |= RF_FIT_FAILED
+            level[w] = base[w] + offset
             ca[w] = a
             cb[w] = b
-            status.baseline[w0 + w] = q.sign * (base + offset)
-            status.rms[w0 + w] = noise
+            status.baseline[i] = q.sign * (base[w] + offset)
+            status.rms[i] = spread[w]
         # sample-major: transpose, subtract, notch, shape
         transpose_and_shape(
             block,
+            stage,
             xt,
             yt,
             width,

@@ -23,7 +23,8 @@ frequency and slowly varying amplitude and phase. Two methods remove it:
   pickup can be measured with :func:`rf_fit` on the notched waveform.
 
 Kernels take 2-D arrays ``(n_waveforms, n_samples)`` and the basis ``cos(w t_k), sin(w t_k)`` of
-:func:`rf_basis`.
+:func:`rf_basis`; the tile masks (:func:`good_tiles`, :func:`quiet_tiles`) take tile-major
+arrays ``(n_tiles, lanes)``, one waveform per column, so that they vectorise across waveforms.
 """
 
 from __future__ import annotations
@@ -76,32 +77,63 @@ def rf_basis(
 
 
 @kernel()
+def guard_clear(
+    count: npt.NDArray[np.int32], before: int, after: int, clear: npt.NDArray[np.bool_]
+) -> None:
+    """Mark the tiles with no flagged tile within ``before`` / ``after`` tiles of them.
+
+    A flagged tile ``j`` rules out the tiles ``j - before`` to ``j + after``, so tile ``k`` is
+    clear when no tile of ``k - after`` to ``k + before`` (within the record) is flagged.
+
+    Parameters
+    ----------
+    count : ndarray of int32, shape (n_tiles + 1, lanes)
+        Running counts of the flagged tiles of each column: ``count[k]`` flags among tiles
+        ``0`` to ``k - 1``.
+    before, after : int
+        Tiles ruled out before and after a flagged tile (>= 0).
+    clear : ndarray of bool, shape (n_tiles, lanes)
+        Output.
+    """
+    n_tiles, lanes = clear.shape
+    for k in range(n_tiles):
+        low = max(0, k - after)
+        high = min(n_tiles, k + before + 1)
+        for w in range(lanes):
+            clear[k, w] = count[high, w] == count[low, w]
+
+
+@kernel()
 def good_tiles(
     tile_abs: npt.NDArray[Any],
-    threshold: float,
+    threshold: npt.NDArray[np.float64],
     before: int,
     after: int,
     good: npt.NDArray[np.bool_],
 ) -> None:
     """Mark the tiles that lie at least ``before`` / ``after`` tiles from every excursion.
 
+    A tile with ``tile_abs > threshold`` and the ``before`` tiles before and ``after`` tiles
+    after it are not good. Tile-major, one waveform per column (a lane): the inner loops run
+    over the lanes without branches, for the compiler to vectorise.
+
     Parameters
     ----------
-    tile_abs : ndarray, shape (n_tiles,)
-        Largest ``|x - baseline|`` per tile.
-    threshold : float
-        Excursion threshold.
+    tile_abs : ndarray of float, shape (n_tiles, lanes)
+        Largest ``|x - baseline|`` per tile (input units).
+    threshold : ndarray of float64, shape (lanes,)
+        Excursion threshold of each lane (input units).
     before, after : int
-        Tiles left out before and after a tile with an excursion.
-    good : ndarray of bool, shape (n_tiles,)
+        Tiles left out before and after a tile with an excursion (>= 0).
+    good : ndarray of bool, shape (n_tiles, lanes)
         Output.
     """
-    n = tile_abs.shape[0]
-    good[:] = True
-    for j in range(n):
-        if tile_abs[j] > threshold:
-            for k in range(max(0, j - before), min(n, j + after + 1)):
-                good[k] = False
+    n_tiles, lanes = tile_abs.shape
+    count = np.zeros((n_tiles + 1, lanes), dtype=np.int32)
+    for j in range(n_tiles):
+        for w in range(lanes):
+            count[j + 1, w] = count[j, w] + (tile_abs[j, w] > threshold[w])
+    guard_clear(count, before, after, good)
 
 
 @kernel()
@@ -137,7 +169,8 @@ def quiet_tiles(
     before: int,
     after: int,
     quiet: npt.NDArray[np.bool_],
-) -> bool:
+    narrowed: npt.NDArray[np.bool_],
+) -> None:
     """Narrow the pulse-free tiles with moving sums of the first fit's residual.
 
     The residual sum of a tile (and of a pair of neighbouring tiles), divided by the square
@@ -146,68 +179,84 @@ def quiet_tiles(
     standard deviation for Gaussian noise, white or not), taken a second time over the tiles
     below 3 times the first estimate so that the small pulses do not inflate it. A tile beyond
     ``threshold`` times the noise, or a pair beyond it of which neither tile is (a pulse split
-    by the tile boundary), and the tiles within ``before`` / ``after`` tiles of it, are left
-    out of ``quiet``.
+    by the tile boundary; the last tile pairs with itself), and the tiles within ``before`` /
+    ``after`` tiles of it, are left out of ``quiet``.
+
+    Tile-major, one waveform per column (a lane); every column is treated on its own and the
+    sums run in tile order, so a column's result does not depend on the other lanes. The inner
+    loops run over the lanes without branches, for the compiler to vectorise.
 
     Parameters
     ----------
-    residual : ndarray of float64, shape (n_tiles,)
+    residual : ndarray of float64, shape (n_tiles, lanes)
         Sum of ``x - baseline - (a cos + b sin + c)`` over each tile (input units).
     norm : ndarray of float64, shape (2, n_tiles)
         Normalisations of the sums (:func:`tile_norms`).
-    good : ndarray of bool, shape (n_tiles,)
+    good : ndarray of bool, shape (n_tiles, lanes)
         Tiles of the first fit (:func:`good_tiles`).
     threshold : float
         Excursion threshold (noise RMS of the sums).
     before, after : int
-        Tiles left out before and after an excursion.
-    quiet : ndarray of bool, shape (n_tiles,)
+        Tiles left out before and after an excursion (>= 0).
+    quiet : ndarray of bool, shape (n_tiles, lanes)
         Output: ``good`` without the tiles near an excursion of the sums; equal to ``good``
-        with fewer than :data:`MIN_NOISE_TILES` good tiles or zero residual noise.
-
-    Returns
-    -------
-    bool
-        True when ``quiet`` holds fewer tiles than ``good``.
+        in a lane with fewer than :data:`MIN_NOISE_TILES` good tiles or zero residual noise.
+    narrowed : ndarray of bool, shape (lanes,)
+        Output: True where ``quiet`` holds fewer tiles than ``good``.
     """
-    n = residual.shape[0]
-    total = 0.0
-    used = 0
-    for j in range(n):
-        quiet[j] = good[j]
-        if good[j]:
-            total += abs(residual[j]) * norm[0, j]
-            used += 1
-    if used < MIN_NOISE_TILES or total == 0.0:
-        return False
-    # again without the tiles beyond 3 times that first estimate (the small pulses)
-    cut = 3.0 * math.sqrt(0.5 * math.pi) * total / used
-    total = 0.0
-    used = 0
-    for j in range(n):
-        z = abs(residual[j]) * norm[0, j]
-        if good[j] and z < cut:
-            total += z
-            used += 1
-    if used < MIN_NOISE_TILES or total == 0.0:
-        return False
-    limit = threshold * math.sqrt(0.5 * math.pi) * total / used
-    narrowed = False
-    for j in range(n):
-        following = min(j + 1, n - 1)
-        if abs(residual[j]) * norm[0, j] > limit:
-            last = j
-        elif (
-            abs(residual[following]) * norm[0, following] <= limit
-            and abs(residual[j] + residual[following]) * norm[1, j] > limit
-        ):
-            last = following  # a pulse split by the tile boundary
-        else:
-            continue
-        for k in range(max(0, j - before), min(n, last + after + 1)):
-            narrowed |= quiet[k]
-            quiet[k] = False
-    return narrowed
+    n_tiles, lanes = residual.shape
+    scale = math.sqrt(0.5 * math.pi)
+    total = np.zeros(lanes)
+    used = np.zeros(lanes, dtype=np.int32)
+    for j in range(n_tiles):
+        for w in range(lanes):
+            z = abs(residual[j, w]) * norm[0, j]
+            total[w] += z if good[j, w] else 0.0
+        for w in range(lanes):
+            used[w] += good[j, w]
+    # again without the tiles beyond 3 times that first estimate (the small pulses); a lane
+    # with fewer than MIN_NOISE_TILES good tiles, or with a zero total (a cut at 0), has fewer
+    # still in this pass, so its test below is that of both passes
+    cut = np.empty(lanes)
+    for w in range(lanes):
+        cut[w] = 3.0 * scale * total[w] / max(used[w], 1)
+    total[:] = 0.0
+    used[:] = 0
+    for j in range(n_tiles):
+        for w in range(lanes):
+            z = abs(residual[j, w]) * norm[0, j]
+            total[w] += z if good[j, w] & (z < cut[w]) else 0.0
+        for w in range(lanes):
+            z = abs(residual[j, w]) * norm[0, j]
+            used[w] += good[j, w] & (z < cut[w])
+    # no excursion beyond an infinite limit: the lanes without a noise estimate keep ``good``
+    limit = np.empty(lanes)
+    for w in range(lanes):
+        known = (used[w] >= MIN_NOISE_TILES) & (total[w] != 0.0)
+        limit[w] = threshold * scale * total[w] / max(used[w], 1) if known else math.inf
+    # a pair beyond the limit, neither tile of it beyond: excursions at both tiles
+    pair = np.zeros((n_tiles + 1, lanes), dtype=np.bool_)
+    for j in range(n_tiles):
+        following = min(j + 1, n_tiles - 1)
+        for w in range(lanes):
+            pair[j + 1, w] = (
+                (not abs(residual[j, w]) * norm[0, j] > limit[w])
+                & (abs(residual[following, w]) * norm[0, following] <= limit[w])
+                & (abs(residual[j, w] + residual[following, w]) * norm[1, j] > limit[w])
+            )
+    count = np.zeros((n_tiles + 1, lanes), dtype=np.int32)
+    for j in range(n_tiles):
+        for w in range(lanes):
+            single = abs(residual[j, w]) * norm[0, j] > limit[w]
+            count[j + 1, w] = count[j, w] + (single | pair[j + 1, w] | pair[j, w])
+    guard_clear(count, before, after, quiet)
+    narrowed[:] = False
+    for k in range(n_tiles):
+        for w in range(lanes):
+            narrowed[w] |= good[k, w] & (not quiet[k, w])
+    for k in range(n_tiles):
+        for w in range(lanes):
+            quiet[k, w] &= good[k, w]
 
 
 @kernel()
@@ -242,16 +291,23 @@ def pulse_free_mask(
     n_tiles = (m + MASK_TILE - 1) // MASK_TILE
     before = -(-guard_before // MASK_TILE)
     after = -(-guard_after // MASK_TILE)
-    peak = np.zeros(n_tiles)
-    good_tile = np.zeros(n_tiles, dtype=np.bool_)
+    row_peak = np.zeros(n_tiles)
+    peak = np.empty((n_tiles, n))
+    for i in range(n):
+        row_peak[:] = 0.0
+        for j in range(m):
+            row_peak[j // MASK_TILE] = max(
+                row_peak[j // MASK_TILE], abs(float(x[i, j]) - baseline[i])
+            )
+        peak[:, i] = row_peak
+    good_tile = np.empty((n_tiles, n), dtype=np.bool_)
+    good_tiles(peak, threshold, before, after, good_tile)
+    row_good = np.empty(n_tiles, dtype=np.bool_)
     good = np.empty((n, m), dtype=np.bool_)
     for i in range(n):
-        peak[:] = 0.0
+        row_good[:] = good_tile[:, i]
         for j in range(m):
-            peak[j // MASK_TILE] = max(peak[j // MASK_TILE], abs(float(x[i, j]) - baseline[i]))
-        good_tiles(peak, threshold[i], before, after, good_tile)
-        for j in range(m):
-            good[i, j] = good_tile[j // MASK_TILE]
+            good[i, j] = row_good[j // MASK_TILE]
     return good
 
 
@@ -398,22 +454,28 @@ def refine_mask(
     for j in range(m):
         counts[j // MASK_TILE] += 1.0
     norm = tile_norms(counts)
-    residual = np.zeros(n_tiles)
-    good_tile = np.zeros(n_tiles, dtype=np.bool_)
-    quiet = np.zeros(n_tiles, dtype=np.bool_)
-    refined = np.empty((n, m), dtype=np.bool_)
+    row_residual = np.zeros(n_tiles)
+    residual = np.empty((n_tiles, n))
+    good_tile = np.empty((n_tiles, n), dtype=np.bool_)
     for i in range(n):
-        residual[:] = 0.0
+        row_residual[:] = 0.0
         a = coefficients[i, 0]
         b = coefficients[i, 1]
         offset = baseline[i] + coefficients[i, 2]
         for j in range(m):
-            residual[j // MASK_TILE] += float(x[i, j]) - offset - a * cos_t[j] - b * sin_t[j]
+            row_residual[j // MASK_TILE] += float(x[i, j]) - offset - a * cos_t[j] - b * sin_t[j]
         for k in range(n_tiles):
-            good_tile[k] = good[i, k * MASK_TILE]
-        quiet_tiles(residual, norm, good_tile, threshold, before, after, quiet)
+            residual[k, i] = row_residual[k]
+            good_tile[k, i] = good[i, k * MASK_TILE]
+    quiet = np.empty((n_tiles, n), dtype=np.bool_)
+    narrowed = np.empty(n, dtype=np.bool_)
+    quiet_tiles(residual, norm, good_tile, threshold, before, after, quiet, narrowed)
+    row_quiet = np.empty(n_tiles, dtype=np.bool_)
+    refined = np.empty((n, m), dtype=np.bool_)
+    for i in range(n):
+        row_quiet[:] = quiet[:, i]
         for j in range(m):
-            refined[i, j] = quiet[j // MASK_TILE]
+            refined[i, j] = row_quiet[j // MASK_TILE]
     return refined
 
 

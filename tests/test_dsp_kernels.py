@@ -169,12 +169,14 @@ class TestRfRemoval:
         sums = np.zeros(9)
         assert rf_removal.solve_rf(sums) == (0.0, 0.0, 0.0, False)
         assert rf_removal.solve_rf.py_func(sums) == (0.0, 0.0, 0.0, False)
-        good = np.zeros(6, dtype=bool)
-        rf_removal.good_tiles(np.array([0, 0, 5.0, 0, 0, 0]), 1.0, 1, 2, good)
-        np.testing.assert_array_equal(good, [True, False, False, False, False, True])
-        again = np.zeros(6, dtype=bool)
-        rf_removal.good_tiles.py_func(np.array([0, 0, 5.0, 0, 0, 0]), 1.0, 1, 2, again)
-        np.testing.assert_array_equal(good, again)
+        # two lanes: an excursion at tile 2 of the first, below its threshold in the second
+        tile_abs = np.array([[0, 0, 5.0, 0, 0, 0], [0, 0, 5.0, 0, 0, 0]]).T
+        threshold = np.array([1.0, 6.0])
+        expected = np.array([[True, False, False, False, False, True], [True] * 6]).T
+        for function in (rf_removal.good_tiles, rf_removal.good_tiles.py_func):
+            good = np.zeros((6, 2), dtype=bool)
+            function(np.ascontiguousarray(tile_abs), threshold, 1, 2, good)
+            np.testing.assert_array_equal(good, expected)
 
     def test_basis_rejects_frequency_above_nyquist(self) -> None:
         with pytest.raises(DspValueError, match="frequency"):
@@ -352,15 +354,27 @@ class TestAnalysisAndFused:
         np.testing.assert_allclose(outs[0][0], [v @ cos_w, v @ sin_w], atol=scale)
 
     @pytest.mark.parametrize("width", [3, 8, 11])
-    def test_transpose_rows_compiled_python(self, rng: np.random.Generator, width: int) -> None:
-        m = 21  # two whole groups of 8 rows and a ragged one of 5
-        block = rng.integers(-3000, 3000, (width, m)).astype(np.int16)
-        for function in (fused.transpose_rows, fused.transpose_rows.py_func):
-            xt = np.full((m, 16), np.nan, np.float32)
-            rows = [function(block, xt, width, t0) for t0 in (0, 8, 16)]
-            assert rows == [8, 8, 5]
+    @pytest.mark.parametrize(
+        ("m", "dtype"),
+        [(20, np.int16), (22, np.int16), (20, np.uint16), (22, np.float32), (20, np.float64)],
+    )
+    def test_transpose_group_compiled_python(
+        self, rng: np.random.Generator, width: int, m: int, dtype: type
+    ) -> None:
+        # m = 20: whole 64-bit words for 2-byte samples; m = 22: a ragged group of 2 rows
+        # and the element-wise path; 16 lanes: whole groups of 4 lanes, then a ragged one
+        block = rng.integers(0, 65535, (width, m)).astype(dtype)
+        for function in (fused.transpose_group, fused.transpose_group.py_func):
+            xt = np.zeros((m, 16), dtype)
+            for t0 in range(0, m, fused.GROUP):
+                stage = np.full((fused.GROUP, 16), 7, dtype)
+                whole = block.itemsize == 2 and m % 4 == 0  # the 64-bit path
+                words = block.view(np.uint64) if whole else np.empty((0, 0), np.uint64)
+                rows = function(block, stage, words, stage.view(np.uint64), width, t0)
+                assert rows == min(fused.GROUP, m - t0)
+                assert (stage[:, width:] == 7).all()  # lanes beyond the width are left alone
+                xt[t0 : t0 + rows] = stage[:rows]
             np.testing.assert_array_equal(xt[:, :width], block.T)
-            assert np.isnan(xt[:, width:]).all()  # lanes beyond the width are left alone
 
     @pytest.mark.parametrize("m", [64, 70])
     @pytest.mark.parametrize("notch", [False, True])
@@ -389,8 +403,10 @@ class TestAnalysisAndFused:
             s1 = np.full(lanes, np.nan)
             s2 = np.full(lanes, np.nan)
             tiles = np.full((n_tiles, lanes), np.nan, np.float32)
+            stage = np.zeros((fused.GROUP, lanes), block.dtype)
             function(
                 block,
+                stage,
                 xt,
                 yt,
                 width,

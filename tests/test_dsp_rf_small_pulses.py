@@ -18,6 +18,8 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 from hepunits import ns
+from hypothesis import given
+from hypothesis import strategies as st
 
 from rfpmt.dsp import baseline, find_pulses, fused, rf_removal, synthetic
 from rfpmt.readout.resistive_anode import rc_line_current
@@ -188,24 +190,27 @@ class TestKernels:
         np.testing.assert_array_equal(norm, rf_removal.tile_norms.py_func(counts))
         np.testing.assert_allclose(norm[0], 0.25, rtol=1e-15)
         np.testing.assert_allclose(norm[1], [1 / math.sqrt(32)] * 11 + [0], rtol=1e-15)
-        quiet = np.zeros(12, dtype=bool)
-        assert rf_removal.quiet_tiles(residual, norm, good, threshold, 1, 0, quiet)
         # tile 6 (30 / 4 = 7.5 > 5) and the pair 9 + 10 (30 / sqrt(32) = 5.3 > 5, singles
         # 3.75) are excursions; one tile before each is left out; tile 0 stays out
         expected = np.array([0, 1, 1, 1, 1, 0, 0, 1, 0, 0, 0, 1], dtype=bool)
-        np.testing.assert_array_equal(quiet, expected)
-        again = np.zeros(12, dtype=bool)
-        assert rf_removal.quiet_tiles.py_func(residual, norm, good, threshold, 1, 0, again)
-        np.testing.assert_array_equal(again, expected)
-        # too few quiet tiles to know the noise: the first mask is kept
+        # lane 1: too few good tiles to know the noise, the first mask is kept; lane 2:
+        # nothing beyond the limit, unchanged and said so (the lanes do not see each other)
+        # lane 3: four good tiles, z = 1, 1, 1, 100; the first estimate cuts at
+        # 3 sqrt(pi/2) 103 / 4 = 96.8, which leaves three tiles for the second: kept as well
         few = np.zeros(12, dtype=bool)
         few[:3] = True
-        assert not rf_removal.quiet_tiles(residual, norm, few, threshold, 1, 0, quiet)
-        np.testing.assert_array_equal(quiet, few)
-        # nothing beyond the limit: unchanged, and said so
         calm = np.where(np.abs(residual) > 5, 4.0, residual)
-        assert not rf_removal.quiet_tiles(calm, norm, good, threshold, 1, 0, quiet)
-        np.testing.assert_array_equal(quiet, good)
+        four = np.zeros(12, dtype=bool)
+        four[1:5] = True
+        spike = np.array([0, 4, 4, 4, 400.0, 0, 0, 0, 0, 0, 0, 0])
+        lanes_residual = np.stack([residual, residual, calm, spike], axis=1)
+        lanes_good = np.stack([good, few, good, four], axis=1)
+        for function in (rf_removal.quiet_tiles, rf_removal.quiet_tiles.py_func):
+            quiet = np.zeros((12, 4), dtype=bool)
+            narrowed = np.zeros(4, dtype=bool)
+            function(lanes_residual, norm, lanes_good, threshold, 1, 0, quiet, narrowed)
+            np.testing.assert_array_equal(quiet, np.stack([expected, few, good, four], axis=1))
+            np.testing.assert_array_equal(narrowed, [True, False, False, False])
 
     def test_refine_mask_compiled_and_python(self, records: Records) -> None:
         x = -records.raw.astype(np.float64)
@@ -281,3 +286,143 @@ class TestKernels:
                 assert fit[3]
                 assert ok[0]
                 np.testing.assert_allclose(fit[:3], reference[0], rtol=rtol, atol=rtol)
+
+
+def _good_tiles_reference(
+    tile_abs: np.ndarray, threshold: float, before: int, after: int
+) -> np.ndarray:
+    """The documented rule of one waveform: the former one-lane loop."""
+    n = tile_abs.shape[0]
+    good = np.ones(n, dtype=bool)
+    for j in range(n):
+        if tile_abs[j] > threshold:
+            good[max(0, j - before) : min(n, j + after + 1)] = False
+    return good
+
+
+def _quiet_tiles_reference(
+    residual: np.ndarray,
+    norm: np.ndarray,
+    good: np.ndarray,
+    threshold: float,
+    before: int,
+    after: int,
+) -> tuple[np.ndarray, bool]:
+    """The documented rule of one waveform: the former one-lane loop, (quiet, narrowed)."""
+    n = residual.shape[0]
+    quiet = good.copy()
+    z = [abs(float(residual[j])) * float(norm[0, j]) for j in range(n)]
+    total, used = 0.0, 0
+    for j in range(n):
+        if good[j]:
+            total += z[j]
+            used += 1
+    if used < rf_removal.MIN_NOISE_TILES or total == 0.0:
+        return quiet, False
+    cut = 3.0 * math.sqrt(0.5 * math.pi) * total / used
+    total, used = 0.0, 0
+    for j in range(n):
+        if good[j] and z[j] < cut:
+            total += z[j]
+            used += 1
+    if used < rf_removal.MIN_NOISE_TILES or total == 0.0:
+        return quiet, False
+    limit = threshold * math.sqrt(0.5 * math.pi) * total / used
+    narrowed = False
+    for j in range(n):
+        following = min(j + 1, n - 1)
+        pair = abs(float(residual[j]) + float(residual[following])) * float(norm[1, j])
+        if z[j] > limit:
+            last = j
+        elif z[following] <= limit and pair > limit:
+            last = following
+        else:
+            continue
+        for k in range(max(0, j - before), min(n, last + after + 1)):
+            narrowed |= bool(quiet[k])
+            quiet[k] = False
+    return quiet, narrowed
+
+
+def _planted_tiles(rng: np.random.Generator, n_tiles: int, lanes: int, scale: float) -> np.ndarray:
+    """Gaussian tile values with planted single excursions and pairs of half excursions."""
+    values = rng.normal(0.0, 1.0, (n_tiles, lanes))
+    for w in range(lanes):
+        for _ in range(int(rng.integers(0, 4))):
+            j = int(rng.integers(0, n_tiles))
+            values[j, w] = rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 2.0) * scale
+        for _ in range(int(rng.integers(0, 3))):
+            j = int(rng.integers(0, n_tiles))
+            half = rng.choice([-1.0, 1.0]) * rng.uniform(0.3, 0.9) * scale
+            values[j : j + 2, w] = half  # a pulse split by a tile boundary (or the last tile)
+    return values
+
+
+tile_shapes = st.tuples(
+    st.integers(1, 80),  # n_tiles
+    st.integers(1, 9),  # lanes
+    st.integers(0, 6),  # before
+    st.integers(0, 6),  # after
+    st.integers(0, 2**32 - 1),  # seed of the tile contents
+)
+
+
+@given(tile_shapes, st.sampled_from([np.float32, np.float64]))
+def test_good_tiles_lanes_equal_the_one_waveform_rule(
+    shape: tuple[int, int, int, int, int], dtype: type
+) -> None:
+    n_tiles, lanes, before, after, seed = shape
+    rng = np.random.default_rng(seed)
+    tile_abs = np.abs(_planted_tiles(rng, n_tiles, lanes, 8.0)).astype(dtype)
+    threshold = rng.uniform(2.0, 6.0, lanes)
+    threshold[rng.random(lanes) < 0.2] = 0.0  # every nonzero tile an excursion
+    expected = np.stack(
+        [
+            _good_tiles_reference(tile_abs[:, w], float(threshold[w]), before, after)
+            for w in range(lanes)
+        ],
+        axis=1,
+    )
+    for function in (rf_removal.good_tiles, rf_removal.good_tiles.py_func):
+        good = np.zeros((n_tiles, lanes), dtype=bool)
+        function(tile_abs, threshold, before, after, good)
+        np.testing.assert_array_equal(good, expected)
+    # the guard step alone, on running counts of the excursions
+    count = np.zeros((n_tiles + 1, lanes), dtype=np.int32)
+    count[1:] = np.cumsum(tile_abs > threshold, axis=0)
+    for function in (rf_removal.guard_clear, rf_removal.guard_clear.py_func):
+        clear = np.zeros((n_tiles, lanes), dtype=bool)
+        function(count, before, after, clear)
+        np.testing.assert_array_equal(clear, expected)
+
+
+@given(tile_shapes, st.floats(0.5, 8.0), st.integers(1, 16))
+def test_quiet_tiles_lanes_equal_the_one_waveform_rule(
+    shape: tuple[int, int, int, int, int], threshold: float, last_count: int
+) -> None:
+    n_tiles, lanes, before, after, seed = shape
+    rng = np.random.default_rng(seed)
+    counts = np.full(n_tiles, 16.0)
+    counts[-1] = last_count  # a ragged last tile
+    norm = rf_removal.tile_norms(counts)
+    # limits from ~threshold noise RMS of the normalised sums: tile sums of 4 sigma
+    residual = 4.0 * _planted_tiles(rng, n_tiles, lanes, 4.0 * threshold)
+    # lanes without residual noise: all zero, or zero but for the planted pulses
+    kind = rng.random(lanes)
+    residual[:, kind < 0.15] = 0.0
+    spikes = (kind > 0.85)[None, :] & (np.abs(residual) < 8.0)
+    residual[spikes] = 0.0
+    # good masks from all to none: some lanes with fewer than MIN_NOISE_TILES good tiles
+    good = rng.random((n_tiles, lanes)) < rng.uniform(0.0, 1.0, lanes)
+    references = [
+        _quiet_tiles_reference(residual[:, w], norm, good[:, w], threshold, before, after)
+        for w in range(lanes)
+    ]
+    expected = np.stack([quiet for quiet, _ in references], axis=1)
+    expected_narrowed = np.array([narrowed for _, narrowed in references])
+    for function in (rf_removal.quiet_tiles, rf_removal.quiet_tiles.py_func):
+        quiet = np.zeros((n_tiles, lanes), dtype=bool)
+        narrowed = np.zeros(lanes, dtype=bool)
+        function(residual, norm, good, threshold, before, after, quiet, narrowed)
+        np.testing.assert_array_equal(quiet, expected)
+        np.testing.assert_array_equal(narrowed, expected_narrowed)
