@@ -271,7 +271,7 @@ def transpose_group(
     block : ndarray, shape (width, n_samples)
         Raw waveforms (row-major).
     stage : ndarray, shape (GROUP, lanes), dtype of ``block``
-        Output rows; ``lanes`` a multiple of 4, ``>= width``.
+        Output rows; ``lanes >= width``, rows of whole 64-bit words.
     words : ndarray of uint64, shape (width, n_samples / 4) or (0, 0)
         ``block.view(np.uint64)`` for two-byte samples and ``n_samples % 4 == 0``, else empty
         (element-wise path).
@@ -341,23 +341,24 @@ def transpose_and_shape(
     s2: npt.NDArray[np.float64],
     tile_max: npt.NDArray[np.floating[Any]],
 ) -> None:
-    """Transpose the raw ``block`` and run the sample-major stages on it, :data:`GROUP` rows at a time.
+    """Transpose the raw ``block`` and run the sample-major stages on it, a few rows at a time.
 
     ``xt = sign * block.T - (level + ca cos + cb sin)``, then the notch sections ``rf_sos``
     in place on ``xt`` (none with the RF fit), then the shaping sections ``sos`` into ``yt``.
     In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger rows into ``s1``, ``s2``
     and keeps the maximum of every lane over tiles of :data:`TILE` rows in ``tile_max``
     (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles.
-    Each group of rows is transposed from the raw rows (still in the cache from the row-wise
-    passes of the baseline and the RF fit) into ``stage`` (:func:`transpose_group`) and
-    processed while it is in L1.
+    Each group of :data:`GROUP` rows is transposed from the raw rows (a copy of the block with
+    padded rows, still in the cache, see :func:`fused_chain`) into ``stage``
+    (:func:`transpose_group`) and processed while it is in L1.
 
     Parameters
     ----------
     block : ndarray, shape (width, n_samples)
-        Raw waveforms (row-major).
-    stage : ndarray, shape (GROUP, lanes4), dtype of ``block``
-        Work rows of the transpose (``lanes4``: ``lanes`` rounded up to a multiple of 4).
+        Raw waveforms (rows contiguous).
+    stage : ndarray, shape (GROUP, lanes8), dtype of ``block``
+        Work rows of the transpose (``lanes8``: ``lanes`` rounded up to a multiple of 8, so
+        that its rows are whole 64-bit words for any dtype).
     xt, yt : ndarray, shape (n_samples, lanes)
         Output blocks: corrected unshaped and shaped samples (lanes ``>= width``).
     width : int
@@ -637,11 +638,18 @@ def fused_chain(
     tile_max = np.zeros((n_tiles, lanes), dtype=yt.dtype)
     cos_w = cos_t.astype(yt.dtype)
     sin_w = sin_t.astype(yt.dtype)
-    stage = np.empty((GROUP, -(-lanes // 4) * 4), dtype=raw.dtype)
+    stage = np.empty((GROUP, -(-lanes // 8) * 8), dtype=raw.dtype)  # whole 64-bit words
+    # a copy of the block whose rows are one cache line longer than the records: rows of a
+    # power-of-two length (1024 int16 = 2 KB) map the same sample of every waveform to two L1
+    # sets, so that the transpose, which reads a few samples of all rows at a time, missed L1
+    padded = np.empty((lanes, n_samples + 64 // raw.itemsize), dtype=raw.dtype)
     n_pre = q.pre_stop - q.pre_start
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
+        for w in range(width):
+            for t in range(n_samples):
+                padded[w, t] = block[w, t]
         # baseline and noise RMS of the pre-trigger region, then the RF fit: row by row
         if q.robust:
             median, sigma = median_mad(block, q.pre_start, q.pre_stop)
@@ -677,7 +685,7 @@ def fused_chain(
             status.rms[i] = spread[w]
         # sample-major: transpose, subtract, notch, shape
         transpose_and_shape(
-            block,
+            padded[:width, :n_samples],
             stage,
             xt,
             yt,

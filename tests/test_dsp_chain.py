@@ -136,6 +136,23 @@ def test_fused_and_composable_tiers_agree(extra: dict) -> None:
     np.testing.assert_allclose(single["time"], fused["time"], atol=1e-5 * ns)
 
 
+@pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float32])
+@pytest.mark.parametrize("block", [4, 9])
+def test_fused_tier_any_dtype_and_block(dtype: type, block: int) -> None:
+    # the word-wise transpose of 2-byte samples, the element-wise one of the others and
+    # blocks whose lanes are no multiple of 4 or 8 give the composable tier's pulses
+    raw, _ = _waves()
+    raw = (raw[:23] // 16).astype(dtype)  # 8-bit codes fit every dtype
+    config = {"precision": "float64", "block": block, "hits": {"noise_floor": 0.2}}
+    fused, _ = process_waveforms(raw, DT, config)
+    composable, _ = process_waveforms(raw, DT, {**config, "engine": "composable"})
+    assert len(fused) >= len(raw)
+    assert np.array_equal(fused["wf"], composable["wf"])
+    assert np.array_equal(fused["flags"], composable["flags"])
+    for name in ("time", "amplitude", "charge"):
+        np.testing.assert_allclose(fused[name], composable[name], rtol=1e-9, atol=1e-9)
+
+
 @pytest.mark.parametrize(
     "stage",
     [

@@ -356,7 +356,14 @@ class TestAnalysisAndFused:
     @pytest.mark.parametrize("width", [3, 8, 11])
     @pytest.mark.parametrize(
         ("m", "dtype"),
-        [(20, np.int16), (22, np.int16), (20, np.uint16), (22, np.float32), (20, np.float64)],
+        [
+            (20, np.int16),
+            (22, np.int16),
+            (20, np.uint16),
+            (20, np.uint8),
+            (22, np.float32),
+            (20, np.float64),
+        ],
     )
     def test_transpose_group_compiled_python(
         self, rng: np.random.Generator, width: int, m: int, dtype: type
