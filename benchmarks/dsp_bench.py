@@ -172,7 +172,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     stats = np.zeros((n, 2))
     xt = np.zeros((n_samples, lanes), work)
     yt = np.zeros_like(xt)
-    stage = np.zeros((fused.GROUP, lanes), raw.dtype)
+    stage = np.zeros((fused.GROUP, -(-lanes // 8) * 8), raw.dtype)
     tile_sum = np.zeros(n_tiles)
     tile_abs = np.zeros(n_tiles)
     zero = np.zeros(lanes, work)
@@ -187,10 +187,13 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
     n_pre = q.pre_stop - q.pre_start
 
+    padded = np.zeros((lanes, n_samples + 64 // raw.itemsize), raw.dtype)
+
     def shaping() -> None:
         for k, w0 in enumerate(range(0, n, lanes)):
+            fused.copy_rows(raw[w0 : w0 + lanes], padded)  # as fused_chain does
             fused.transpose_and_shape(
-                raw[w0 : w0 + lanes],
+                padded[:, :n_samples],
                 stage,
                 xt,
                 yt,
@@ -232,7 +235,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
             lambda: _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats),
         ),
         ("RF-fit row sums (tile sums and maxima, basis products)", rows),
-        ("transpose, RF subtraction, 2 SOS shaping, sums, tile max", shaping),
+        ("padded copy, transpose, RF subtraction, 2 SOS, sums, tile max", shaping),
         ("hits, cubic CFD, parabola peak, charge, flags", hits),
     ]
     times = [(name, best_of(repeats, function) / (n * n_samples)) for name, function in stages]
@@ -261,6 +264,8 @@ def main() -> None:
         f"{n} waveforms x {N_SAMPLES} int16 samples at 5 GS/s = {raw.nbytes / 1e6:.0f} MB; "
         f"{args.threads} threads available"
     )
+    # a script in benchmarks/ imports whichever rfpmt is installed, not the working tree
+    print(f"rfpmt from {os.path.dirname(fused.__file__)}")
 
     same = {
         "rf": {"method": "none"},

@@ -261,17 +261,17 @@ def transpose_group(
     """Copy ``block[:width, t0:t0 + GROUP]`` transposed into ``stage[:GROUP, :width]``.
 
     Two-byte samples (int16, uint16) of records whose length is a multiple of 4 move as
-    64-bit words (``words``, made once per block by the caller): four lanes of four samples are read as four words, transposed with shifts
-    and masks, and written as four words (LLVM leaves a plain element-wise transpose scalar:
-    one load, convert and store per sample, the largest cost of the shaping pass). Other
-    dtypes, the last lanes and a short last group take plain loops.
+    64-bit words (``words``, made once per block by the caller): four lanes of four samples
+    are read as four words, transposed with shifts and masks, and written as four words (LLVM
+    leaves a plain element-wise transpose scalar: one load, convert and store per sample).
+    Other dtypes, the last lanes and a short last group take plain loops.
 
     Parameters
     ----------
     block : ndarray, shape (width, n_samples)
         Raw waveforms (row-major).
-    stage : ndarray, shape (GROUP, lanes), dtype of ``block``
-        Output rows; ``lanes >= width``, rows of whole 64-bit words.
+    stage : ndarray, shape (GROUP, lanes8), dtype of ``block``
+        Output rows; ``lanes8 >= width`` lanes, rows of whole 64-bit words.
     words : ndarray of uint64, shape (width, n_samples / 4) or (0, 0)
         ``block.view(np.uint64)`` for two-byte samples and ``n_samples % 4 == 0``, else empty
         (element-wise path).
@@ -314,6 +314,18 @@ def transpose_group(
         for k in range(rows):
             stage[k, w] = block[w, t0 + k]
     return rows
+
+
+@kernel(inline="always")
+def copy_rows(block: npt.NDArray[Any], padded: npt.NDArray[Any]) -> None:
+    """Copy ``block`` (``width`` rows of ``n_samples``) into ``padded[:width, :n_samples]``.
+
+    ``padded`` has longer rows (by one cache line in :func:`fused_chain`), so that the same
+    sample of neighbouring rows falls in different L1 sets for :func:`transpose_and_shape`.
+    """
+    for w in range(block.shape[0]):
+        for t in range(block.shape[1]):
+            padded[w, t] = block[w, t]
 
 
 @kernel(fastmath={"contract"})
@@ -450,7 +462,17 @@ class FitScratch(NamedTuple):
 
 @kernel()
 def fit_scratch(n_tiles: int, lanes: int) -> FitScratch:
-    """Allocate a :class:`FitScratch` for records of ``n_tiles`` tiles and ``lanes`` lanes."""
+    """Allocate a :class:`FitScratch`.
+
+    Parameters
+    ----------
+    n_tiles, lanes : int
+        Tiles per record and waveforms per block.
+
+    Returns
+    -------
+    FitScratch
+    """
     shape = (n_tiles, lanes)
     return FitScratch(
         np.zeros(shape),
@@ -470,29 +492,6 @@ def fit_scratch(n_tiles: int, lanes: int) -> FitScratch:
 
 
 @kernel(inline="always")
-def refit(
-    row: npt.NDArray[Any],
-    sign: float,
-    base: float,
-    cos_w: npt.NDArray[np.floating[Any]],
-    sin_w: npt.NDArray[np.floating[Any]],
-    basis: npt.NDArray[np.float64],
-    f: FitScratch,
-    w: int,
-    kept: npt.NDArray[np.bool_],
-    keep: npt.NDArray[np.bool_],
-) -> tuple[float, float, float, bool]:
-    """Take the tiles of lane ``w`` in ``kept`` but not in ``keep`` out of its sums
-    ``f.solved[:, w]`` (:func:`drop_tiles`) and solve them (``solve_rf``).
-
-    ``kept`` and ``keep`` are tile-major masks ``(n_tiles, lanes)``.
-    """
-    sums = f.solved[:, w]
-    drop_tiles(row, sign, base, cos_w, sin_w, basis, f.tile_sum[:, w], kept[:, w], keep[:, w], sums)
-    return solve_rf(sums)
-
-
-@kernel(inline="always")
 def fit_block(
     block: npt.NDArray[Any],
     width: int,
@@ -509,6 +508,9 @@ def fit_block(
     """RF pickup fit of the ``width`` waveforms of ``block``: least squares on the tiles away
     from every excursion, then again without the tiles where the residual's tile sums show a
     small pulse (the rule of :func:`rfpmt.dsp.rf_removal.fit_pickup`).
+
+    The second fit starts from the sums of the first and takes out only the tiles that the
+    second mask leaves out (:func:`drop_tiles`).
 
     The sums come row by row (:func:`row_sums`, :func:`drop_tiles`); the masks and the
     residual are computed for all lanes at once (:func:`rfpmt.dsp.rf_removal.good_tiles`,
@@ -554,8 +556,11 @@ def fit_block(
         f.solved[8, w] = total
         f.threshold[w] = q.rf_threshold * noise[w]
     good_tiles(f.tile_abs, f.threshold, before, after, f.good)
+    sign = q.sign
     for w in range(width):
-        a, b, c, ok = refit(block[w], q.sign, base[w], cos_w, sin_w, basis, f, w, f.every, f.good)
+        row, ts, sums = block[w], f.tile_sum[:, w], f.solved[:, w]
+        drop_tiles(row, sign, base[w], cos_w, sin_w, basis, ts, f.every[:, w], f.good[:, w], sums)
+        a, b, c, ok = solve_rf(sums)
         f.coefficients[0, w] = a
         f.coefficients[1, w] = b
         f.coefficients[2, w] = c
@@ -571,8 +576,10 @@ def fit_block(
     for w in range(width):
         if not (f.ok[w] and f.narrowed[w]):
             continue
-        a, b, c, ok = refit(block[w], q.sign, base[w], cos_w, sin_w, basis, f, w, f.good, f.quiet)
-        if ok:
+        row, ts, sums = block[w], f.tile_sum[:, w], f.solved[:, w]
+        drop_tiles(row, sign, base[w], cos_w, sin_w, basis, ts, f.good[:, w], f.quiet[:, w], sums)
+        a, b, c, ok = solve_rf(sums)
+        if ok:  # else the first fit stands
             f.coefficients[0, w] = a
             f.coefficients[1, w] = b
             f.coefficients[2, w] = c
@@ -647,9 +654,7 @@ def fused_chain(
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
-        for w in range(width):
-            for t in range(n_samples):
-                padded[w, t] = block[w, t]
+        copy_rows(block, padded)
         # baseline and noise RMS of the pre-trigger region, then the RF fit: row by row
         if q.robust:
             median, sigma = median_mad(block, q.pre_start, q.pre_stop)

@@ -84,6 +84,10 @@ def _check_waveforms(waveforms: Any, dt: float) -> npt.NDArray[Any]:
     if not (np.isfinite(spacing) and spacing > 0):
         msg = f"dt={dt!r} must be a positive sample spacing in ns"
         raise DspValueError(msg)
+    if array.dtype == np.float16:  # no half-precision arithmetic in the kernels: exact widening
+        array = array.astype(np.float32)
+    if not array.dtype.isnative:  # big-endian samples (from a file): the same values, native
+        array = array.astype(array.dtype.newbyteorder("="))
     return np.ascontiguousarray(array)
 
 

@@ -137,12 +137,13 @@ def test_fused_and_composable_tiers_agree(extra: dict) -> None:
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float32])
-@pytest.mark.parametrize("block", [4, 9])
-def test_fused_tier_any_dtype_and_block(dtype: type, block: int) -> None:
-    # the word-wise transpose of 2-byte samples, the element-wise one of the others and
-    # blocks whose lanes are no multiple of 4 or 8 give the composable tier's pulses
+@pytest.mark.parametrize(("block", "length"), [(4, 768), (9, 766)])
+def test_fused_tier_any_dtype_and_block(dtype: type, block: int, length: int) -> None:
+    # the word-wise transpose of 2-byte samples, the element-wise one of the others and of
+    # records whose length is no multiple of 4 (766: a ragged last tile too), and blocks
+    # whose lanes are no multiple of 4 or 8, give the composable tier's pulses
     raw, _ = _waves()
-    raw = (raw[:23] // 16).astype(dtype)  # 8-bit codes fit every dtype
+    raw = (raw[:23, :length] // 16).astype(dtype)  # 8-bit codes fit every dtype
     config = {"precision": "float64", "block": block, "hits": {"noise_floor": 0.2}}
     fused, _ = process_waveforms(raw, DT, config)
     composable, _ = process_waveforms(raw, DT, {**config, "engine": "composable"})
@@ -167,6 +168,18 @@ def test_fir_shapers_run_composable(stage: dict) -> None:
     main = pulses[np.r_[True, pulses["wf"][1:] != pulses["wf"][:-1]]]
     offset = main["time"] - starts
     assert np.std(offset) < 0.1 * ns  # the same delay for every pulse
+
+
+def test_big_endian_and_half_precision_samples() -> None:
+    # the same values in another byte order or as float16 give the same pulses
+    raw, _ = _waves()
+    raw = raw[:6]
+    native = find_pulses(raw, DT)
+    assert len(native) >= len(raw)
+    for other in (raw.astype(">i2"), (raw - 2000).astype(np.float16)):
+        pulses = find_pulses(other, DT)
+        assert np.array_equal(pulses["wf"], native["wf"])
+        np.testing.assert_allclose(pulses["time"], native["time"], rtol=1e-6, atol=1e-6)
 
 
 def test_bad_waveforms() -> None:

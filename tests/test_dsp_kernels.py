@@ -383,6 +383,15 @@ class TestAnalysisAndFused:
                 xt[t0 : t0 + rows] = stage[:rows]
             np.testing.assert_array_equal(xt[:, :width], block.T)
 
+    def test_copy_rows_compiled_python(self, rng: np.random.Generator) -> None:
+        block = rng.integers(-3000, 3000, (5, 21)).astype(np.int16)
+        for function in (fused.copy_rows, fused.copy_rows.py_func):
+            padded = np.full((7, 53), 7, np.int16)
+            function(block, padded)
+            np.testing.assert_array_equal(padded[:5, :21], block)
+            assert (padded[:5, 21:] == 7).all()  # the padding and the rows beyond: left alone
+            assert (padded[5:] == 7).all()
+
     @pytest.mark.parametrize("m", [64, 70])
     @pytest.mark.parametrize("notch", [False, True])
     def test_transpose_and_shape_compiled_python_and_scipy(
