@@ -172,7 +172,6 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     stats = np.zeros((n, 2))
     xt = np.zeros((n_samples, lanes), work)
     yt = np.zeros_like(xt)
-    stage = np.zeros((fused.GROUP, -(-lanes // 8) * 8), raw.dtype)
     tile_sum = np.zeros(n_tiles)
     tile_abs = np.zeros(n_tiles)
     zero = np.zeros(lanes, work)
@@ -187,7 +186,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
     n_pre = q.pre_stop - q.pre_start
 
-    padded = np.zeros((lanes, n_samples + 64 // raw.itemsize), raw.dtype)
+    stage, padded = fused.transpose_buffers(raw, lanes)
 
     def shaping() -> None:
         for k, w0 in enumerate(range(0, n, lanes)):

@@ -316,12 +316,33 @@ def transpose_group(
     return rows
 
 
+@kernel()
+def transpose_buffers(
+    raw: npt.NDArray[Any], lanes: int
+) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
+    """Work arrays of :func:`transpose_and_shape` for blocks of ``lanes`` rows of ``raw``.
+
+    Returns
+    -------
+    stage : ndarray, shape (GROUP, lanes8), dtype of ``raw``
+        Transposed rows; ``lanes`` rounded up to a multiple of 8, so that its rows are whole
+        64-bit words for any dtype.
+    padded : ndarray, shape (lanes, n_samples + one cache line), dtype of ``raw``
+        For :func:`copy_rows`: rows of a power-of-two length (1024 int16 = 2 KB) map the same
+        sample of every waveform to two L1 sets, so a transpose reading a few samples of all
+        rows at a time straight from ``raw`` misses L1 on almost every load.
+    """
+    stage = np.empty((GROUP, -(-lanes // 8) * 8), dtype=raw.dtype)
+    padded = np.empty((lanes, raw.shape[1] + 64 // raw.itemsize), dtype=raw.dtype)
+    return stage, padded
+
+
 @kernel(inline="always")
 def copy_rows(block: npt.NDArray[Any], padded: npt.NDArray[Any]) -> None:
     """Copy ``block`` (``width`` rows of ``n_samples``) into ``padded[:width, :n_samples]``.
 
-    ``padded`` has longer rows (by one cache line in :func:`fused_chain`), so that the same
-    sample of neighbouring rows falls in different L1 sets for :func:`transpose_and_shape`.
+    ``padded`` has longer rows (:func:`transpose_buffers`), so that the same sample of
+    neighbouring rows falls in different L1 sets for :func:`transpose_and_shape`.
     """
     for w in range(block.shape[0]):
         for t in range(block.shape[1]):
@@ -369,8 +390,7 @@ def transpose_and_shape(
     block : ndarray, shape (width, n_samples)
         Raw waveforms (rows contiguous).
     stage : ndarray, shape (GROUP, lanes8), dtype of ``block``
-        Work rows of the transpose (``lanes8``: ``lanes`` rounded up to a multiple of 8, so
-        that its rows are whole 64-bit words for any dtype).
+        Work rows of the transpose (:func:`transpose_buffers`).
     xt, yt : ndarray, shape (n_samples, lanes)
         Output blocks: corrected unshaped and shaped samples (lanes ``>= width``).
     width : int
@@ -645,11 +665,7 @@ def fused_chain(
     tile_max = np.zeros((n_tiles, lanes), dtype=yt.dtype)
     cos_w = cos_t.astype(yt.dtype)
     sin_w = sin_t.astype(yt.dtype)
-    stage = np.empty((GROUP, -(-lanes // 8) * 8), dtype=raw.dtype)  # whole 64-bit words
-    # a copy of the block whose rows are one cache line longer than the records: rows of a
-    # power-of-two length (1024 int16 = 2 KB) map the same sample of every waveform to two L1
-    # sets, so that the transpose, which reads a few samples of all rows at a time, missed L1
-    padded = np.empty((lanes, n_samples + 64 // raw.itemsize), dtype=raw.dtype)
+    stage, padded = transpose_buffers(raw, lanes)
     n_pre = q.pre_stop - q.pre_start
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)

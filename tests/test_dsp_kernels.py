@@ -383,6 +383,18 @@ class TestAnalysisAndFused:
                 xt[t0 : t0 + rows] = stage[:rows]
             np.testing.assert_array_equal(xt[:, :width], block.T)
 
+    @pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float64])
+    def test_transpose_buffers_compiled_python(self, dtype: type) -> None:
+        raw = np.zeros((3, 1024), dtype)
+        for function in (fused.transpose_buffers, fused.transpose_buffers.py_func):
+            stage, padded = function(raw, 5)
+            assert stage.shape == (fused.GROUP, 8)  # 5 lanes rounded up to whole 64-bit words
+            assert stage.view(np.uint64).shape == (fused.GROUP, 8 * stage.itemsize // 8)
+            # rows one 64-byte cache line longer than the records
+            assert padded.shape == (5, 1024 + 64 // raw.itemsize)
+            assert padded.strides[0] == 1024 * raw.itemsize + 64
+            assert stage.dtype == padded.dtype == raw.dtype
+
     def test_copy_rows_compiled_python(self, rng: np.random.Generator) -> None:
         block = rng.integers(-3000, 3000, (5, 21)).astype(np.int16)
         for function in (fused.copy_rows, fused.copy_rows.py_func):
