@@ -117,22 +117,10 @@ def _stats_stage(raw: np.ndarray, start: int, stop: int, out: np.ndarray) -> Non
 
 
 @numba.njit(nogil=True)
-def _row_stage(
-    raw: np.ndarray,
-    sign: float,
-    stats: np.ndarray,
-    cos_w: np.ndarray,
-    sin_w: np.ndarray,
-    tile_sum: np.ndarray,
-    tile_abs: np.ndarray,
-) -> float:
-    total = 0.0
-    for i in range(raw.shape[0]):
-        sum_c, _ = fused.row_sums(
-            raw[i], sign, sign * stats[i, 0], cos_w, sin_w, tile_sum, tile_abs
-        )
-        total += sum_c
-    return total
+def _transpose_stage(raw: np.ndarray, lanes: int, padded: np.ndarray, out: np.ndarray) -> None:
+    for w0 in range(0, raw.shape[0], lanes):
+        fused.copy_rows(raw[w0 : w0 + lanes], padded)  # as fused_chain does
+        fused.transpose_block(padded[:, : raw.shape[1]], out, lanes)
 
 
 @numba.njit(nogil=True)
@@ -156,9 +144,10 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
 
     The default chain in float32 blocks of ``lanes`` waveforms; the stages get the inputs they
     get inside the kernel (baseline from the pre-trigger stats, RF coefficients zero, which
-    costs the same as fitted ones; the hit analysis of every block runs on the shaped samples
-    of the last block). The RF fit from the sums (masks, left-out tiles, solves, the second
-    fit) is the whole chain with the fit minus the whole chain without it, less the row sums.
+    costs the same as fitted ones; the tile sums, the shaping and the hit analysis of every
+    block run on the transposed and shaped samples of the last block). The RF fit from the
+    tile sums (masks, left-out tiles, solves, the second fit) is the whole chain with the fit
+    minus the whole chain without it, less the tile sums.
     """
     work = np.float32
     n, n_samples = raw.shape
@@ -172,8 +161,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     stats = np.zeros((n, 2))
     xt = np.zeros((n_samples, lanes), work)
     yt = np.zeros_like(xt)
-    tile_sum = np.zeros(n_tiles)
-    tile_abs = np.zeros(n_tiles)
+    tile_stats = np.zeros((4, n_tiles, lanes), work)
     zero = np.zeros(lanes, work)
     z1 = np.zeros((sos.shape[0], lanes), work)
     z2 = np.zeros_like(z1)
@@ -185,15 +173,19 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats)
     level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
     n_pre = q.pre_stop - q.pre_start
+    sample_major, padded = fused.transpose_buffers(raw, lanes)
 
-    stage, padded = fused.transpose_buffers(raw, lanes)
+    def transpose() -> None:
+        _transpose_stage(raw[:n], lanes, padded, sample_major)
+
+    def sums() -> None:
+        for k in range(len(level)):
+            fused.tile_stats(sample_major, lanes, q.sign, level[k], cos_w, sin_w, tile_stats)
 
     def shaping() -> None:
-        for k, w0 in enumerate(range(0, n, lanes)):
-            fused.copy_rows(raw[w0 : w0 + lanes], padded)  # as fused_chain does
-            fused.transpose_and_shape(
-                padded[:, :n_samples],
-                stage,
+        for k in range(len(level)):
+            fused.shape_block(
+                sample_major,
                 xt,
                 yt,
                 lanes,
@@ -216,25 +208,24 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
                 tile_max,
             )
 
-    shaping()  # the last block, as input of the analysis
+    transpose()  # the last block, as input of the other stages
+    shaping()
     rms = np.sqrt(np.maximum(s2 - s1 * s1 / n_pre, 0.0) / (n_pre - 1))
 
     def hits() -> None:
         for w0 in range(0, n, lanes):
             _analysis_stage(xt, yt, raw[w0 : w0 + lanes], rms, tile_max, r.analysis, slots)
 
-    def rows() -> None:
-        _row_stage(raw[:n], q.sign, stats, cos_w, sin_w, tile_sum, tile_abs)
-
     hits()
-    rows()
+    sums()
     stages: list[tuple[str, Callable[[], object]]] = [
         (
             "pre-trigger mean and RMS (rows, 200 of 1024 samples)",
             lambda: _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats),
         ),
-        ("RF-fit row sums (tile sums and maxima, basis products)", rows),
-        ("padded copy, transpose, RF subtraction, 2 SOS, sums, tile max", shaping),
+        ("padded copy and transpose to sample-major", transpose),
+        ("RF-fit tile sums (sums, maxima, basis products)", sums),
+        ("RF subtraction, 2 SOS, sums, tile max", shaping),
         ("hits, cubic CFD, parabola peak, charge, flags", hits),
     ]
     times = [(name, best_of(repeats, function) / (n * n_samples)) for name, function in stages]
@@ -242,8 +233,8 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     without = best_of(
         repeats, lambda: process_waveforms(raw[:n], DT, {"threads": 1, "rf": {"method": "none"}})
     )
-    fit = (with_fit - without) / (n * n_samples) - times[1][1]
-    times.insert(2, ("RF fit from the sums (estimate: full - no fit - row sums)", fit))
+    fit = (with_fit - without) / (n * n_samples) - times[2][1]
+    times.insert(3, ("RF fit from the tile sums (estimate: full - no fit - tile sums)", fit))
     return times
 
 

@@ -3,17 +3,18 @@
 baseline -> RF pickup fit and subtraction (or notch) -> recursive shaping -> hits -> CFD or
 leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256):
 
-1. row by row (contiguous, vectorised along time): pre-trigger mean and RMS, then for the RF
-   fit (:func:`fit_block`) the per-tile sums and maxima of the baseline-subtracted samples
-   and the record sums of their products with the RF basis (:func:`row_sums`); the fit over
-   the pulse-free tiles takes the few left-out tiles off those totals (:func:`drop_tiles`);
-   the tile masks are found for all lanes of the block at once;
-2. sample-major (:func:`transpose_and_shape`): the raw block is transposed a few rows at a
-   time (:func:`transpose_group`) into ``(n_samples, lanes)`` in the working precision
-   (float32 or float64) and, while those rows are in L1, corrected and shaped with samples
-   outside and waveforms inside, so the recursions that are sequential in time run side by
-   side for neighbouring waveforms and LLVM emits SIMD code for them;
-3. per waveform: the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) on the
+1. row by row (contiguous, vectorised along time): pre-trigger mean and RMS; then the raw
+   block is transposed into ``(n_samples, lanes)`` a few rows at a time
+   (:func:`transpose_block`), from a copy with padded rows (:func:`copy_rows`);
+2. for the RF fit, for all lanes of the block at once (:func:`tile_stats`,
+   :func:`fit_block`): per-tile sums of the baseline-subtracted samples, of their products
+   with the RF basis, and their largest magnitudes; the tile masks; the sums over the kept
+   tiles (:func:`drop_tiles`); the samples are not read again;
+3. sample-major (:func:`shape_block`): corrected and shaped in the working precision
+   (float32 or float64) with samples outside and waveforms inside, so the recursions that
+   are sequential in time run side by side for neighbouring waveforms and LLVM emits SIMD
+   code for them;
+4. per waveform: the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) on the
    columns of the block, skipping the tiles whose maximum is below the arm threshold.
 
 The kernel releases the GIL; :func:`run_fused` spreads blocks over threads. Results equal the
@@ -112,136 +113,155 @@ def tile_basis_sums(
     return sums
 
 
-@kernel(fastmath=True)
-def row_sums(
-    row: npt.NDArray[Any],
+GROUP = 4
+"""Rows (samples) per group of :func:`tile_stats` and :func:`transpose_group`."""
+
+STAT_FLAGS = {"contract", "nnan", "ninf", "nsz"}
+"""Fast-math flags of :func:`tile_stats`: no reassociation, so that LLVM keeps each lane's
+sums in order and vectorises across the lanes."""
+
+
+@kernel(fastmath=STAT_FLAGS)
+def tile_stats(
+    sample_major: npt.NDArray[Any],
+    width: int,
     sign: float,
-    base: float,
+    base: npt.NDArray[np.floating[Any]],
     cos_w: npt.NDArray[np.floating[Any]],
     sin_w: npt.NDArray[np.floating[Any]],
-    tile_sum: npt.NDArray[np.float64],
-    tile_abs: npt.NDArray[np.float64],
-) -> tuple[float, float]:
-    """Sums of one raw waveform for the RF fit, in one pass along the (contiguous) row.
+    stats: npt.NDArray[np.floating[Any]],
+) -> None:
+    """Per-tile sums of a sample-major raw block for the RF fit, for all lanes at once.
 
-    With ``v = sign * row - base`` (in the precision of ``cos_w`` for int16 and float32
-    samples; numba's promotion makes it float64 for wider ones): per tile of :data:`TILE`
-    samples the sum of ``v`` and the largest ``|v|``; over the whole record the sums of
-    ``v cos`` and ``v sin``. The fit over the pulse-free tiles subtracts the left-out tiles
-    from these totals (:func:`drop_tiles`), so no per-tile products are needed.
+    With ``v = sign * raw - base`` (in the precision of ``cos_w`` for int16 and float32
+    samples; numba's promotion makes it float64 for wider ones, and ``stats`` must have that
+    dtype), for every tile of :data:`TILE` samples and every lane: the sum of ``v``, the
+    largest ``|v|`` and the sums of ``v cos`` and ``v sin``. The fit over any set of tiles then
+    needs only these sums (:func:`record_sums`, :func:`drop_tiles`), never the samples again. The loop runs over
+    groups of :data:`GROUP` rows with the lanes outside, so that LLVM keeps the four sums of a
+    lane in registers over the group and vectorises across lanes.
 
     Parameters
     ----------
-    row : ndarray, shape (n_samples,)
-        Raw samples.
-    sign, base : float
-        Polarity factor and baseline (after the sign flip), input units.
+    sample_major : ndarray, shape (n_samples, lanes8)
+        Raw samples, one waveform per column (:func:`transpose_block`).
+    width : int
+        Lanes in use.
+    sign : float
+        Polarity factor.
+    base : ndarray, shape (lanes,), dtype of ``cos_w``
+        Baseline after the sign flip (input units).
     cos_w, sin_w : ndarray, shape (n_samples,)
         RF basis in the working precision.
-    tile_sum, tile_abs : ndarray of float64, shape (n_tiles,)
-        Output: per-tile sum of ``v`` and largest ``|v|``.
-
-    Returns
-    -------
-    sum_c, sum_s : float
-        ``sum(v cos)`` and ``sum(v sin)`` over the record.
+    stats : ndarray, shape (4, n_tiles, lanes)
+        Output: sums of ``v``, largest ``|v|``, sums of ``v cos`` and of ``v sin``.
     """
     work = cos_w.dtype.type
     sign_w = work(sign)
-    base_w = work(base)
-    n = row.shape[0]
-    whole = n // TILE
-    for j in range(whole):  # whole tiles: a constant trip count that LLVM unrolls
-        s = work(0.0)
-        m = work(0.0)
-        for k in range(TILE):
-            v = sign_w * row[j * TILE + k] - base_w
-            s += v
-            m = max(m, abs(v))
-        tile_sum[j] = s
-        tile_abs[j] = m
-    if whole < tile_sum.shape[0]:  # the ragged last tile, in a loop of its own
-        s = work(0.0)
-        m = work(0.0)
-        for t in range(whole * TILE, n):
-            v = sign_w * row[t] - base_w
-            s += v
-            m = max(m, abs(v))
-        tile_sum[whole] = s
-        tile_abs[whole] = m
-    sum_c = work(0.0)
-    sum_s = work(0.0)
-    for t in range(n):
-        v = sign_w * row[t] - base_w
-        sum_c += v * cos_w[t]
-        sum_s += v * sin_w[t]
-    return float(sum_c), float(sum_s)
+    n_samples = cos_w.shape[0]
+    stats[:] = 0.0
+    whole = n_samples // GROUP * GROUP
+    for t0 in range(0, whole, GROUP):  # TILE is a multiple of GROUP: a group lies in one tile
+        j = t0 // TILE
+        for w in range(width):
+            b = base[w]
+            total = stats[0, j, w]
+            peak = stats[1, j, w]
+            with_cos = stats[2, j, w]
+            with_sin = stats[3, j, w]
+            for k in range(GROUP):  # a constant trip count, unrolled
+                v = sign_w * sample_major[t0 + k, w] - b
+                total += v
+                peak = max(peak, abs(v))
+                with_cos += v * cos_w[t0 + k]
+                with_sin += v * sin_w[t0 + k]
+            stats[0, j, w] = total
+            stats[1, j, w] = peak
+            stats[2, j, w] = with_cos
+            stats[3, j, w] = with_sin
+    for t in range(whole, n_samples):  # the rows of a ragged last group
+        j = t // TILE
+        for w in range(width):
+            v = sign_w * sample_major[t, w] - base[w]
+            stats[0, j, w] += v
+            stats[1, j, w] = max(stats[1, j, w], abs(v))
+            stats[2, j, w] += v * cos_w[t]
+            stats[3, j, w] += v * sin_w[t]
 
 
-@kernel(fastmath=True)
-def drop_tiles(
-    row: npt.NDArray[Any],
-    sign: float,
-    base: float,
-    cos_w: npt.NDArray[np.floating[Any]],
-    sin_w: npt.NDArray[np.floating[Any]],
+@kernel()
+def record_sums(
+    stats: npt.NDArray[np.floating[Any]],
     basis: npt.NDArray[np.float64],
-    tile_sum: npt.NDArray[np.float64],
-    kept: npt.NDArray[np.bool_],
-    keep: npt.NDArray[np.bool_],
     sums: npt.NDArray[np.float64],
 ) -> None:
-    """Take the tiles of ``kept`` that are not in ``keep`` out of the RF-fit sums.
-
-    ``sums`` (the 9 sums of :func:`rfpmt.dsp.rf_removal.solve_rf`) holds the sums over the
-    tiles of ``kept``; on return, over the tiles of ``kept & keep``. Starting from the record
-    totals, the fit over the pulse-free tiles costs only the few left-out tiles (the pulses
-    and their guards), whose products are summed here from the raw samples, one loop per run
-    of neighbouring tiles; the second fit takes out only the tiles that the first one kept.
+    """The 9 sums of :func:`rfpmt.dsp.rf_removal.solve_rf` over every tile of every lane.
 
     Parameters
     ----------
-    row, sign, base, cos_w, sin_w
-        As :func:`row_sums`.
+    stats : ndarray, shape (4, n_tiles, lanes)
+        Tile sums (:func:`tile_stats`).
     basis : ndarray of float64, shape (6, n_tiles)
         Basis sums per tile (:func:`tile_basis_sums`).
-    tile_sum : ndarray of float64, shape (n_tiles,)
-        Per-tile sums of ``v`` (:func:`row_sums`).
-    kept : ndarray of bool, shape (n_tiles,)
-        The tiles that ``sums`` holds now (all of them for the record totals).
-    keep : ndarray of bool, shape (n_tiles,)
-        The tiles to keep; those of ``kept`` outside it are taken out.
-    sums : ndarray of float64, shape (9,)
+    sums : ndarray of float64, shape (9, lanes)
+        Output; lane-parallel, in tile order and float64.
+    """
+    n_tiles = basis.shape[1]
+    for k in range(6):
+        total = 0.0
+        for j in range(n_tiles):
+            total += basis[k, j]
+        sums[k, :] = total
+    sums[6:, :] = 0.0
+    for j in range(n_tiles):
+        for w in range(sums.shape[1]):
+            sums[6, w] += float(stats[2, j, w])
+        for w in range(sums.shape[1]):
+            sums[7, w] += float(stats[3, j, w])
+        for w in range(sums.shape[1]):
+            sums[8, w] += float(stats[0, j, w])
+
+
+@kernel()
+def drop_tiles(
+    stats: npt.NDArray[np.floating[Any]],
+    basis: npt.NDArray[np.float64],
+    kept: npt.NDArray[np.bool_],
+    keep: npt.NDArray[np.bool_],
+    width: int,
+    sums: npt.NDArray[np.float64],
+) -> None:
+    """Take the tiles of ``kept`` that are not in ``keep`` out of the RF-fit sums of each lane.
+
+    ``sums`` (the 9 sums of :func:`rfpmt.dsp.rf_removal.solve_rf`) holds the sums over the
+    tiles of ``kept``; on return, over the tiles of ``kept & keep``. A fit leaves out only a
+    few tiles (the pulses and their guards), so starting from the record totals
+    (:func:`record_sums`) and taking those out costs less than summing the kept ones; the
+    second fit takes out only the tiles that the first one kept.
+
+    Parameters
+    ----------
+    stats : ndarray, shape (4, n_tiles, lanes)
+        Tile sums (:func:`tile_stats`).
+    basis : ndarray of float64, shape (6, n_tiles)
+        Basis sums per tile (:func:`tile_basis_sums`).
+    kept, keep : ndarray of bool, shape (n_tiles, lanes)
+        The tiles that ``sums`` holds now, and the tiles to keep.
+    width : int
+        Lanes in use.
+    sums : ndarray of float64, shape (9, lanes)
         Updated in place.
     """
-    work = cos_w.dtype.type
-    sign_w = work(sign)
-    base_w = work(base)
-    n = row.shape[0]
-    n_tiles = keep.shape[0]
-    j = 0
-    while j < n_tiles:
-        if keep[j] or not kept[j]:
-            j += 1
-            continue
-        first = j  # a run of tiles to take out: its products in one loop
-        while j < n_tiles and kept[j] and not keep[j]:
-            for k in range(6):
-                sums[k] -= basis[k, j]
-            sums[8] -= tile_sum[j]
-            j += 1
-        sum_c = work(0.0)
-        sum_s = work(0.0)
-        for t in range(first * TILE, min(j * TILE, n)):
-            v = sign_w * row[t] - base_w
-            sum_c += v * cos_w[t]
-            sum_s += v * sin_w[t]
-        sums[6] -= sum_c
-        sums[7] -= sum_s
+    n_tiles = basis.shape[1]
+    for w in range(width):
+        for j in range(n_tiles):
+            if kept[j, w] and not keep[j, w]:
+                for k in range(6):
+                    sums[k, w] -= basis[k, j]
+                sums[6, w] -= stats[2, j, w]
+                sums[7, w] -= stats[3, j, w]
+                sums[8, w] -= stats[0, j, w]
 
-
-GROUP = 4
-"""Rows (samples) per transposed group of :func:`transpose_and_shape`."""
 
 _LOW16 = np.uint64(0x0000FFFF0000FFFF)
 _HIGH16 = np.uint64(0xFFFF0000FFFF0000)
@@ -252,13 +272,13 @@ _HIGH32 = np.uint64(0xFFFFFFFF00000000)
 @kernel(inline="always")
 def transpose_group(
     block: npt.NDArray[Any],
-    stage: npt.NDArray[Any],
+    sample_major: npt.NDArray[Any],
     words: npt.NDArray[np.uint64],
     out: npt.NDArray[np.uint64],
     width: int,
     t0: int,
 ) -> int:
-    """Copy ``block[:width, t0:t0 + GROUP]`` transposed into ``stage[:GROUP, :width]``.
+    """Copy ``block[:width, t0:t0 + GROUP]`` transposed into ``sample_major[t0:t0 + GROUP, :width]``.
 
     Two-byte samples (int16, uint16) of records whose length is a multiple of 4 move as
     64-bit words (``words``, made once per block by the caller): four lanes of four samples
@@ -270,13 +290,13 @@ def transpose_group(
     ----------
     block : ndarray, shape (width, n_samples)
         Raw waveforms (row-major).
-    stage : ndarray, shape (GROUP, lanes8), dtype of ``block``
-        Output rows; ``lanes8 >= width`` lanes, rows of whole 64-bit words.
+    sample_major : ndarray, shape (n_samples, lanes8), dtype of ``block``
+        Output; ``lanes8 >= width`` lanes, rows of whole 64-bit words.
     words : ndarray of uint64, shape (width, n_samples / 4) or (0, 0)
         ``block.view(np.uint64)`` for two-byte samples and ``n_samples % 4 == 0``, else empty
         (element-wise path).
     out : ndarray of uint64
-        ``stage.view(np.uint64)``.
+        ``sample_major.view(np.uint64)``.
     width : int
         Lanes in use.
     t0 : int
@@ -305,14 +325,14 @@ def transpose_group(
             a1 = ((r0 >> s16) & _LOW16) | (r1 & _HIGH16)  # samples 1, 3 of lanes 0, 1
             a2 = (r2 & _LOW16) | ((r3 & _LOW16) << s16)
             a3 = ((r2 >> s16) & _LOW16) | (r3 & _HIGH16)
-            out[0, p] = (a0 & _LOW32) | (a2 << s32)
-            out[1, p] = (a1 & _LOW32) | (a3 << s32)
-            out[2, p] = (a0 >> s32) | (a2 & _HIGH32)
-            out[3, p] = (a1 >> s32) | (a3 & _HIGH32)
+            out[t0, p] = (a0 & _LOW32) | (a2 << s32)
+            out[t0 + 1, p] = (a1 & _LOW32) | (a3 << s32)
+            out[t0 + 2, p] = (a0 >> s32) | (a2 & _HIGH32)
+            out[t0 + 3, p] = (a1 >> s32) | (a3 & _HIGH32)
         first = width // 4 * 4
     for w in range(first, width):
         for k in range(rows):
-            stage[k, w] = block[w, t0 + k]
+            sample_major[t0 + k, w] = block[w, t0 + k]
     return rows
 
 
@@ -320,21 +340,22 @@ def transpose_group(
 def transpose_buffers(
     raw: npt.NDArray[Any], lanes: int
 ) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
-    """Work arrays of :func:`transpose_and_shape` for blocks of ``lanes`` rows of ``raw``.
+    """Work arrays of :func:`transpose_block` for blocks of ``lanes`` rows of ``raw``.
 
     Returns
     -------
-    stage : ndarray, shape (GROUP, lanes8), dtype of ``raw``
-        Transposed rows; ``lanes`` rounded up to a multiple of 8, so that its rows are whole
+    sample_major : ndarray, shape (n_samples, lanes8), dtype of ``raw``
+        Transposed block; ``lanes`` rounded up to a multiple of 8, so that its rows are whole
         64-bit words for any dtype.
     padded : ndarray, shape (lanes, n_samples + one cache line), dtype of ``raw``
         For :func:`copy_rows`: rows of a power-of-two length (1024 int16 = 2 KB) map the same
         sample of every waveform to two L1 sets, so a transpose reading a few samples of all
         rows at a time straight from ``raw`` misses L1 on almost every load.
     """
-    stage = np.empty((GROUP, -(-lanes // 8) * 8), dtype=raw.dtype)
-    padded = np.empty((lanes, raw.shape[1] + 64 // raw.itemsize), dtype=raw.dtype)
-    return stage, padded
+    n_samples = raw.shape[1]
+    sample_major = np.empty((n_samples, -(-lanes // 8) * 8), dtype=raw.dtype)
+    padded = np.empty((lanes, n_samples + 64 // raw.itemsize), dtype=raw.dtype)
+    return sample_major, padded
 
 
 @kernel(inline="always")
@@ -342,17 +363,37 @@ def copy_rows(block: npt.NDArray[Any], padded: npt.NDArray[Any]) -> None:
     """Copy ``block`` (``width`` rows of ``n_samples``) into ``padded[:width, :n_samples]``.
 
     ``padded`` has longer rows (:func:`transpose_buffers`), so that the same sample of
-    neighbouring rows falls in different L1 sets for :func:`transpose_and_shape`.
+    neighbouring rows falls in different L1 sets for :func:`transpose_block`.
     """
     for w in range(block.shape[0]):
         for t in range(block.shape[1]):
             padded[w, t] = block[w, t]
 
 
+@kernel()
+def transpose_block(block: npt.NDArray[Any], sample_major: npt.NDArray[Any], width: int) -> None:
+    """Transpose the raw ``block`` into ``sample_major[:, :width]``, :data:`GROUP` rows at a time.
+
+    Parameters
+    ----------
+    block : ndarray, shape (width, n_samples)
+        Raw waveforms, rows contiguous (a copy with padded rows, see :func:`copy_rows`).
+    sample_major : ndarray, shape (n_samples, lanes8), dtype of ``block``
+        Output (:func:`transpose_buffers`); lanes beyond ``width`` are left alone.
+    width : int
+        Lanes in use.
+    """
+    n_samples = block.shape[1]
+    fast = block.itemsize == 2 and n_samples % 4 == 0
+    words = block.view(np.uint64) if fast else np.empty((0, 0), np.uint64)
+    out = sample_major.view(np.uint64)
+    for t0 in range(0, n_samples, GROUP):
+        transpose_group(block, sample_major, words, out, width, t0)
+
+
 @kernel(fastmath={"contract"})
-def transpose_and_shape(
-    block: npt.NDArray[Any],
-    stage: npt.NDArray[Any],
+def shape_block(
+    sample_major: npt.NDArray[Any],
     xt: npt.NDArray[np.floating[Any]],
     yt: npt.NDArray[np.floating[Any]],
     width: int,
@@ -374,23 +415,19 @@ def transpose_and_shape(
     s2: npt.NDArray[np.float64],
     tile_max: npt.NDArray[np.floating[Any]],
 ) -> None:
-    """Transpose the raw ``block`` and run the sample-major stages on it, a few rows at a time.
+    """Run the sample-major stages on a transposed raw block, row by row.
 
-    ``xt = sign * block.T - (level + ca cos + cb sin)``, then the notch sections ``rf_sos``
-    in place on ``xt`` (none with the RF fit), then the shaping sections ``sos`` into ``yt``.
-    In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger rows into ``s1``, ``s2``
-    and keeps the maximum of every lane over tiles of :data:`TILE` rows in ``tile_max``
-    (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles.
-    Each group of :data:`GROUP` rows is transposed from the raw rows (a copy of the block with
-    padded rows, still in the cache, see :func:`fused_chain`) into ``stage``
-    (:func:`transpose_group`) and processed while it is in L1.
+    ``xt = sign * sample_major - (level + ca cos + cb sin)``, then the notch sections
+    ``rf_sos`` in place on ``xt`` (none with the RF fit), then the shaping sections ``sos``
+    into ``yt``. In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger
+    rows into ``s1``, ``s2`` and keeps the maximum of every lane over tiles of :data:`TILE`
+    rows in ``tile_max`` (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder
+    skip quiet tiles.
 
     Parameters
     ----------
-    block : ndarray, shape (width, n_samples)
-        Raw waveforms (rows contiguous).
-    stage : ndarray, shape (GROUP, lanes8), dtype of ``block``
-        Work rows of the transpose (:func:`transpose_buffers`).
+    sample_major : ndarray, shape (n_samples, lanes8)
+        Raw samples, one waveform per column (:func:`transpose_block`).
     xt, yt : ndarray, shape (n_samples, lanes)
         Output blocks: corrected unshaped and shaped samples (lanes ``>= width``).
     width : int
@@ -420,42 +457,29 @@ def transpose_and_shape(
     s2[:] = 0.0
     tile_max[:] = -np.inf
     sign_w = yt.dtype.type(sign)
-    n_samples = yt.shape[0]
     work = yt.dtype.type
-    fast = block.itemsize == 2 and n_samples % 4 == 0
-    words = block.view(np.uint64) if fast else np.empty((0, 0), np.uint64)
-    out = stage.view(np.uint64)
-    for t0 in range(0, n_samples, GROUP):
-        rows = transpose_group(block, stage, words, out, width, t0)
-        for r in range(GROUP):  # a constant trip count, unrolled
-            if r == rows:
-                break
-            t = t0 + r
-            c = cos_w[t]
-            s = sin_w[t]
+    for t in range(yt.shape[0]):
+        c = cos_w[t]
+        s = sin_w[t]
+        for w in range(width):
+            xt[t, w] = sign_w * work(sample_major[t, w]) - (level[w] + ca[w] * c + cb[w] * s)
+        sosfilt_row(rf_sos, xt, t, width, zr1, zr2)
+        for w in range(width):
+            yt[t, w] = xt[t, w]
+        sosfilt_row(sos, yt, t, width, z1, z2)
+        if pre_start <= t < pre_stop:
             for w in range(width):
-                xt[t, w] = sign_w * work(stage[r, w]) - (level[w] + ca[w] * c + cb[w] * s)
-            sosfilt_row(rf_sos, xt, t, width, zr1, zr2)
-            for w in range(width):
-                yt[t, w] = xt[t, w]
-            sosfilt_row(sos, yt, t, width, z1, z2)
-            if pre_start <= t < pre_stop:
-                for w in range(width):
-                    d = float(yt[t, w])
-                    s1[w] += d
-                    s2[w] += d * d
-            j = t // TILE
-            for w in range(width):
-                tile_max[j, w] = np.fmax(tile_max[j, w], yt[t, w])  # no masked stores
+                d = float(yt[t, w])
+                s1[w] += d
+                s2[w] += d * d
+        j = t // TILE
+        for w in range(width):
+            tile_max[j, w] = np.fmax(tile_max[j, w], yt[t, w])  # no masked stores
 
 
 class FitScratch(NamedTuple):
     """Work arrays of :func:`fit_block`, tile-major: one waveform per column (a lane)."""
 
-    tile_sum: npt.NDArray[np.float64]
-    """``(n_tiles, lanes)``: per-tile sums of the baseline-subtracted samples."""
-    tile_abs: npt.NDArray[np.float64]
-    """``(n_tiles, lanes)``: per-tile largest ``|v|``."""
     residual: npt.NDArray[np.float64]
     """``(n_tiles, lanes)``: per-tile sums of the first fit's residual."""
     good: npt.NDArray[np.bool_]
@@ -464,10 +488,6 @@ class FitScratch(NamedTuple):
     """``(n_tiles, lanes)``: tiles of the second fit."""
     every: npt.NDArray[np.bool_]
     """``(n_tiles, lanes)``: all true (the record totals)."""
-    row_sum: npt.NDArray[np.float64]
-    """``(n_tiles,)``: :func:`row_sums` output of one waveform."""
-    row_abs: npt.NDArray[np.float64]
-    """``(n_tiles,)``: :func:`row_sums` output of one waveform."""
     threshold: npt.NDArray[np.float64]
     """``(lanes,)``: excursion thresholds (input units)."""
     narrowed: npt.NDArray[np.bool_]
@@ -496,13 +516,9 @@ def fit_scratch(n_tiles: int, lanes: int) -> FitScratch:
     shape = (n_tiles, lanes)
     return FitScratch(
         np.zeros(shape),
-        np.zeros(shape),
-        np.zeros(shape),
         np.zeros(shape, np.bool_),
         np.zeros(shape, np.bool_),
         np.ones(shape, np.bool_),
-        np.zeros(n_tiles),
-        np.zeros(n_tiles),
         np.zeros(lanes),
         np.zeros(lanes, np.bool_),
         np.zeros((9, lanes)),
@@ -511,47 +527,36 @@ def fit_scratch(n_tiles: int, lanes: int) -> FitScratch:
     )
 
 
-@kernel(inline="always")
+@kernel()
 def fit_block(
-    block: npt.NDArray[Any],
+    stats: npt.NDArray[np.floating[Any]],
     width: int,
     q: BlockParams,
-    base: npt.NDArray[np.float64],
     noise: npt.NDArray[np.float64],
-    cos_w: npt.NDArray[np.floating[Any]],
-    sin_w: npt.NDArray[np.floating[Any]],
     basis: npt.NDArray[np.float64],
-    basis_total: npt.NDArray[np.float64],
     norm: npt.NDArray[np.float64],
     f: FitScratch,
 ) -> None:
-    """RF pickup fit of the ``width`` waveforms of ``block``: least squares on the tiles away
-    from every excursion, then again without the tiles where the residual's tile sums show a
-    small pulse (the rule of :func:`rfpmt.dsp.rf_removal.fit_pickup`).
+    """RF pickup fit of the ``width`` lanes of a block from their tile sums: least squares on
+    the tiles away from every excursion, then again without the tiles where the residual's
+    tile sums show a small pulse (the rule of :func:`rfpmt.dsp.rf_removal.fit_pickup`).
 
-    The second fit starts from the sums of the first and takes out only the tiles that the
-    second mask leaves out (:func:`drop_tiles`).
-
-    The sums come row by row (:func:`row_sums`, :func:`drop_tiles`); the masks and the
-    residual are computed for all lanes at once (:func:`rfpmt.dsp.rf_removal.good_tiles`,
-    :func:`rfpmt.dsp.rf_removal.quiet_tiles`).
+    The masks (:func:`rfpmt.dsp.rf_removal.good_tiles`,
+    :func:`rfpmt.dsp.rf_removal.quiet_tiles`), the record totals (:func:`record_sums`) and the
+    residual are computed for all lanes at once; the left-out tiles are taken off the totals
+    lane by lane (:func:`drop_tiles`), then the 3x3 solves.
 
     Parameters
     ----------
-    block : ndarray, shape (width, n_samples)
-        Raw waveforms.
+    stats : ndarray, shape (4, n_tiles, lanes)
+        Tile sums of the block (:func:`tile_stats`).
     width : int
         Lanes in use.
     q : BlockParams
-    base, noise : ndarray of float64, shape (lanes,)
-        Baseline after the sign flip, as the working precision holds it, and noise RMS
-        (input units).
-    cos_w, sin_w : ndarray, shape (n_samples,)
-        RF basis in the working precision.
+    noise : ndarray of float64, shape (lanes,)
+        Noise RMS (input units).
     basis : ndarray of float64, shape (6, n_tiles)
         Basis sums per tile (:func:`tile_basis_sums`).
-    basis_total : ndarray of float64, shape (6,)
-        Their sums over the record.
     norm : ndarray of float64, shape (2, n_tiles)
         Normalisations of the tile sums (:func:`rfpmt.dsp.rf_removal.tile_norms`).
     f : FitScratch
@@ -561,44 +566,29 @@ def fit_block(
     before = -(-q.guard_before // TILE)
     after = -(-q.guard_after // TILE)
     for w in range(width):
-        row = block[w]
-        # contiguous outputs (strided ones make row_sums 2.4 times slower), then the columns
-        sum_c, sum_s = row_sums(row, q.sign, base[w], cos_w, sin_w, f.row_sum, f.row_abs)
-        total = 0.0
-        for j in range(n_tiles):
-            f.tile_sum[j, w] = f.row_sum[j]
-            f.tile_abs[j, w] = f.row_abs[j]
-            total += f.row_sum[j]
-        for k in range(6):
-            f.solved[k, w] = basis_total[k]
-        f.solved[6, w] = sum_c
-        f.solved[7, w] = sum_s
-        f.solved[8, w] = total
         f.threshold[w] = q.rf_threshold * noise[w]
-    good_tiles(f.tile_abs, f.threshold, before, after, f.good)
-    sign = q.sign
+    good_tiles(stats[1], f.threshold, before, after, f.good)
+    record_sums(stats, basis, f.solved)
+    drop_tiles(stats, basis, f.every, f.good, width, f.solved)
     for w in range(width):
-        row, ts, sums = block[w], f.tile_sum[:, w], f.solved[:, w]
-        drop_tiles(row, sign, base[w], cos_w, sin_w, basis, ts, f.every[:, w], f.good[:, w], sums)
-        a, b, c, ok = solve_rf(sums)
+        a, b, c, ok = solve_rf(f.solved[:, w])
         f.coefficients[0, w] = a
         f.coefficients[1, w] = b
         f.coefficients[2, w] = c
         f.ok[w] = ok
     for j in range(n_tiles):
         for w in range(width):
-            f.residual[j, w] = f.tile_sum[j, w] - (
+            f.residual[j, w] = stats[0, j, w] - (
                 f.coefficients[0, w] * basis[3, j]
                 + f.coefficients[1, w] * basis[4, j]
                 + f.coefficients[2, w] * basis[5, j]
             )
     quiet_tiles(f.residual, norm, f.good, q.rf_threshold, before, after, f.quiet, f.narrowed)
+    drop_tiles(stats, basis, f.good, f.quiet, width, f.solved)
     for w in range(width):
         if not (f.ok[w] and f.narrowed[w]):
             continue
-        row, ts, sums = block[w], f.tile_sum[:, w], f.solved[:, w]
-        drop_tiles(row, sign, base[w], cos_w, sin_w, basis, ts, f.good[:, w], f.quiet[:, w], sums)
-        a, b, c, ok = solve_rf(sums)
+        a, b, c, ok = solve_rf(f.solved[:, w])
         if ok:  # else the first fit stands
             f.coefficients[0, w] = a
             f.coefficients[1, w] = b
@@ -651,12 +641,11 @@ def fused_chain(
     z2 = np.zeros((sos.shape[0], lanes), dtype=yt.dtype)
     n_tiles = (n_samples + TILE - 1) // TILE
     basis = tile_basis_sums(cos_t, sin_t, TILE)
-    basis_total = basis.sum(axis=1)
     norm = tile_norms(basis[5])
     scratch = fit_scratch(n_tiles, lanes)
     centre = np.zeros(lanes)
     spread = np.zeros(lanes)
-    base = np.zeros(lanes)
+    base = np.zeros(lanes, dtype=yt.dtype)
     level = np.zeros(lanes, dtype=yt.dtype)
     ca = np.zeros(lanes, dtype=yt.dtype)
     cb = np.zeros(lanes, dtype=yt.dtype)
@@ -665,13 +654,15 @@ def fused_chain(
     tile_max = np.zeros((n_tiles, lanes), dtype=yt.dtype)
     cos_w = cos_t.astype(yt.dtype)
     sin_w = sin_t.astype(yt.dtype)
-    stage, padded = transpose_buffers(raw, lanes)
+    sample_major, padded = transpose_buffers(raw, lanes)
+    # the tile sums in the dtype of sign * raw - base (float64 for samples wider than 16 bits)
+    stats = np.zeros((4, n_tiles, lanes), dtype=(sample_major[0, :1] * cos_w[:1]).dtype)
     n_pre = q.pre_stop - q.pre_start
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
         copy_rows(block, padded)
-        # baseline and noise RMS of the pre-trigger region, then the RF fit: row by row
+        # baseline and noise RMS of the pre-trigger region, row by row
         if q.robust:
             median, sigma = median_mad(block, q.pre_start, q.pre_stop)
             centre[:width] = median
@@ -680,11 +671,11 @@ def fused_chain(
             for w in range(width):
                 centre[w], spread[w] = pre_trigger_stats(block[w], q.pre_start, q.pre_stop)
         for w in range(width):
-            base[w] = float(work(q.sign * centre[w]))  # the baseline as the block stores it
+            base[w] = work(q.sign * centre[w])  # the baseline as the block stores it
+        transpose_block(padded[:width, :n_samples], sample_major, width)
         if q.rf_fit:
-            fit_block(
-                block, width, q, base, spread, cos_w, sin_w, basis, basis_total, norm, scratch
-            )
+            tile_stats(sample_major, width, q.sign, base, cos_w, sin_w, stats)
+            fit_block(stats, width, q, spread, basis, norm, scratch)
         for w in range(width):
             i = w0 + w
             offset = 0.0
@@ -699,15 +690,14 @@ def fused_chain(
                     status.rf_amplitude[i] = math.hypot(a, b)
                 else:
                     status.flags[i] |= RF_FIT_FAILED
-            level[w] = base[w] + offset
+            level[w] = float(base[w]) + offset
             ca[w] = a
             cb[w] = b
-            status.baseline[i] = q.sign * (base[w] + offset)
+            status.baseline[i] = q.sign * (float(base[w]) + offset)
             status.rms[i] = spread[w]
-        # sample-major: transpose, subtract, notch, shape
-        transpose_and_shape(
-            padded[:width, :n_samples],
-            stage,
+        # sample-major: subtract, notch, shape
+        shape_block(
+            sample_major,
             xt,
             yt,
             width,

@@ -332,26 +332,37 @@ class TestAnalysisAndFused:
         assert slots.flags[4, 0] & SATURATED
 
     @pytest.mark.parametrize("m", [64, 70])  # whole tiles and groups, and ragged ones
-    def test_row_sums_compiled_python_and_numpy(self, rng: np.random.Generator, m: int) -> None:
-        row = rng.integers(1900, 2200, m).astype(np.int16)
-        cos_w = np.cos(np.arange(m) * 0.5).astype(np.float32)
-        sin_w = np.sin(np.arange(m) * 0.5).astype(np.float32)
+    @pytest.mark.parametrize(("dtype", "work"), [(np.int16, np.float32), (np.int32, np.float64)])
+    def test_tile_stats_compiled_python_and_numpy(
+        self, rng: np.random.Generator, m: int, dtype: type, work: type
+    ) -> None:
+        lanes, width = 16, 11  # a ragged lane group and unused lanes
+        sample_major = np.full((m, lanes), 7, dtype)
+        sample_major[:, :width] = rng.integers(1900, 2200, (m, width))
+        base = np.zeros(lanes, work)
+        base[:width] = rng.uniform(-2050, -2030, width)
+        cos_w = np.cos(np.arange(m) * 0.5).astype(work)
+        sin_w = np.sin(np.arange(m) * 0.5).astype(work)
         n_tiles = -(-m // 16)
         outs = []
-        for function in (fused.row_sums, fused.row_sums.py_func):
-            tile_sum = np.full(n_tiles, np.nan)
-            tile_abs = np.full(n_tiles, np.nan)
-            totals = function(row, -1.0, -2040.0, cos_w, sin_w, tile_sum, tile_abs)
-            outs.append((np.array(totals), tile_sum, tile_abs))
-        for a, b in zip(outs[0], outs[1], strict=True):
-            np.testing.assert_allclose(a, b, rtol=1e-5)
-        v = -row.astype(float) + 2040.0
-        padded = np.pad(v, (0, 16 * n_tiles - m))  # zeros count neither in sums nor maxima
-        np.testing.assert_allclose(outs[0][1], padded.reshape(n_tiles, 16).sum(1), rtol=1e-6)
-        np.testing.assert_allclose(outs[0][2], np.abs(padded).reshape(n_tiles, 16).max(1))
-        # float32 sums of ~|v| <= 300 over m samples: 1e-6 of the sum of magnitudes
-        scale = 1e-6 * np.abs(v).sum()
-        np.testing.assert_allclose(outs[0][0], [v @ cos_w, v @ sin_w], atol=scale)
+        for function in (fused.tile_stats, fused.tile_stats.py_func):
+            stats = np.full((4, n_tiles, lanes), np.nan, work)
+            function(sample_major, width, -1.0, base, cos_w, sin_w, stats)
+            outs.append(stats[:, :, :width])
+        np.testing.assert_allclose(outs[0], outs[1], rtol=1e-5, atol=1e-3)
+        v = -sample_major[:, :width].astype(float) - base[:width]
+        pad = 16 * n_tiles - m  # zeros count neither in sums nor maxima
+
+        def tiled(x: np.ndarray) -> np.ndarray:
+            return np.pad(x, ((0, pad), (0, 0))).reshape(n_tiles, 16, width)
+
+        # float32 sums of |v| <= 300 over 16 samples: 1e-6 of the sum of magnitudes
+        scale = 1e-6 * tiled(np.abs(v)).sum(1)
+        np.testing.assert_allclose(outs[0][0], tiled(v).sum(1), rtol=0, atol=scale.max())
+        np.testing.assert_array_equal(outs[0][1], tiled(np.abs(v)).max(1).astype(work))
+        for row, basis in ((2, cos_w), (3, sin_w)):
+            expected = tiled(v * basis.astype(float)[:, None]).sum(1)
+            np.testing.assert_allclose(outs[0][row], expected, rtol=0, atol=scale.max())
 
     @pytest.mark.parametrize("width", [3, 8, 11])
     @pytest.mark.parametrize(
@@ -372,28 +383,32 @@ class TestAnalysisAndFused:
         # and the element-wise path; 16 lanes: whole groups of 4 lanes, then a ragged one
         block = rng.integers(0, 65535, (width, m)).astype(dtype)
         for function in (fused.transpose_group, fused.transpose_group.py_func):
-            xt = np.zeros((m, 16), dtype)
+            xt = np.full((m, 16), 7, dtype)
+            whole = block.itemsize == 2 and m % 4 == 0  # the 64-bit path
+            words = block.view(np.uint64) if whole else np.empty((0, 0), np.uint64)
             for t0 in range(0, m, fused.GROUP):
-                stage = np.full((fused.GROUP, 16), 7, dtype)
-                whole = block.itemsize == 2 and m % 4 == 0  # the 64-bit path
-                words = block.view(np.uint64) if whole else np.empty((0, 0), np.uint64)
-                rows = function(block, stage, words, stage.view(np.uint64), width, t0)
+                rows = function(block, xt, words, xt.view(np.uint64), width, t0)
                 assert rows == min(fused.GROUP, m - t0)
-                assert (stage[:, width:] == 7).all()  # lanes beyond the width are left alone
-                xt[t0 : t0 + rows] = stage[:rows]
+                assert (xt[t0 + rows :] == 7).all()  # the rows after the group: left alone
             np.testing.assert_array_equal(xt[:, :width], block.T)
+            assert (xt[:, width:] == 7).all()  # lanes beyond the width: left alone
+        for function in (fused.transpose_block, fused.transpose_block.py_func):
+            xt = np.full((m, 16), 7, dtype)
+            function(block, xt, width)
+            np.testing.assert_array_equal(xt[:, :width], block.T)
+            assert (xt[:, width:] == 7).all()
 
     @pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float64])
     def test_transpose_buffers_compiled_python(self, dtype: type) -> None:
         raw = np.zeros((3, 1024), dtype)
         for function in (fused.transpose_buffers, fused.transpose_buffers.py_func):
-            stage, padded = function(raw, 5)
-            assert stage.shape == (fused.GROUP, 8)  # 5 lanes rounded up to whole 64-bit words
-            assert stage.view(np.uint64).shape == (fused.GROUP, 8 * stage.itemsize // 8)
+            sample_major, padded = function(raw, 5)
+            assert sample_major.shape == (1024, 8)  # 5 lanes rounded up to whole 64-bit words
+            assert sample_major.view(np.uint64).shape == (1024, 8 * raw.itemsize // 8)
             # rows one 64-byte cache line longer than the records
             assert padded.shape == (5, 1024 + 64 // raw.itemsize)
             assert padded.strides[0] == 1024 * raw.itemsize + 64
-            assert stage.dtype == padded.dtype == raw.dtype
+            assert sample_major.dtype == padded.dtype == raw.dtype
 
     def test_copy_rows_compiled_python(self, rng: np.random.Generator) -> None:
         block = rng.integers(-3000, 3000, (5, 21)).astype(np.int16)
@@ -406,7 +421,7 @@ class TestAnalysisAndFused:
 
     @pytest.mark.parametrize("m", [64, 70])
     @pytest.mark.parametrize("notch", [False, True])
-    def test_transpose_and_shape_compiled_python_and_scipy(
+    def test_shape_block_compiled_python_and_scipy(
         self, rng: np.random.Generator, m: int, notch: bool
     ) -> None:
         lanes, width = 16, 11  # a whole 8-lane group, a ragged one, unused lanes
@@ -423,7 +438,9 @@ class TestAnalysisAndFused:
         sos = shaping.crrc_sos(20.0, 0.4, 2, 0.2)
         n_tiles = -(-m // 16)
         outs = []
-        for function in (fused.transpose_and_shape, fused.transpose_and_shape.py_func):
+        sample_major = np.zeros((m, lanes), block.dtype)
+        sample_major[:, :width] = block.T
+        for function in (fused.shape_block, fused.shape_block.py_func):
             xt = np.full((m, lanes), np.nan, np.float32)
             yt = np.full((m, lanes), np.nan, np.float32)
             z_rf = np.full((rf_sos.shape[0], lanes), np.nan, np.float32)
@@ -431,10 +448,8 @@ class TestAnalysisAndFused:
             s1 = np.full(lanes, np.nan)
             s2 = np.full(lanes, np.nan)
             tiles = np.full((n_tiles, lanes), np.nan, np.float32)
-            stage = np.zeros((fused.GROUP, lanes), block.dtype)
             function(
-                block,
-                stage,
+                sample_major,
                 xt,
                 yt,
                 width,

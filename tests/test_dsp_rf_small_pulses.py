@@ -252,40 +252,45 @@ class TestKernels:
 
     @pytest.mark.parametrize("dtype", [np.float32, np.float64])
     def test_drop_tiles_compiled_python_and_samplewise(self, records: Records, dtype: type) -> None:
-        row = records.raw[0]
+        lanes = 8
+        block = records.raw[:lanes]
         # the baseline in the working precision, as the fused kernel holds it
-        base = float(dtype(-row[:200].astype(np.float64).mean()))
+        base = (-block[:, :200].astype(np.float64).mean(axis=1)).astype(dtype)
         cos_t, sin_t = rf_removal.rf_basis(N_SAMPLES, DT, FREQUENCY)
         cos_w, sin_w = cos_t.astype(dtype), sin_t.astype(dtype)
         basis = fused.tile_basis_sums(cos_t, sin_t, rf_removal.MASK_TILE)
         n_tiles = basis.shape[1]
-        tile_sum, tile_abs = np.zeros(n_tiles), np.zeros(n_tiles)
-        sum_c, sum_s = fused.row_sums(row, -1.0, base, cos_w, sin_w, tile_sum, tile_abs)
-        every = np.ones(n_tiles, dtype=bool)
+        stats = np.zeros((4, n_tiles, lanes), dtype)
+        fused.tile_stats(np.ascontiguousarray(block.T), lanes, -1.0, base, cos_w, sin_w, stats)
+        every = np.ones((n_tiles, lanes), dtype=bool)
         good = every.copy()
-        good[5:12] = False
+        for w in range(lanes):  # a different run of left-out tiles in every lane
+            good[5 + w : 12 + 2 * w, w] = False
         quiet = good.copy()
-        quiet[30:33] = False
-        x = -row.astype(np.float64)
+        quiet[30:33, ::2] = False  # the second fit narrows every other lane
+        x = -block.astype(np.float64)
         rtol = 1e-5 if dtype == np.float32 else 1e-10
         for function in (fused.drop_tiles, fused.drop_tiles.py_func):
-            totals = np.array([*basis.sum(axis=1), sum_c, sum_s, tile_sum.sum()])
+            totals = np.zeros((9, lanes))
+            fused.record_sums(stats, basis, totals)
             sums = totals.copy()
-            function(row, -1.0, base, cos_w, sin_w, basis, tile_sum, every, good, sums)
-            first = rf_removal.solve_rf(sums)
-            function(row, -1.0, base, cos_w, sin_w, basis, tile_sum, good, quiet, sums)
-            second = rf_removal.solve_rf(sums)
+            function(stats, basis, every, good, lanes, sums)
+            first = [rf_removal.solve_rf(sums[:, w]) for w in range(lanes)]
+            function(stats, basis, good, quiet, lanes, sums)
+            second = [rf_removal.solve_rf(sums[:, w]) for w in range(lanes)]
             direct = totals.copy()  # quiet in one step from all tiles: the same sums
-            function(row, -1.0, base, cos_w, sin_w, basis, tile_sum, every, quiet, direct)
+            function(stats, basis, every, quiet, lanes, direct)
             np.testing.assert_allclose(sums, direct, rtol=1e-9, atol=1e-6)
-            for fit, keep in ((first, good), (second, quiet)):
-                samples = np.repeat(keep, rf_removal.MASK_TILE)[None, :]
-                reference, ok = rf_removal.rf_fit(
-                    x[None, :], np.array([base]), samples, cos_t, sin_t
-                )
-                assert fit[3]
-                assert ok[0]
-                np.testing.assert_allclose(fit[:3], reference[0], rtol=rtol, atol=rtol)
+            for fits, keep in ((first, good), (second, quiet)):
+                samples = np.repeat(keep.T, rf_removal.MASK_TILE, axis=1)
+                reference, ok = rf_removal.rf_fit(x, base.astype(np.float64), samples, cos_t, sin_t)
+                assert ok.all()
+                for w, fit in enumerate(fits):
+                    assert fit[3]
+                    np.testing.assert_allclose(fit[:3], reference[w], rtol=rtol, atol=rtol)
+        python = np.zeros((9, lanes))
+        fused.record_sums.py_func(stats, basis, python)
+        np.testing.assert_allclose(python, totals, rtol=1e-12)
 
 
 def _good_tiles_reference(

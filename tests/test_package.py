@@ -77,8 +77,8 @@ def test_kernels_keep_py_func_without_the_jit() -> None:
     script = (
         "import numpy as np\n"
         "from rfpmt.dsp import fused\n"
-        "assert fused.row_sums.py_func is fused.row_sums\n"
-        "assert not hasattr(fused.row_sums, 'signatures')\n"
+        "assert fused.tile_stats.py_func is fused.tile_stats\n"
+        "assert not hasattr(fused.tile_stats, 'signatures')\n"
         "print(fused.pre_trigger_stats(np.arange(8.0), 0, 8))\n"
     )
     env = {**os.environ, "NUMBA_DISABLE_JIT": "1", "RFPMT_NUMBA_CACHE": "0"}
