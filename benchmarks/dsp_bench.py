@@ -172,6 +172,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     slots, _ = allocate(lanes, r.max_hits)
     _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats)
     level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
+    pickup = [np.stack([row, zero, zero]) for row in level]
     n_pre = q.pre_stop - q.pre_start
     sample_major, padded = fused.transpose_buffers(raw, lanes)
 
@@ -190,9 +191,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
                 yt,
                 lanes,
                 q.sign,
-                level[k],
-                zero,
-                zero,
+                pickup[k],
                 cos_w,
                 sin_w,
                 rf_sos,

@@ -253,14 +253,23 @@ def drop_tiles(
         Updated in place.
     """
     n_tiles = basis.shape[1]
+    lane = np.empty(9)  # one lane's sums, in registers: LLVM cannot tell sums from basis
     for w in range(width):
+        for k in range(9):
+            lane[k] = sums[k, w]
         for j in range(n_tiles):
             if kept[j, w] and not keep[j, w]:
-                for k in range(6):
-                    sums[k, w] -= basis[k, j]
-                sums[6, w] -= stats[2, j, w]
-                sums[7, w] -= stats[3, j, w]
-                sums[8, w] -= stats[0, j, w]
+                lane[0] -= basis[0, j]  # written out: a loop over k here stays in memory
+                lane[1] -= basis[1, j]
+                lane[2] -= basis[2, j]
+                lane[3] -= basis[3, j]
+                lane[4] -= basis[4, j]
+                lane[5] -= basis[5, j]
+                lane[6] -= stats[2, j, w]
+                lane[7] -= stats[3, j, w]
+                lane[8] -= stats[0, j, w]
+        for k in range(9):
+            sums[k, w] = lane[k]
 
 
 _LOW16 = np.uint64(0x0000FFFF0000FFFF)
@@ -398,9 +407,7 @@ def shape_block(
     yt: npt.NDArray[np.floating[Any]],
     width: int,
     sign: float,
-    level: npt.NDArray[np.floating[Any]],
-    ca: npt.NDArray[np.floating[Any]],
-    cb: npt.NDArray[np.floating[Any]],
+    pickup: npt.NDArray[np.floating[Any]],
     cos_w: npt.NDArray[np.floating[Any]],
     sin_w: npt.NDArray[np.floating[Any]],
     rf_sos: npt.NDArray[np.floating[Any]],
@@ -417,7 +424,8 @@ def shape_block(
 ) -> None:
     """Run the sample-major stages on a transposed raw block, row by row.
 
-    ``xt = sign * sample_major - (level + ca cos + cb sin)``, then the notch sections
+    ``xt = sign * sample_major - (level + ca cos + cb sin)``, written to ``yt`` as well, then
+    the notch sections
     ``rf_sos`` in place on ``xt`` (none with the RF fit), then the shaping sections ``sos``
     into ``yt``. In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger
     rows into ``s1``, ``s2`` and keeps the maximum of every lane over tiles of :data:`TILE`
@@ -434,8 +442,9 @@ def shape_block(
         Lanes in use.
     sign : float
         Polarity factor.
-    level, ca, cb : ndarray, shape (lanes,)
-        Baseline plus fitted offset, and the fitted cosine and sine amplitudes.
+    pickup : ndarray, shape (3, lanes)
+        ``level, ca, cb``: baseline plus fitted offset, and the fitted cosine and sine
+        amplitudes (one array: fewer run-time alias checks for the vectoriser).
     cos_w, sin_w : ndarray, shape (n_samples,)
         RF basis in the working precision.
     rf_sos, sos : ndarray, shape (n_sections, 6)
@@ -458,14 +467,20 @@ def shape_block(
     tile_max[:] = -np.inf
     sign_w = yt.dtype.type(sign)
     work = yt.dtype.type
+    notch = rf_sos.shape[0] > 0
     for t in range(yt.shape[0]):
         c = cos_w[t]
         s = sin_w[t]
         for w in range(width):
-            xt[t, w] = sign_w * work(sample_major[t, w]) - (level[w] + ca[w] * c + cb[w] * s)
-        sosfilt_row(rf_sos, xt, t, width, zr1, zr2)
-        for w in range(width):
-            yt[t, w] = xt[t, w]
+            v = sign_w * work(sample_major[t, w]) - (
+                pickup[0, w] + pickup[1, w] * c + pickup[2, w] * s
+            )
+            xt[t, w] = v
+            yt[t, w] = v
+        if notch:
+            sosfilt_row(rf_sos, xt, t, width, zr1, zr2)
+            for w in range(width):
+                yt[t, w] = xt[t, w]
         sosfilt_row(sos, yt, t, width, z1, z2)
         if pre_start <= t < pre_stop:
             for w in range(width):
@@ -646,9 +661,7 @@ def fused_chain(
     centre = np.zeros(lanes)
     spread = np.zeros(lanes)
     base = np.zeros(lanes, dtype=yt.dtype)
-    level = np.zeros(lanes, dtype=yt.dtype)
-    ca = np.zeros(lanes, dtype=yt.dtype)
-    cb = np.zeros(lanes, dtype=yt.dtype)
+    pickup = np.zeros((3, lanes), dtype=yt.dtype)  # level, cosine and sine amplitudes
     s1 = np.zeros(lanes)
     s2 = np.zeros(lanes)
     tile_max = np.zeros((n_tiles, lanes), dtype=yt.dtype)
@@ -690,9 +703,9 @@ def fused_chain(
                     status.rf_amplitude[i] = math.hypot(a, b)
                 else:
                     status.flags[i] |= RF_FIT_FAILED
-            level[w] = float(base[w]) + offset
-            ca[w] = a
-            cb[w] = b
+            pickup[0, w] = float(base[w]) + offset
+            pickup[1, w] = a
+            pickup[2, w] = b
             status.baseline[i] = q.sign * (float(base[w]) + offset)
             status.rms[i] = spread[w]
         # sample-major: subtract, notch, shape
@@ -702,9 +715,7 @@ def fused_chain(
             yt,
             width,
             q.sign,
-            level,
-            ca,
-            cb,
+            pickup,
             cos_w,
             sin_w,
             rf_sos,

@@ -428,12 +428,10 @@ class TestAnalysisAndFused:
         block = rng.integers(1900, 2200, (width, m)).astype(np.int16)
         cos_t, sin_t = np.cos(np.arange(m) * 0.5), np.sin(np.arange(m) * 0.5)
         cos_w, sin_w = cos_t.astype(np.float32), sin_t.astype(np.float32)
-        level = np.zeros(lanes, np.float32)
-        level[:width] = rng.uniform(-2100, -2000, width)
-        ca = np.zeros(lanes, np.float32)
-        cb = np.zeros(lanes, np.float32)
-        ca[:width] = rng.normal(0, 3, width)
-        cb[:width] = rng.normal(0, 3, width)
+        pickup = np.zeros((3, lanes), np.float32)  # level, cosine and sine amplitudes
+        pickup[0, :width] = rng.uniform(-2100, -2000, width)
+        pickup[1:, :width] = rng.normal(0, 3, (2, width))
+        level, ca, cb = pickup
         rf_sos = shaping.notch_sos(0.1, 5.0, 1.0) if notch else np.zeros((0, 6))
         sos = shaping.crrc_sos(20.0, 0.4, 2, 0.2)
         n_tiles = -(-m // 16)
@@ -454,9 +452,7 @@ class TestAnalysisAndFused:
                 yt,
                 width,
                 -1.0,
-                level,
-                ca,
-                cb,
+                pickup,
                 cos_w,
                 sin_w,
                 rf_sos.astype(np.float32),
