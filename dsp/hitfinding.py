@@ -79,7 +79,7 @@ def find_hits(
     t = 0
     j = 0  # tile of sample t, followed without divisions (integer division is slow)
     tile_end = tile
-    while t < n_samples:
+    while t < n_samples and not overflow:  # no break: numba then drops its refcounting
         if t == tile_end:  # t moves by one sample or to the end of its tile
             j += 1
             tile_end += tile
@@ -97,7 +97,7 @@ def find_hits(
                 flag = flags[n]
             elif n == capacity:
                 overflow = True
-                break
+                continue
             else:
                 start = t - 1
                 flag = np.uint32(0)
