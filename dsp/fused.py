@@ -136,10 +136,12 @@ def tile_stats(
     With ``v = sign * raw - base`` (in the precision of ``cos_w`` for int16 and float32
     samples; numba's promotion makes it float64 for wider ones, and ``stats`` must have that
     dtype), for every tile of :data:`TILE` samples and every lane: the sum of ``v``, the
-    largest ``|v|`` and the sums of ``v cos`` and ``v sin``. The fit over any set of tiles then
-    needs only these sums (:func:`record_sums`, :func:`drop_tiles`), never the samples again. The loop runs over
-    groups of :data:`GROUP` rows with the lanes outside, so that LLVM keeps the four sums of a
-    lane in registers over the group and vectorises across lanes.
+    largest ``|v|`` and the sums of ``v cos`` and ``v sin``. The fit over any set of tiles
+    then needs only these sums (:func:`record_sums`, :func:`drop_tiles`), never the samples
+    again. The loops run over groups of :data:`GROUP` rows, lanes, then the rows of the group
+    (unrolled), so that LLVM keeps the four sums of a lane in registers over the group and
+    vectorises across the lanes (with the 16 rows of a tile innermost it does not unroll them
+    in time and leaves the loop scalar).
 
     Parameters
     ----------
@@ -287,7 +289,7 @@ def transpose_group(
     width: int,
     t0: int,
 ) -> int:
-    """Copy ``block[:width, t0:t0 + GROUP]`` transposed into ``sample_major[t0:t0 + GROUP, :width]``.
+    """Copy ``block[:width, t0:t0 + GROUP]`` transposed to ``sample_major[t0:t0 + GROUP, :width]``.
 
     Two-byte samples (int16, uint16) of records whose length is a multiple of 4 move as
     64-bit words (``words``, made once per block by the caller): four lanes of four samples
@@ -424,13 +426,12 @@ def shape_block(
 ) -> None:
     """Run the sample-major stages on a transposed raw block, row by row.
 
-    ``xt = sign * sample_major - (level + ca cos + cb sin)``, written to ``yt`` as well, then
-    the notch sections
-    ``rf_sos`` in place on ``xt`` (none with the RF fit), then the shaping sections ``sos``
-    into ``yt``. In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger
-    rows into ``s1``, ``s2`` and keeps the maximum of every lane over tiles of :data:`TILE`
-    rows in ``tile_max`` (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder
-    skip quiet tiles.
+    ``xt = sign * sample_major - (level + ca cos + cb sin)``, written to ``yt`` in the same
+    loop; with a notch (none with the RF fit) its sections ``rf_sos`` run in place on ``xt``,
+    which is then copied to ``yt``; then the shaping sections ``sos`` run in place on ``yt``.
+    In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger rows into ``s1``, ``s2``
+    and keeps the maximum of every lane over tiles of :data:`TILE` rows in ``tile_max``
+    (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles.
 
     Parameters
     ----------
