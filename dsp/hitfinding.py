@@ -69,6 +69,7 @@ def find_hits(
     """
     capacity = starts.shape[0]
     n_samples = y.shape[0]
+    n_tiles = tile_max.shape[0]
     n = 0
     armed = False
     start = 0
@@ -83,8 +84,12 @@ def find_hits(
         if t == tile_end:  # t moves by one sample or to the end of its tile
             j += 1
             tile_end += tile
-        if not armed and tile_max[j] < arm:
-            t = tile_end
+        if not armed and tile_max[j] < arm:  # skip this and the next quiet tiles
+            j += 1
+            while j < n_tiles and tile_max[j] < arm:
+                j += 1
+            t = j * tile
+            tile_end = t + tile
             continue
         v = float(y[t])
         t += 1
