@@ -161,7 +161,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     stats = np.zeros((n, 2))
     xt = np.zeros((n_samples, lanes), work)
     yt = np.zeros_like(xt)
-    tile_stats = np.zeros((4, n_tiles, lanes), work)
+    tile_sums = np.zeros((4, n_tiles, lanes), work)
     zero = np.zeros(lanes, work)
     z1 = np.zeros((sos.shape[0], lanes), work)
     z2 = np.zeros_like(z1)
@@ -181,7 +181,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
 
     def sums() -> None:
         for k in range(len(level)):
-            fused.tile_stats(sample_major, lanes, q.sign, level[k], cos_w, sin_w, tile_stats)
+            fused.tile_stats(sample_major, lanes, q.sign, level[k], cos_w, sin_w, tile_sums)
 
     def shaping() -> None:
         for k in range(len(level)):
