@@ -35,23 +35,35 @@ def peak_index(y: npt.NDArray[Any], start: int, stop: int) -> int:
     return best
 
 
-@kernel()
-def cubic_crossing(y: npt.NDArray[Any], i: int, threshold: float) -> float:
-    """Fraction ``u`` in [0, 1] where the cubic through ``y[i-1:i+3]`` reaches ``threshold``.
+NEWTON_TOLERANCE = 1e-6
+"""Newton step (samples) below which the cubic's root counts as found: the convergence is
+quadratic, so the step then taken is off by about ``|f''/(2 f')|`` times its square, ~1e-12
+samples on a pulse edge (0.2 fs at 5 GS/s)."""
 
-    Requires ``1 <= i`` and ``i + 2 < len(y)`` and ``y[i] < threshold <= y[i + 1]``.
+
+@kernel()
+def cubic_root(ym: float, y0: float, y1: float, y2: float, threshold: float) -> tuple[float, int]:
+    """Root in [0, 1] of the cubic through ``(-1, ym), (0, y0), (1, y1), (2, y2)`` minus
+    ``threshold``, by Newton steps from the linear guess, kept inside a bisection bracket.
+
+    Requires ``y0 < threshold <= y1``. A Newton step that leaves the bracket is replaced by a
+    bisection; the iteration ends with a Newton step shorter than :data:`NEWTON_TOLERANCE`,
+    or when the bracket is narrower than ``1e-12``.
+
+    Returns
+    -------
+    u : float
+        Fraction of the sample interval.
+    iterations : int
+        Evaluations of the cubic used (2 or 3 for a crossing on a smooth edge).
     """
-    ym = float(y[i - 1])
-    y0 = float(y[i])
-    y1 = float(y[i + 1])
-    y2 = float(y[i + 2])
     c1 = -ym / 3.0 - y0 / 2.0 + y1 - y2 / 6.0
     c2 = 0.5 * (ym + y1) - y0
     c3 = (y2 - ym) / 6.0 + 0.5 * (y0 - y1)
     low = 0.0
     high = 1.0
     u = (threshold - y0) / (y1 - y0)
-    for _ in range(30):
+    for iteration in range(1, 31):
         f = y0 - threshold + u * (c1 + u * (c2 + u * c3))
         if f < 0.0:
             low = u
@@ -59,14 +71,26 @@ def cubic_crossing(y: npt.NDArray[Any], i: int, threshold: float) -> float:
             high = u
         slope = c1 + u * (2.0 * c2 + 3.0 * u * c3)
         step = u - f / slope if slope != 0.0 else -1.0
+        # converged first: at the root the step lands on u itself, a bracket end
+        if low <= step <= high and abs(step - u) < NEWTON_TOLERANCE:
+            return step, iteration
         if low < step < high:
-            if abs(step - u) < 1e-12:
-                return step
             u = step
         else:
             u = 0.5 * (low + high)
             if high - low < 1e-12:
-                return u
+                return u, iteration
+    return u, 30
+
+
+@kernel()
+def cubic_crossing(y: npt.NDArray[Any], i: int, threshold: float) -> float:
+    """Fraction ``u`` in [0, 1] where the cubic through ``y[i-1:i+3]`` reaches ``threshold``.
+
+    Requires ``1 <= i`` and ``i + 2 < len(y)`` and ``y[i] < threshold <= y[i + 1]``
+    (:func:`cubic_root`).
+    """
+    u, _ = cubic_root(float(y[i - 1]), float(y[i]), float(y[i + 1]), float(y[i + 2]), threshold)
     return u
 
 

@@ -199,6 +199,31 @@ class TestTiming:
         assert u == pytest.approx(timing.cubic_crossing.py_func(y, 4, threshold), abs=1e-14)
         assert 4 + u == pytest.approx(4.3, abs=1e-10)
 
+    def test_cubic_root_converges_quadratically_to_the_root(self, rng: np.random.Generator) -> None:
+        # sampled Gaussian edges (sigma 1.5 to 4 samples, any sampling phase) and fractions
+        # 0.1 to 0.9: the linear guess is within ~0.05 of the root, so Newton's quadratic
+        # convergence needs at most 4 evaluations; the root is that of numpy's polynomial fit
+        # through the four samples, to 1e-10 samples
+        worst = 0
+        for _ in range(500):
+            sigma = rng.uniform(1.5, 4.0)
+            t = np.arange(40.0)
+            y = np.exp(-0.5 * ((t - rng.uniform(18.0, 19.0)) / sigma) ** 2)
+            peak = int(np.argmax(y))
+            threshold = rng.uniform(0.1, 0.9) * y[peak]
+            i = int(np.flatnonzero(y[:peak] < threshold)[-1])
+            u, iterations = timing.cubic_root(y[i - 1], y[i], y[i + 1], y[i + 2], threshold)
+            assert (u, iterations) == timing.cubic_root.py_func(
+                y[i - 1], y[i], y[i + 1], y[i + 2], threshold
+            )
+            cubic = np.polynomial.Polynomial.fit([-1, 0, 1, 2], y[i - 1 : i + 3], 3).convert()
+            roots = (cubic - threshold).roots()
+            real = roots[(abs(roots.imag) < 1e-9) & (roots.real >= 0) & (roots.real <= 1)].real
+            assert real.size >= 1
+            assert np.min(abs(real - u)) < 1e-10
+            worst = max(worst, iterations)
+        assert worst <= 4
+
     @pytest.mark.parametrize("dtype", FLOATS)
     def test_cfd_compiled_python(self, dtype: type) -> None:
         t = np.arange(64, dtype=float)
