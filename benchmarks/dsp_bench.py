@@ -37,6 +37,7 @@ from hepunits import ns
 from rfpmt.dsp import fused, process_waveforms, synthetic
 from rfpmt.dsp.analysis import AnalysisParams, HitSlots, allocate, analyse_waveform
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
+from rfpmt.dsp.hitfinding import active_words
 
 DT = 0.2 * ns
 N_SAMPLES = 1024
@@ -132,11 +133,14 @@ def _analysis_stage(
     tile_max: np.ndarray,
     p: AnalysisParams,
     slots: HitSlots,
+    arm: np.ndarray,
+    active: np.ndarray,
 ) -> None:
     for w in range(xt.shape[1]):
-        analyse_waveform(
-            yt[:, w], xt[:, w], raw[w], rms[w], tile_max[:, w], fused.TILE, p, slots, w
-        )
+        arm[w] = p.arm * max(rms[w], p.noise_floor)
+    active_words(tile_max, arm, xt.shape[1], active)
+    for w in range(xt.shape[1]):
+        analyse_waveform(yt[:, w], xt[:, w], raw[w], rms[w], active[:, w], fused.TILE, p, slots, w)
 
 
 def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[str, float]]:
@@ -210,10 +214,14 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     transpose()  # the last block, as input of the other stages
     shaping()
     rms = np.sqrt(np.maximum(s2 - s1 * s1 / n_pre, 0.0) / (n_pre - 1))
+    arm = np.zeros(lanes)
+    active = np.zeros((-(-n_tiles // 64), lanes), np.uint64)
 
     def hits() -> None:
         for w0 in range(0, n, lanes):
-            _analysis_stage(xt, yt, raw[w0 : w0 + lanes], rms, tile_max, r.analysis, slots)
+            _analysis_stage(
+                xt, yt, raw[w0 : w0 + lanes], rms, tile_max, r.analysis, slots, arm, active
+            )
 
     hits()
     sums()
@@ -225,7 +233,7 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
         ("padded copy and transpose to sample-major", transpose),
         ("RF-fit tile sums (sums, maxima, basis products)", sums),
         ("RF subtraction, 2 SOS, sums, tile max", shaping),
-        ("hits, cubic CFD, parabola peak, charge, flags", hits),
+        ("tile masks, hits, cubic CFD, parabola peak, charge, flags", hits),
     ]
     times = [(name, best_of(repeats, function) / (n * n_samples)) for name, function in stages]
     with_fit = best_of(repeats, lambda: process_waveforms(raw[:n], DT, {"threads": 1}))

@@ -119,7 +119,7 @@ def analyse_waveform(
     x: npt.NDArray[Any],
     raw: npt.NDArray[Any],
     rms_shaped: float,
-    tile_max: npt.NDArray[Any],
+    active: npt.NDArray[np.uint64],
     tile: int,
     p: AnalysisParams,
     slots: HitSlots,
@@ -137,9 +137,10 @@ def analyse_waveform(
         Raw samples (saturation check).
     rms_shaped : float
         Noise RMS of ``y`` in the pre-trigger region.
-    tile_max : ndarray, shape (ceil(n_samples / tile),)
-        Upper bounds of ``y`` per tile (``[inf]`` when unknown, with ``tile = n_samples``);
-        tiles below the arm threshold are not scanned (:func:`~rfpmt.dsp.hitfinding.find_hits`).
+    active : ndarray of uint64, shape (ceil(n_tiles / 64),)
+        Bit masks of the tiles that may reach the arm threshold
+        ``p.arm * max(rms_shaped, p.noise_floor)`` (:func:`~rfpmt.dsp.hitfinding.active_words`; ``[1]`` with ``tile = n_samples`` when
+        unknown); the other tiles are not scanned (:func:`~rfpmt.dsp.hitfinding.find_hits`).
     tile : int
         Tile length in samples.
     p : AnalysisParams
@@ -166,7 +167,7 @@ def analyse_waveform(
     flags = slots.flags[row]
     n, overflow = find_hits(
         y,
-        tile_max,
+        active,
         tile,
         p.arm * sigma,
         p.disarm * sigma,
@@ -230,7 +231,7 @@ def analyse_rows(
 
     Fills ``slots`` and ``status.n_hits``; ORs the waveform bits into ``status.flags``.
     """
-    everything = np.full(1, np.inf)
+    everything = np.ones(1, np.uint64)  # one tile, active: every sample is scanned
     for i in range(y.shape[0]):
         n, bits = analyse_waveform(
             y[i], x[i], raw[i], rms_shaped[i], everything, y.shape[1], p, slots, i

@@ -15,7 +15,8 @@ leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` wavefor
    are sequential in time run side by side for neighbouring waveforms and LLVM emits SIMD
    code for them;
 4. per waveform: the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) on the
-   columns of the block, skipping the tiles whose maximum is below the arm threshold.
+   columns of the block, skipping the tiles whose maximum is below the arm threshold (their
+   bit masks for all lanes at once, :func:`rfpmt.dsp.hitfinding.active_words`).
 
 The kernel releases the GIL; :func:`run_fused` spreads blocks over threads. Results equal the
 composable chain of :mod:`rfpmt.dsp.pulses` to rounding.
@@ -34,6 +35,7 @@ import numpy.typing as npt
 from rfpmt.dsp.analysis import AnalysisParams, HitSlots, WaveformStatus, allocate, analyse_waveform
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.flags import RF_FIT_FAILED
+from rfpmt.dsp.hitfinding import WORD, active_words
 from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, quiet_tiles, solve_rf, tile_norms
 from rfpmt.dsp.shaping import sosfilt_row
 from rfpmt.numba_config import kernel
@@ -666,6 +668,9 @@ def fused_chain(
     s1 = np.zeros(lanes)
     s2 = np.zeros(lanes)
     tile_max = np.zeros((n_tiles, lanes), dtype=yt.dtype)
+    arm = np.zeros(lanes)
+    active = np.zeros((-(-n_tiles // WORD), lanes), dtype=np.uint64)
+    shaped = np.zeros(lanes)
     cos_w = cos_t.astype(yt.dtype)
     sin_w = sin_t.astype(yt.dtype)
     sample_major, padded = transpose_buffers(raw, lanes)
@@ -732,12 +737,15 @@ def fused_chain(
             tile_max,
         )
         for w in range(width):
-            i = w0 + w
             mean = s1[w] / n_pre
-            shaped = math.sqrt(max(s2[w] - s1[w] * mean, 0.0) / (n_pre - 1))
-            status.rms_shaped[i] = shaped
+            shaped[w] = math.sqrt(max(s2[w] - s1[w] * mean, 0.0) / (n_pre - 1))
+            arm[w] = p.arm * max(shaped[w], p.noise_floor)  # the threshold of analyse_waveform
+        active_words(tile_max, arm, width, active)
+        for w in range(width):
+            i = w0 + w
+            status.rms_shaped[i] = shaped[w]
             n, bits = analyse_waveform(
-                yt[:, w], xt[:, w], raw[i], shaped, tile_max[:, w], TILE, p, slots, i
+                yt[:, w], xt[:, w], raw[i], shaped[w], active[:, w], TILE, p, slots, i
             )
             status.n_hits[i] = n
             status.flags[i] |= bits

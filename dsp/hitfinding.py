@@ -15,15 +15,84 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from numba.cpython.unsafe.numbers import trailing_zeros
+from numba.extending import overload
 
 from rfpmt.dsp.flags import PILEUP, TRUNCATED
 from rfpmt.numba_config import kernel
+
+WORD = 64
+"""Tiles per word of the active-tile bit masks (:func:`active_words`)."""
+
+
+def lowest_bit(word: np.uint64) -> int:
+    """Index of the lowest set bit of a nonzero 64-bit word (``trailing_zeros`` compiled)."""
+    value = int(word)
+    return (value & -value).bit_length() - 1
+
+
+@overload(lowest_bit)
+def _lowest_bit_compiled(word: Any) -> Any:  # noqa: ARG001 - numba matches the argument names
+    def compiled(word: Any) -> Any:
+        return np.int64(trailing_zeros(word))  # type: ignore[call-arg]  # an intrinsic
+
+    return compiled
+
+
+@kernel()
+def active_words(
+    tile_max: npt.NDArray[Any],
+    arm: npt.NDArray[np.float64],
+    width: int,
+    words: npt.NDArray[np.uint64],
+) -> None:
+    """Bit masks of the tiles that may reach the arm threshold, for all lanes at once.
+
+    Bit ``j % 64`` of ``words[j // 64, w]`` is set unless ``tile_max[j, w] < arm[w]`` (a NaN
+    bound keeps its tile). The inner loop runs over the lanes, for the compiler to vectorise.
+
+    Parameters
+    ----------
+    tile_max : ndarray, shape (n_tiles, lanes)
+        Upper bounds of the shaped samples of each tile and lane.
+    arm : ndarray of float64, shape (lanes,)
+        Arm threshold of each lane (units of ``tile_max``).
+    width : int
+        Lanes in use.
+    words : ndarray of uint64, shape (ceil(n_tiles / 64), lanes)
+        Output.
+    """
+    words[:] = 0
+    zero = np.uint64(0)
+    for j in range(tile_max.shape[0]):
+        bit = np.uint64(1) << np.uint64(j % WORD)
+        k = j // WORD
+        for w in range(width):
+            words[k, w] |= zero if tile_max[j, w] < arm[w] else bit
+
+
+@kernel()
+def next_active(active: npt.NDArray[np.uint64], j: int) -> int:
+    """First tile after tile ``j`` whose bit is set in ``active``; ``64 * len(active)`` if none."""
+    n_words: int = active.shape[0]
+    k = j + 1
+    word = k // WORD
+    if word < n_words:
+        bits = active[word] >> np.uint64(k % WORD)
+        if bits != 0:
+            return k + lowest_bit(bits)
+        word += 1
+    while word < n_words and active[word] == 0:
+        word += 1
+    if word >= n_words:
+        return n_words * WORD
+    return word * WORD + lowest_bit(active[word])
 
 
 @kernel()
 def find_hits(
     y: npt.NDArray[Any],
-    tile_max: npt.NDArray[Any],
+    active: npt.NDArray[np.uint64],
     tile: int,
     arm: float,
     disarm: float,
@@ -40,10 +109,10 @@ def find_hits(
     ----------
     y : ndarray, shape (n_samples,)
         Shaped, baseline-subtracted waveform with positive pulses (may be a strided view).
-    tile_max : ndarray, shape (ceil(n_samples / tile),)
-        Upper bounds of ``y`` over tiles of ``tile`` samples: while disarmed, a tile whose
-        bound is below ``arm`` is skipped without reading it. ``[inf]`` with
-        ``tile = n_samples`` scans every sample.
+    active : ndarray of uint64, shape (ceil(n_tiles / 64),)
+        Bit masks of the tiles of ``tile`` samples that may reach ``arm`` (:func:`active_words`;
+        bit ``j % 64`` of word ``j // 64``): while disarmed, a tile whose bit is clear is
+        skipped without reading it. ``[1]`` with ``tile = n_samples`` scans every sample.
     tile : int
         Tile length in samples, >= 1.
     arm, disarm : float
@@ -69,7 +138,6 @@ def find_hits(
     """
     capacity = starts.shape[0]
     n_samples = y.shape[0]
-    n_tiles = tile_max.shape[0]
     n = 0
     armed = False
     start = 0
@@ -80,14 +148,13 @@ def find_hits(
     t = 0
     j = 0  # tile of sample t, followed without divisions (integer division is slow)
     tile_end = tile
+    one = np.uint64(1)
     while t < n_samples and not overflow:  # no break: numba then drops its refcounting
-        if t == tile_end:  # t moves by one sample or to the end of its tile
+        if t == tile_end:  # t moves by one sample or to the start of the next active tile
             j += 1
             tile_end += tile
-        if not armed and tile_max[j] < arm:  # skip this and the next quiet tiles
-            j += 1
-            while j < n_tiles and tile_max[j] < arm:
-                j += 1
+        if not armed and (active[j // WORD] >> np.uint64(j % WORD)) & one == 0:
+            j = next_active(active, j)
             t = j * tile
             tile_end = t + tile
             continue

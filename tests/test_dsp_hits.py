@@ -9,12 +9,12 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from rfpmt.dsp import find_pulses, flags, synthetic
-from rfpmt.dsp.hitfinding import find_hits
+from rfpmt.dsp.hitfinding import active_words, find_hits, next_active
 from rfpmt.dsp.pulses import process_waveforms
 
 DT = 0.2 * ns
 TEMPLATE = synthetic.mcp_template()
-EVERYTHING = np.array([np.inf])
+EVERYTHING = np.ones(1, np.uint64)  # one tile of the whole record, active
 
 
 def _hits(y: np.ndarray, arm: float, disarm: float, min_gap: int, capacity: int = 64) -> tuple:
@@ -158,14 +158,17 @@ def test_flag_counts() -> None:
 def test_tile_skipping_finds_the_same_hits(
     y: np.ndarray, tile: int, arm: float, hysteresis: float, min_gap: int, prominence: float
 ) -> None:
-    # the tile maxima only let the scan skip tiles that cannot arm: any tile size (a ragged
-    # last tile included) gives the hits of the scan of every sample
+    # the tile masks only let the scan skip tiles that cannot arm: any tile size (a ragged
+    # last tile included, records of more than one 64-tile word) gives the hits of the scan
+    # of every sample
     n_tiles = -(-y.size // tile)
     padded = np.full(n_tiles * tile, -np.inf)
     padded[: y.size] = y
     tile_max = padded.reshape(n_tiles, tile).max(axis=1)
+    words = np.zeros((-(-n_tiles // 64), 1), np.uint64)
+    active_words(tile_max[:, None], np.array([arm]), 1, words)
     results = []
-    for bounds, size in ((EVERYTHING, y.size), (tile_max, tile)):
+    for bounds, size in ((EVERYTHING, y.size), (words[:, 0], tile)):
         starts = np.zeros(8, np.int64)
         stops = np.zeros(8, np.int64)
         bits = np.zeros(8, np.uint32)
@@ -174,3 +177,23 @@ def test_tile_skipping_finds_the_same_hits(
         )
         results.append((n, overflow, starts[:n].tolist(), stops[:n].tolist(), bits[:n].tolist()))
     assert results[0] == results[1]
+
+
+@given(
+    tile_max=arrays(np.float64, st.integers(1, 200), elements=st.floats(-5, 20)),
+    arm=st.floats(-5, 20),
+    j=st.integers(-1, 200),
+)
+def test_active_words_and_next_active(tile_max: np.ndarray, arm: float, j: int) -> None:
+    # the masks hold exactly the tiles at or above arm; next_active is the first such tile
+    # after j, or 64 times the number of words
+    n_tiles = tile_max.size
+    words = np.zeros((-(-n_tiles // 64), 3), np.uint64)
+    active_words(np.repeat(tile_max[:, None], 3, axis=1), np.full(3, arm), 2, words)
+    assert not words[:, 2].any()  # lanes beyond width are left at zero
+    bits = [(int(words[k // 64, 0]) >> (k % 64)) & 1 for k in range(64 * words.shape[0])]
+    assert bits[:n_tiles] == (tile_max >= arm).astype(int).tolist()
+    assert not any(bits[n_tiles:])
+    later = [k for k in range(j + 1, n_tiles) if tile_max[k] >= arm]
+    expected = later[0] if later else 64 * words.shape[0]
+    assert next_active(words[:, 0], j) == next_active.py_func(words[:, 0], j) == expected

@@ -265,7 +265,7 @@ class TestHitFinding:
         y = rng.normal(0, 1, 500)
         y[100:120] += 30
         y[300:305] += 8
-        everything = np.array([np.inf])
+        everything = np.ones(1, np.uint64)
         out = [np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.uint32)]
         ref = [a.copy() for a in out]
         got = hitfinding.find_hits(y, everything, 500, 5.0, 2.0, 10, 6.0, 20, *out)
@@ -279,13 +279,19 @@ class TestHitFinding:
         y = rng.normal(0, 1, 512)
         y[200:230] += np.hanning(30) * 40
         tiles = y.reshape(-1, 16).max(axis=1)
+        words = np.zeros((1, 1), np.uint64)
+        hitfinding.active_words(tiles[:, None], np.array([5.0]), 1, words)
+        assert int(words[0, 0]).bit_count() == np.count_nonzero(tiles >= 5.0) >= 1
         a = [np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.uint32)]
         b = [x.copy() for x in a]
-        n_tiled = hitfinding.find_hits(y, tiles, 16, 5.0, 2.0, 10, 6.0, 20, *a)
-        n_full = hitfinding.find_hits(y, np.array([np.inf]), 512, 5.0, 2.0, 10, 6.0, 20, *b)
-        assert n_tiled == n_full == (1, False)
-        for x, z in zip(a, b, strict=True):
+        c = [x.copy() for x in a]
+        n_tiled = hitfinding.find_hits(y, words[:, 0], 16, 5.0, 2.0, 10, 6.0, 20, *a)
+        n_full = hitfinding.find_hits(y, np.ones(1, np.uint64), 512, 5.0, 2.0, 10, 6.0, 20, *b)
+        n_py = hitfinding.find_hits.py_func(y, words[:, 0], 16, 5.0, 2.0, 10, 6.0, 20, *c)
+        assert n_tiled == n_full == n_py == (1, False)
+        for x, z, v in zip(a, b, c, strict=True):
             np.testing.assert_array_equal(x, z)
+            np.testing.assert_array_equal(x, v)
 
 
 class TestAnalysisAndFused:
