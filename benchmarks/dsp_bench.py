@@ -118,9 +118,11 @@ def _stats_stage(raw: np.ndarray, start: int, stop: int, out: np.ndarray) -> Non
 
 
 @numba.njit(nogil=True)
-def _transpose_stage(raw: np.ndarray, lanes: int, padded: np.ndarray, out: np.ndarray) -> None:
+def _transpose_stage(
+    raw: np.ndarray, lanes: int, padded: np.ndarray, out: np.ndarray, extremes: np.ndarray
+) -> None:
     for w0 in range(0, raw.shape[0], lanes):
-        fused.copy_rows(raw[w0 : w0 + lanes], padded)  # as fused_chain does
+        fused.copy_rows(raw[w0 : w0 + lanes], padded, extremes)  # as fused_chain does
         fused.transpose_block(padded[:, : raw.shape[1]], out, lanes)
 
 
@@ -129,6 +131,7 @@ def _analysis_stage(
     xt: np.ndarray,
     yt: np.ndarray,
     raw: np.ndarray,
+    extremes: np.ndarray,
     rms: np.ndarray,
     tile_max: np.ndarray,
     p: AnalysisParams,
@@ -140,7 +143,18 @@ def _analysis_stage(
         arm[w] = p.arm * max(rms[w], p.noise_floor)
     active_words(tile_max, arm, xt.shape[1], active)
     for w in range(xt.shape[1]):
-        analyse_waveform(yt[:, w], xt[:, w], raw[w], rms[w], active[:, w], fused.TILE, p, slots, w)
+        analyse_waveform(
+            yt[:, w],
+            xt[:, w],
+            raw[w],
+            (extremes[0, w], extremes[1, w]),
+            rms[w],
+            active[:, w],
+            fused.TILE,
+            p,
+            slots,
+            w,
+        )
 
 
 def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[str, float]]:
@@ -180,8 +194,10 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     n_pre = q.pre_stop - q.pre_start
     sample_major, padded = fused.transpose_buffers(raw, lanes)
 
+    extremes = np.zeros((2, lanes))
+
     def transpose() -> None:
-        _transpose_stage(raw[:n], lanes, padded, sample_major)
+        _transpose_stage(raw[:n], lanes, padded, sample_major, extremes)
 
     def sums() -> None:
         for k in range(len(level)):
@@ -219,9 +235,8 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
 
     def hits() -> None:
         for w0 in range(0, n, lanes):
-            _analysis_stage(
-                xt, yt, raw[w0 : w0 + lanes], rms, tile_max, r.analysis, slots, arm, active
-            )
+            block = raw[w0 : w0 + lanes]
+            _analysis_stage(xt, yt, block, extremes, rms, tile_max, r.analysis, slots, arm, active)
 
     hits()
     sums()

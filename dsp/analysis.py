@@ -113,11 +113,33 @@ def allocate(n_waveforms: int, max_hits: int) -> tuple[HitSlots, WaveformStatus]
     return slots, status
 
 
+@kernel()
+def window_sum(x: npt.NDArray[Any], low: int, high: int) -> float:
+    """Sum of ``x[low:high]`` in float64, in four interleaved partial sums (their additions
+    then overlap instead of waiting for one another)."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
+    j = low
+    while j + 4 <= high:
+        s0 += float(x[j])
+        s1 += float(x[j + 1])
+        s2 += float(x[j + 2])
+        s3 += float(x[j + 3])
+        j += 4
+    while j < high:
+        s0 += float(x[j])
+        j += 1
+    return (s0 + s1) + (s2 + s3)
+
+
 @kernel(inline="always")  # inlined into the block loops: no per-waveform call and refcounts
 def analyse_waveform(
     y: npt.NDArray[Any],
     x: npt.NDArray[Any],
     raw: npt.NDArray[Any],
+    raw_range: tuple[float, float],
     rms_shaped: float,
     active: npt.NDArray[np.uint64],
     tile: int,
@@ -135,6 +157,9 @@ def analyse_waveform(
         Baseline- and pickup-corrected unshaped waveform, positive pulses.
     raw : ndarray, shape (n_samples,)
         Raw samples (saturation check).
+    raw_range : (float, float)
+        Smallest and largest raw sample of the waveform: when both lie inside the saturation
+        limits, the hits' windows are not searched for saturated samples.
     rms_shaped : float
         Noise RMS of ``y`` in the pre-trigger region.
     active : ndarray of uint64, shape (ceil(n_tiles / 64),)
@@ -198,15 +223,12 @@ def analyse_waveform(
             flags[k] |= TRUNCATED
         low = max(low, 0)
         high = min(high, n_samples)
-        charge = 0.0
-        saturated = False
-        for j in range(low, high):
-            charge += float(x[j])
-            r = float(raw[j])
-            if r >= p.sat_high or r <= p.sat_low:
-                saturated = True
-        if saturated:
-            flags[k] |= SATURATED
+        charge = window_sum(x, low, high)
+        if raw_range[0] <= p.sat_low or raw_range[1] >= p.sat_high:
+            for j in range(low, high):
+                r = float(raw[j])
+                if r >= p.sat_high or r <= p.sat_low:
+                    flags[k] |= SATURATED
         slots.time[row, k] = time
         slots.amplitude[row, k] = amplitude
         slots.charge[row, k] = charge
@@ -234,7 +256,16 @@ def analyse_rows(
     everything = np.ones(1, np.uint64)  # one tile, active: every sample is scanned
     for i in range(y.shape[0]):
         n, bits = analyse_waveform(
-            y[i], x[i], raw[i], rms_shaped[i], everything, y.shape[1], p, slots, i
+            y[i],
+            x[i],
+            raw[i],
+            (float(raw[i].min()), float(raw[i].max())),
+            rms_shaped[i],
+            everything,
+            y.shape[1],
+            p,
+            slots,
+            i,
         )
         status.n_hits[i] = n
         status.flags[i] |= bits

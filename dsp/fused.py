@@ -372,15 +372,27 @@ def transpose_buffers(
 
 
 @kernel(inline="always")
-def copy_rows(block: npt.NDArray[Any], padded: npt.NDArray[Any]) -> None:
-    """Copy ``block`` (``width`` rows of ``n_samples``) into ``padded[:width, :n_samples]``.
+def copy_rows(
+    block: npt.NDArray[Any], padded: npt.NDArray[Any], extremes: npt.NDArray[np.float64]
+) -> None:
+    """Copy ``block`` (``width`` rows of ``n_samples``) into ``padded[:width, :n_samples]``,
+    and the smallest and largest sample of each row into ``extremes[:, :width]``.
 
     ``padded`` has longer rows (:func:`transpose_buffers`), so that the same sample of
-    neighbouring rows falls in different L1 sets for :func:`transpose_block`.
+    neighbouring rows falls in different L1 sets for :func:`transpose_block`. The extremes
+    (shape ``(2, lanes)``) let the hit analysis skip its saturation search in waveforms
+    without a sample at a saturation limit.
     """
     for w in range(block.shape[0]):
+        low = block[w, 0]
+        high = block[w, 0]
         for t in range(block.shape[1]):
-            padded[w, t] = block[w, t]
+            v = block[w, t]
+            padded[w, t] = v
+            low = min(low, v)
+            high = max(high, v)
+        extremes[0, w] = low
+        extremes[1, w] = high
 
 
 @kernel()
@@ -671,6 +683,7 @@ def fused_chain(
     arm = np.zeros(lanes)
     active = np.zeros((-(-n_tiles // WORD), lanes), dtype=np.uint64)
     shaped = np.zeros(lanes)
+    extremes = np.zeros((2, lanes))  # smallest and largest raw sample of each waveform
     cos_w = cos_t.astype(yt.dtype)
     sin_w = sin_t.astype(yt.dtype)
     sample_major, padded = transpose_buffers(raw, lanes)
@@ -680,7 +693,7 @@ def fused_chain(
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
-        copy_rows(block, padded)
+        copy_rows(block, padded, extremes)
         # baseline and noise RMS of the pre-trigger region, row by row
         if q.robust:
             median, sigma = median_mad(block, q.pre_start, q.pre_stop)
@@ -745,7 +758,16 @@ def fused_chain(
             i = w0 + w
             status.rms_shaped[i] = shaped[w]
             n, bits = analyse_waveform(
-                yt[:, w], xt[:, w], raw[i], shaped[w], active[:, w], TILE, p, slots, i
+                yt[:, w],
+                xt[:, w],
+                raw[i],
+                (extremes[0, w], extremes[1, w]),
+                shaped[w],
+                active[:, w],
+                TILE,
+                p,
+                slots,
+                i,
             )
             status.n_hits[i] = n
             status.flags[i] |= bits

@@ -121,6 +121,16 @@ def test_saturation_truncation_and_status_flags() -> None:
     assert not find_pulses(_record([60 * ns]), DT, {"saturation": {"low": 0, "high": 4095}})[
         "flags"
     ].any()
+    # a clipped pulse and a small one in the same record: only the clipped one's window holds
+    # a saturated sample, in both engines
+    big = _record([60 * ns], amplitude=2500.0) - 2000
+    mixed = _record([150 * ns]) + big
+    for engine in ("fused", "composable"):
+        config = {"engine": engine, "saturation": {"low": 0, "high": 4095}}
+        pulses = find_pulses(np.clip(mixed, 0, 4095), DT, config)
+        assert pulses.size == 2
+        assert pulses["flags"][0] & flags.SATURATED
+        assert not pulses["flags"][1] & flags.SATURATED
     truncated = find_pulses(_record([203 * ns]), DT)
     assert truncated.size == 1
     assert truncated["flags"][0] & flags.TRUNCATED

@@ -445,8 +445,11 @@ class TestAnalysisAndFused:
         block = rng.integers(-3000, 3000, (5, 21)).astype(np.int16)
         for function in (fused.copy_rows, fused.copy_rows.py_func):
             padded = np.full((7, 53), 7, np.int16)
-            function(block, padded)
+            extremes = np.full((2, 7), 7.0)
+            function(block, padded, extremes)
             np.testing.assert_array_equal(padded[:5, :21], block)
+            np.testing.assert_array_equal(extremes[:, :5], [block.min(1), block.max(1)])
+            assert (extremes[:, 5:] == 7).all()
             assert (padded[:5, 21:] == 7).all()  # the padding and the rows beyond: left alone
             assert (padded[5:] == 7).all()
 
