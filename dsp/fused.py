@@ -444,8 +444,10 @@ def shape_block(
     loop; with a notch (none with the RF fit) its sections ``rf_sos`` run in place on ``xt``,
     which is then copied to ``yt``; then the shaping sections ``sos`` run in place on ``yt``.
     In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger rows into ``s1``, ``s2``
-    and keeps the maximum of every lane over tiles of :data:`TILE` rows in ``tile_max``
-    (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles.
+    and, at the end of every tile of :data:`TILE` rows, takes the maximum of every lane over
+    it into ``tile_max`` (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit
+    finder skip quiet tiles (one store per tile: a running maximum stored every row costs
+    an eighth of the pass).
 
     Parameters
     ----------
@@ -479,7 +481,6 @@ def shape_block(
     z2[:] = 0.0
     s1[:] = 0.0
     s2[:] = 0.0
-    tile_max[:] = -np.inf
     sign_w = yt.dtype.type(sign)
     work = yt.dtype.type
     notch = rf_sos.shape[0] > 0
@@ -502,9 +503,17 @@ def shape_block(
                 d = float(yt[t, w])
                 s1[w] += d
                 s2[w] += d * d
-        j = t // TILE
-        for w in range(width):
-            tile_max[j, w] = np.fmax(tile_max[j, w], yt[t, w])  # no masked stores
+        if t % TILE == TILE - 1:  # the end of a tile: its maxima, the rows innermost
+            first = t - (TILE - 1)
+            for w in range(width):
+                top = yt[first, w]
+                for k in range(first + 1, first + TILE):  # a constant trip count, unrolled
+                    top = max(top, yt[k, w])
+                tile_max[t // TILE, w] = top
+        elif t == yt.shape[0] - 1:  # a ragged last tile
+            first = t // TILE * TILE
+            for w in range(width):
+                tile_max[t // TILE, w] = yt[first : t + 1, w].max()
 
 
 class FitScratch(NamedTuple):
