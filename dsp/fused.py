@@ -3,9 +3,10 @@
 baseline -> RF pickup fit and subtraction (or notch) -> recursive shaping -> hits -> CFD or
 leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256):
 
-1. row by row (contiguous, vectorised along time): pre-trigger mean and RMS; then the raw
-   block is transposed into ``(n_samples, lanes)`` a few rows at a time
-   (:func:`transpose_block`), from a copy with padded rows (:func:`copy_rows`);
+1. row by row (contiguous, vectorised along time): a copy with padded rows and the extremes
+   of every row (:func:`copy_rows`), the pre-trigger mean and RMS; then the copy is
+   transposed into ``(n_samples, lanes)`` in 8 x 8 tiles of vector shuffles
+   (:func:`transpose_block`);
 2. for the RF fit, for all lanes of the block at once (:func:`tile_stats`,
    :func:`fit_block`): per-tile sums of the baseline-subtracted samples, of their products
    with the RF basis, and their largest magnitudes; the tile masks; the sums over the kept
@@ -38,6 +39,7 @@ from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.hitfinding import WORD, active_words
 from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, quiet_tiles, solve_rf, tile_norms
 from rfpmt.dsp.shaping import sosfilt_row
+from rfpmt.dsp.simd import TILE8, transpose_tile8
 from rfpmt.numba_config import kernel
 
 if TYPE_CHECKING:
@@ -116,7 +118,7 @@ def tile_basis_sums(
 
 
 GROUP = 4
-"""Rows (samples) per group of :func:`tile_stats` and :func:`transpose_group`."""
+"""Rows (samples) per group of :func:`tile_stats`."""
 
 STAT_FLAGS = {"contract", "nnan", "ninf", "nsz"}
 """Fast-math flags of :func:`tile_stats`: no reassociation, so that LLVM keeps each lane's
@@ -276,79 +278,6 @@ def drop_tiles(
             sums[k, w] = lane[k]
 
 
-_LOW16 = np.uint64(0x0000FFFF0000FFFF)
-_HIGH16 = np.uint64(0xFFFF0000FFFF0000)
-_LOW32 = np.uint64(0x00000000FFFFFFFF)
-_HIGH32 = np.uint64(0xFFFFFFFF00000000)
-
-
-@kernel(inline="always")
-def transpose_group(
-    block: npt.NDArray[Any],
-    sample_major: npt.NDArray[Any],
-    words: npt.NDArray[np.uint64],
-    out: npt.NDArray[np.uint64],
-    width: int,
-    t0: int,
-) -> int:
-    """Copy ``block[:width, t0:t0 + GROUP]`` transposed to ``sample_major[t0:t0 + GROUP, :width]``.
-
-    Two-byte samples (int16, uint16) of records whose length is a multiple of 4 move as
-    64-bit words (``words``, made once per block by the caller): four lanes of four samples
-    are read as four words, transposed with shifts and masks, and written as four words (LLVM
-    leaves a plain element-wise transpose scalar: one load, convert and store per sample).
-    Other dtypes, the last lanes and a short last group take plain loops.
-
-    Parameters
-    ----------
-    block : ndarray, shape (width, n_samples)
-        Raw waveforms (row-major).
-    sample_major : ndarray, shape (n_samples, lanes8), dtype of ``block``
-        Output; ``lanes8 >= width`` lanes, rows of whole 64-bit words.
-    words : ndarray of uint64, shape (width, n_samples / 4) or (0, 0)
-        ``block.view(np.uint64)`` for two-byte samples and ``n_samples % 4 == 0``, else empty
-        (element-wise path).
-    out : ndarray of uint64
-        ``sample_major.view(np.uint64)``.
-    width : int
-        Lanes in use.
-    t0 : int
-        First sample of the group.
-
-    Returns
-    -------
-    int
-        Rows copied (``GROUP``, or fewer at the end of the record).
-    """
-    n_samples = block.shape[1]
-    rows: int = min(GROUP, n_samples - t0)
-    first = 0
-    if words.shape[0] > 0:
-        q = t0 // 4
-        s16 = np.uint64(16)
-        s32 = np.uint64(32)
-        for p in range(width // 4):
-            w0 = 4 * p
-            r0 = words[w0, q]
-            r1 = words[w0 + 1, q]
-            r2 = words[w0 + 2, q]
-            r3 = words[w0 + 3, q]
-            # sample k of lane i sits in bits 16 k of r_i; swap 16-bit, then 32-bit fields
-            a0 = (r0 & _LOW16) | ((r1 & _LOW16) << s16)  # samples 0, 2 of lanes 0, 1
-            a1 = ((r0 >> s16) & _LOW16) | (r1 & _HIGH16)  # samples 1, 3 of lanes 0, 1
-            a2 = (r2 & _LOW16) | ((r3 & _LOW16) << s16)
-            a3 = ((r2 >> s16) & _LOW16) | (r3 & _HIGH16)
-            out[t0, p] = (a0 & _LOW32) | (a2 << s32)
-            out[t0 + 1, p] = (a1 & _LOW32) | (a3 << s32)
-            out[t0 + 2, p] = (a0 >> s32) | (a2 & _HIGH32)
-            out[t0 + 3, p] = (a1 >> s32) | (a3 & _HIGH32)
-        first = width // 4 * 4
-    for w in range(first, width):
-        for k in range(rows):
-            sample_major[t0 + k, w] = block[w, t0 + k]
-    return rows
-
-
 @kernel()
 def transpose_buffers(
     raw: npt.NDArray[Any], lanes: int
@@ -358,8 +287,7 @@ def transpose_buffers(
     Returns
     -------
     sample_major : ndarray, shape (n_samples, lanes8), dtype of ``raw``
-        Transposed block; ``lanes`` rounded up to a multiple of 8, so that its rows are whole
-        64-bit words for any dtype.
+        Transposed block; ``lanes`` rounded up to a multiple of 8 (whole 8 x 8 tiles).
     padded : ndarray, shape (lanes, n_samples + one cache line), dtype of ``raw``
         For :func:`copy_rows`: rows of a power-of-two length (1024 int16 = 2 KB) map the same
         sample of every waveform to two L1 sets, so a transpose reading a few samples of all
@@ -397,7 +325,11 @@ def copy_rows(
 
 @kernel()
 def transpose_block(block: npt.NDArray[Any], sample_major: npt.NDArray[Any], width: int) -> None:
-    """Transpose the raw ``block`` into ``sample_major[:, :width]``, :data:`GROUP` rows at a time.
+    """Transpose the raw ``block`` into ``sample_major[:, :width]``, in tiles of 8 x 8.
+
+    The tiles (:func:`rfpmt.dsp.simd.transpose_tile8`: vector shuffles for 16-bit samples)
+    run over the lanes for every 8 samples; the lanes beyond the last whole 8 and the samples
+    beyond the last whole 8 are copied one by one.
 
     Parameters
     ----------
@@ -409,11 +341,14 @@ def transpose_block(block: npt.NDArray[Any], sample_major: npt.NDArray[Any], wid
         Lanes in use.
     """
     n_samples = block.shape[1]
-    fast = block.itemsize == 2 and n_samples % 4 == 0
-    words = block.view(np.uint64) if fast else np.empty((0, 0), np.uint64)
-    out = sample_major.view(np.uint64)
-    for t0 in range(0, n_samples, GROUP):
-        transpose_group(block, sample_major, words, out, width, t0)
+    lanes = width // TILE8 * TILE8
+    rows = n_samples // TILE8 * TILE8
+    for t0 in range(0, rows, TILE8):
+        for w0 in range(0, lanes, TILE8):
+            transpose_tile8(block, w0, t0, sample_major)
+    for w in range(width):
+        for t in range(rows if w < lanes else 0, n_samples):
+            sample_major[t, w] = block[w, t]
 
 
 @kernel(fastmath={"contract"})

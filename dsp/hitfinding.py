@@ -31,7 +31,7 @@ def lowest_bit(word: np.uint64) -> int:
     return (value & -value).bit_length() - 1
 
 
-@overload(lowest_bit)
+@overload(lowest_bit, inline="always")
 def _lowest_bit_compiled(word: Any) -> Any:  # noqa: ARG001 - numba matches the argument names
     def compiled(word: Any) -> Any:
         return np.int64(trailing_zeros(word))  # type: ignore[call-arg]  # an intrinsic

@@ -4,11 +4,21 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import pytest
 from scipy import signal
 
-from rfpmt.dsp import analysis, baseline, fused, hitfinding, rf_removal, shaping, timing
+from rfpmt.dsp import (
+    analysis,
+    baseline,
+    fused,
+    hitfinding,
+    rf_removal,
+    shaping,
+    simd,
+    timing,
+)
 from rfpmt.dsp.chain import load_chain, resolve
 from rfpmt.dsp.errors import DspValueError
 from rfpmt.dsp.flags import NO_PULSE, SATURATED
@@ -395,7 +405,7 @@ class TestAnalysisAndFused:
             expected = tiled(v * basis.astype(float)[:, None]).sum(1)
             np.testing.assert_allclose(outs[0][row], expected, rtol=0, atol=scale.max())
 
-    @pytest.mark.parametrize("width", [3, 8, 11])
+    @pytest.mark.parametrize("width", [3, 8, 13, 16])
     @pytest.mark.parametrize(
         ("m", "dtype"),
         [
@@ -407,27 +417,37 @@ class TestAnalysisAndFused:
             (20, np.float64),
         ],
     )
-    def test_transpose_group_compiled_python(
+    def test_transpose_block_compiled_python(
         self, rng: np.random.Generator, width: int, m: int, dtype: type
     ) -> None:
-        # m = 20: whole 64-bit words for 2-byte samples; m = 22: a ragged group of 2 rows
-        # and the element-wise path; 16 lanes: whole groups of 4 lanes, then a ragged one
+        # m = 20, 22: whole 8 x 8 tiles, then 4 or 6 samples one by one; 8 and 16 lanes:
+        # whole tiles, 13: one and 5 lanes one by one, 3: none; vector shuffles for 2 bytes
         block = rng.integers(0, 65535, (width, m)).astype(dtype)
-        for function in (fused.transpose_group, fused.transpose_group.py_func):
-            xt = np.full((m, 16), 7, dtype)
-            whole = block.itemsize == 2 and m % 4 == 0  # the 64-bit path
-            words = block.view(np.uint64) if whole else np.empty((0, 0), np.uint64)
-            for t0 in range(0, m, fused.GROUP):
-                rows = function(block, xt, words, xt.view(np.uint64), width, t0)
-                assert rows == min(fused.GROUP, m - t0)
-                assert (xt[t0 + rows :] == 7).all()  # the rows after the group: left alone
-            np.testing.assert_array_equal(xt[:, :width], block.T)
-            assert (xt[:, width:] == 7).all()  # lanes beyond the width: left alone
         for function in (fused.transpose_block, fused.transpose_block.py_func):
             xt = np.full((m, 16), 7, dtype)
             function(block, xt, width)
             np.testing.assert_array_equal(xt[:, :width], block.T)
             assert (xt[:, width:] == 7).all()
+
+    @pytest.mark.parametrize("dtype", [np.int16, np.uint16, np.int32, np.float32])
+    def test_transpose_tile8_any_offset_and_stride(
+        self, rng: np.random.Generator, dtype: type
+    ) -> None:
+        # tiles at unaligned offsets of rows of unit stride (the shuffles for 2-byte samples)
+        # and of every other column (the element-wise loop), compiled and numpy's
+        src = rng.integers(0, 30000, (21, 40)).astype(dtype)
+
+        @numba.njit
+        def tile(src: np.ndarray, row: int, col: int, dst: np.ndarray) -> None:
+            simd.transpose_tile8(src, row, col, dst)
+
+        for view in (src, src[:, ::2]):
+            for function in (tile, simd.transpose_tile8):
+                dst = np.full((30, 25), 7, dtype)
+                function(view, 3, 5, dst)
+                np.testing.assert_array_equal(dst[5:13, 3:11], view[3:11, 5:13].T)
+                dst[5:13, 3:11] = 7
+                assert (dst == 7).all()  # nothing outside the tile
 
     @pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float64])
     def test_transpose_buffers_compiled_python(self, dtype: type) -> None:
