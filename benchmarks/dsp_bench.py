@@ -157,10 +157,10 @@ def _analysis_stage(
         )
 
 
-def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[str, float]]:
+def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     """CPU time per sample (s) of each stage of :func:`rfpmt.dsp.fused.fused_chain` over all blocks.
 
-    The default chain in float32 blocks of ``lanes`` waveforms; the stages get the inputs they
+    The default chain in float32 blocks of its ``block`` waveforms; the stages get the inputs they
     get inside the kernel (baseline from the pre-trigger stats, RF coefficients zero, which
     costs the same as fitted ones; the tile sums, the shaping and the hit analysis of every
     block run on the transposed and shaped samples of the last block). The RF fit from the
@@ -168,9 +168,11 @@ def stage_times(raw: np.ndarray, repeats: int, lanes: int = 128) -> list[tuple[s
     minus the whole chain without it, less the tile sums.
     """
     work = np.float32
+    chain = load_chain({})
+    lanes = chain.block
     n, n_samples = raw.shape
     n = n - n % lanes
-    r = resolve(load_chain({}), DT, n_samples, (0.0, 4095.0))
+    r = resolve(chain, DT, n_samples, (0.0, 4095.0))
     q = fused.block_params(r)
     sos = r.shaping_sos.astype(work)
     rf_sos = r.rf_sos.astype(work)

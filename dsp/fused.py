@@ -1,7 +1,7 @@
 """The fused kernel of the standard chain, on blocks of waveforms.
 
 baseline -> RF pickup fit and subtraction (or notch) -> recursive shaping -> hits -> CFD or
-leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256):
+leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256, 192 by default):
 
 1. row by row (contiguous, vectorised along time): a copy with padded rows and the extremes
    of every row (:func:`copy_rows`), the pre-trigger mean and RMS; then the copy is
