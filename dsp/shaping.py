@@ -178,7 +178,8 @@ def sosfilt_row(
     Called for ``t = 0, 1, ...`` from zero states, it equals :func:`sosfilt` along every
     column. One loop over the lanes per section: the coefficients stay scalars and the loop
     touches few arrays, which the vectoriser needs (loops over more arrays make it give up on
-    the run-time alias checks).
+    the run-time alias checks). A first-order section (``b2 = a2 = 0``) keeps one state: a
+    store and two multiplications less per sample.
 
     Parameters
     ----------
@@ -195,6 +196,13 @@ def sosfilt_row(
     """
     for s in range(sos.shape[0]):
         b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+        if b2 == 0.0 and a2 == 0.0:  # first order (the odd stage of a CR-RC^n): z2 stays 0
+            for w in range(width):
+                v = xt[t, w]
+                y = b0 * v + z1[s, w]
+                z1[s, w] = b1 * v - a1 * y
+                xt[t, w] = y
+            continue
         for w in range(width):
             v = xt[t, w]
             y = b0 * v + z1[s, w]
