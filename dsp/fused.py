@@ -378,11 +378,10 @@ def shape_block(
     ``xt = sign * sample_major - (level + ca cos + cb sin)``, written to ``yt`` in the same
     loop; with a notch (none with the RF fit) its sections ``rf_sos`` run in place on ``xt``,
     which is then copied to ``yt``; then the shaping sections ``sos`` run in place on ``yt``.
-    In the same pass, sums ``yt`` and ``yt^2`` over the pre-trigger rows into ``s1``, ``s2``
-    and, at the end of every tile of :data:`TILE` rows, takes the maximum of every lane over
-    it into ``tile_max`` (shape ``(ceil(n_samples / TILE), lanes)``), which lets the hit
-    finder skip quiet tiles (one store per tile: a running maximum stored every row costs
-    an eighth of the pass).
+    In the same pass, at the end of every tile of :data:`TILE` rows (:func:`tile_end`), takes
+    the maximum of every lane over it into ``tile_max`` (shape
+    ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles, and adds
+    the tile's pre-trigger rows of ``yt`` and ``yt^2`` to ``s1``, ``s2``.
 
     Parameters
     ----------
@@ -433,22 +432,60 @@ def shape_block(
             for w in range(width):
                 yt[t, w] = xt[t, w]
         sosfilt_row(sos, yt, t, width, z1, z2)
-        if pre_start <= t < pre_stop:
+        if t % TILE == TILE - 1 or t == yt.shape[0] - 1:  # a tile (or a ragged last one) ends
+            tile_end(yt, t, width, pre_start, pre_stop, s1, s2, tile_max)
+
+
+@kernel(inline="always")
+def tile_end(
+    yt: npt.NDArray[np.floating[Any]],
+    t: int,
+    width: int,
+    pre_start: int,
+    pre_stop: int,
+    s1: npt.NDArray[np.float64],
+    s2: npt.NDArray[np.float64],
+    tile_max: npt.NDArray[np.floating[Any]],
+) -> None:
+    """The per-tile outputs of :func:`shape_block` once row ``t``, the last of its tile, is
+    shaped: the maxima of the tile's rows, and their pre-trigger rows added to ``s1``, ``s2``.
+
+    The rows run innermost, a whole tile with a constant trip count (unrolled), so that the
+    maxima and sums of a lane stay in registers while LLVM vectorises across the lanes (a
+    running maximum or float64 sum loaded and stored every row costs a tenth of the pass
+    each). The sums over a whole tile run in the precision of ``yt`` (16 terms: a relative
+    rounding of ~1e-7 in float32), then add to the float64 totals.
+    """
+    first = t // TILE * TILE
+    j = t // TILE
+    if t - first == TILE - 1:
+        for w in range(width):
+            top = yt[first, w]
+            for k in range(first + 1, first + TILE):
+                top = max(top, yt[k, w])
+            tile_max[j, w] = top
+    else:  # a ragged last tile
+        for w in range(width):
+            tile_max[j, w] = yt[first : t + 1, w].max()
+    low = max(first, pre_start)
+    high = min(t + 1, pre_stop)
+    if low == first and high - low == TILE:
+        zero = yt.dtype.type(0.0)
+        for w in range(width):
+            total = zero
+            square = zero
+            for k in range(first, first + TILE):
+                d = yt[k, w]
+                total += d
+                square += d * d
+            s1[w] += float(total)
+            s2[w] += float(square)
+    else:  # the edges of the pre-trigger region
+        for k in range(low, high):
             for w in range(width):
-                d = float(yt[t, w])
+                d = float(yt[k, w])
                 s1[w] += d
                 s2[w] += d * d
-        if t % TILE == TILE - 1:  # the end of a tile: its maxima, the rows innermost
-            first = t - (TILE - 1)
-            for w in range(width):
-                top = yt[first, w]
-                for k in range(first + 1, first + TILE):  # a constant trip count, unrolled
-                    top = max(top, yt[k, w])
-                tile_max[t // TILE, w] = top
-        elif t == yt.shape[0] - 1:  # a ragged last tile
-            first = t // TILE * TILE
-            for w in range(width):
-                tile_max[t // TILE, w] = yt[first : t + 1, w].max()
 
 
 class FitScratch(NamedTuple):
