@@ -117,7 +117,7 @@ def tile_basis_sums(
     return sums
 
 
-GROUP = 4
+GROUP = 8
 """Rows (samples) per group of :func:`tile_stats`."""
 
 STAT_FLAGS = {"contract", "nnan", "ninf", "nsz"}
