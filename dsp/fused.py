@@ -36,7 +36,7 @@ import numpy.typing as npt
 from rfpmt.dsp.analysis import AnalysisParams, HitSlots, WaveformStatus, allocate, analyse_waveform
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.flags import RF_FIT_FAILED
-from rfpmt.dsp.hitfinding import WORD, active_words
+from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit
 from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, quiet_tiles, solve_rf, tile_norms
 from rfpmt.dsp.shaping import sosfilt_row
 from rfpmt.dsp.simd import TILE8, transpose_tile8
@@ -243,7 +243,9 @@ def drop_tiles(
     tiles of ``kept``; on return, over the tiles of ``kept & keep``. A fit leaves out only a
     few tiles (the pulses and their guards), so starting from the record totals
     (:func:`record_sums`) and taking those out costs less than summing the kept ones; the
-    second fit takes out only the tiles that the first one kept.
+    second fit takes out only the tiles that the first one kept. The tiles to take out are
+    packed into 64-bit masks for all lanes at once, then each lane visits only their set
+    bits (:func:`rfpmt.dsp.hitfinding.lowest_bit`).
 
     Parameters
     ----------
@@ -259,12 +261,23 @@ def drop_tiles(
         Updated in place.
     """
     n_tiles = basis.shape[1]
+    n_words = -(-n_tiles // WORD)
+    dropped = np.zeros((n_words, width), np.uint64)  # bit j % 64 of word j // 64: tile j
+    zero = np.uint64(0)
+    for j in range(n_tiles):  # lane-parallel, vectorised
+        bit = np.uint64(1) << np.uint64(j % WORD)
+        for w in range(width):
+            dropped[j // WORD, w] |= bit if kept[j, w] > keep[j, w] else zero
+    one = np.uint64(1)
     lane = np.empty(9)  # one lane's sums, in registers: LLVM cannot tell sums from basis
     for w in range(width):
         for k in range(9):
             lane[k] = sums[k, w]
-        for j in range(n_tiles):
-            if kept[j, w] and not keep[j, w]:
+        for word in range(n_words):
+            bits = dropped[word, w]
+            while bits != 0:  # the set bits, lowest first
+                j = word * WORD + lowest_bit(bits)
+                bits &= bits - one
                 lane[0] -= basis[0, j]  # written out: a loop over k here stays in memory
                 lane[1] -= basis[1, j]
                 lane[2] -= basis[2, j]
