@@ -146,50 +146,49 @@ def find_hits(
     valley = 0.0
     overflow = False
     t = 0
-    j = 0  # tile of sample t, followed without divisions (integer division is slow)
-    tile_end = tile
     one = np.uint64(1)
-    while t < n_samples and not overflow:  # no break: numba then drops its refcounting
-        if t == tile_end:  # t moves by one sample or to the start of the next active tile
-            j += 1
-            tile_end += tile
-        if not armed and (active[j // WORD] >> np.uint64(j % WORD)) & one == 0:
-            j = next_active(active, j)
-            t = j * tile
-            tile_end = t + tile
+    while t < n_samples and not overflow:
+        # disarmed at sample t: past the inactive tiles, then along this one to a sample at arm
+        j = t // tile  # once per tile, not per sample (integer division is slow)
+        if (active[j // WORD] >> np.uint64(j % WORD)) & one == 0:
+            t = next_active(active, j) * tile
+            continue
+        end = min((j + 1) * tile, n_samples)
+        while t < end and y[t] < arm:
+            t += 1
+        if t == end:
             continue
         v = float(y[t])
-        t += 1
-        if not armed:
-            if v < arm:
-                continue
-            if n > 0 and t - 1 - stops[n - 1] < min_gap:
-                n -= 1
-                start = starts[n]
-                flag = flags[n]
-            elif n == capacity:
-                overflow = True
-                continue
-            else:
-                start = t - 1
-                flag = np.uint32(0)
+        if n > 0 and t - stops[n - 1] < min_gap:  # a re-arm within the gap continues the hit
+            n -= 1
+            start = starts[n]
+            flag = flags[n]
+        elif n == capacity:
+            overflow = True
+            continue
+        else:
+            start = t
+            flag = np.uint32(0)
+            peak = v
+            valley = v
+        armed = True
+        while armed and t < n_samples:  # the hit, from its arming sample to the disarm
+            v = float(y[t])
+            t += 1
+            valley = min(valley, v)
+            if peak - valley >= prominence and v - valley >= prominence:
+                flag |= PILEUP
                 peak = v
                 valley = v
-            armed = True
-        valley = min(valley, v)
-        if peak - valley >= prominence and v - valley >= prominence:
-            flag |= PILEUP
-            peak = v
-            valley = v
-        elif v > peak:
-            peak = v
-            valley = v
-        if v < disarm:
-            armed = False
-            starts[n] = start
-            stops[n] = t - 1
-            flags[n] = flag
-            n += 1
+            elif v > peak:
+                peak = v
+                valley = v
+            if v < disarm:
+                armed = False
+                starts[n] = start
+                stops[n] = t - 1
+                flags[n] = flag
+                n += 1
     if armed:
         starts[n] = start
         stops[n] = n_samples
