@@ -160,6 +160,49 @@ def tile_norms(counts: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return norm
 
 
+SUM_GROUP = 8
+"""Tiles per group of :func:`sums_below` (a constant trip count, unrolled)."""
+
+
+@kernel()
+def sums_below(
+    values: npt.NDArray[np.float64],
+    cut: npt.NDArray[np.float64],
+    total: npt.NDArray[np.float64],
+    used: npt.NDArray[np.float64],
+) -> None:
+    """Add the values below ``cut`` of every lane to its ``total`` and count them in ``used``.
+
+    The tiles run innermost, :data:`SUM_GROUP` at a time, so that a lane's sums stay in
+    registers while LLVM vectorises across the lanes; each lane adds its tiles in order.
+
+    Parameters
+    ----------
+    values : ndarray of float64, shape (n_tiles, lanes)
+    cut : ndarray of float64, shape (lanes,)
+    total, used : ndarray of float64, shape (lanes,)
+        Updated in place (``used`` counts in float64: exact, and one vector width with
+        ``total``).
+    """
+    n_tiles, lanes = values.shape
+    whole = n_tiles // SUM_GROUP * SUM_GROUP
+    for j0 in range(0, whole, SUM_GROUP):
+        for w in range(lanes):
+            subtotal = total[w]
+            count = used[w]
+            for j in range(j0, j0 + SUM_GROUP):
+                below = values[j, w] < cut[w]
+                subtotal += values[j, w] if below else 0.0
+                count += 1.0 if below else 0.0
+            total[w] = subtotal
+            used[w] = count
+    for j in range(whole, n_tiles):
+        for w in range(lanes):
+            below = values[j, w] < cut[w]
+            total[w] += values[j, w] if below else 0.0
+            used[w] += 1.0 if below else 0.0
+
+
 @kernel()
 def quiet_tiles(
     residual: npt.NDArray[np.float64],
@@ -206,48 +249,43 @@ def quiet_tiles(
     """
     n_tiles, lanes = residual.shape
     scale = math.sqrt(0.5 * math.pi)
-    total = np.zeros(lanes)
-    used = np.zeros(lanes, dtype=np.int32)
+    z = np.empty((n_tiles, lanes))  # the normalised sums' magnitudes
+    noise_z = np.empty((n_tiles, lanes))  # those of the tiles of good, inf for the others
     for j in range(n_tiles):
         for w in range(lanes):
-            z = abs(residual[j, w]) * norm[0, j]
-            total[w] += z if good[j, w] else 0.0
-        for w in range(lanes):
-            used[w] += good[j, w]
+            magnitude = abs(residual[j, w]) * norm[0, j]
+            z[j, w] = magnitude
+            noise_z[j, w] = magnitude if good[j, w] else math.inf
+    total = np.zeros(lanes)
+    used = np.zeros(lanes)
+    cut = np.full(lanes, math.inf)
+    sums_below(noise_z, cut, total, used)
     # again without the tiles beyond 3 times that first estimate (the small pulses); a lane
     # with fewer than MIN_NOISE_TILES good tiles, or with a zero total (a cut at 0), has fewer
     # still in this pass, so its test below is that of both passes
-    cut = np.empty(lanes)
     for w in range(lanes):
-        cut[w] = 3.0 * scale * total[w] / max(used[w], 1)
+        cut[w] = 3.0 * scale * total[w] / max(used[w], 1.0)
     total[:] = 0.0
-    used[:] = 0
-    for j in range(n_tiles):
-        for w in range(lanes):
-            z = abs(residual[j, w]) * norm[0, j]
-            total[w] += z if good[j, w] & (z < cut[w]) else 0.0
-        for w in range(lanes):
-            z = abs(residual[j, w]) * norm[0, j]
-            used[w] += good[j, w] & (z < cut[w])
-    # no excursion beyond an infinite limit: the lanes without a noise estimate keep ``good``
+    used[:] = 0.0
+    sums_below(noise_z, cut, total, used)
     limit = np.empty(lanes)
     for w in range(lanes):
         known = (used[w] >= MIN_NOISE_TILES) & (total[w] != 0.0)
-        limit[w] = threshold * scale * total[w] / max(used[w], 1) if known else math.inf
+        limit[w] = threshold * scale * total[w] / max(used[w], 1.0) if known else math.inf
     # a pair beyond the limit, neither tile of it beyond: excursions at both tiles
     pair = np.zeros((n_tiles + 1, lanes), dtype=np.bool_)
     for j in range(n_tiles):
         following = min(j + 1, n_tiles - 1)
         for w in range(lanes):
             pair[j + 1, w] = (
-                (not abs(residual[j, w]) * norm[0, j] > limit[w])
-                & (abs(residual[following, w]) * norm[0, following] <= limit[w])
+                (not z[j, w] > limit[w])
+                & (z[following, w] <= limit[w])
                 & (abs(residual[j, w] + residual[following, w]) * norm[1, j] > limit[w])
             )
     count = np.zeros((n_tiles + 1, lanes), dtype=np.int32)
     for j in range(n_tiles):
         for w in range(lanes):
-            single = abs(residual[j, w]) * norm[0, j] > limit[w]
+            single = z[j, w] > limit[w]
             count[j + 1, w] = count[j, w] + (single | pair[j + 1, w] | pair[j, w])
     guard_clear(count, before, after, quiet)
     narrowed[:] = False
