@@ -199,7 +199,10 @@ def test_active_words_and_next_active(tile_max: np.ndarray, arm: float, j: int) 
     # after j, or 64 times the number of words
     n_tiles = tile_max.size
     words = np.zeros((-(-n_tiles // 64), 3), np.uint64)
-    active_words(np.repeat(tile_max[:, None], 3, axis=1), np.full(3, arm), 2, words)
+    python = words.copy()
+    for function, out in ((active_words, words), (active_words.py_func, python)):
+        function(np.repeat(tile_max[:, None], 3, axis=1), np.full(3, arm), 2, out)
+    np.testing.assert_array_equal(words, python)
     assert not words[:, 2].any()  # lanes beyond width are left at zero
     bits = [(int(words[k // 64, 0]) >> (k % 64)) & 1 for k in range(64 * words.shape[0])]
     assert bits[:n_tiles] == (tile_max >= arm).astype(int).tolist()

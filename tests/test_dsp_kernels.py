@@ -271,6 +271,14 @@ class TestTiming:
 
 
 class TestHitFinding:
+    def test_window_sum_compiled_python_numpy(self, rng: np.random.Generator) -> None:
+        # four interleaved partial sums and the remainder of 0 to 3 samples, on a strided view
+        x = rng.normal(0, 100, (40, 3)).astype(np.float32)
+        for low, high in ((0, 0), (3, 4), (5, 12), (2, 39), (0, 40)):
+            expected = x[low:high, 1].astype(np.float64).sum()
+            for function in (analysis.window_sum, analysis.window_sum.py_func):
+                assert function(x[:, 1], low, high) == pytest.approx(expected, rel=1e-12, abs=1e-9)
+
     def test_compiled_python(self, rng: np.random.Generator) -> None:
         y = rng.normal(0, 1, 500)
         y[100:120] += 30
