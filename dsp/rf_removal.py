@@ -272,21 +272,21 @@ def quiet_tiles(
     for w in range(lanes):
         known = (used[w] >= MIN_NOISE_TILES) & (total[w] != 0.0)
         limit[w] = threshold * scale * total[w] / max(used[w], 1.0) if known else math.inf
-    # a pair beyond the limit, neither tile of it beyond: excursions at both tiles
-    pair = np.zeros((n_tiles + 1, lanes), dtype=np.bool_)
+    # a pair beyond the limit, neither tile of it beyond: excursions at both tiles; the running
+    # counts of the tiles with an excursion, in the same pass
+    count = np.zeros((n_tiles + 1, lanes), dtype=np.int32)
+    pair_before = np.zeros(lanes, dtype=np.bool_)  # the pair of tiles j - 1 and j
     for j in range(n_tiles):
         following = min(j + 1, n_tiles - 1)
         for w in range(lanes):
-            pair[j + 1, w] = (
-                (not z[j, w] > limit[w])
+            single = z[j, w] > limit[w]
+            pair_after = (
+                (not single)
                 & (z[following, w] <= limit[w])
                 & (abs(residual[j, w] + residual[following, w]) * norm[1, j] > limit[w])
             )
-    count = np.zeros((n_tiles + 1, lanes), dtype=np.int32)
-    for j in range(n_tiles):
-        for w in range(lanes):
-            single = z[j, w] > limit[w]
-            count[j + 1, w] = count[j, w] + (single | pair[j + 1, w] | pair[j, w])
+            count[j + 1, w] = count[j, w] + (single | pair_after | pair_before[w])
+            pair_before[w] = pair_after
     guard_clear(count, before, after, quiet)
     narrowed[:] = False
     for k in range(n_tiles):
