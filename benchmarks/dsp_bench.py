@@ -35,7 +35,7 @@ import numpy as np
 from hepunits import ns
 
 from rfpmt.dsp import fused, process_waveforms, synthetic
-from rfpmt.dsp.analysis import AnalysisParams, HitSlots, allocate, analyse_waveform
+from rfpmt.dsp.analysis import AnalysisParams, HitSlots, allocate, analyse_waveform, noise_sigma
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
 from rfpmt.dsp.hitfinding import active_words
 
@@ -140,7 +140,7 @@ def _analysis_stage(
     active: np.ndarray,
 ) -> None:
     for w in range(xt.shape[1]):
-        arm[w] = p.arm * max(rms[w], p.noise_floor)
+        arm[w] = p.arm * noise_sigma(rms[w], p)
     active_words(tile_max, arm, xt.shape[1], active)
     for w in range(xt.shape[1]):
         analyse_waveform(

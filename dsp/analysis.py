@@ -134,6 +134,12 @@ def window_sum(x: npt.NDArray[Any], low: int, high: int) -> float:
     return (s0 + s1) + (s2 + s3)
 
 
+@kernel(inline="always")
+def noise_sigma(rms_shaped: float, p: AnalysisParams) -> float:
+    """The noise RMS that the thresholds scale: ``rms_shaped`` floored at ``p.noise_floor``."""
+    return max(rms_shaped, p.noise_floor)
+
+
 @kernel(inline="always")  # inlined into the block loops: no per-waveform call and refcounts
 def analyse_waveform(
     y: npt.NDArray[Any],
@@ -164,8 +170,9 @@ def analyse_waveform(
         Noise RMS of ``y`` in the pre-trigger region.
     active : ndarray of uint64, shape (ceil(n_tiles / 64),)
         Bit masks of the tiles that may reach the arm threshold
-        ``p.arm * max(rms_shaped, p.noise_floor)`` (:func:`~rfpmt.dsp.hitfinding.active_words`; ``[1]`` with ``tile = n_samples`` when
-        unknown); the other tiles are not scanned (:func:`~rfpmt.dsp.hitfinding.find_hits`).
+        ``p.arm * noise_sigma(rms_shaped, p)`` (:func:`~rfpmt.dsp.hitfinding.active_words`;
+        ``[1]`` with ``tile = n_samples`` when unknown); the other tiles are not scanned
+        (:func:`~rfpmt.dsp.hitfinding.find_hits`).
     tile : int
         Tile length in samples.
     p : AnalysisParams
@@ -183,7 +190,7 @@ def analyse_waveform(
     status = np.uint32(0)
     if not rms_shaped > 0.0:
         status |= NOISE_ZERO
-    sigma = max(rms_shaped, p.noise_floor)
+    sigma = noise_sigma(rms_shaped, p)
     if not sigma > 0.0:
         return 0, status | NO_PULSE
     n_samples = y.shape[0]

@@ -1,7 +1,8 @@
 """The fused kernel of the standard chain, on blocks of waveforms.
 
 baseline -> RF pickup fit and subtraction (or notch) -> recursive shaping -> hits -> CFD or
-leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256, 192 by default):
+leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256,
+192 by default):
 
 1. row by row (contiguous, vectorised along time): a copy with padded rows and the extremes
    of every row (:func:`copy_rows`), the pre-trigger mean and RMS; then the copy is
@@ -33,7 +34,14 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from rfpmt.dsp.analysis import AnalysisParams, HitSlots, WaveformStatus, allocate, analyse_waveform
+from rfpmt.dsp.analysis import (
+    AnalysisParams,
+    HitSlots,
+    WaveformStatus,
+    allocate,
+    analyse_waveform,
+    noise_sigma,
+)
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit
@@ -469,8 +477,8 @@ def tile_end(
     each). The sums over a whole tile run in the precision of ``yt`` (16 terms: a relative
     rounding of ~1e-7 in float32), then add to the float64 totals.
     """
-    first = t // TILE * TILE
     j = t // TILE
+    first = j * TILE
     if t - first == TILE - 1:
         for w in range(width):
             top = yt[first, w]
@@ -746,7 +754,7 @@ def fused_chain(
         for w in range(width):
             mean = s1[w] / n_pre
             shaped[w] = math.sqrt(max(s2[w] - s1[w] * mean, 0.0) / (n_pre - 1))
-            arm[w] = p.arm * max(shaped[w], p.noise_floor)  # the threshold of analyse_waveform
+            arm[w] = p.arm * noise_sigma(shaped[w], p)  # the threshold of analyse_waveform
         active_words(tile_max, arm, width, active)
         for w in range(width):
             i = w0 + w

@@ -268,6 +268,7 @@ def quiet_tiles(
     total[:] = 0.0
     used[:] = 0.0
     sums_below(noise_z, cut, total, used)
+    # no excursion beyond an infinite limit: the lanes without a noise estimate keep ``good``
     limit = np.empty(lanes)
     for w in range(lanes):
         known = (used[w] >= MIN_NOISE_TILES) & (total[w] != 0.0)
