@@ -112,17 +112,19 @@ def dspeed_chain(
 
 
 @numba.njit(nogil=True)
-def _stats_stage(raw: np.ndarray, start: int, stop: int, out: np.ndarray) -> None:
-    for i in range(raw.shape[0]):
-        out[i, 0], out[i, 1] = fused.pre_trigger_stats(raw[i], start, stop)
-
-
-@numba.njit(nogil=True)
 def _transpose_stage(
-    raw: np.ndarray, lanes: int, padded: np.ndarray, out: np.ndarray, extremes: np.ndarray
+    raw: np.ndarray,
+    lanes: int,
+    pre: tuple[int, int],
+    padded: np.ndarray,
+    out: np.ndarray,
+    extremes: np.ndarray,
+    moments: np.ndarray,
+    stats: np.ndarray,
 ) -> None:
     for w0 in range(0, raw.shape[0], lanes):
-        fused.copy_rows(raw[w0 : w0 + lanes], padded, extremes)  # as fused_chain does
+        fused.copy_rows(raw[w0 : w0 + lanes], padded, extremes, pre, moments)  # as fused_chain does
+        stats[w0 : w0 + lanes] = moments.T
         fused.transpose_block(padded[:, : raw.shape[1]], out, lanes)
 
 
@@ -190,16 +192,19 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     s2 = np.zeros(lanes)
     tile_max = np.zeros((n_tiles, lanes), work)
     slots, _ = allocate(lanes, r.max_hits)
-    _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats)
-    level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
-    pickup = [np.stack([row, zero, zero]) for row in level]
     n_pre = q.pre_stop - q.pre_start
     sample_major, padded = fused.transpose_buffers(raw, lanes)
-
     extremes = np.zeros((2, lanes))
+    moments = np.zeros((2, lanes))
+
+    pre = (q.pre_start, q.pre_stop)
 
     def transpose() -> None:
-        _transpose_stage(raw[:n], lanes, padded, sample_major, extremes)
+        _transpose_stage(raw[:n], lanes, pre, padded, sample_major, extremes, moments, stats)
+
+    transpose()  # the pre-trigger stats of every block, and the last block for the other stages
+    level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
+    pickup = [np.stack([row, zero, zero]) for row in level]
 
     def sums() -> None:
         for k in range(len(level)):
@@ -229,7 +234,6 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
                 tile_max,
             )
 
-    transpose()  # the last block, as input of the other stages
     shaping()
     rms = np.sqrt(np.maximum(s2 - s1 * s1 / n_pre, 0.0) / (n_pre - 1))
     arm = np.zeros(lanes)
@@ -243,11 +247,7 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     hits()
     sums()
     stages: list[tuple[str, Callable[[], object]]] = [
-        (
-            "pre-trigger mean and RMS (rows, 200 of 1024 samples)",
-            lambda: _stats_stage(raw[:n], q.pre_start, q.pre_stop, stats),
-        ),
-        ("padded copy and transpose to sample-major", transpose),
+        ("padded copy, extremes, pre-trigger mean and RMS, transpose", transpose),
         ("RF-fit tile sums (sums, maxima, basis products)", sums),
         ("RF subtraction, 2 SOS, sums, tile max", shaping),
         ("tile masks, hits, cubic CFD, parabola peak, charge, flags", hits),
@@ -257,8 +257,8 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     without = best_of(
         repeats, lambda: process_waveforms(raw[:n], DT, {"threads": 1, "rf": {"method": "none"}})
     )
-    fit = (with_fit - without) / (n * n_samples) - times[2][1]
-    times.insert(3, ("RF fit from the tile sums (estimate: full - no fit - tile sums)", fit))
+    fit = (with_fit - without) / (n * n_samples) - times[1][1]
+    times.insert(2, ("RF fit from the tile sums (estimate: full - no fit - tile sums)", fit))
     return times
 
 

@@ -4,8 +4,8 @@ baseline -> RF pickup fit and subtraction (or notch) -> recursive shaping -> hit
 leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256,
 192 by default):
 
-1. row by row (contiguous, vectorised along time): a copy with padded rows and the extremes
-   of every row (:func:`copy_rows`), the pre-trigger mean and RMS; then the copy is
+1. row by row (contiguous, vectorised along time): a copy with padded rows, the extremes
+   and the pre-trigger mean and RMS of every row (:func:`copy_rows`); then the copy is
    transposed into ``(n_samples, lanes)`` in 8 x 8 tiles of vector shuffles
    (:func:`transpose_block`);
 2. for the RF fit, for all lanes of the block at once (:func:`tile_stats`,
@@ -322,15 +322,22 @@ def transpose_buffers(
 
 @kernel(inline="always")
 def copy_rows(
-    block: npt.NDArray[Any], padded: npt.NDArray[Any], extremes: npt.NDArray[np.float64]
+    block: npt.NDArray[Any],
+    padded: npt.NDArray[Any],
+    extremes: npt.NDArray[np.float64],
+    pre: tuple[int, int],
+    moments: npt.NDArray[np.float64] | None,
 ) -> None:
     """Copy ``block`` (``width`` rows of ``n_samples``) into ``padded[:width, :n_samples]``,
-    and the smallest and largest sample of each row into ``extremes[:, :width]``.
+    the smallest and largest sample of each row into ``extremes[:, :width]``, and, unless
+    ``moments`` is None, the mean and RMS of each row's pre-trigger samples
+    ``pre[0]:pre[1]`` (:func:`pre_trigger_stats`) into ``moments[:, :width]``.
 
     ``padded`` has longer rows (:func:`transpose_buffers`), so that the same sample of
     neighbouring rows falls in different L1 sets for :func:`transpose_block`. The extremes
     (shape ``(2, lanes)``) let the hit analysis skip its saturation search in waveforms
-    without a sample at a saturation limit.
+    without a sample at a saturation limit. The pre-trigger moments (shape ``(2, lanes)``)
+    are taken from each row's copy right after it is written, while it is in L1.
     """
     for w in range(block.shape[0]):
         low = block[w, 0]
@@ -342,6 +349,8 @@ def copy_rows(
             high = max(high, v)
         extremes[0, w] = low
         extremes[1, w] = high
+        if moments is not None:
+            moments[0, w], moments[1, w] = pre_trigger_stats(padded[w], pre[0], pre[1])
 
 
 @kernel()
@@ -675,8 +684,8 @@ def fused_chain(
     basis = tile_basis_sums(cos_t, sin_t, TILE)
     norm = tile_norms(basis[5])
     scratch = fit_scratch(n_tiles, lanes)
-    centre = np.zeros(lanes)
-    spread = np.zeros(lanes)
+    moments = np.zeros((2, lanes))  # mean (or median) and RMS of the pre-trigger samples
+    pre = (q.pre_start, q.pre_stop)
     base = np.zeros(lanes, dtype=yt.dtype)
     pickup = np.zeros((3, lanes), dtype=yt.dtype)  # level, cosine and sine amplitudes
     s1 = np.zeros(lanes)
@@ -695,15 +704,14 @@ def fused_chain(
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
-        copy_rows(block, padded, extremes)
-        # baseline and noise RMS of the pre-trigger region, row by row
+        # with the baseline and noise RMS of the pre-trigger region, row by row
+        copy_rows(block, padded, extremes, pre, None if q.robust else moments)
+        centre = moments[0]
+        spread = moments[1]
         if q.robust:
             median, sigma = median_mad(block, q.pre_start, q.pre_stop)
             centre[:width] = median
             spread[:width] = sigma
-        else:
-            for w in range(width):
-                centre[w], spread[w] = pre_trigger_stats(block[w], q.pre_start, q.pre_stop)
         for w in range(width):
             base[w] = work(q.sign * centre[w])  # the baseline as the block stores it
         transpose_block(padded[:width, :n_samples], sample_major, width)

@@ -469,15 +469,24 @@ class TestAnalysisAndFused:
             assert padded.strides[0] == 1024 * raw.itemsize + 64
             assert sample_major.dtype == padded.dtype == raw.dtype
 
-    def test_copy_rows_compiled_python(self, rng: np.random.Generator) -> None:
+    @pytest.mark.parametrize("with_moments", [True, False])
+    def test_copy_rows_compiled_python(self, rng: np.random.Generator, with_moments: bool) -> None:
         block = rng.integers(-3000, 3000, (5, 21)).astype(np.int16)
         for function in (fused.copy_rows, fused.copy_rows.py_func):
             padded = np.full((7, 53), 7, np.int16)
             extremes = np.full((2, 7), 7.0)
-            function(block, padded, extremes)
+            moments = np.full((2, 7), 7.0)
+            function(block, padded, extremes, (3, 17), moments if with_moments else None)
             np.testing.assert_array_equal(padded[:5, :21], block)
             np.testing.assert_array_equal(extremes[:, :5], [block.min(1), block.max(1)])
+            if with_moments:  # numpy's mean and std (n - 1) of the pre-trigger samples
+                pre = block[:, 3:17].astype(float)
+                np.testing.assert_allclose(moments[0, :5], pre.mean(1), rtol=1e-12)
+                np.testing.assert_allclose(moments[1, :5], pre.std(1, ddof=1), rtol=1e-12)
+            else:
+                assert (moments == 7).all()
             assert (extremes[:, 5:] == 7).all()
+            assert (moments[:, 5:] == 7).all()
             assert (padded[:5, 21:] == 7).all()  # the padding and the rows beyond: left alone
             assert (padded[5:] == 7).all()
 
