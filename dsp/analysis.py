@@ -29,6 +29,7 @@ from rfpmt.dsp.timing import (
     threshold_crossing,
     walk_correct,
 )
+from rfpmt.dsp.views import row as view_row
 from rfpmt.numba_config import kernel
 
 
@@ -194,9 +195,9 @@ def analyse_waveform(
     if not sigma > 0.0:
         return 0, status | NO_PULSE
     n_samples = y.shape[0]
-    starts = slots.start[row]
-    stops = slots.stop[row]
-    flags = slots.flags[row]
+    starts = view_row(slots.start, row)
+    stops = view_row(slots.stop, row)
+    flags = view_row(slots.flags, row)
     n, overflow = find_hits(
         y,
         active,
@@ -262,11 +263,12 @@ def analyse_rows(
     """
     everything = np.ones(1, np.uint64)  # one tile, active: every sample is scanned
     for i in range(y.shape[0]):
+        record = view_row(raw, i)
         n, bits = analyse_waveform(
-            y[i],
-            x[i],
-            raw[i],
-            (float(raw[i].min()), float(raw[i].max())),
+            view_row(y, i),
+            view_row(x, i),
+            record,
+            (float(record.min()), float(record.max())),
             rms_shaped[i],
             everything,
             y.shape[1],

@@ -48,6 +48,7 @@ from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit
 from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, quiet_tiles, solve_rf, tile_norms
 from rfpmt.dsp.shaping import sosfilt_row
 from rfpmt.dsp.simd import TILE8, transpose_tile8
+from rfpmt.dsp.views import column, row
 from rfpmt.numba_config import kernel
 
 if TYPE_CHECKING:
@@ -350,7 +351,7 @@ def copy_rows(
         extremes[0, w] = low
         extremes[1, w] = high
         if moments is not None:
-            moments[0, w], moments[1, w] = pre_trigger_stats(padded[w], pre[0], pre[1])
+            moments[0, w], moments[1, w] = pre_trigger_stats(row(padded, w), pre[0], pre[1])
 
 
 @kernel()
@@ -612,7 +613,7 @@ def fit_block(
     record_sums(stats, basis, f.solved)
     drop_tiles(stats, basis, f.every, f.good, width, f.solved)
     for w in range(width):
-        a, b, c, ok = solve_rf(f.solved[:, w])
+        a, b, c, ok = solve_rf(column(f.solved, w))
         f.coefficients[0, w] = a
         f.coefficients[1, w] = b
         f.coefficients[2, w] = c
@@ -629,7 +630,7 @@ def fit_block(
     for w in range(width):
         if not (f.ok[w] and f.narrowed[w]):
             continue
-        a, b, c, ok = solve_rf(f.solved[:, w])
+        a, b, c, ok = solve_rf(column(f.solved, w))
         if ok:  # else the first fit stands
             f.coefficients[0, w] = a
             f.coefficients[1, w] = b
@@ -768,12 +769,12 @@ def fused_chain(
             i = w0 + w
             status.rms_shaped[i] = shaped[w]
             n, bits = analyse_waveform(
-                yt[:, w],
-                xt[:, w],
-                raw[i],
+                column(yt, w),
+                column(xt, w),
+                row(raw, i),
                 (extremes[0, w], extremes[1, w]),
                 shaped[w],
-                active[:, w],
+                column(active, w),
                 TILE,
                 p,
                 slots,

@@ -1,0 +1,95 @@
+"""Rows and columns of 2-D arrays as borrowed views, for the per-waveform loops of the kernels.
+
+In compiled code a slice such as ``a[:, j]`` or ``a[i]`` is a new array that holds a reference
+to the parent's memory: numba increments the reference count when the view is made and
+decrements it when the view dies, and inside a loop with calls and branches its reference
+pruning keeps many of these pairs. Each is an atomic (``lock``-prefixed) instruction, which on
+x86 also waits for the store buffer to drain. :func:`column` and :func:`row` make the same
+views without a reference (a null memory-info pointer, which numba's reference counting
+skips): in the hit analysis of a block, nine views per waveform cost ~120 ns of ~690 ns.
+
+A borrowed view must not outlive its parent: pass it down to callees, never return or store
+it. In pure Python (``NUMBA_DISABLE_JIT=1``, or ``.py_func`` of a caller) both are plain
+numpy slices.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy.typing as npt
+from numba.core import cgutils, types
+from numba.extending import intrinsic, overload
+
+
+def column(a: npt.NDArray[Any], j: int) -> npt.NDArray[Any]:
+    """``a[:, j]`` of a 2-D array, ``0 <= j < a.shape[1]`` (compiled: a borrowed view, see the
+    module docstring; the index is not checked)."""
+    view: npt.NDArray[Any] = a[:, j]
+    return view
+
+
+def row(a: npt.NDArray[Any], i: int) -> npt.NDArray[Any]:
+    """``a[i]`` of a 2-D array, ``0 <= i < a.shape[0]`` (compiled: a borrowed view, see the
+    module docstring; the index is not checked)."""
+    view: npt.NDArray[Any] = a[i]
+    return view
+
+
+def _borrowed(axis: int) -> Any:
+    """An intrinsic returning the 1-D view of a 2-D array at index ``k`` of ``axis``."""
+    kept = 1 - axis  # the axis that the view runs along
+
+    def typer(typingctx: Any, a: Any, k: Any) -> Any:  # noqa: ARG001
+        if not (isinstance(a, types.Array) and a.ndim == 2 and isinstance(k, types.Integer)):
+            return None
+        contiguous = axis == 0 and a.layout == "C"  # a row of a C-contiguous array
+        signature = types.Array(a.dtype, 1, "C" if contiguous else "A")(a, types.intp)
+
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            source = context.make_array(sig.args[0])(context, builder, args[0])
+            view = context.make_array(sig.return_type)(context, builder)
+            shape = cgutils.unpack_tuple(builder, source.shape, 2)  # type: ignore[no-untyped-call]
+            strides = cgutils.unpack_tuple(builder, source.strides, 2)  # type: ignore[no-untyped-call]
+            intp = context.get_value_type(types.intp)
+            start = builder.add(
+                builder.ptrtoint(source.data, intp), builder.mul(args[1], strides[axis])
+            )
+            context.populate_array(
+                view,
+                data=builder.inttoptr(start, source.data.type),
+                shape=[shape[kept]],
+                strides=[strides[kept]],
+                itemsize=source.itemsize,
+                meminfo=None,
+            )
+            return view._getvalue()
+
+        return signature, codegen
+
+    typer.__name__ = f"_borrowed_axis{axis}"
+    return intrinsic(typer)
+
+
+_row_view = _borrowed(0)
+_column_view = _borrowed(1)
+
+
+# not ``inline="always"``: inlined at numba-IR level into the inlined per-waveform analysis of
+# fused_chain, its hits came out with zero times, amplitudes and charges (numba 0.68.1; cause
+# not found, test_fused_chain_compiled_python_and_composable catches it); as a call, LLVM
+# inlines it all the same
+@overload(column)
+def _column_compiled(a: Any, j: Any) -> Any:  # noqa: ARG001
+    def view(a: Any, j: Any) -> Any:
+        return _column_view(a, j)
+
+    return view
+
+
+@overload(row)
+def _row_compiled(a: Any, i: Any) -> Any:  # noqa: ARG001
+    def view(a: Any, i: Any) -> Any:
+        return _row_view(a, i)
+
+    return view
