@@ -38,6 +38,7 @@ from rfpmt.dsp import fused, process_waveforms, synthetic
 from rfpmt.dsp.analysis import AnalysisParams, HitSlots, allocate, analyse_waveform, noise_sigma
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
 from rfpmt.dsp.hitfinding import active_words
+from rfpmt.dsp.views import column, row
 
 DT = 0.2 * ns
 N_SAMPLES = 1024
@@ -145,13 +146,13 @@ def _analysis_stage(
         arm[w] = p.arm * noise_sigma(rms[w], p)
     active_words(tile_max, arm, xt.shape[1], active)
     for w in range(xt.shape[1]):
-        analyse_waveform(
-            yt[:, w],
-            xt[:, w],
-            raw[w],
+        analyse_waveform(  # borrowed views, as fused_chain passes them
+            column(yt, w),
+            column(xt, w),
+            row(raw, w),
             (extremes[0, w], extremes[1, w]),
             rms[w],
-            active[:, w],
+            column(active, w),
             fused.TILE,
             p,
             slots,

@@ -1,8 +1,9 @@
 """The fused kernel of the standard chain, on blocks of waveforms.
 
 baseline -> RF pickup fit and subtraction (or notch) -> recursive shaping -> hits -> CFD or
-leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-256,
-192 by default):
+leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-512,
+256 by default: fewer lanes pay the per-row loop overhead of :func:`shape_block` more often,
+more spill the work blocks out of L3):
 
 1. row by row (contiguous, vectorised along time): a copy with padded rows, the extremes
    and the pre-trigger mean and RMS of every row (:func:`copy_rows`); then the copy is
