@@ -279,26 +279,29 @@ def drop_tiles(
         for w in range(width):
             dropped[j // WORD, w] |= bit if kept[j, w] > keep[j, w] else zero
     one = np.uint64(1)
-    lane = np.empty(9)  # one lane's sums, in registers: LLVM cannot tell sums from basis
     for w in range(width):
-        for k in range(9):
-            lane[k] = sums[k, w]
+        # one lane's sums in scalars (registers): LLVM cannot tell stores to ``sums`` from
+        # loads of ``basis`` or ``stats``, nor keep a local array out of memory
+        s0, s1, s2 = sums[0, w], sums[1, w], sums[2, w]
+        s3, s4, s5 = sums[3, w], sums[4, w], sums[5, w]
+        s6, s7, s8 = sums[6, w], sums[7, w], sums[8, w]
         for word in range(n_words):
             bits = dropped[word, w]
             while bits != 0:  # the set bits, lowest first
                 j = word * WORD + lowest_bit(bits)
                 bits &= bits - one
-                lane[0] -= basis[0, j]  # written out: a loop over k here stays in memory
-                lane[1] -= basis[1, j]
-                lane[2] -= basis[2, j]
-                lane[3] -= basis[3, j]
-                lane[4] -= basis[4, j]
-                lane[5] -= basis[5, j]
-                lane[6] -= stats[2, j, w]
-                lane[7] -= stats[3, j, w]
-                lane[8] -= stats[0, j, w]
-        for k in range(9):
-            sums[k, w] = lane[k]
+                s0 -= basis[0, j]
+                s1 -= basis[1, j]
+                s2 -= basis[2, j]
+                s3 -= basis[3, j]
+                s4 -= basis[4, j]
+                s5 -= basis[5, j]
+                s6 -= stats[2, j, w]
+                s7 -= stats[3, j, w]
+                s8 -= stats[0, j, w]
+        sums[0, w], sums[1, w], sums[2, w] = s0, s1, s2
+        sums[3, w], sums[4, w], sums[5, w] = s3, s4, s5
+        sums[6, w], sums[7, w], sums[8, w] = s6, s7, s8
 
 
 @kernel()

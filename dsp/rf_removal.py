@@ -292,10 +292,9 @@ def quiet_tiles(
     narrowed[:] = False
     for k in range(n_tiles):
         for w in range(lanes):
-            narrowed[w] |= good[k, w] & (not quiet[k, w])
-    for k in range(n_tiles):
-        for w in range(lanes):
-            quiet[k, w] &= good[k, w]
+            kept = good[k, w]
+            narrowed[w] |= kept & (not quiet[k, w])
+            quiet[k, w] &= kept
 
 
 @kernel()
