@@ -22,17 +22,17 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic, overload
 
 
-def column(a: npt.NDArray[Any], j: int) -> npt.NDArray[Any]:
-    """``a[:, j]`` of a 2-D array, ``0 <= j < a.shape[1]`` (compiled: a borrowed view, see the
-    module docstring; the index is not checked)."""
-    view: npt.NDArray[Any] = a[:, j]
+def column(parent: npt.NDArray[Any], position: int) -> npt.NDArray[Any]:
+    """``parent[:, position]`` of a 2-D array, ``0 <= position < parent.shape[1]`` (compiled:
+    a borrowed view, see the module docstring; the index is not checked)."""
+    view: npt.NDArray[Any] = parent[:, position]
     return view
 
 
-def row(a: npt.NDArray[Any], i: int) -> npt.NDArray[Any]:
-    """``a[i]`` of a 2-D array, ``0 <= i < a.shape[0]`` (compiled: a borrowed view, see the
-    module docstring; the index is not checked)."""
-    view: npt.NDArray[Any] = a[i]
+def row(parent: npt.NDArray[Any], position: int) -> npt.NDArray[Any]:
+    """``parent[position]`` of a 2-D array, ``0 <= position < parent.shape[0]`` (compiled: a
+    borrowed view, see the module docstring; the index is not checked)."""
+    view: npt.NDArray[Any] = parent[position]
     return view
 
 
@@ -76,20 +76,20 @@ _column_view = _borrowed(1)
 
 
 # not ``inline="always"``: inlined at numba-IR level into the inlined per-waveform analysis of
-# fused_chain, its hits came out with zero times, amplitudes and charges (numba 0.68.1; cause
-# not found, test_fused_chain_compiled_python_and_composable catches it); as a call, LLVM
-# inlines it all the same
+# fused_chain, its hits came out with zero times, amplitudes and charges (numba 0.68.1; not a
+# clash of variable names; cause not found; test_fused_chain_compiled_python_and_composable
+# catches it); as a call, LLVM inlines it all the same
 @overload(column)
-def _column_compiled(a: Any, j: Any) -> Any:  # noqa: ARG001
-    def view(a: Any, j: Any) -> Any:
-        return _column_view(a, j)
+def _column_compiled(parent: Any, position: Any) -> Any:  # noqa: ARG001
+    def view(parent: Any, position: Any) -> Any:
+        return _column_view(parent, position)
 
     return view
 
 
 @overload(row)
-def _row_compiled(a: Any, i: Any) -> Any:  # noqa: ARG001
-    def view(a: Any, i: Any) -> Any:
-        return _row_view(a, i)
+def _row_compiled(parent: Any, position: Any) -> Any:  # noqa: ARG001
+    def view(parent: Any, position: Any) -> Any:
+        return _row_view(parent, position)
 
     return view
