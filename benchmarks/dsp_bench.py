@@ -35,7 +35,15 @@ import numpy as np
 from hepunits import ns
 
 from rfpmt.dsp import fused, process_waveforms, synthetic
-from rfpmt.dsp.analysis import AnalysisParams, HitSlots, allocate, analyse_waveform, noise_sigma
+from rfpmt.dsp.analysis import (
+    AnalysisParams,
+    ChargeSource,
+    HitSlots,
+    allocate,
+    analyse_waveform,
+    basis_prefix,
+    noise_sigma,
+)
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
 from rfpmt.dsp.hitfinding import active_words
 from rfpmt.dsp.views import column, row
@@ -141,6 +149,9 @@ def _analysis_stage(
     slots: HitSlots,
     arm: np.ndarray,
     active: np.ndarray,
+    sign: float,
+    level: np.ndarray,
+    prefix: np.ndarray,
 ) -> None:
     for w in range(xt.shape[1]):
         arm[w] = p.arm * noise_sigma(rms[w], p)
@@ -157,6 +168,8 @@ def _analysis_stage(
             p,
             slots,
             w,
+            ChargeSource(True, sign, float(level[w]), 0.0, 0.0),  # from raw: no notch
+            prefix,
         )
 
 
@@ -238,12 +251,27 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     shaping()
     rms = np.sqrt(np.maximum(s2 - s1 * s1 / n_pre, 0.0) / (n_pre - 1))
     arm = np.zeros(lanes)
+    prefix = basis_prefix(r.cos_t, r.sin_t)
     active = np.zeros((-(-n_tiles // 64), lanes), np.uint64)
 
     def hits() -> None:
         for w0 in range(0, n, lanes):
             block = raw[w0 : w0 + lanes]
-            _analysis_stage(xt, yt, block, extremes, rms, tile_max, r.analysis, slots, arm, active)
+            _analysis_stage(
+                xt,
+                yt,
+                block,
+                extremes,
+                rms,
+                tile_max,
+                r.analysis,
+                slots,
+                arm,
+                active,
+                q.sign,
+                level[w0 // lanes],
+                prefix,
+            )
 
     hits()
     sums()

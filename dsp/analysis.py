@@ -70,6 +70,30 @@ class AnalysisParams(NamedTuple):
     """Raw sample value at or above which a sample counts as saturated."""
 
 
+class ChargeSource(NamedTuple):
+    """Where :func:`analyse_waveform` takes its charges from.
+
+    With ``from_raw`` False: the unshaped corrected waveform ``x``. With ``from_raw`` True:
+    the raw samples, corrected in the sums, ``x[t] = sign * raw[t] - (level + a cos[t] +
+    b sin[t])``, so that a charge window costs the sum of its raw samples and four prefix-sum
+    lookups (the fused kernel then need not store ``x``).
+    """
+
+    from_raw: bool
+    sign: float
+    """Polarity factor."""
+    level: float
+    """Baseline plus fitted offset, after the sign flip (input units)."""
+    a: float
+    """Fitted cosine amplitude (input units)."""
+    b: float
+    """Fitted sine amplitude (input units)."""
+
+
+FROM_X = ChargeSource(False, 1.0, 0.0, 0.0, 0.0)
+"""Charges from the corrected waveform ``x``."""
+
+
 class HitSlots(NamedTuple):
     """Fixed-size hit outputs, arrays of shape ``(n_waveforms, max_hits)``."""
 
@@ -135,6 +159,44 @@ def window_sum(x: npt.NDArray[Any], low: int, high: int) -> float:
     return (s0 + s1) + (s2 + s3)
 
 
+@kernel()
+def basis_prefix(
+    cos_t: npt.NDArray[np.float64], sin_t: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
+    """Prefix sums of the RF basis for :func:`window_charge`: ``out[0, k] = sum(cos_t[:k])``,
+    ``out[1, k] = sum(sin_t[:k])``.
+
+    Returns
+    -------
+    ndarray of float64, shape (2, n_samples + 1)
+    """
+    n = cos_t.shape[0]
+    out = np.zeros((2, n + 1))
+    for t in range(n):
+        out[0, t + 1] = out[0, t] + cos_t[t]
+        out[1, t + 1] = out[1, t] + sin_t[t]
+    return out
+
+
+@kernel(inline="always")
+def window_charge(
+    x: npt.NDArray[Any],
+    raw: npt.NDArray[Any],
+    low: int,
+    high: int,
+    source: ChargeSource,
+    prefix: npt.NDArray[np.float64],
+) -> float:
+    """Sum of the corrected waveform over ``[low, high)``: of ``x``, or of the corrected raw
+    samples (:class:`ChargeSource`; ``prefix`` from :func:`basis_prefix`)."""
+    if not source.from_raw:
+        return window_sum(x, low, high)
+    pickup: float = source.a * (prefix[0, high] - prefix[0, low]) + source.b * (
+        prefix[1, high] - prefix[1, low]
+    )
+    return source.sign * window_sum(raw, low, high) - (high - low) * source.level - pickup
+
+
 @kernel(inline="always")
 def noise_sigma(rms_shaped: float, p: AnalysisParams) -> float:
     """The noise RMS that the thresholds scale: ``rms_shaped`` floored at ``p.noise_floor``."""
@@ -153,6 +215,8 @@ def analyse_waveform(
     p: AnalysisParams,
     slots: HitSlots,
     row: int,
+    source: ChargeSource,
+    prefix: npt.NDArray[np.float64],
 ) -> tuple[int, np.uint32]:
     """Find and measure the pulses of one waveform into row ``row`` of ``slots``.
 
@@ -161,9 +225,10 @@ def analyse_waveform(
     y : ndarray, shape (n_samples,)
         Shaped waveform, positive pulses (may be a strided view).
     x : ndarray, shape (n_samples,)
-        Baseline- and pickup-corrected unshaped waveform, positive pulses.
+        Baseline- and pickup-corrected unshaped waveform, positive pulses (charges; not read
+        when ``source.from_raw``).
     raw : ndarray, shape (n_samples,)
-        Raw samples (saturation check).
+        Raw samples (saturation check; charges when ``source.from_raw``).
     raw_range : (float, float)
         Smallest and largest raw sample of the waveform: when both lie inside the saturation
         limits, the hits' windows are not searched for saturated samples.
@@ -181,6 +246,11 @@ def analyse_waveform(
         Output; times in samples, charges in input units times samples.
     row : int
         Waveform row of ``slots`` to fill.
+    source : ChargeSource
+        Charges from ``x`` (:data:`FROM_X`) or from ``raw``.
+    prefix : ndarray of float64, shape (2, n_samples + 1)
+        Prefix sums of the RF basis (:func:`basis_prefix`) when ``source.from_raw``; else
+        unused (may be empty).
 
     Returns
     -------
@@ -231,7 +301,7 @@ def analyse_waveform(
             flags[k] |= TRUNCATED
         low = max(low, 0)
         high = min(high, n_samples)
-        charge = window_sum(x, low, high)
+        charge = window_charge(x, raw, low, high, source, prefix)
         if raw_range[0] <= p.sat_low or raw_range[1] >= p.sat_high:
             for j in range(low, high):
                 r = float(raw[j])
@@ -262,6 +332,7 @@ def analyse_rows(
     Fills ``slots`` and ``status.n_hits``; ORs the waveform bits into ``status.flags``.
     """
     everything = np.ones(1, np.uint64)  # one tile, active: every sample is scanned
+    no_prefix = np.zeros((2, 0))
     for i in range(y.shape[0]):
         record = view_row(raw, i)
         n, bits = analyse_waveform(
@@ -275,6 +346,8 @@ def analyse_rows(
             p,
             slots,
             i,
+            FROM_X,
+            no_prefix,
         )
         status.n_hits[i] = n
         status.flags[i] |= bits

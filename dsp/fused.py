@@ -36,11 +36,14 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.dsp.analysis import (
+    FROM_X,
     AnalysisParams,
+    ChargeSource,
     HitSlots,
     WaveformStatus,
     allocate,
     analyse_waveform,
+    basis_prefix,
     noise_sigma,
 )
 from rfpmt.dsp.baseline import median_mad
@@ -410,9 +413,12 @@ def shape_block(
 ) -> None:
     """Run the sample-major stages on a transposed raw block, row by row.
 
-    ``xt = sign * sample_major - (level + ca cos + cb sin)``, written to ``yt`` in the same
-    loop; with a notch (none with the RF fit) its sections ``rf_sos`` run in place on ``xt``,
-    which is then copied to ``yt``; then the shaping sections ``sos`` run in place on ``yt``.
+    The corrected samples ``sign * sample_major - (level + ca cos + cb sin)``
+    (:func:`subtract_row`) go to ``yt``; with a notch (none with the RF fit) they go to
+    ``xt`` instead, the notch sections ``rf_sos`` run in place on ``xt``, which is then
+    copied to ``yt`` (``xt``, the notched unshaped samples, then gives the charges; without a
+    notch the charges come from the raw samples and ``xt`` is not written). Then the shaping
+    sections ``sos`` run in place on ``yt``.
     In the same pass, at the end of every tile of :data:`TILE` rows (:func:`tile_end`), takes
     the maximum of every lane over it into ``tile_max`` (shape
     ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles, and adds
@@ -423,7 +429,8 @@ def shape_block(
     sample_major : ndarray, shape (n_samples, lanes8)
         Raw samples, one waveform per column (:func:`transpose_block`).
     xt, yt : ndarray, shape (n_samples, lanes)
-        Output blocks: corrected unshaped and shaped samples (lanes ``>= width``).
+        Output blocks: notched unshaped samples (with a notch only) and shaped samples
+        (lanes ``>= width``).
     width : int
         Lanes in use.
     sign : float
@@ -451,24 +458,39 @@ def shape_block(
     s1[:] = 0.0
     s2[:] = 0.0
     sign_w = yt.dtype.type(sign)
-    work = yt.dtype.type
     notch = rf_sos.shape[0] > 0
     for t in range(yt.shape[0]):
-        c = cos_w[t]
-        s = sin_w[t]
-        for w in range(width):
-            v = sign_w * work(sample_major[t, w]) - (
-                pickup[0, w] + pickup[1, w] * c + pickup[2, w] * s
-            )
-            xt[t, w] = v
-            yt[t, w] = v
-        if notch:
+        if notch:  # xt, the notched samples, gives the charges
+            subtract_row(sample_major, xt, t, width, sign_w, pickup, cos_w[t], sin_w[t])
             sosfilt_row(rf_sos, xt, t, width, zr1, zr2)
             for w in range(width):
                 yt[t, w] = xt[t, w]
+        else:  # the charges come from the raw samples: no xt
+            subtract_row(sample_major, yt, t, width, sign_w, pickup, cos_w[t], sin_w[t])
         sosfilt_row(sos, yt, t, width, z1, z2)
         if t % TILE == TILE - 1 or t == yt.shape[0] - 1:  # a tile (or a ragged last one) ends
             tile_end(yt, t, width, pre_start, pre_stop, s1, s2, tile_max)
+
+
+@kernel(inline="always")
+def subtract_row(
+    sample_major: npt.NDArray[Any],
+    out: npt.NDArray[np.floating[Any]],
+    t: int,
+    width: int,
+    sign: np.floating[Any],
+    pickup: npt.NDArray[np.floating[Any]],
+    c: np.floating[Any],
+    s: np.floating[Any],
+) -> None:
+    """Row ``t`` of ``out``: ``sign * sample_major[t] - (level + ca c + cb s)`` of each lane,
+    in the working precision (``pickup`` of :func:`shape_block`; ``c``, ``s`` the RF basis
+    at sample ``t``)."""
+    work = out.dtype.type
+    for w in range(width):
+        out[t, w] = sign * work(sample_major[t, w]) - (
+            pickup[0, w] + pickup[1, w] * c + pickup[2, w] * s
+        )
 
 
 @kernel(inline="always")
@@ -692,7 +714,8 @@ def fused_chain(
     moments = np.zeros((2, lanes))  # mean (or median) and RMS of the pre-trigger samples
     pre = (q.pre_start, q.pre_stop)
     base = np.zeros(lanes, dtype=yt.dtype)
-    pickup = np.zeros((3, lanes), dtype=yt.dtype)  # level, cosine and sine amplitudes
+    model = np.zeros((3, lanes))  # level, cosine and sine amplitudes (the RF fit's)
+    pickup = np.zeros((3, lanes), dtype=yt.dtype)  # the same in the working precision
     s1 = np.zeros(lanes)
     s2 = np.zeros(lanes)
     tile_max = np.zeros((n_tiles, lanes), dtype=yt.dtype)
@@ -706,6 +729,8 @@ def fused_chain(
     # the tile sums in the dtype of sign * raw - base (float64 for samples wider than 16 bits)
     stats = np.zeros((4, n_tiles, lanes), dtype=(sample_major[0, :1] * cos_w[:1]).dtype)
     n_pre = q.pre_stop - q.pre_start
+    notch = rf_sos.shape[0] > 0  # the notched samples xt give the charges; else the raw ones
+    prefix = basis_prefix(cos_t, sin_t)
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
@@ -737,9 +762,11 @@ def fused_chain(
                     status.rf_amplitude[i] = math.hypot(a, b)
                 else:
                     status.flags[i] |= RF_FIT_FAILED
-            pickup[0, w] = float(base[w]) + offset
-            pickup[1, w] = a
-            pickup[2, w] = b
+            model[0, w] = float(base[w]) + offset
+            model[1, w] = a
+            model[2, w] = b
+            for k in range(3):
+                pickup[k, w] = model[k, w]
             status.baseline[i] = q.sign * (float(base[w]) + offset)
             status.rms[i] = spread[w]
         # sample-major: subtract, notch, shape
@@ -783,6 +810,10 @@ def fused_chain(
                 p,
                 slots,
                 i,
+                FROM_X
+                if notch
+                else ChargeSource(True, q.sign, model[0, w], model[1, w], model[2, w]),
+                prefix,
             )
             status.n_hits[i] = n
             status.flags[i] |= bits

@@ -279,6 +279,32 @@ class TestHitFinding:
             for function in (analysis.window_sum, analysis.window_sum.py_func):
                 assert function(x[:, 1], low, high) == pytest.approx(expected, rel=1e-12, abs=1e-9)
 
+    @pytest.mark.parametrize("sign", [-1.0, 1.0])
+    def test_window_charge_from_raw_equals_corrected_sum(
+        self, rng: np.random.Generator, sign: float
+    ) -> None:
+        # the corrected raw samples summed through the basis prefix sums equal the sum of the
+        # corrected waveform x = sign * raw - (level + a cos + b sin)
+        n = 300
+        t = np.arange(n)
+        cos_t, sin_t = np.cos(0.77 * t), np.sin(0.77 * t)
+        raw = rng.integers(1000, 3000, n).astype(np.int16)
+        level, a, b = sign * 2047.3, 9.5, -4.25
+        x = sign * raw - (level + a * cos_t + b * sin_t)
+        for prefix_of in (analysis.basis_prefix, analysis.basis_prefix.py_func):
+            prefix = prefix_of(cos_t, sin_t)
+            np.testing.assert_allclose(prefix[0, 1:], np.cumsum(cos_t), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(prefix[1, 1:], np.cumsum(sin_t), rtol=1e-12, atol=1e-12)
+            assert (prefix[:, 0] == 0).all()
+        source = analysis.ChargeSource(True, sign, level, a, b)
+        for low, high in ((0, 0), (0, n), (17, 70), (250, 300)):
+            expected = x[low:high].sum()
+            for function in (analysis.window_charge, analysis.window_charge.py_func):
+                got = function(x[:0], raw, low, high, source, prefix)
+                assert got == pytest.approx(expected, rel=1e-12, abs=1e-8)
+                from_x = function(x, raw, low, high, analysis.FROM_X, prefix[:, :0])
+                assert from_x == pytest.approx(expected, rel=1e-12, abs=1e-8)
+
     def test_compiled_python(self, rng: np.random.Generator) -> None:
         y = rng.normal(0, 1, 500)
         y[100:120] += 30
@@ -545,11 +571,14 @@ class TestAnalysisAndFused:
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=atol)
         w = slice(0, width)
         corrected = -block.T - (level[w] + np.outer(cos_t, ca[w]) + np.outer(sin_t, cb[w]))
-        if notch:
+        if notch:  # xt: the notched unshaped samples, which give the charges
             corrected = signal.sosfilt(rf_sos, corrected, axis=0)
+            # float32: an ulp of the raw level (~2048) is 2.4e-4; a few of them through the
+            # sections
+            np.testing.assert_allclose(outs[0][0], corrected, rtol=1e-5, atol=1e-3)
+        else:  # the charges come from the raw samples: xt is left alone
+            assert np.isnan(outs[0][0]).all()
         reference = signal.sosfilt(sos, corrected, axis=0)
-        # float32: an ulp of the raw level (~2048) is 2.4e-4; a few of them through the sections
-        np.testing.assert_allclose(outs[0][0], corrected, rtol=1e-5, atol=1e-3)
         np.testing.assert_allclose(outs[0][1], reference, rtol=1e-4, atol=1e-3)
         np.testing.assert_allclose(outs[0][2], reference[4:36].sum(0), rtol=1e-4, atol=3e-2)
         np.testing.assert_allclose(outs[0][3], (reference[4:36] ** 2).sum(0), rtol=1e-4)
