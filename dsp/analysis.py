@@ -1,9 +1,10 @@
 """Per-waveform pulse analysis: hits, time, amplitude, charge and flags.
 
 This is the last stage of every chain, shared by the composable and the fused tier: given the
-shaped waveform ``y`` (hit finding and timing), the unshaped corrected waveform ``x`` (charge)
-and the raw samples (saturation), it fills fixed-size per-waveform hit slots. Thresholds are
-multiples of the shaped pre-trigger noise RMS (floored at ``noise_floor``).
+shaped waveform ``y`` (hit finding and timing), the unshaped corrected waveform ``x`` (charge;
+or the raw samples and the correction, :class:`ChargeSource`) and the raw samples
+(saturation), it fills fixed-size per-waveform hit slots. Thresholds are multiples of the
+shaped pre-trigger noise RMS (floored at ``noise_floor``).
 """
 
 from __future__ import annotations

@@ -18,8 +18,10 @@ more spill the work blocks out of L3):
    are sequential in time run side by side for neighbouring waveforms and LLVM emits SIMD
    code for them;
 4. per waveform: the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) on the
-   columns of the block, skipping the tiles whose maximum is below the arm threshold (their
-   bit masks for all lanes at once, :func:`rfpmt.dsp.hitfinding.active_words`).
+   columns of the block (borrowed views, :mod:`rfpmt.dsp.views`), skipping the tiles whose
+   maximum is below the arm threshold (their bit masks for all lanes at once,
+   :func:`rfpmt.dsp.hitfinding.active_words`); the charges from the raw samples corrected
+   in the sums (:class:`rfpmt.dsp.analysis.ChargeSource`), or with a notch from its output.
 
 The kernel releases the GIL; :func:`run_fused` spreads blocks over threads. Results equal the
 composable chain of :mod:`rfpmt.dsp.pulses` to rounding.
