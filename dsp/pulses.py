@@ -23,6 +23,7 @@ from rfpmt.dsp.errors import DspTypeError, DspValueError, DspWarning
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.fused import default_threads, run_fused
 from rfpmt.dsp.shaping import FloatArray
+from rfpmt.numba_config import kernel
 
 PULSE_DTYPE = np.dtype(
     [
@@ -216,15 +217,27 @@ def warn_silent(silent: int, total: int, stacklevel: int) -> None:
 
 def pulse_table(slots: HitSlots, status: WaveformStatus, dt: float) -> npt.NDArray[np.void]:
     """Compact hit slots into a :data:`PULSE_DTYPE` table (times and charges times ``dt``)."""
-    used = np.arange(slots.time.shape[1])[None, :] < status.n_hits[:, None]
-    wf, _ = np.nonzero(used)
-    table = np.empty(wf.size, dtype=PULSE_DTYPE)
-    table["wf"] = wf
-    table["time"] = slots.time[used] * dt
-    table["amplitude"] = slots.amplitude[used]
-    table["charge"] = slots.charge[used] * dt
-    table["flags"] = slots.flags[used] | status.flags[wf]
+    table = np.empty(int(status.n_hits.sum()), dtype=PULSE_DTYPE)
+    gather_hits(slots, status, dt, table)
     return table
+
+
+@kernel()
+def gather_hits(
+    slots: HitSlots, status: WaveformStatus, dt: float, table: npt.NDArray[np.void]
+) -> None:
+    """Fill ``table`` (:data:`PULSE_DTYPE`, one row per used slot) from the hit slots, in
+    waveform then slot order; compiled, one pass (numpy's masks and fancy indexing of the
+    slot arrays took ~3 % of the whole chain's time)."""
+    k = 0
+    for i in range(status.n_hits.shape[0]):
+        for h in range(status.n_hits[i]):
+            table[k]["wf"] = i
+            table[k]["time"] = slots.time[i, h] * dt
+            table[k]["amplitude"] = slots.amplitude[i, h]
+            table[k]["charge"] = slots.charge[i, h] * dt
+            table[k]["flags"] = slots.flags[i, h] | status.flags[i]
+            k += 1
 
 
 def status_table(status: WaveformStatus) -> npt.NDArray[np.void]:

@@ -589,3 +589,27 @@ class TestAnalysisAndFused:
         basis = fused.tile_basis_sums(cos_t64, sin_t64, 16)
         np.testing.assert_allclose(basis, fused.tile_basis_sums.py_func(cos_t64, sin_t64, 16))
         np.testing.assert_allclose(basis[5], 16.0)
+
+
+def test_pulse_table_equals_masked_slots(rng: np.random.Generator) -> None:
+    # compiled and pure-Python gathering against numpy's masks over the used slots
+    from rfpmt.dsp.pulses import PULSE_DTYPE, gather_hits, pulse_table
+
+    n, max_hits, dt = 50, 4, 0.2
+    slots, status = analysis.allocate(n, max_hits)
+    status.n_hits[:] = rng.integers(0, max_hits + 1, n)
+    status.flags[:] = rng.integers(0, 2**10, n)
+    for name in ("time", "amplitude", "charge"):
+        getattr(slots, name)[:] = rng.normal(0, 100, (n, max_hits))
+    slots.flags[:] = rng.integers(0, 2**10, (n, max_hits))
+    used = np.arange(max_hits)[None, :] < status.n_hits[:, None]
+    wf, _ = np.nonzero(used)
+    table = pulse_table(slots, status, dt)
+    python = np.empty(table.shape, PULSE_DTYPE)
+    gather_hits.py_func(slots, status, dt, python)
+    for got in (table, python):
+        np.testing.assert_array_equal(got["wf"], wf)
+        np.testing.assert_array_equal(got["time"], slots.time[used] * dt)
+        np.testing.assert_array_equal(got["amplitude"], slots.amplitude[used])
+        np.testing.assert_array_equal(got["charge"], slots.charge[used] * dt)
+        np.testing.assert_array_equal(got["flags"], slots.flags[used] | status.flags[wf])
