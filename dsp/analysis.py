@@ -147,16 +147,17 @@ def window_sum(x: npt.NDArray[Any], low: int, high: int) -> float:
     s1 = 0.0
     s2 = 0.0
     s3 = 0.0
-    j = low
-    while j + 4 <= high:
+    j = np.uint64(low)  # unsigned indices: no tests for negative ones
+    end = np.uint64(high)
+    while j + np.uint64(4) <= end:
         s0 += float(x[j])
-        s1 += float(x[j + 1])
-        s2 += float(x[j + 2])
-        s3 += float(x[j + 3])
-        j += 4
-    while j < high:
+        s1 += float(x[j + np.uint64(1)])
+        s2 += float(x[j + np.uint64(2)])
+        s3 += float(x[j + np.uint64(3)])
+        j += np.uint64(4)
+    while j < end:
         s0 += float(x[j])
-        j += 1
+        j += np.uint64(1)
     return (s0 + s1) + (s2 + s3)
 
 

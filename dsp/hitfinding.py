@@ -154,7 +154,7 @@ def find_hits(
             t = next_active(active, j) * tile
             continue
         end = min((j + 1) * tile, n_samples)
-        while t < end and y[t] < arm:
+        while t < end and y[np.uint64(t)] < arm:  # unsigned index: no wraparound test
             t += 1
         if t == end:
             continue
@@ -173,7 +173,7 @@ def find_hits(
             valley = v
         armed = True
         while armed and t < n_samples:  # the hit, from its arming sample to the disarm
-            v = float(y[t])
+            v = float(y[np.uint64(t)])
             t += 1
             valley = min(valley, v)
             if peak - valley >= prominence and v - valley >= prominence:

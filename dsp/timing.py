@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import numpy.typing as npt
 
 from rfpmt.numba_config import kernel
@@ -29,8 +30,9 @@ def peak_index(y: npt.NDArray[Any], start: int, stop: int) -> int:
     best = start
     value = y[start]
     for t in range(start + 1, stop):
-        if y[t] > value:
-            value = y[t]
+        sample = y[np.uint64(t)]  # an unsigned index: no test for negative ones
+        if sample > value:
+            value = sample
             best = t
     return best
 
@@ -119,7 +121,8 @@ def threshold_crossing(
         False when no sample before ``peak`` lies below ``threshold``.
     """
     for i in range(peak - 1, -1, -1):
-        if y[i] < threshold <= y[i + 1]:
+        k = np.uint64(i)  # an unsigned index: no test for negative ones
+        if y[k] < threshold <= y[k + np.uint64(1)]:
             if cubic and i >= 1 and i + 2 < y.shape[0]:
                 return i + cubic_crossing(y, i, threshold), True
             return i + (threshold - y[i]) / (y[i + 1] - y[i]), True
