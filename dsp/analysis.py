@@ -13,6 +13,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+from numba.core import types
+from numba.extending import overload
 
 from rfpmt.dsp.flags import (
     NO_PULSE,
@@ -196,7 +198,33 @@ def window_charge(
     pickup: float = source.a * (prefix[0, high] - prefix[0, low]) + source.b * (
         prefix[1, high] - prefix[1, low]
     )
-    return source.sign * window_sum(raw, low, high) - (high - low) * source.level - pickup
+    return source.sign * raw_window_sum(raw, low, high) - (high - low) * source.level - pickup
+
+
+def raw_window_sum(raw: npt.NDArray[Any], low: int, high: int) -> float:
+    """Sum of ``raw[low:high]`` (``0 <= low``): integer samples summed exactly in int64 (a
+    loop that LLVM vectorises), others by :func:`window_sum`."""
+    if np.issubdtype(raw.dtype, np.integer):
+        return float(raw[low:high].sum(dtype=np.int64))
+    return float(window_sum(raw, low, high))
+
+
+@overload(raw_window_sum)
+def _raw_window_sum_compiled(raw: Any, low: Any, high: Any) -> Any:  # noqa: ARG001
+    if isinstance(raw.dtype, types.Integer):
+
+        def integer(raw: Any, low: Any, high: Any) -> float:
+            total = np.int64(0)
+            for j in range(np.uint64(low), np.uint64(high)):  # unsigned: no wraparound tests
+                total += np.int64(raw[j])
+            return float(total)
+
+        return integer
+
+    def floating(raw: Any, low: Any, high: Any) -> float:
+        return window_sum(raw, low, high)
+
+    return floating
 
 
 @kernel(inline="always")

@@ -279,6 +279,23 @@ class TestHitFinding:
             for function in (analysis.window_sum, analysis.window_sum.py_func):
                 assert function(x[:, 1], low, high) == pytest.approx(expected, rel=1e-12, abs=1e-9)
 
+    @pytest.mark.parametrize("dtype", [np.int16, np.uint16, np.int32, np.float32, np.float64])
+    def test_raw_window_sum_compiled_python_numpy(
+        self, rng: np.random.Generator, dtype: type
+    ) -> None:
+        # integer samples summed exactly (int64), floats by window_sum; on a strided view too
+        raw = rng.integers(0, 30000, (2, 70)).astype(dtype)
+
+        @numba.njit
+        def compiled(raw: np.ndarray, low: int, high: int) -> float:
+            return analysis.raw_window_sum(raw, low, high)
+
+        for view in (raw[0], raw[:, 3]):
+            for low, high in ((0, 0), (0, view.size), (1, 2), (min(5, view.size), view.size)):
+                expected = float(view[low:high].astype(np.float64).sum())
+                for function in (compiled, analysis.raw_window_sum):
+                    assert function(view, low, high) == pytest.approx(expected, rel=1e-13)
+
     @pytest.mark.parametrize("sign", [-1.0, 1.0])
     def test_window_charge_from_raw_equals_corrected_sum(
         self, rng: np.random.Generator, sign: float
