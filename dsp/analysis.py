@@ -78,11 +78,13 @@ class ChargeSource(NamedTuple):
 
     With ``from_raw`` False: the unshaped corrected waveform ``x``. With ``from_raw`` True:
     the raw samples, corrected in the sums, ``x[t] = sign * raw[t] - (level + a cos[t] +
-    b sin[t])``, so that a charge window costs the sum of its raw samples and four prefix-sum
-    lookups (the fused kernel then need not store ``x``).
+    b sin[t])`` with the chain's RF basis ``cos``, ``sin`` (:func:`basis_prefix`), so that a
+    charge window costs the sum of its raw samples and four prefix-sum lookups (the fused
+    kernel then need not store ``x``).
     """
 
     from_raw: bool
+    """Charges from the raw samples (True) or from ``x`` (False)."""
     sign: float
     """Polarity factor."""
     level: float
