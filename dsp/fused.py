@@ -694,7 +694,8 @@ def fused_chain(
         Notch sections (may be empty) and shaping sections, in the working precision.
     p : AnalysisParams
     xt, yt : ndarray of float32 or float64, shape (n_samples, lanes)
-        Work blocks (their dtype is the working precision; contents are overwritten).
+        Work blocks (their dtype is the working precision; contents are overwritten); ``xt``
+        is used only with a notch (it may have no rows without one).
     slots : HitSlots
         Output rows ``first:last`` (times in samples, charges in input units times samples).
     status : WaveformStatus
@@ -714,6 +715,8 @@ def fused_chain(
     norm = tile_norms(basis[5])
     scratch = fit_scratch(n_tiles, lanes)
     moments = np.zeros((2, lanes))  # mean (or median) and RMS of the pre-trigger samples
+    centre = moments[0]
+    spread = moments[1]
     pre = (q.pre_start, q.pre_stop)
     base = np.zeros(lanes, dtype=yt.dtype)
     model = np.zeros((3, lanes))  # level, cosine and sine amplitudes (the RF fit's)
@@ -738,8 +741,6 @@ def fused_chain(
         block = raw[w0 : w0 + width]
         # with the baseline and noise RMS of the pre-trigger region, row by row
         copy_rows(block, padded, extremes, pre, None if q.robust else moments)
-        centre = moments[0]
-        spread = moments[1]
         if q.robust:
             median, sigma = median_mad(block, q.pre_start, q.pre_stop)
             centre[:width] = median
@@ -883,7 +884,8 @@ def run_fused(
     per_thread = -(-n_blocks // threads) * lanes
 
     def task(first: int) -> None:
-        xt = np.empty((n_samples, lanes), dtype=work)
+        # xt holds the notched samples; without a notch the charges come from the raw ones
+        xt = np.empty((n_samples if rf_sos.shape[0] else 0, lanes), dtype=work)
         yt = np.empty((n_samples, lanes), dtype=work)
         last = min(first + per_thread, n_waveforms)
         fused_chain(
