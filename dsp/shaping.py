@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal
 
 from rfpmt.dsp.errors import DspValueError
 from rfpmt.numba_config import kernel
@@ -99,7 +98,14 @@ def pole_zero_sos(tau: float, dt: float) -> npt.NDArray[np.float64]:
 
 
 def notch_sos(frequency: float, quality: float, dt: float) -> npt.NDArray[np.float64]:
-    """Second-order IIR notch at ``frequency`` (scipy.signal.iirnotch) as one section.
+    """Second-order IIR notch at ``frequency`` as one section (the filter of
+    :func:`scipy.signal.iirnotch`).
+
+    The bilinear transform of the analogue notch, prewarped at ``w0 = 2 pi f dt``:
+    ``H(z) = g (1 - 2 cos(w0) z^-1 + z^-2) / (1 - 2 g cos(w0) z^-1 + (2 g - 1) z^-2)`` with
+    ``g = 1 / (1 + tan(w0 / (2 Q)))``: unit gain at 0 and Nyquist, zero at ``w0``, and -3 dB
+    at ``w0 / Q`` apart. Written out rather than imported: scipy.signal costs a second of
+    start-up to every command that loads the chain.
 
     Parameters
     ----------
@@ -122,8 +128,10 @@ def notch_sos(frequency: float, quality: float, dt: float) -> npt.NDArray[np.flo
     if not (math.isfinite(quality) and quality > 0):
         msg = f"quality={quality!r} must be a positive finite number"
         raise DspValueError(msg)
-    b, a = signal.iirnotch(frequency, quality, fs=1.0 / dt)
-    return np.concatenate([b, a])[None, :].astype(np.float64)
+    w0 = 2.0 * math.pi * frequency * dt
+    gain = 1.0 / (1.0 + math.tan(0.5 * w0 / quality))
+    c = math.cos(w0)
+    return np.array([[gain, -2.0 * gain * c, gain, 1.0, -2.0 * gain * c, 2.0 * gain - 1.0]])
 
 
 def _pair_first_order(stages: list[tuple[float, float, float]]) -> npt.NDArray[np.float64]:

@@ -88,6 +88,24 @@ class TestShaping:
         y = shaping.sosfilt(sos, np.ones((1, 100)))[0]
         np.testing.assert_allclose(y, np.exp(-dt / tau) ** (np.arange(100) + 1), rtol=1e-12)
 
+    @pytest.mark.parametrize(
+        ("frequency", "quality", "dt"), [(0.61225, 20.0, 0.2), (0.1, 3.0, 1.0), (0.3, 100.0, 0.5)]
+    )
+    def test_notch_equals_scipy_and_has_its_response(
+        self, frequency: float, quality: float, dt: float
+    ) -> None:
+        sos = shaping.notch_sos(frequency, quality, dt)
+        b, a = signal.iirnotch(frequency, quality, fs=1.0 / dt)
+        np.testing.assert_allclose(sos[0], np.concatenate([b, a]), rtol=1e-12, atol=1e-15)
+        # zero at the notch, unit gain at DC and Nyquist, and -3 dB at two frequencies exactly
+        # w0 / Q apart whose centre wc has cos(wc) = cos(w0) cos(w0 / 2Q) (the bilinear map)
+        w0 = 2 * np.pi * frequency * dt
+        width = w0 / quality
+        centre = np.arccos(np.cos(w0) * np.cos(width / 2))
+        points = [0.0, w0, np.pi, centre - width / 2, centre + width / 2]
+        _, h = signal.sosfreqz(sos, worN=points)
+        np.testing.assert_allclose(np.abs(h) ** 2, [1.0, 0.0, 1.0, 0.5, 0.5], atol=1e-12)
+
     @pytest.mark.parametrize("dtype", FLOATS)
     def test_sosfilt_against_scipy_and_python(self, rng: np.random.Generator, dtype: type) -> None:
         sos = np.concatenate(
