@@ -19,7 +19,9 @@ import json
 import os
 import time
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Generator, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import closing
 from pathlib import Path
 from typing import Any
 
@@ -128,7 +130,8 @@ def process_file(
         configuration sets ``polarity``, and its ADC range sets the saturation limits unless
         the configuration has a ``[saturation]`` section.
     chunk_rows : int
-        Waveforms read and processed at a time (memory ~ ``chunk_rows * n_samples * 12`` B).
+        Waveforms read and processed at a time (memory ~ ``chunk_rows * n_samples * 12`` B,
+        plus the next chunk, read meanwhile).
     threads : int, optional
         Worker threads (default: the chain's).
     progress : callable, optional
@@ -186,6 +189,47 @@ def process_file(
     return summary
 
 
+Chunk = tuple[npt.NDArray[Any], ...]
+"""The columns ``values, event, channel, t0, dt`` of a run of rows of a waveform table."""
+
+
+def _read_chunk(source: h5py.File, group: h5py.Group, start: int, stop: int) -> Chunk:
+    """Rows ``start:stop`` of the waveform table (:data:`Chunk`).
+
+    Raises
+    ------
+    WaveformFileError
+        The rows cannot be read (a truncated or damaged file).
+    """
+    try:
+        return tuple(group[key][start:stop] for key in ("values", "event", "channel", "t0", "dt"))
+    except (OSError, KeyError, ValueError) as error:
+        msg = (
+            f"{source.filename}: /waveforms rows {start}:{stop} cannot be read "
+            f"(truncated or damaged file): {error}"
+        )
+        raise WaveformFileError(msg) from error
+
+
+def _read_ahead(
+    source: h5py.File, group: h5py.Group, n_rows: int, chunk_rows: int
+) -> Generator[tuple[int, int, Chunk], None, None]:
+    """``(start, stop, chunk)`` for consecutive runs of ``chunk_rows`` rows (:func:`_read_chunk`).
+
+    A reader thread reads the next run while the caller processes this one: h5py releases
+    the GIL while it reads, and the chain's kernels release it too, so reading overlaps the
+    processing (a read error comes out when its chunk is due).
+    """
+    runs = [(start, min(start + chunk_rows, n_rows)) for start in range(0, n_rows, chunk_rows)]
+    with ThreadPoolExecutor(max_workers=1) as reader:
+        pending = [reader.submit(_read_chunk, source, group, *runs[0])] if runs else []
+        for index, (start, stop) in enumerate(runs):
+            chunk = pending.pop().result()
+            if index + 1 < len(runs):
+                pending.append(reader.submit(_read_chunk, source, group, *runs[index + 1]))
+            yield start, stop, chunk
+
+
 def _stream(
     source: h5py.File,
     group: h5py.Group,
@@ -222,23 +266,13 @@ def _stream(
     wf_totals: dict[str, int] = {}
     n_hits = 0
     n_silent = 0
-    with h5py.File(temporary, "w") as out:
+    with (
+        h5py.File(temporary, "w") as out,
+        closing(_read_ahead(source, group, n_rows, chunk_rows)) as chunks,
+    ):
         hits = _Buffered(out, "hits", hit_units)
         statuses = _Buffered(out, "waveform_status", status_units)
-        for start in range(0, n_rows, chunk_rows):
-            stop = min(start + chunk_rows, n_rows)
-            try:
-                values = group["values"][start:stop]
-                event = group["event"][start:stop]
-                channel = group["channel"][start:stop]
-                t0 = group["t0"][start:stop]
-                dt = group["dt"][start:stop]
-            except (OSError, KeyError, ValueError) as error:
-                msg = (
-                    f"{source.filename}: /waveforms rows {start}:{stop} cannot be read "
-                    f"(truncated or damaged file): {error}"
-                )
-                raise WaveformFileError(msg) from error
+        for start, stop, (values, event, channel, t0, dt) in chunks:
             if not (np.all(np.isfinite(dt)) and np.all(dt == dt[0]) and dt[0] > 0):
                 msg = (
                     f"{source.filename}: /waveforms/dt must be one positive sample spacing; "
