@@ -61,9 +61,9 @@ if TYPE_CHECKING:
     from rfpmt.dsp.chain import Resolved
 
 
-TILE = MASK_TILE
-"""Rows per tile: of the RF-fit mask and of the per-lane maxima that let the hit finder skip
-quiet stretches."""
+TILE = 16
+"""Rows per tile of the per-lane maxima that let the hit finder skip quiet stretches (the RF
+fit's tiles are :data:`~rfpmt.dsp.rf_removal.MASK_TILE` rows)."""
 
 
 class BlockParams(NamedTuple):
@@ -154,7 +154,7 @@ def tile_stats(
 
     With ``v = sign * raw - base`` (in the precision of ``cos_w`` for int16 and float32
     samples; numba's promotion makes it float64 for wider ones, and ``stats`` must have that
-    dtype), for every tile of :data:`TILE` samples and every lane: the sum of ``v``, the
+    dtype), for every tile of :data:`MASK_TILE` samples and every lane: the sum of ``v``, the
     largest ``|v|`` and the sums of ``v cos`` and ``v sin``. The fit over any set of tiles
     then needs only these sums (:func:`record_sums`, :func:`drop_tiles`), never the samples
     again. The loops run over groups of :data:`GROUP` rows, lanes, then the rows of the group
@@ -182,8 +182,8 @@ def tile_stats(
     n_samples = cos_w.shape[0]
     stats[:] = 0.0
     whole = n_samples // GROUP * GROUP
-    for t0 in range(0, whole, GROUP):  # TILE is a multiple of GROUP: a group lies in one tile
-        j = t0 // TILE
+    for t0 in range(0, whole, GROUP):  # a multiple of GROUP: a group lies in one tile
+        j = t0 // MASK_TILE
         for w in range(width):
             b = base[w]
             total = stats[0, j, w]
@@ -201,7 +201,7 @@ def tile_stats(
             stats[2, j, w] = with_cos
             stats[3, j, w] = with_sin
     for t in range(whole, n_samples):  # the rows of a ragged last group
-        j = t // TILE
+        j = t // MASK_TILE
         for w in range(width):
             v = sign_w * sample_major[t, w] - base[w]
             stats[0, j, w] += v
@@ -633,8 +633,8 @@ def fit_block(
         Work arrays; ``f.coefficients`` and ``f.ok`` are the result for lanes ``:width``.
     """
     n_tiles = basis.shape[1]
-    before = -(-q.guard_before // TILE)
-    after = -(-q.guard_after // TILE)
+    before = -(-q.guard_before // MASK_TILE)
+    after = -(-q.guard_after // MASK_TILE)
     for w in range(width):
         f.threshold[w] = q.rf_threshold * noise[w]
     good_tiles(stats[1], f.threshold, before, after, f.good)
@@ -710,10 +710,11 @@ def fused_chain(
     z_rf2 = np.zeros((rf_sos.shape[0], lanes), dtype=yt.dtype)
     z1 = np.zeros((sos.shape[0], lanes), dtype=yt.dtype)
     z2 = np.zeros((sos.shape[0], lanes), dtype=yt.dtype)
-    n_tiles = (n_samples + TILE - 1) // TILE
-    basis = tile_basis_sums(cos_t, sin_t, TILE)
+    n_tiles = -(-n_samples // TILE)  # of the hit finder
+    n_fit_tiles = -(-n_samples // MASK_TILE)  # of the RF fit
+    basis = tile_basis_sums(cos_t, sin_t, MASK_TILE)
     norm = tile_norms(basis[5])
-    scratch = fit_scratch(n_tiles, lanes)
+    scratch = fit_scratch(n_fit_tiles, lanes)
     moments = np.zeros((2, lanes))  # mean (or median) and RMS of the pre-trigger samples
     centre = moments[0]
     spread = moments[1]
@@ -732,7 +733,7 @@ def fused_chain(
     sin_w = sin_t.astype(yt.dtype)
     sample_major, padded = transpose_buffers(raw, lanes)
     # the tile sums in the dtype of sign * raw - base (float64 for samples wider than 16 bits)
-    stats = np.zeros((4, n_tiles, lanes), dtype=(sample_major[0, :1] * cos_w[:1]).dtype)
+    stats = np.zeros((4, n_fit_tiles, lanes), dtype=(sample_major[0, :1] * cos_w[:1]).dtype)
     n_pre = q.pre_stop - q.pre_start
     notch = rf_sos.shape[0] > 0  # the notched samples xt give the charges; else the raw ones
     prefix = basis_prefix(cos_t, sin_t)
