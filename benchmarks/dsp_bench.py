@@ -46,6 +46,7 @@ from rfpmt.dsp.analysis import (
 )
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
 from rfpmt.dsp.hitfinding import active_words
+from rfpmt.dsp.rf_removal import MASK_TILE
 from rfpmt.dsp.views import column, row
 
 DT = 0.2 * ns
@@ -193,12 +194,14 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     sos = r.shaping_sos.astype(work)
     rf_sos = r.rf_sos.astype(work)
     n_tiles = -(-n_samples // fused.TILE)
-    n_fit_tiles = -(-n_samples // fused.MASK_TILE)
+    n_fit_tiles = -(-n_samples // MASK_TILE)
     cos_w, sin_w = r.cos_t.astype(work), r.sin_t.astype(work)
     stats = np.zeros((n, 2))
     xt = np.zeros((n_samples, lanes), work)
     yt = np.zeros_like(xt)
-    tile_sums = np.zeros((4, n_fit_tiles, lanes), work)
+    vectors = fused.lanes_of(lanes)
+    tile_sums = np.zeros((4, n_fit_tiles, vectors), work)
+    record_sums = np.zeros((3, vectors))
     zero = np.zeros(lanes, work)
     z1 = np.zeros((sos.shape[0], lanes), work)
     z2 = np.zeros_like(z1)
@@ -220,10 +223,13 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     transpose()  # the pre-trigger stats of every block, and the last block for the other stages
     level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
     pickup = [np.stack([row, zero, zero]) for row in level]
+    bases = [np.pad(row, (0, vectors - lanes))[None, :] for row in level]  # whole lane vectors
 
     def sums() -> None:
         for k in range(len(level)):
-            fused.tile_stats(sample_major, lanes, q.sign, level[k], cos_w, sin_w, tile_sums)
+            fused.tile_stats(
+                sample_major, lanes, q.sign, bases[k], cos_w, sin_w, tile_sums, record_sums
+            )
 
     def shaping() -> None:
         for k in range(len(level)):

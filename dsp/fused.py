@@ -49,8 +49,10 @@ from rfpmt.dsp.analysis import (
     noise_sigma,
 )
 from rfpmt.dsp.baseline import median_mad
+from rfpmt.dsp.errors import DspValueError
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit
+from rfpmt.dsp.lanes import LANES, absolute, convert, load, maximum, splat, store
 from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, quiet_tiles, solve_rf, tile_norms
 from rfpmt.dsp.shaping import sosfilt_row
 from rfpmt.dsp.simd import TILE8, transpose_tile8
@@ -132,15 +134,14 @@ def tile_basis_sums(
     return sums
 
 
-GROUP = 8
-"""Rows (samples) per group of :func:`tile_stats`."""
+@kernel(inline="always")
+def lanes_of(width: int) -> int:
+    """``width`` rounded up to whole vectors of :data:`~rfpmt.dsp.lanes.LANES` lanes: the
+    columns of the lane-parallel work arrays (:func:`tile_stats`, :func:`transpose_buffers`)."""
+    return -(-width // LANES) * LANES
 
-STAT_FLAGS = {"contract", "nnan", "ninf", "nsz"}
-"""Fast-math flags of :func:`tile_stats`: no reassociation, so that LLVM keeps each lane's
-sums in order and vectorises across the lanes."""
 
-
-@kernel(fastmath=STAT_FLAGS)
+@kernel(fastmath={"contract"})
 def tile_stats(
     sample_major: npt.NDArray[Any],
     width: int,
@@ -149,98 +150,107 @@ def tile_stats(
     cos_w: npt.NDArray[np.floating[Any]],
     sin_w: npt.NDArray[np.floating[Any]],
     stats: npt.NDArray[np.floating[Any]],
+    totals: npt.NDArray[np.float64],
 ) -> None:
     """Per-tile sums of a sample-major raw block for the RF fit, for all lanes at once.
 
-    With ``v = sign * raw - base`` (in the precision of ``cos_w`` for int16 and float32
-    samples; numba's promotion makes it float64 for wider ones, and ``stats`` must have that
-    dtype), for every tile of :data:`MASK_TILE` samples and every lane: the sum of ``v``, the
-    largest ``|v|`` and the sums of ``v cos`` and ``v sin``. The fit over any set of tiles
-    then needs only these sums (:func:`record_sums`, :func:`drop_tiles`), never the samples
-    again. The loops run over groups of :data:`GROUP` rows, lanes, then the rows of the group
-    (unrolled), so that LLVM keeps the four sums of a lane in registers over the group and
-    vectorises across the lanes (with the 16 rows of a tile innermost it does not unroll them
-    in time and leaves the loop scalar).
+    With ``v = sign * raw - base`` in the dtype of ``stats`` (the precision of ``cos_w`` for
+    int16 and float32 samples, float64 for wider ones), for every tile of :data:`MASK_TILE`
+    samples and every lane: the sum of ``v``, the largest ``|v|`` and the sums of ``v cos``
+    and ``v sin``; and over the whole record, the sums of the tiles' sums in tile order and
+    float64 (the record totals of :func:`record_sums`). The fit over any set of tiles then
+    needs only these sums (:func:`drop_tiles`), never the samples again.
+
+    The lanes run in vectors of :data:`~rfpmt.dsp.lanes.LANES` (:mod:`rfpmt.dsp.lanes`):
+    the four sums of a vector stay in registers over the rows of a tile, each lane's sums in
+    row order (so the results equal a loop over the lanes; ``v cos`` and ``v sin`` are
+    multiply-adds). Vectors cover :func:`lanes_of` ``(width)`` lanes, so every array needs
+    that many columns; the lanes beyond ``width`` are computed too, from whatever
+    ``sample_major`` and ``base`` hold there.
 
     Parameters
     ----------
-    sample_major : ndarray, shape (n_samples, lanes8)
+    sample_major : ndarray, shape (n_samples, >= lanes_of(width))
         Raw samples, one waveform per column (:func:`transpose_block`).
     width : int
         Lanes in use.
     sign : float
         Polarity factor.
-    base : ndarray, shape (lanes,), dtype of ``cos_w``
-        Baseline after the sign flip (input units).
+    base : ndarray, shape (1, >= lanes_of(width))
+        Baseline after the sign flip (input units; converted to the dtype of ``stats``).
     cos_w, sin_w : ndarray, shape (n_samples,)
         RF basis in the working precision.
-    stats : ndarray, shape (4, n_tiles, lanes)
+    stats : ndarray, shape (4, n_tiles, >= lanes_of(width))
         Output: sums of ``v``, largest ``|v|``, sums of ``v cos`` and of ``v sin``.
+    totals : ndarray of float64, shape (3, >= lanes_of(width))
+        Output: the record sums of ``v cos``, ``v sin`` and ``v``.
+
+    Raises
+    ------
+    DspValueError
+        An array has fewer than ``lanes_of(width)`` columns.
     """
-    work = cos_w.dtype.type
+    padded = lanes_of(width)
+    if min(sample_major.shape[1], base.shape[1], stats.shape[2], totals.shape[1]) < padded:
+        msg = "tile_stats: every array needs lanes_of(width) columns"
+        raise DspValueError(msg)
+    work = stats.dtype.type
     sign_w = work(sign)
     n_samples = cos_w.shape[0]
-    stats[:] = 0.0
-    whole = n_samples // GROUP * GROUP
-    for t0 in range(0, whole, GROUP):  # a multiple of GROUP: a group lies in one tile
-        j = t0 // MASK_TILE
-        for w in range(width):
-            b = base[w]
-            total = stats[0, j, w]
-            peak = stats[1, j, w]
-            with_cos = stats[2, j, w]
-            with_sin = stats[3, j, w]
-            for k in range(GROUP):  # a constant trip count, unrolled
-                v = sign_w * sample_major[t0 + k, w] - b
-                total += v
-                peak = max(peak, abs(v))
-                with_cos += v * cos_w[t0 + k]
-                with_sin += v * sin_w[t0 + k]
-            stats[0, j, w] = total
-            stats[1, j, w] = peak
-            stats[2, j, w] = with_cos
-            stats[3, j, w] = with_sin
-    for t in range(whole, n_samples):  # the rows of a ragged last group
-        j = t // MASK_TILE
-        for w in range(width):
-            v = sign_w * sample_major[t, w] - base[w]
-            stats[0, j, w] += v
-            stats[1, j, w] = max(stats[1, j, w], abs(v))
-            stats[2, j, w] += v * cos_w[t]
-            stats[3, j, w] += v * sin_w[t]
+    sums, peaks, with_cos, with_sin = stats[0], stats[1], stats[2], stats[3]
+    totals[:] = 0.0
+    for j in range(stats.shape[1]):
+        first = j * MASK_TILE
+        last = min(first + MASK_TILE, n_samples)
+        for w0 in range(0, padded, LANES):
+            b = load(base, 0, w0, work)
+            total = splat(0.0, work)
+            peak = total
+            by_cos = total
+            by_sin = total
+            for t in range(first, last):
+                v = sign_w * load(sample_major, t, w0, work) - b
+                total = total + v
+                peak = maximum(peak, absolute(v))
+                by_cos = by_cos + v * cos_w[t]
+                by_sin = by_sin + v * sin_w[t]
+            store(sums, j, w0, total)
+            store(peaks, j, w0, peak)
+            store(with_cos, j, w0, by_cos)
+            store(with_sin, j, w0, by_sin)
+            # the record totals in float64 (vectors, not kernels: a pure-Python run passes arrays)
+            f64 = np.float64
+            store(totals, 0, w0, load(totals, 0, w0, f64) + convert(by_cos, f64))
+            store(totals, 1, w0, load(totals, 1, w0, f64) + convert(by_sin, f64))
+            store(totals, 2, w0, load(totals, 2, w0, f64) + convert(total, f64))
 
 
 @kernel()
 def record_sums(
-    stats: npt.NDArray[np.floating[Any]],
     basis: npt.NDArray[np.float64],
+    totals: npt.NDArray[np.float64],
+    width: int,
     sums: npt.NDArray[np.float64],
 ) -> None:
     """The 9 sums of :func:`rfpmt.dsp.rf_removal.solve_rf` over every tile of every lane.
 
     Parameters
     ----------
-    stats : ndarray, shape (4, n_tiles, lanes)
-        Tile sums (:func:`tile_stats`).
     basis : ndarray of float64, shape (6, n_tiles)
         Basis sums per tile (:func:`tile_basis_sums`).
+    totals : ndarray of float64, shape (3, lanes)
+        Record sums of the data (:func:`tile_stats`).
+    width : int
+        Lanes in use.
     sums : ndarray of float64, shape (9, lanes)
-        Output; lane-parallel, in tile order and float64.
+        Output (lanes ``:width``); the basis sums in tile order.
     """
-    n_tiles = basis.shape[1]
     for k in range(6):
         total = 0.0
-        for j in range(n_tiles):
+        for j in range(basis.shape[1]):
             total += basis[k, j]
-        sums[k, :] = total
-    sums[6:, :] = 0.0
-    for j in range(n_tiles):
-        for w in range(sums.shape[1]):
-            sums[6, w] += float(stats[2, j, w])
-        for w in range(sums.shape[1]):
-            sums[7, w] += float(stats[3, j, w])
-        for w in range(sums.shape[1]):
-            sums[8, w] += float(stats[0, j, w])
+        sums[k, :width] = total
+    sums[6:, :width] = totals[:, :width]
 
 
 @kernel()
@@ -317,15 +327,16 @@ def transpose_buffers(
 
     Returns
     -------
-    sample_major : ndarray, shape (n_samples, lanes8), dtype of ``raw``
-        Transposed block; ``lanes`` rounded up to a multiple of 8 (whole 8 x 8 tiles).
+    sample_major : ndarray, shape (n_samples, lanes_of(lanes)), dtype of ``raw``
+        Transposed block, zeros at first; ``lanes`` rounded up to whole vectors of
+        :func:`tile_stats` (a multiple of 8: whole 8 x 8 tiles of the transpose).
     padded : ndarray, shape (lanes, n_samples + one cache line), dtype of ``raw``
         For :func:`copy_rows`: rows of a power-of-two length (1024 int16 = 2 KB) map the same
         sample of every waveform to two L1 sets, so a transpose reading a few samples of all
         rows at a time straight from ``raw`` misses L1 on almost every load.
     """
     n_samples = raw.shape[1]
-    sample_major = np.empty((n_samples, -(-lanes // 8) * 8), dtype=raw.dtype)
+    sample_major = np.zeros((n_samples, lanes_of(lanes)), dtype=raw.dtype)
     padded = np.empty((lanes, n_samples + 64 // raw.itemsize), dtype=raw.dtype)
     return sample_major, padded
 
@@ -375,7 +386,7 @@ def transpose_block(block: npt.NDArray[Any], sample_major: npt.NDArray[Any], wid
     ----------
     block : ndarray, shape (width, n_samples)
         Raw waveforms, rows contiguous (a copy with padded rows, see :func:`copy_rows`).
-    sample_major : ndarray, shape (n_samples, lanes8), dtype of ``block``
+    sample_major : ndarray, shape (n_samples, >= width), dtype of ``block``
         Output (:func:`transpose_buffers`); lanes beyond ``width`` are left alone.
     width : int
         Lanes in use.
@@ -428,7 +439,7 @@ def shape_block(
 
     Parameters
     ----------
-    sample_major : ndarray, shape (n_samples, lanes8)
+    sample_major : ndarray, shape (n_samples, >= width)
         Raw samples, one waveform per column (:func:`transpose_block`).
     xt, yt : ndarray, shape (n_samples, lanes)
         Output blocks: notched unshaped samples (with a notch only) and shaped samples
@@ -550,6 +561,8 @@ def tile_end(
 class FitScratch(NamedTuple):
     """Work arrays of :func:`fit_block`, tile-major: one waveform per column (a lane)."""
 
+    totals: npt.NDArray[np.float64]
+    """``(3, lanes_of(lanes))``: record sums of the data (:func:`tile_stats`)."""
     residual: npt.NDArray[np.float64]
     """``(n_tiles, lanes)``: per-tile sums of the first fit's residual."""
     good: npt.NDArray[np.bool_]
@@ -585,6 +598,7 @@ def fit_scratch(n_tiles: int, lanes: int) -> FitScratch:
     """
     shape = (n_tiles, lanes)
     return FitScratch(
+        np.zeros((3, lanes_of(lanes))),
         np.zeros(shape),
         np.zeros(shape, np.bool_),
         np.zeros(shape, np.bool_),
@@ -638,7 +652,7 @@ def fit_block(
     for w in range(width):
         f.threshold[w] = q.rf_threshold * noise[w]
     good_tiles(stats[1], f.threshold, before, after, f.good)
-    record_sums(stats, basis, f.solved)
+    record_sums(basis, f.totals, width, f.solved)
     drop_tiles(stats, basis, f.every, f.good, width, f.solved)
     for w in range(width):
         a, b, c, ok = solve_rf(column(f.solved, w))
@@ -719,7 +733,7 @@ def fused_chain(
     centre = moments[0]
     spread = moments[1]
     pre = (q.pre_start, q.pre_stop)
-    base = np.zeros(lanes, dtype=yt.dtype)
+    base = np.zeros((1, lanes_of(lanes)), dtype=yt.dtype)
     model = np.zeros((3, lanes))  # level, cosine and sine amplitudes (the RF fit's)
     pickup = np.zeros((3, lanes), dtype=yt.dtype)  # the same in the working precision
     s1 = np.zeros(lanes)
@@ -733,7 +747,9 @@ def fused_chain(
     sin_w = sin_t.astype(yt.dtype)
     sample_major, padded = transpose_buffers(raw, lanes)
     # the tile sums in the dtype of sign * raw - base (float64 for samples wider than 16 bits)
-    stats = np.zeros((4, n_fit_tiles, lanes), dtype=(sample_major[0, :1] * cos_w[:1]).dtype)
+    stats = np.zeros(
+        (4, n_fit_tiles, lanes_of(lanes)), dtype=(sample_major[0, :1] * cos_w[:1]).dtype
+    )
     n_pre = q.pre_stop - q.pre_start
     notch = rf_sos.shape[0] > 0  # the notched samples xt give the charges; else the raw ones
     prefix = basis_prefix(cos_t, sin_t)
@@ -747,10 +763,10 @@ def fused_chain(
             centre[:width] = median
             spread[:width] = sigma
         for w in range(width):
-            base[w] = work(q.sign * centre[w])  # the baseline as the block stores it
+            base[0, w] = work(q.sign * centre[w])  # the baseline as the block stores it
         transpose_block(padded[:width, :n_samples], sample_major, width)
         if q.rf_fit:
-            tile_stats(sample_major, width, q.sign, base, cos_w, sin_w, stats)
+            tile_stats(sample_major, width, q.sign, base, cos_w, sin_w, stats, scratch.totals)
             fit_block(stats, width, q, spread, basis, norm, scratch)
         for w in range(width):
             i = w0 + w
@@ -766,12 +782,12 @@ def fused_chain(
                     status.rf_amplitude[i] = math.hypot(a, b)
                 else:
                     status.flags[i] |= RF_FIT_FAILED
-            model[0, w] = float(base[w]) + offset
+            model[0, w] = float(base[0, w]) + offset
             model[1, w] = a
             model[2, w] = b
             for k in range(3):
                 pickup[k, w] = model[k, w]
-            status.baseline[i] = q.sign * (float(base[w]) + offset)
+            status.baseline[i] = q.sign * (float(base[0, w]) + offset)
             status.rms[i] = spread[w]
         # sample-major: subtract, notch, shape
         shape_block(

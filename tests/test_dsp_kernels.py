@@ -22,6 +22,7 @@ from rfpmt.dsp import (
 from rfpmt.dsp.chain import load_chain, resolve
 from rfpmt.dsp.errors import DspValueError
 from rfpmt.dsp.flags import NO_PULSE, SATURATED
+from rfpmt.dsp.lanes import LANES
 
 RNG_SEED = 20261213
 FLOATS = [np.float32, np.float64]
@@ -446,33 +447,57 @@ class TestAnalysisAndFused:
     def test_tile_stats_compiled_python_and_numpy(
         self, rng: np.random.Generator, m: int, dtype: type, work: type
     ) -> None:
-        lanes, width = 16, 11  # a ragged lane group and unused lanes
+        lanes, width = 16, 11  # a ragged lane vector and unused lanes
         sample_major = np.full((m, lanes), 7, dtype)
         sample_major[:, :width] = rng.integers(1900, 2200, (m, width))
-        base = np.zeros(lanes, work)
-        base[:width] = rng.uniform(-2050, -2030, width)
+        base = np.zeros((1, lanes), work)
+        base[0, :width] = rng.uniform(-2050, -2030, width)
         cos_w = np.cos(np.arange(m) * 0.5).astype(work)
         sin_w = np.sin(np.arange(m) * 0.5).astype(work)
         n_tiles = -(-m // 16)
         outs = []
         for function in (fused.tile_stats, fused.tile_stats.py_func):
             stats = np.full((4, n_tiles, lanes), np.nan, work)
-            function(sample_major, width, -1.0, base, cos_w, sin_w, stats)
-            outs.append(stats[:, :, :width])
-        np.testing.assert_allclose(outs[0], outs[1], rtol=1e-5, atol=1e-3)
-        v = -sample_major[:, :width].astype(float) - base[:width]
+            totals = np.full((3, lanes), np.nan)
+            function(sample_major, width, -1.0, base, cos_w, sin_w, stats, totals)
+            outs.append((stats[:, :, :width], totals[:, :width]))
+        # float32 sums of |v| <= 300 over 16 samples: 1e-6 of the sum of magnitudes (the
+        # compiled sums fuse the products into multiply-adds)
+        np.testing.assert_allclose(outs[0][0], outs[1][0], rtol=1e-5, atol=1e-3)
+        stats, totals = outs[0]
+        v = -sample_major[:, :width].astype(float) - base[0, :width]
         pad = 16 * n_tiles - m  # zeros count neither in sums nor maxima
 
         def tiled(x: np.ndarray) -> np.ndarray:
             return np.pad(x, ((0, pad), (0, 0))).reshape(n_tiles, 16, width)
 
-        # float32 sums of |v| <= 300 over 16 samples: 1e-6 of the sum of magnitudes
         scale = 1e-6 * tiled(np.abs(v)).sum(1)
-        np.testing.assert_allclose(outs[0][0], tiled(v).sum(1), rtol=0, atol=scale.max())
-        np.testing.assert_array_equal(outs[0][1], tiled(np.abs(v)).max(1).astype(work))
+        np.testing.assert_allclose(stats[0], tiled(v).sum(1), rtol=0, atol=scale.max())
+        np.testing.assert_array_equal(stats[1], tiled(np.abs(v)).max(1).astype(work))
         for row, basis in ((2, cos_w), (3, sin_w)):
             expected = tiled(v * basis.astype(float)[:, None]).sum(1)
-            np.testing.assert_allclose(outs[0][row], expected, rtol=0, atol=scale.max())
+            np.testing.assert_allclose(stats[row], expected, rtol=0, atol=scale.max())
+        # the record totals: the tile sums added in tile order in float64
+        for k, row in enumerate((2, 3, 0)):
+            in_order = np.zeros(width)
+            for j in range(n_tiles):
+                in_order += stats[row, j].astype(float)
+            np.testing.assert_array_equal(totals[k], in_order)
+        np.testing.assert_allclose(outs[1][1], totals, rtol=1e-6, atol=1e-2)
+
+    def test_tile_stats_needs_whole_lane_vectors(self) -> None:
+        stats = np.zeros((4, 1, 16), np.float32)
+        with pytest.raises(DspValueError, match="lanes_of"):
+            fused.tile_stats(
+                np.zeros((16, 8), np.int16),  # 8 columns: fewer than one vector of 16 lanes
+                8,
+                -1.0,
+                np.zeros((1, 16), np.float32),
+                np.zeros(16, np.float32),
+                np.zeros(16, np.float32),
+                stats,
+                np.zeros((3, 16)),
+            )
 
     @pytest.mark.parametrize("width", [3, 8, 13, 16])
     @pytest.mark.parametrize(
@@ -523,8 +548,10 @@ class TestAnalysisAndFused:
         raw = np.zeros((3, 1024), dtype)
         for function in (fused.transpose_buffers, fused.transpose_buffers.py_func):
             sample_major, padded = function(raw, 5)
-            assert sample_major.shape == (1024, 8)  # 5 lanes rounded up to whole 64-bit words
-            assert sample_major.view(np.uint64).shape == (1024, 8 * raw.itemsize // 8)
+            # 5 lanes rounded up to a whole lane vector of tile_stats (whole 8 x 8 tiles)
+            assert sample_major.shape == (1024, fused.lanes_of(5)) == (1024, LANES)
+            assert LANES % 8 == 0
+            assert (sample_major == 0).all()  # the unused lanes hold zeros
             # rows one 64-byte cache line longer than the records
             assert padded.shape == (5, 1024 + 64 // raw.itemsize)
             assert padded.strides[0] == 1024 * raw.itemsize + 64

@@ -260,8 +260,15 @@ class TestKernels:
         cos_w, sin_w = cos_t.astype(dtype), sin_t.astype(dtype)
         basis = fused.tile_basis_sums(cos_t, sin_t, rf_removal.MASK_TILE)
         n_tiles = basis.shape[1]
-        stats = np.zeros((4, n_tiles, lanes), dtype)
-        fused.tile_stats(np.ascontiguousarray(block.T), lanes, -1.0, base, cos_w, sin_w, stats)
+        vectors = fused.lanes_of(lanes)  # the columns tile_stats writes
+        stats = np.zeros((4, n_tiles, vectors), dtype)
+        record = np.zeros((3, vectors))
+        sample_major = np.zeros((N_SAMPLES, vectors), block.dtype)
+        sample_major[:, :lanes] = block.T
+        padded_base = np.zeros((1, vectors), dtype)
+        padded_base[0, :lanes] = base
+        fused.tile_stats(sample_major, lanes, -1.0, padded_base, cos_w, sin_w, stats, record)
+        stats = stats[:, :, :lanes]
         every = np.ones((n_tiles, lanes), dtype=bool)
         good = every.copy()
         for w in range(lanes):  # a different run of left-out tiles in every lane
@@ -272,7 +279,7 @@ class TestKernels:
         rtol = 1e-5 if dtype == np.float32 else 1e-10
         for function in (fused.drop_tiles, fused.drop_tiles.py_func):
             totals = np.zeros((9, lanes))
-            fused.record_sums(stats, basis, totals)
+            fused.record_sums(basis, record, lanes, totals)
             sums = totals.copy()
             function(stats, basis, every, good, lanes, sums)
             first = [rf_removal.solve_rf(sums[:, w]) for w in range(lanes)]
@@ -289,8 +296,13 @@ class TestKernels:
                     assert fit[3]
                     np.testing.assert_allclose(fit[:3], reference[w], rtol=rtol, atol=rtol)
         python = np.zeros((9, lanes))
-        fused.record_sums.py_func(stats, basis, python)
+        fused.record_sums.py_func(basis, record, lanes, python)
         np.testing.assert_allclose(python, totals, rtol=1e-12)
+        # the record totals of tile_stats: the sums over all tiles, as the samples give them
+        samples = np.ones((lanes, N_SAMPLES), dtype=bool)
+        reference, _ = rf_removal.rf_fit(x, base.astype(np.float64), samples, cos_t, sin_t)
+        every_fit = [rf_removal.solve_rf(totals[:, w]) for w in range(lanes)]
+        np.testing.assert_allclose([f[:3] for f in every_fit], reference, rtol=rtol, atol=rtol)
 
 
 def _good_tiles_reference(
