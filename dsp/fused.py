@@ -11,7 +11,8 @@ more spill the work blocks out of L3):
    (:func:`transpose_block`);
 2. for the RF fit, for all lanes of the block at once (:func:`tile_stats`,
    :func:`fit_block`): per-tile sums of the baseline-subtracted samples, of their products
-   with the RF basis, and their largest magnitudes; the tile masks; the sums over the kept
+   with the RF basis, and their largest magnitudes, in vectors of 16 lanes held in
+   registers over a tile (:mod:`rfpmt.dsp.lanes`); the tile masks; the sums over the kept
    tiles (:func:`drop_tiles`); the samples are not read again;
 3. sample-major (:func:`shape_block`): corrected and shaped in the working precision
    (float32 or float64) with samples outside and waveforms inside, so the recursions that
