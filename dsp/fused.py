@@ -563,7 +563,7 @@ class FitScratch(NamedTuple):
     """Work arrays of :func:`fit_block`, tile-major: one waveform per column (a lane)."""
 
     totals: npt.NDArray[np.float64]
-    """``(3, lanes_of(lanes))``: record sums of the data (:func:`tile_stats`)."""
+    """``(3, lanes)``: record sums of the data (:func:`tile_stats`)."""
     residual: npt.NDArray[np.float64]
     """``(n_tiles, lanes)``: per-tile sums of the first fit's residual."""
     good: npt.NDArray[np.bool_]
@@ -586,7 +586,10 @@ class FitScratch(NamedTuple):
 
 @kernel()
 def fit_scratch(n_tiles: int, lanes: int) -> FitScratch:
-    """Allocate a :class:`FitScratch`.
+    """Allocate a :class:`FitScratch` whose arrays have ``lanes_of(lanes)`` lanes.
+
+    All of them have the columns of the tile sums of :func:`tile_stats`, whole lane vectors:
+    the tile masks run over all the columns of their inputs.
 
     Parameters
     ----------
@@ -597,9 +600,10 @@ def fit_scratch(n_tiles: int, lanes: int) -> FitScratch:
     -------
     FitScratch
     """
+    lanes = lanes_of(lanes)
     shape = (n_tiles, lanes)
     return FitScratch(
-        np.zeros((3, lanes_of(lanes))),
+        np.zeros((3, lanes)),
         np.zeros(shape),
         np.zeros(shape, np.bool_),
         np.zeros(shape, np.bool_),

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -152,6 +155,39 @@ def test_fused_tier_any_dtype_and_block(dtype: type, block: int, length: int) ->
     assert np.array_equal(fused["flags"], composable["flags"])
     for name in ("time", "amplitude", "charge"):
         np.testing.assert_allclose(fused[name], composable[name], rtol=1e-9, atol=1e-9)
+
+
+_IN_BOUNDS = """
+import math
+import numpy as np
+from rfpmt.dsp import synthetic
+from rfpmt.dsp.pulses import process_waveforms
+rng = np.random.default_rng(5)
+n = 45
+x = synthetic.waveforms(
+    synthetic.mcp_template(), 766, 0.2, 60.0 + rng.uniform(0, 50, n), rng.uniform(50, 500, n),
+    noise=2.0, pickup=15.0, pickup_phase=rng.uniform(0, 2 * math.pi, n), baseline=2000,
+    rng=rng,
+)
+raw = synthetic.quantise(x)
+for block in (9, 40, 64):  # no whole lane vectors, a ragged last block, whole vectors
+    for rf in ("fit", "notch", "none"):
+        pulses, _ = process_waveforms(raw, 0.2, {"block": block, "rf": {"method": rf}}, threads=1)
+        assert len(pulses) >= n, (block, rf, len(pulses))
+print("in bounds")
+"""
+
+
+def test_fused_kernel_stays_in_bounds() -> None:
+    # numba's bounds checks on every array index (a fresh compile: no cache); the borrowed
+    # views and lane vectors skip them, the rest of the kernel, its work arrays sized by
+    # lanes_of, is checked: an index past a work array raises IndexError
+    env = {**os.environ, "NUMBA_BOUNDSCHECK": "1", "RFPMT_NUMBA_CACHE": "0"}
+    done = subprocess.run(
+        [sys.executable, "-c", _IN_BOUNDS], env=env, capture_output=True, text=True, check=False
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip() == "in bounds"
 
 
 @pytest.mark.parametrize(
