@@ -2,12 +2,17 @@
 
 A sample-major block (``(n_samples, lanes)``, one waveform per column) holds the same sample
 of neighbouring waveforms side by side. A :class:`LaneVector` is :data:`LANES` of them (one
-row, ``LANES`` columns) in one LLVM vector value, which LLVM keeps in vector registers. A
-recursive filter whose states are such vectors runs many rows for a few lanes without
-loading and storing its states every row (numba's own loops over the lanes must, and then
-the single store port of a core bounds the shaping). ``LANES = 16`` float32 values are one
-64-byte cache line, and four 128-bit (or two 256-bit) registers: four independent latency
-chains, enough to keep two FMA units busy.
+row, ``LANES`` columns) in one LLVM vector value, which LLVM keeps in vector registers, so
+sums that run down many rows for a few lanes need no load and store per row: numba's loops
+over the lanes keep such running sums in memory unless their rows are unrolled
+(:func:`rfpmt.dsp.fused.tile_stats`: 0.43 -> 0.34 ns per sample). ``LANES = 16`` float32
+values are one 64-byte cache line, and four 128-bit (or two 256-bit) registers: four
+independent chains of additions.
+
+(Tried: the recursive shaping written in these vectors, its states in registers, one or two
+vectors per row, all sections in one pass or one pass per section over chunks of rows:
+0.83-1.1 against 0.88 ns per sample for numba's loops over the lanes. There the
+multiply-adds bound it, not the loads and stores.)
 
 The operations: :func:`load` (with conversion from the array's dtype: integers and floats),
 :func:`store`, :func:`splat`, the operators ``+``, ``-``, ``*`` (vector with vector, or with
