@@ -187,7 +187,9 @@ def sosfilt_row(
     column. One loop over the lanes per section: the coefficients stay scalars and the loop
     touches few arrays, which the vectoriser needs (loops over more arrays make it give up on
     the run-time alias checks). A first-order section (``b2 = a2 = 0``) keeps one state: a
-    store and two multiplications less per sample.
+    store and two multiplications less per sample; a zero ``b1`` of a first-order section
+    (an RC stage) or ``b2`` of a second-order one (a CR and an RC stage paired) saves one
+    more (the multiply-adds bound this loop; the results are the same, ``0 v`` being 0).
 
     Parameters
     ----------
@@ -205,10 +207,24 @@ def sosfilt_row(
     for s in range(sos.shape[0]):
         b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
         if b2 == 0.0 and a2 == 0.0:  # first order (the odd stage of a CR-RC^n): z2 stays 0
+            if b1 == 0.0:  # an RC stage: no b1 v term
+                for w in range(width):
+                    y = b0 * xt[t, w] + z1[s, w]
+                    z1[s, w] = -a1 * y
+                    xt[t, w] = y
+                continue
             for w in range(width):
                 v = xt[t, w]
                 y = b0 * v + z1[s, w]
                 z1[s, w] = b1 * v - a1 * y
+                xt[t, w] = y
+            continue
+        if b2 == 0.0:  # a CR and an RC stage paired: no b2 v term
+            for w in range(width):
+                v = xt[t, w]
+                y = b0 * v + z1[s, w]
+                z1[s, w] = b1 * v - a1 * y + z2[s, w]
+                z2[s, w] = -a2 * y
                 xt[t, w] = y
             continue
         for w in range(width):

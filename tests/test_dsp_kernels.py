@@ -120,8 +120,24 @@ class TestShaping:
         _close(y, signal.lfilter(b, a, x.astype(float), axis=1), dtype)
 
     @pytest.mark.parametrize("dtype", FLOATS)
-    def test_sosfilt_row_equals_rows(self, rng: np.random.Generator, dtype: type) -> None:
-        sos = shaping.crrc_sos(50.0, 0.3, 2, 0.2)
+    @pytest.mark.parametrize(
+        "sections",
+        [
+            "crrc2",  # a CR and an RC stage paired (b2 = 0), an RC stage (b1 = 0)
+            "cr_notch",  # a CR stage (first order, b1 != 0), a notch (b2 != 0)
+            "rc3",  # RC stages paired (b1 = b2 = 0 but a2 != 0) and a single one
+        ],
+    )
+    def test_sosfilt_row_equals_rows(
+        self, rng: np.random.Generator, dtype: type, sections: str
+    ) -> None:
+        sos = {
+            "crrc2": shaping.crrc_sos(50.0, 0.3, 2, 0.2),
+            "cr_notch": np.concatenate(
+                [shaping.crrc_sos(50.0, 0.3, 0, 0.2), shaping.notch_sos(0.61225, 10.0, 0.2)]
+            ),
+            "rc3": shaping.crrc_sos(math.inf, 0.3, 3, 0.2),
+        }[sections]
         x = rng.normal(0, 1, (5, 300))
         xt = np.zeros((300, 7), dtype)  # two lanes more than in use: left alone
         xt[:, :5] = x.T
