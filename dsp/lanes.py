@@ -23,8 +23,9 @@ flag, so a product and a sum fuse into one FMA where the CPU has one. In pure Py
 ``LANES`` values and the same functions use numpy: results agree to rounding (an FMA rounds
 once).
 
-Loads and stores take ``array[i, j:j + LANES]`` of a 2-D array that is C-contiguous (checked
-when compiling); that the ``LANES`` columns lie inside the array is not checked.
+Loads and stores take ``array[i, j:j + LANES]`` of a 2-D array that is C-contiguous, of
+integers or floats for a load and of floats for a store (checked when compiling); that the
+``LANES`` columns lie inside the array is not checked.
 """
 
 from __future__ import annotations
@@ -121,7 +122,7 @@ def _element_pointer(
     )
 
 
-def _is_matrix(array: Any, numeric: type) -> bool:
+def _is_matrix(array: Any, numeric: type | tuple[type, ...]) -> bool:
     return (
         isinstance(array, types.Array)
         and array.ndim == 2
@@ -133,7 +134,7 @@ def _is_matrix(array: Any, numeric: type) -> bool:
 @intrinsic
 def _load(typingctx: Any, array: Any, i: Any, j: Any, kind: Any) -> Any:  # noqa: ARG001
     if not (
-        _is_matrix(array, types.Number)
+        _is_matrix(array, (types.Integer, types.Float))
         and isinstance(kind, types.NumberClass)
         and isinstance(kind.instance_type, types.Float)
     ):

@@ -119,4 +119,6 @@ def test_loads_need_c_contiguous_matrices() -> None:
         first(strided)
     with pytest.raises(TypingError):
         first(np.zeros(LANES))  # one axis
+    with pytest.raises(TypingError):
+        first(np.zeros((1, LANES), np.complex128))  # neither integers nor floats
     np.testing.assert_array_equal(first(np.ones((1, LANES))), np.ones((1, LANES)))
