@@ -54,7 +54,15 @@ from rfpmt.dsp.errors import DspValueError
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit
 from rfpmt.dsp.lanes import LANES, absolute, convert, load, maximum, splat, store
-from rfpmt.dsp.rf_removal import MASK_TILE, good_tiles, quiet_tiles, solve_rf, tile_norms
+from rfpmt.dsp.rf_removal import (
+    MASK_TILE,
+    good_tiles,
+    pack_tiles,
+    quiet_tiles,
+    solve_rf,
+    tile_norms,
+    tile_words,
+)
 from rfpmt.dsp.shaping import sosfilt_row
 from rfpmt.dsp.simd import TILE8, transpose_tile8
 from rfpmt.dsp.views import column, row
@@ -258,8 +266,8 @@ def record_sums(
 def drop_tiles(
     stats: npt.NDArray[np.floating[Any]],
     basis: npt.NDArray[np.float64],
-    kept: npt.NDArray[np.bool_],
-    keep: npt.NDArray[np.bool_],
+    kept: npt.NDArray[np.uint64],
+    keep: npt.NDArray[np.uint64],
     width: int,
     sums: npt.NDArray[np.float64],
 ) -> None:
@@ -269,9 +277,9 @@ def drop_tiles(
     tiles of ``kept``; on return, over the tiles of ``kept & keep``. A fit leaves out only a
     few tiles (the pulses and their guards), so starting from the record totals
     (:func:`record_sums`) and taking those out costs less than summing the kept ones; the
-    second fit takes out only the tiles that the first one kept. The tiles to take out are
-    packed into 64-bit masks for all lanes at once, then each lane visits only their set
-    bits (:func:`rfpmt.dsp.hitfinding.lowest_bit`).
+    second fit takes out only the tiles that the first one kept. The masks are 64-bit words
+    (:func:`rfpmt.dsp.rf_removal.pack_tiles`): each lane visits only the set bits of
+    ``kept & ~keep`` (:func:`rfpmt.dsp.hitfinding.lowest_bit`).
 
     Parameters
     ----------
@@ -279,21 +287,14 @@ def drop_tiles(
         Tile sums (:func:`tile_stats`).
     basis : ndarray of float64, shape (6, n_tiles)
         Basis sums per tile (:func:`tile_basis_sums`).
-    kept, keep : ndarray of bool, shape (n_tiles, lanes)
-        The tiles that ``sums`` holds now, and the tiles to keep.
+    kept, keep : ndarray of uint64, shape (tile_words(n_tiles), lanes)
+        Tile masks: the tiles that ``sums`` holds now, and the tiles to keep.
     width : int
         Lanes in use.
     sums : ndarray of float64, shape (9, lanes)
         Updated in place.
     """
-    n_tiles = basis.shape[1]
-    n_words = -(-n_tiles // WORD)
-    dropped = np.zeros((n_words, width), np.uint64)  # bit j % 64 of word j // 64: tile j
-    zero = np.uint64(0)
-    for j in range(n_tiles):  # lane-parallel, vectorised
-        bit = np.uint64(1) << np.uint64(j % WORD)
-        for w in range(width):
-            dropped[j // WORD, w] |= bit if kept[j, w] > keep[j, w] else zero
+    n_words = kept.shape[0]
     one = np.uint64(1)
     for w in range(width):
         # one lane's sums in scalars (registers): LLVM cannot tell stores to ``sums`` from
@@ -302,7 +303,7 @@ def drop_tiles(
         s3, s4, s5 = sums[3, w], sums[4, w], sums[5, w]
         s6, s7, s8 = sums[6, w], sums[7, w], sums[8, w]
         for word in range(n_words):
-            bits = dropped[word, w]
+            bits = kept[word, w] & ~keep[word, w]
             while bits != 0:  # the set bits, lowest first
                 j = word * WORD + lowest_bit(bits)
                 bits &= bits - one
@@ -566,12 +567,12 @@ class FitScratch(NamedTuple):
     """``(3, lanes)``: record sums of the data (:func:`tile_stats`)."""
     residual: npt.NDArray[np.float64]
     """``(n_tiles, lanes)``: per-tile sums of the first fit's residual."""
-    good: npt.NDArray[np.bool_]
-    """``(n_tiles, lanes)``: tiles of the first fit."""
-    quiet: npt.NDArray[np.bool_]
-    """``(n_tiles, lanes)``: tiles of the second fit."""
-    every: npt.NDArray[np.bool_]
-    """``(n_tiles, lanes)``: all true (the record totals)."""
+    good: npt.NDArray[np.uint64]
+    """``(tile_words(n_tiles), lanes)``: tile mask of the first fit."""
+    quiet: npt.NDArray[np.uint64]
+    """``(tile_words(n_tiles), lanes)``: tile mask of the second fit."""
+    every: npt.NDArray[np.uint64]
+    """``(tile_words(n_tiles), lanes)``: every tile (the record totals)."""
     threshold: npt.NDArray[np.float64]
     """``(lanes,)``: excursion thresholds (input units)."""
     narrowed: npt.NDArray[np.bool_]
@@ -602,12 +603,15 @@ def fit_scratch(n_tiles: int, lanes: int) -> FitScratch:
     """
     lanes = lanes_of(lanes)
     shape = (n_tiles, lanes)
+    words = (tile_words(n_tiles), lanes)
+    every = np.zeros(words, np.uint64)
+    pack_tiles(np.ones(shape, np.bool_), every)
     return FitScratch(
         np.zeros((3, lanes)),
         np.zeros(shape),
-        np.zeros(shape, np.bool_),
-        np.zeros(shape, np.bool_),
-        np.ones(shape, np.bool_),
+        np.zeros(words, np.uint64),
+        np.zeros(words, np.uint64),
+        every,
         np.zeros(lanes),
         np.zeros(lanes, np.bool_),
         np.zeros((9, lanes)),

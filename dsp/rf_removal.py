@@ -24,7 +24,10 @@ frequency and slowly varying amplitude and phase. Two methods remove it:
 
 Kernels take 2-D arrays ``(n_waveforms, n_samples)`` and the basis ``cos(w t_k), sin(w t_k)`` of
 :func:`rf_basis`; the tile masks (:func:`good_tiles`, :func:`quiet_tiles`) take tile-major
-arrays ``(n_tiles, lanes)``, one waveform per column, so that they vectorise across waveforms.
+arrays ``(n_tiles, lanes)``, one waveform per column, so that they vectorise across waveforms,
+and give masks of 64 tiles per 64-bit word (``(tile_words(n_tiles), lanes)``: bit ``j % 64``
+of word ``j // 64`` is tile ``j``; :func:`pack_tiles`, :func:`unpack_tiles`), whose guards
+are a few shifts per word (:func:`guard_words`).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.dsp.errors import DspValueError
+from rfpmt.dsp.hitfinding import WORD
 from rfpmt.numba_config import kernel
 
 MASK_TILE = 16
@@ -76,31 +80,84 @@ def rf_basis(
     return np.cos(phase), np.sin(phase)
 
 
+@kernel(inline="always")
+def tile_words(n_tiles: int) -> int:
+    """64-bit words of a tile mask of ``n_tiles`` tiles (bit ``j % 64`` of word ``j // 64``)."""
+    return -(-n_tiles // WORD)
+
+
+@kernel(inline="always")
+def has_tile(words: npt.NDArray[np.uint64], j: int, w: int) -> bool:
+    """Whether tile ``j`` of lane ``w`` is set in the tile mask ``words``."""
+    return bool((words[j // WORD, w] >> np.uint64(j % WORD)) & np.uint64(1))
+
+
 @kernel()
-def guard_clear(
-    count: npt.NDArray[np.int32], before: int, after: int, clear: npt.NDArray[np.bool_]
+def pack_tiles(mask: npt.NDArray[np.bool_], words: npt.NDArray[np.uint64]) -> None:
+    """The tile mask ``words`` (shape ``(tile_words(n_tiles), lanes)``) of a boolean
+    ``mask`` of shape ``(n_tiles, lanes)``."""
+    words[:] = 0
+    zero = np.uint64(0)
+    for j in range(mask.shape[0]):
+        bit = np.uint64(1) << np.uint64(j % WORD)
+        for w in range(mask.shape[1]):
+            words[j // WORD, w] |= bit if mask[j, w] else zero
+
+
+@kernel()
+def unpack_tiles(words: npt.NDArray[np.uint64], n_tiles: int) -> npt.NDArray[np.bool_]:
+    """The boolean mask ``(n_tiles, lanes)`` of the tile mask ``words`` (:func:`pack_tiles`)."""
+    mask = np.zeros((n_tiles, words.shape[1]), dtype=np.bool_)
+    for j in range(n_tiles):
+        for w in range(words.shape[1]):
+            mask[j, w] = has_tile(words, j, w)
+    return mask
+
+
+@kernel()
+def guard_words(
+    flags: npt.NDArray[np.uint64],
+    n_tiles: int,
+    before: int,
+    after: int,
+    clear: npt.NDArray[np.uint64],
 ) -> None:
     """Mark the tiles with no flagged tile within ``before`` / ``after`` tiles of them.
 
     A flagged tile ``j`` rules out the tiles ``j - before`` to ``j + after``, so tile ``k`` is
-    clear when no tile of ``k - after`` to ``k + before`` (within the record) is flagged.
+    clear when no tile of ``k - after`` to ``k + before`` (within the record) is flagged:
+    the flags shifted by each of those offsets, across the words, are taken off the mask of
+    all ``n_tiles`` tiles. Tile-major, one waveform per column: the loops over the lanes
+    are vectorised (64-bit shifts by the same count in every lane).
 
     Parameters
     ----------
-    count : ndarray of int32, shape (n_tiles + 1, lanes)
-        Running counts of the flagged tiles of each column: ``count[k]`` flags among tiles
-        ``0`` to ``k - 1``.
+    flags : ndarray of uint64, shape (tile_words(n_tiles), lanes)
+        Flagged tiles (bit ``j % 64`` of word ``j // 64``; no bits past ``n_tiles``).
+    n_tiles : int
+        Tiles per record.
     before, after : int
         Tiles ruled out before and after a flagged tile (>= 0).
-    clear : ndarray of bool, shape (n_tiles, lanes)
+    clear : ndarray of uint64, shape (tile_words(n_tiles), lanes)
         Output.
     """
-    n_tiles, lanes = clear.shape
-    for k in range(n_tiles):
-        low = max(0, k - after)
-        high = min(n_tiles, k + before + 1)
+    n_words, lanes = flags.shape
+    zero = np.uint64(0)
+    for k in range(n_words):
+        top = n_tiles - k * WORD
+        valid = ~zero if top >= WORD else (np.uint64(1) << np.uint64(top)) - np.uint64(1)
         for w in range(lanes):
-            clear[k, w] = count[high, w] == count[low, w]
+            clear[k, w] = valid
+        for offset in range(-after, before + 1):  # bit i: the flag of tile 64 k + i + offset
+            low = k + offset // WORD
+            shift = offset % WORD
+            for w in range(lanes):
+                a = flags[low, w] if 0 <= low < n_words else zero
+                if shift == 0:
+                    clear[k, w] &= ~a
+                    continue
+                b = flags[low + 1, w] if 0 <= low + 1 < n_words else zero
+                clear[k, w] &= ~((a >> np.uint64(shift)) | (b << np.uint64(WORD - shift)))
 
 
 @kernel()
@@ -109,7 +166,7 @@ def good_tiles(
     threshold: npt.NDArray[np.float64],
     before: int,
     after: int,
-    good: npt.NDArray[np.bool_],
+    good: npt.NDArray[np.uint64],
 ) -> None:
     """Mark the tiles that lie at least ``before`` / ``after`` tiles from every excursion.
 
@@ -125,15 +182,17 @@ def good_tiles(
         Excursion threshold of each lane (input units).
     before, after : int
         Tiles left out before and after a tile with an excursion (>= 0).
-    good : ndarray of bool, shape (n_tiles, lanes)
-        Output.
+    good : ndarray of uint64, shape (tile_words(n_tiles), lanes)
+        Output: the tile mask (:func:`pack_tiles`).
     """
     n_tiles, lanes = tile_abs.shape
-    count = np.zeros((n_tiles + 1, lanes), dtype=np.int32)
+    flags = np.zeros((tile_words(n_tiles), lanes), dtype=np.uint64)
+    zero = np.uint64(0)
     for j in range(n_tiles):
+        bit = np.uint64(1) << np.uint64(j % WORD)
         for w in range(lanes):
-            count[j + 1, w] = count[j, w] + (tile_abs[j, w] > threshold[w])
-    guard_clear(count, before, after, good)
+            flags[j // WORD, w] |= bit if tile_abs[j, w] > threshold[w] else zero
+    guard_words(flags, n_tiles, before, after, good)
 
 
 @kernel()
@@ -207,11 +266,11 @@ def sums_below(
 def quiet_tiles(
     residual: npt.NDArray[np.float64],
     norm: npt.NDArray[np.float64],
-    good: npt.NDArray[np.bool_],
+    good: npt.NDArray[np.uint64],
     threshold: float,
     before: int,
     after: int,
-    quiet: npt.NDArray[np.bool_],
+    quiet: npt.NDArray[np.uint64],
     narrowed: npt.NDArray[np.bool_],
 ) -> None:
     """Narrow the pulse-free tiles with moving sums of the first fit's residual.
@@ -235,15 +294,16 @@ def quiet_tiles(
         Sum of ``x - baseline - (a cos + b sin + c)`` over each tile (input units).
     norm : ndarray of float64, shape (2, n_tiles)
         Normalisations of the sums (:func:`tile_norms`).
-    good : ndarray of bool, shape (n_tiles, lanes)
-        Tiles of the first fit (:func:`good_tiles`).
+    good : ndarray of uint64, shape (tile_words(n_tiles), lanes)
+        Tile mask of the first fit (:func:`good_tiles`).
     threshold : float
         Excursion threshold (noise RMS of the sums).
     before, after : int
         Tiles left out before and after an excursion (>= 0).
-    quiet : ndarray of bool, shape (n_tiles, lanes)
-        Output: ``good`` without the tiles near an excursion of the sums; equal to ``good``
-        in a lane with fewer than :data:`MIN_NOISE_TILES` good tiles or zero residual noise.
+    quiet : ndarray of uint64, shape (tile_words(n_tiles), lanes)
+        Output tile mask: ``good`` without the tiles near an excursion of the sums; equal to
+        ``good`` in a lane with fewer than :data:`MIN_NOISE_TILES` good tiles or zero
+        residual noise.
     narrowed : ndarray of bool, shape (lanes,)
         Output: True where ``quiet`` holds fewer tiles than ``good``.
     """
@@ -255,7 +315,7 @@ def quiet_tiles(
         for w in range(lanes):
             magnitude = abs(residual[j, w]) * norm[0, j]
             z[j, w] = magnitude
-            noise_z[j, w] = magnitude if good[j, w] else math.inf
+            noise_z[j, w] = magnitude if has_tile(good, j, w) else math.inf
     total = np.zeros(lanes)
     used = np.zeros(lanes)
     cut = np.full(lanes, math.inf)
@@ -273,12 +333,13 @@ def quiet_tiles(
     for w in range(lanes):
         known = (used[w] >= MIN_NOISE_TILES) & (total[w] != 0.0)
         limit[w] = threshold * scale * total[w] / max(used[w], 1.0) if known else math.inf
-    # a pair beyond the limit, neither tile of it beyond: excursions at both tiles; the running
-    # counts of the tiles with an excursion, in the same pass
-    count = np.zeros((n_tiles + 1, lanes), dtype=np.int32)
+    # a pair beyond the limit, neither tile of it beyond: excursions at both tiles
+    flags = np.zeros(good.shape, dtype=np.uint64)
     pair_before = np.zeros(lanes, dtype=np.bool_)  # the pair of tiles j - 1 and j
+    zero = np.uint64(0)
     for j in range(n_tiles):
         following = min(j + 1, n_tiles - 1)
+        bit = np.uint64(1) << np.uint64(j % WORD)
         for w in range(lanes):
             single = z[j, w] > limit[w]
             pair_after = (
@@ -286,14 +347,14 @@ def quiet_tiles(
                 & (z[following, w] <= limit[w])
                 & (abs(residual[j, w] + residual[following, w]) * norm[1, j] > limit[w])
             )
-            count[j + 1, w] = count[j, w] + (single | pair_after | pair_before[w])
+            flags[j // WORD, w] |= bit if single | pair_after | pair_before[w] else zero
             pair_before[w] = pair_after
-    guard_clear(count, before, after, quiet)
+    guard_words(flags, n_tiles, before, after, quiet)
     narrowed[:] = False
-    for k in range(n_tiles):
+    for k in range(good.shape[0]):
         for w in range(lanes):
             kept = good[k, w]
-            narrowed[w] |= kept & (not quiet[k, w])
+            narrowed[w] |= (kept & ~quiet[k, w]) != zero
             quiet[k, w] &= kept
 
 
@@ -338,8 +399,9 @@ def pulse_free_mask(
                 row_peak[j // MASK_TILE], abs(float(x[i, j]) - baseline[i])
             )
         peak[:, i] = row_peak
-    good_tile = np.empty((n_tiles, n), dtype=np.bool_)
-    good_tiles(peak, threshold, before, after, good_tile)
+    words = np.empty((tile_words(n_tiles), n), dtype=np.uint64)
+    good_tiles(peak, threshold, before, after, words)
+    good_tile = unpack_tiles(words, n_tiles)
     row_good = np.empty(n_tiles, dtype=np.bool_)
     good = np.empty((n, m), dtype=np.bool_)
     for i in range(n):
@@ -505,9 +567,12 @@ def refine_mask(
         for k in range(n_tiles):
             residual[k, i] = row_residual[k]
             good_tile[k, i] = good[i, k * MASK_TILE]
-    quiet = np.empty((n_tiles, n), dtype=np.bool_)
+    good_words = np.empty((tile_words(n_tiles), n), dtype=np.uint64)
+    pack_tiles(good_tile, good_words)
+    quiet_words = np.empty_like(good_words)
     narrowed = np.empty(n, dtype=np.bool_)
-    quiet_tiles(residual, norm, good_tile, threshold, before, after, quiet, narrowed)
+    quiet_tiles(residual, norm, good_words, threshold, before, after, quiet_words, narrowed)
+    quiet = unpack_tiles(quiet_words, n_tiles)
     row_quiet = np.empty(n_tiles, dtype=np.bool_)
     refined = np.empty((n, m), dtype=np.bool_)
     for i in range(n):

@@ -219,9 +219,10 @@ class TestRfRemoval:
         threshold = np.array([1.0, 6.0])
         expected = np.array([[True, False, False, False, False, True], [True] * 6]).T
         for function in (rf_removal.good_tiles, rf_removal.good_tiles.py_func):
-            good = np.zeros((6, 2), dtype=bool)
+            good = np.zeros((1, 2), dtype=np.uint64)  # one word of tile bits per lane
             function(np.ascontiguousarray(tile_abs), threshold, 1, 2, good)
-            np.testing.assert_array_equal(good, expected)
+            np.testing.assert_array_equal(rf_removal.unpack_tiles(good, 6), expected)
+            assert good[0, 0] == 0b100001
 
     def test_basis_rejects_frequency_above_nyquist(self) -> None:
         with pytest.raises(DspValueError, match="frequency"):

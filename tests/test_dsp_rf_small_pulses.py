@@ -205,11 +205,15 @@ class TestKernels:
         spike = np.array([0, 4, 4, 4, 400.0, 0, 0, 0, 0, 0, 0, 0])
         lanes_residual = np.stack([residual, residual, calm, spike], axis=1)
         lanes_good = np.stack([good, few, good, four], axis=1)
+        good_words = np.zeros((1, 4), dtype=np.uint64)
+        rf_removal.pack_tiles(lanes_good, good_words)
         for function in (rf_removal.quiet_tiles, rf_removal.quiet_tiles.py_func):
-            quiet = np.zeros((12, 4), dtype=bool)
+            quiet = np.zeros((1, 4), dtype=np.uint64)
             narrowed = np.zeros(4, dtype=bool)
-            function(lanes_residual, norm, lanes_good, threshold, 1, 0, quiet, narrowed)
-            np.testing.assert_array_equal(quiet, np.stack([expected, few, good, four], axis=1))
+            function(lanes_residual, norm, good_words, threshold, 1, 0, quiet, narrowed)
+            np.testing.assert_array_equal(
+                rf_removal.unpack_tiles(quiet, 12), np.stack([expected, few, good, four], axis=1)
+            )
             np.testing.assert_array_equal(narrowed, [True, False, False, False])
 
     def test_refine_mask_compiled_and_python(self, records: Records) -> None:
@@ -277,16 +281,20 @@ class TestKernels:
         quiet[30:33, ::2] = False  # the second fit narrows every other lane
         x = -block.astype(np.float64)
         rtol = 1e-5 if dtype == np.float32 else 1e-10
+        masks = {}
+        for name, mask in (("every", every), ("good", good), ("quiet", quiet)):
+            masks[name] = np.zeros((rf_removal.tile_words(n_tiles), lanes), dtype=np.uint64)
+            rf_removal.pack_tiles(mask, masks[name])
         for function in (fused.drop_tiles, fused.drop_tiles.py_func):
             totals = np.zeros((9, lanes))
             fused.record_sums(basis, record, lanes, totals)
             sums = totals.copy()
-            function(stats, basis, every, good, lanes, sums)
+            function(stats, basis, masks["every"], masks["good"], lanes, sums)
             first = [rf_removal.solve_rf(sums[:, w]) for w in range(lanes)]
-            function(stats, basis, good, quiet, lanes, sums)
+            function(stats, basis, masks["good"], masks["quiet"], lanes, sums)
             second = [rf_removal.solve_rf(sums[:, w]) for w in range(lanes)]
             direct = totals.copy()  # quiet in one step from all tiles: the same sums
-            function(stats, basis, every, quiet, lanes, direct)
+            function(stats, basis, masks["every"], masks["quiet"], lanes, direct)
             np.testing.assert_allclose(sums, direct, rtol=1e-9, atol=1e-6)
             for fits, keep in ((first, good), (second, quiet)):
                 samples = np.repeat(keep.T, rf_removal.MASK_TILE, axis=1)
@@ -378,8 +386,8 @@ def _planted_tiles(rng: np.random.Generator, n_tiles: int, lanes: int, scale: fl
 tile_shapes = st.tuples(
     st.integers(1, 80),  # n_tiles
     st.integers(1, 9),  # lanes
-    st.integers(0, 6),  # before
-    st.integers(0, 6),  # after
+    st.integers(0, 70),  # before: offsets across whole words too
+    st.integers(0, 70),  # after
     st.integers(0, 2**32 - 1),  # seed of the tile contents
 )
 
@@ -400,17 +408,23 @@ def test_good_tiles_lanes_equal_the_one_waveform_rule(
         ],
         axis=1,
     )
+    words = rf_removal.tile_words(n_tiles)
     for function in (rf_removal.good_tiles, rf_removal.good_tiles.py_func):
-        good = np.zeros((n_tiles, lanes), dtype=bool)
+        good = np.full((words, lanes), 12345, dtype=np.uint64)  # overwritten
         function(tile_abs, threshold, before, after, good)
-        np.testing.assert_array_equal(good, expected)
-    # the guard step alone, on running counts of the excursions
-    count = np.zeros((n_tiles + 1, lanes), dtype=np.int32)
-    count[1:] = np.cumsum(tile_abs > threshold, axis=0)
-    for function in (rf_removal.guard_clear, rf_removal.guard_clear.py_func):
-        clear = np.zeros((n_tiles, lanes), dtype=bool)
-        function(count, before, after, clear)
-        np.testing.assert_array_equal(clear, expected)
+        np.testing.assert_array_equal(rf_removal.unpack_tiles(good, n_tiles), expected)
+        # no bits past the last tile
+        assert not (rf_removal.unpack_tiles(good, 64 * words)[n_tiles:]).any()
+    # the guard step alone, on the packed excursions; packing round trips
+    flags = np.zeros((words, lanes), dtype=np.uint64)
+    rf_removal.pack_tiles(tile_abs > threshold, flags)
+    np.testing.assert_array_equal(
+        rf_removal.unpack_tiles.py_func(flags, n_tiles), tile_abs > threshold
+    )
+    for function in (rf_removal.guard_words, rf_removal.guard_words.py_func):
+        clear = np.zeros((words, lanes), dtype=np.uint64)
+        function(flags, n_tiles, before, after, clear)
+        np.testing.assert_array_equal(rf_removal.unpack_tiles(clear, n_tiles), expected)
 
 
 @given(tile_shapes, st.floats(0.5, 8.0), st.integers(1, 16))
@@ -437,9 +451,11 @@ def test_quiet_tiles_lanes_equal_the_one_waveform_rule(
     ]
     expected = np.stack([quiet for quiet, _ in references], axis=1)
     expected_narrowed = np.array([narrowed for _, narrowed in references])
+    good_words = np.zeros((rf_removal.tile_words(n_tiles), lanes), dtype=np.uint64)
+    rf_removal.pack_tiles(good, good_words)
     for function in (rf_removal.quiet_tiles, rf_removal.quiet_tiles.py_func):
-        quiet = np.zeros((n_tiles, lanes), dtype=bool)
+        quiet = np.zeros_like(good_words)
         narrowed = np.zeros(lanes, dtype=bool)
-        function(residual, norm, good, threshold, before, after, quiet, narrowed)
-        np.testing.assert_array_equal(quiet, expected)
+        function(residual, norm, good_words, threshold, before, after, quiet, narrowed)
+        np.testing.assert_array_equal(rf_removal.unpack_tiles(quiet, n_tiles), expected)
         np.testing.assert_array_equal(narrowed, expected_narrowed)
