@@ -45,7 +45,7 @@ from rfpmt.dsp.analysis import (
     noise_sigma,
 )
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
-from rfpmt.dsp.hitfinding import active_words
+from rfpmt.dsp.hitfinding import active_words, tile_words
 from rfpmt.dsp.rf_removal import MASK_TILE
 from rfpmt.dsp.views import column, row
 
@@ -259,7 +259,7 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     rms = np.sqrt(np.maximum(s2 - s1 * s1 / n_pre, 0.0) / (n_pre - 1))
     arm = np.zeros(lanes)
     prefix = basis_prefix(r.cos_t, r.sin_t)
-    active = np.zeros((-(-n_tiles // 64), lanes), np.uint64)
+    active = np.zeros((tile_words(n_tiles), lanes), np.uint64)
 
     def hits() -> None:
         for w0 in range(0, n, lanes):

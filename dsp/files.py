@@ -221,12 +221,14 @@ def _read_ahead(
     processing (a read error comes out when its chunk is due).
     """
     runs = [(start, min(start + chunk_rows, n_rows)) for start in range(0, n_rows, chunk_rows)]
+    if not runs:
+        return
     with ThreadPoolExecutor(max_workers=1) as reader:
-        pending = [reader.submit(_read_chunk, source, group, *runs[0])] if runs else []
+        ahead = reader.submit(_read_chunk, source, group, *runs[0])
         for index, (start, stop) in enumerate(runs):
-            chunk = pending.pop().result()
+            chunk = ahead.result()
             if index + 1 < len(runs):
-                pending.append(reader.submit(_read_chunk, source, group, *runs[index + 1]))
+                ahead = reader.submit(_read_chunk, source, group, *runs[index + 1])
             yield start, stop, chunk
 
 

@@ -52,7 +52,7 @@ from rfpmt.dsp.analysis import (
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.errors import DspValueError
 from rfpmt.dsp.flags import RF_FIT_FAILED
-from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit
+from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit, tile_words
 from rfpmt.dsp.lanes import LANES, absolute, convert, load, maximum, splat, store
 from rfpmt.dsp.rf_removal import (
     MASK_TILE,
@@ -61,7 +61,6 @@ from rfpmt.dsp.rf_removal import (
     quiet_tiles,
     solve_rf,
     tile_norms,
-    tile_words,
 )
 from rfpmt.dsp.shaping import sosfilt_row
 from rfpmt.dsp.simd import TILE8, transpose_tile8
@@ -749,7 +748,7 @@ def fused_chain(
     s2 = np.zeros(lanes)
     tile_max = np.zeros((n_tiles, lanes), dtype=yt.dtype)
     arm = np.zeros(lanes)
-    active = np.zeros((-(-n_tiles // WORD), lanes), dtype=np.uint64)
+    active = np.zeros((tile_words(n_tiles), lanes), dtype=np.uint64)
     shaped = np.zeros(lanes)
     extremes = np.zeros((2, lanes))  # smallest and largest raw sample of each waveform
     cos_w = cos_t.astype(yt.dtype)

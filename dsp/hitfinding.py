@@ -25,6 +25,14 @@ WORD = 64
 """Tiles per word of the active-tile bit masks (:func:`active_words`)."""
 
 
+@kernel(inline="always")
+def tile_words(n_tiles: int) -> int:
+    """64-bit words of a tile mask of ``n_tiles`` tiles (bit ``j % 64`` of word ``j // 64``:
+    the active tiles of :func:`active_words`, the RF fit's masks of
+    :mod:`rfpmt.dsp.rf_removal`)."""
+    return -(-n_tiles // WORD)
+
+
 def lowest_bit(word: np.uint64) -> int:
     """Index of the lowest set bit of a nonzero 64-bit word (``trailing_zeros`` compiled)."""
     value = int(word)

@@ -39,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.dsp.errors import DspValueError
-from rfpmt.dsp.hitfinding import WORD
+from rfpmt.dsp.hitfinding import WORD, tile_words
 from rfpmt.numba_config import kernel
 
 MASK_TILE = 16
@@ -78,12 +78,6 @@ def rf_basis(
         raise DspValueError(msg)
     phase = 2.0 * np.pi * frequency * dt * np.arange(n_samples)
     return np.cos(phase), np.sin(phase)
-
-
-@kernel(inline="always")
-def tile_words(n_tiles: int) -> int:
-    """64-bit words of a tile mask of ``n_tiles`` tiles (bit ``j % 64`` of word ``j // 64``)."""
-    return -(-n_tiles // WORD)
 
 
 @kernel(inline="always")

@@ -21,7 +21,7 @@ from hepunits import ns
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rfpmt.dsp import baseline, find_pulses, fused, rf_removal, synthetic
+from rfpmt.dsp import baseline, find_pulses, fused, hitfinding, rf_removal, synthetic
 from rfpmt.readout.resistive_anode import rc_line_current
 
 DT = 0.2 * ns
@@ -283,7 +283,7 @@ class TestKernels:
         rtol = 1e-5 if dtype == np.float32 else 1e-10
         masks = {}
         for name, mask in (("every", every), ("good", good), ("quiet", quiet)):
-            masks[name] = np.zeros((rf_removal.tile_words(n_tiles), lanes), dtype=np.uint64)
+            masks[name] = np.zeros((hitfinding.tile_words(n_tiles), lanes), dtype=np.uint64)
             rf_removal.pack_tiles(mask, masks[name])
         for function in (fused.drop_tiles, fused.drop_tiles.py_func):
             totals = np.zeros((9, lanes))
@@ -408,7 +408,7 @@ def test_good_tiles_lanes_equal_the_one_waveform_rule(
         ],
         axis=1,
     )
-    words = rf_removal.tile_words(n_tiles)
+    words = hitfinding.tile_words(n_tiles)
     for function in (rf_removal.good_tiles, rf_removal.good_tiles.py_func):
         good = np.full((words, lanes), 12345, dtype=np.uint64)  # overwritten
         function(tile_abs, threshold, before, after, good)
@@ -451,7 +451,7 @@ def test_quiet_tiles_lanes_equal_the_one_waveform_rule(
     ]
     expected = np.stack([quiet for quiet, _ in references], axis=1)
     expected_narrowed = np.array([narrowed for _, narrowed in references])
-    good_words = np.zeros((rf_removal.tile_words(n_tiles), lanes), dtype=np.uint64)
+    good_words = np.zeros((hitfinding.tile_words(n_tiles), lanes), dtype=np.uint64)
     rf_removal.pack_tiles(good, good_words)
     for function in (rf_removal.quiet_tiles, rf_removal.quiet_tiles.py_func):
         quiet = np.zeros_like(good_words)
