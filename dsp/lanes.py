@@ -2,17 +2,18 @@
 
 A sample-major block (``(n_samples, lanes)``, one waveform per column) holds the same sample
 of neighbouring waveforms side by side. A :class:`LaneVector` is :data:`LANES` of them (one
-row, ``LANES`` columns) in one LLVM vector value, which LLVM keeps in vector registers, so
+row, ``LANES`` columns; or ``width`` of them, see below) in one LLVM vector value, which LLVM
+keeps in vector registers, so
 sums that run down many rows for a few lanes need no load and store per row: numba's loops
 over the lanes keep such running sums in memory unless their rows are unrolled
 (:func:`rfpmt.dsp.fused.tile_stats`: 0.43 -> 0.34 ns per sample). ``LANES = 16`` float32
 values are one 64-byte cache line, and four 128-bit (or two 256-bit) registers: four
 independent chains of additions.
 
-(Tried: the recursive shaping written in these vectors, its states in registers, one or two
-vectors per row, all sections in one pass or one pass per section over chunks of rows:
-0.83-1.1 against 0.88 ns per sample for numba's loops over the lanes. There the
-multiply-adds bound it, not the loads and stores.)
+Recursions that keep many vectors in registers at once (:mod:`rfpmt.dsp.first_order`) take
+narrower vectors: ``load`` and ``splat`` take an optional ``width`` (a compile-time constant),
+and 8 float32 lanes are one 256-bit register, so that all the states of a cascade fit in the
+16 registers of AVX2 (16 lanes spill them: 0.68 against 0.58 ns per sample).
 
 The operations: :func:`load` (with conversion from the array's dtype: integers and floats),
 :func:`store`, :func:`splat`, the operators ``+``, ``-``, ``*`` (vector with vector, or with
@@ -20,24 +21,27 @@ a scalar on either side: the scalar is converted to the vector's dtype), :func:`
 :func:`absolute` and :func:`convert`. Compiled, ``*`` and ``+`` carry LLVM's ``contract``
 flag, so a product and a sum fuse into one FMA where the CPU has one. In pure Python
 (``NUMBA_DISABLE_JIT=1``, or ``.py_func`` of a caller) a vector is a 1-D numpy array of
-``LANES`` values and the same functions use numpy: results agree to rounding (an FMA rounds
-once).
+``width`` values and the same functions use numpy: results agree to rounding (an FMA rounds
+once). Operands of an operator must have the same width.
 
-Loads and stores take ``array[i, j:j + LANES]`` of a 2-D array that is C-contiguous, of
+Loads and stores take ``array[i, j:j + width]`` of a 2-D array that is C-contiguous, of
 integers or floats for a load and of floats for a store (checked when compiling); that the
-``LANES`` columns lie inside the array is not checked.
+``width`` columns lie inside the array is not checked.
 """
 
 from __future__ import annotations
 
 import operator
-from typing import Any
+from collections.abc import Callable
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
 from llvmlite import ir
 from numba.core import cgutils, types
-from numba.extending import intrinsic, models, overload, register_model
+from numba.core.imputils import lower_builtin
+from numba.core.typing.templates import AbstractTemplate, infer_global, signature
+from numba.extending import models, register_model, type_callable
 
 LANES = 16
 """Lanes (waveforms) per vector."""
@@ -46,37 +50,43 @@ _CONTRACT = ("contract",)
 
 
 class LaneVector(types.Type):
-    """numba type of a vector of :data:`LANES` floats of ``dtype``."""
+    """numba type of a vector of ``width`` (:data:`LANES` by default) floats of ``dtype``."""
 
-    def __init__(self, dtype: types.Float) -> None:
+    def __init__(self, dtype: types.Float, width: int = LANES) -> None:
         self.dtype = dtype
-        super().__init__(name=f"LaneVector({dtype})")
+        self.width = width
+        super().__init__(name=f"LaneVector({dtype}, {width})")
 
 
 @register_model(LaneVector)
 class _LaneVectorModel(models.PrimitiveModel):
     def __init__(self, dmm: Any, fe_type: LaneVector) -> None:
         element = dmm.lookup(fe_type.dtype).get_value_type()
-        super().__init__(dmm, fe_type, ir.VectorType(element, LANES))  # type: ignore[no-untyped-call]
+        vector = ir.VectorType(element, fe_type.width)
+        super().__init__(dmm, fe_type, vector)  # type: ignore[no-untyped-call]
 
 
 Vector = npt.NDArray[np.floating[Any]]
-"""A vector in pure Python: a 1-D array of :data:`LANES` values."""
+"""A vector in pure Python: a 1-D array of ``width`` (:data:`LANES` by default) values."""
 
 
-def load(array: npt.NDArray[Any], i: int, j: int, kind: type[np.floating[Any]]) -> Vector:
-    """``array[i, j:j + LANES]`` converted to ``kind`` (``np.float32`` or ``np.float64``)."""
-    return np.asarray(array[i, j : j + LANES]).astype(kind)
+def load(
+    array: npt.NDArray[Any], i: int, j: int, kind: type[np.floating[Any]], width: int = LANES
+) -> Vector:
+    """``array[i, j:j + width]`` converted to ``kind`` (``np.float32`` or ``np.float64``);
+    compiled, ``width`` must be a compile-time constant (a literal or a global)."""
+    return np.asarray(array[i, j : j + width]).astype(kind)
 
 
 def store(array: npt.NDArray[np.floating[Any]], i: int, j: int, vector: Vector) -> None:
-    """``array[i, j:j + LANES] = vector``, converted to the dtype of ``array``."""
-    array[i, j : j + LANES] = vector
+    """``array[i, j:j + len(vector)] = vector``, converted to the dtype of ``array``."""
+    array[i, j : j + len(vector)] = vector
 
 
-def splat(value: float, kind: type[np.floating[Any]]) -> Vector:
-    """A vector of ``LANES`` copies of ``value`` in ``kind``."""
-    return np.full(LANES, value, dtype=kind)
+def splat(value: float, kind: type[np.floating[Any]], width: int = LANES) -> Vector:
+    """A vector of ``width`` copies of ``value`` in ``kind`` (compiled, ``width`` must be a
+    compile-time constant)."""
+    return np.full(width, value, dtype=kind)
 
 
 def maximum(a: Vector, b: Vector) -> Vector:
@@ -95,7 +105,14 @@ def convert(a: Vector, kind: type[np.floating[Any]]) -> Vector:
 
 
 def _vector_type(context: Any, vector: LaneVector) -> ir.VectorType:
-    return ir.VectorType(context.get_value_type(vector.dtype), LANES)
+    return ir.VectorType(context.get_value_type(vector.dtype), vector.width)
+
+
+def _width(width: Any) -> int | None:
+    """The value of a ``width`` argument known at compile time, else None."""
+    if isinstance(width, types.IntegerLiteral):
+        return int(width.literal_value)
+    return None
 
 
 def _cast(builder: Any, value: Any, source: Any, target: types.Float, target_ir: Any) -> Any:
@@ -131,195 +148,212 @@ def _is_matrix(array: Any, numeric: type | tuple[type, ...]) -> bool:
     )
 
 
-@intrinsic
-def _load(typingctx: Any, array: Any, i: Any, j: Any, kind: Any) -> Any:  # noqa: ARG001
-    if not (
-        _is_matrix(array, (types.Integer, types.Float))
-        and isinstance(kind, types.NumberClass)
-        and isinstance(kind.instance_type, types.Float)
-    ):
+# Compiled, every function and operator is typed by a template and lowered straight to LLVM
+# instructions (numba's own builtins are made so): no wrapper function to compile per
+# signature, none to inline in numba's IR at every use (overloads inlined "always" made the
+# cascades of :mod:`rfpmt.dsp.first_order` take twice as long to compile).
+
+
+_ANY_ARGUMENTS = types.VarArg(types.Any)  # type: ignore[no-untyped-call]
+_Lowering = Callable[[Callable[..., Any]], Callable[..., Any]]
+
+
+def _lowering(*key: Any) -> _Lowering:
+    """``lower_builtin(*key)``, typed."""
+    return cast(_Lowering, lower_builtin(*key))  # type: ignore[no-untyped-call]
+
+
+def _signature(result: Any, *arguments: Any) -> Any:
+    """``numba.core.typing.templates.signature``, typed."""
+    return signature(result, *arguments)  # type: ignore[no-untyped-call]
+
+
+def _splat_value(builder: Any, scalar: Any, vector_ir: ir.VectorType) -> Any:
+    """A vector of ``vector_ir`` with every element ``scalar`` (of its element type)."""
+    undefined = ir.Constant(vector_ir, ir.Undefined)
+    first = builder.insert_element(undefined, scalar, ir.Constant(ir.IntType(32), 0))
+    zeros = ir.Constant(ir.VectorType(ir.IntType(32), vector_ir.count), [0] * vector_ir.count)
+    return builder.shuffle_vector(first, undefined, zeros)
+
+
+def _float_class(kind: Any) -> bool:
+    return isinstance(kind, types.NumberClass) and isinstance(kind.instance_type, types.Float)
+
+
+@type_callable(load)
+def _type_load(context: Any) -> Any:  # noqa: ARG001
+    def typer(array: Any, i: Any, j: Any, kind: Any, width: Any = None) -> Any:
+        count = LANES if width is None else _width(width)
+        if (
+            _is_matrix(array, (types.Integer, types.Float))
+            and isinstance(i, types.Integer)
+            and isinstance(j, types.Integer)
+            and _float_class(kind)
+            and count is not None
+            and count > 0
+        ):
+            return LaneVector(kind.instance_type, count)
+        return None  # a width not known: numba tries again with its literal
+
+    return typer
+
+
+@_lowering(load, _ANY_ARGUMENTS)
+def _lower_load(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+    array_type, i_type, j_type = sig.args[:3]
+    result = sig.return_type
+    i = context.cast(builder, args[1], i_type, types.intp)
+    j = context.cast(builder, args[2], j_type, types.intp)
+    pointer = _element_pointer(context, builder, array_type, args[0], i, j)
+    source = ir.VectorType(context.get_data_type(array_type.dtype), result.width)
+    raw = builder.load(
+        builder.bitcast(pointer, source.as_pointer()), align=array_type.dtype.bitwidth // 8
+    )
+    return _cast(builder, raw, array_type.dtype, result.dtype, _vector_type(context, result))
+
+
+@type_callable(store)
+def _type_store(context: Any) -> Any:  # noqa: ARG001
+    def typer(array: Any, i: Any, j: Any, vector: Any) -> Any:
+        if (
+            _is_matrix(array, types.Float)
+            and isinstance(i, types.Integer)
+            and isinstance(j, types.Integer)
+            and isinstance(vector, LaneVector)
+        ):
+            return types.void
         return None
-    result = LaneVector(kind.instance_type)
-    signature = result(array, types.intp, types.intp, kind)
 
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        pointer = _element_pointer(context, builder, sig.args[0], args[0], args[1], args[2])
-        source = ir.VectorType(context.get_data_type(array.dtype), LANES)
-        raw = builder.load(
-            builder.bitcast(pointer, source.as_pointer()), align=array.dtype.bitwidth // 8
-        )
-        return _cast(builder, raw, array.dtype, result.dtype, _vector_type(context, result))
-
-    return signature, codegen
+    return typer
 
 
-@intrinsic
-def _store(typingctx: Any, array: Any, i: Any, j: Any, vector: Any) -> Any:  # noqa: ARG001
-    if not (_is_matrix(array, types.Float) and isinstance(vector, LaneVector)):
+@_lowering(store, types.Array, types.Integer, types.Integer, LaneVector)
+def _lower_store(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+    array_type, i_type, j_type, vector = sig.args
+    i = context.cast(builder, args[1], i_type, types.intp)
+    j = context.cast(builder, args[2], j_type, types.intp)
+    pointer = _element_pointer(context, builder, array_type, args[0], i, j)
+    target = ir.VectorType(context.get_data_type(array_type.dtype), vector.width)
+    value = _cast(builder, args[3], vector.dtype, array_type.dtype, target)
+    builder.store(
+        value, builder.bitcast(pointer, target.as_pointer()), align=array_type.dtype.bitwidth // 8
+    )
+    return context.get_dummy_value()
+
+
+@type_callable(splat)
+def _type_splat(context: Any) -> Any:  # noqa: ARG001
+    def typer(value: Any, kind: Any, width: Any = None) -> Any:
+        count = LANES if width is None else _width(width)
+        if isinstance(value, types.Number) and _float_class(kind) and count and count > 0:
+            return LaneVector(kind.instance_type, count)
         return None
-    signature = types.void(array, types.intp, types.intp, vector)
 
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        pointer = _element_pointer(context, builder, sig.args[0], args[0], args[1], args[2])
-        target = ir.VectorType(context.get_data_type(array.dtype), LANES)
-        value = _cast(builder, args[3], vector.dtype, array.dtype, target)
-        builder.store(
-            value, builder.bitcast(pointer, target.as_pointer()), align=array.dtype.bitwidth // 8
-        )
-        return context.get_dummy_value()
-
-    return signature, codegen
+    return typer
 
 
-@intrinsic
-def _splat(typingctx: Any, value: Any, kind: Any) -> Any:  # noqa: ARG001
-    # kind: a dtype class, or a vector of the dtype (the operators' scalar operands)
-    if isinstance(kind, LaneVector):
-        result = kind
-    elif isinstance(kind, types.NumberClass) and isinstance(kind.instance_type, types.Float):
-        result = LaneVector(kind.instance_type)
-    else:
+@_lowering(splat, _ANY_ARGUMENTS)
+def _lower_splat(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+    result = sig.return_type
+    vector_ir = _vector_type(context, result)
+    scalar = _cast(builder, args[0], sig.args[0], result.dtype, vector_ir.element)
+    return _splat_value(builder, scalar, vector_ir)
+
+
+@type_callable(maximum)
+def _type_maximum(context: Any) -> Any:  # noqa: ARG001
+    def typer(a: Any, b: Any) -> Any:
+        return a if isinstance(a, LaneVector) and a == b else None
+
+    return typer
+
+
+@_lowering(maximum, LaneVector, LaneVector)
+def _lower_maximum(context: Any, builder: Any, sig: Any, args: Any) -> Any:  # noqa: ARG001
+    # maxps: the second operand where the first is not greater
+    above = builder.fcmp_ordered(">", args[0], args[1])
+    return builder.select(above, args[0], args[1])
+
+
+@type_callable(absolute)
+def _type_absolute(context: Any) -> Any:  # noqa: ARG001
+    def typer(a: Any) -> Any:
+        return a if isinstance(a, LaneVector) else None
+
+    return typer
+
+
+@_lowering(absolute, LaneVector)
+def _lower_absolute(context: Any, builder: Any, sig: Any, args: Any) -> Any:  # noqa: ARG001
+    vector_ir = args[0].type
+    a = sig.args[0]
+    function = cgutils.get_or_insert_function(  # type: ignore[no-untyped-call]
+        builder.module,
+        ir.FunctionType(vector_ir, [vector_ir]),
+        f"llvm.fabs.v{a.width}f{a.dtype.bitwidth}",
+    )
+    return builder.call(function, [args[0]])
+
+
+@type_callable(convert)
+def _type_convert(context: Any) -> Any:  # noqa: ARG001
+    def typer(a: Any, kind: Any) -> Any:
+        if isinstance(a, LaneVector) and _float_class(kind):
+            return LaneVector(kind.instance_type, a.width)
         return None
-    if not isinstance(value, types.Number):
-        return None
-    signature = result(value, kind)
 
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:  # noqa: ARG001
-        vector_ir = _vector_type(context, result)
-        scalar = _cast(builder, args[0], value, result.dtype, vector_ir.element)
-        undefined = ir.Constant(vector_ir, ir.Undefined)
-        first = builder.insert_element(undefined, scalar, ir.Constant(ir.IntType(32), 0))
-        zeros = ir.Constant(ir.VectorType(ir.IntType(32), LANES), [0] * LANES)
-        return builder.shuffle_vector(first, undefined, zeros)
-
-    return signature, codegen
+    return typer
 
 
-def _binary(name: str) -> Any:
-    """An intrinsic of the lane-wise LLVM float instruction ``name`` on two equal vectors."""
+@_lowering(convert, LaneVector, types.NumberClass)
+def _lower_convert(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+    a, result = sig.args[0], sig.return_type
+    return _cast(builder, args[0], a.dtype, result.dtype, _vector_type(context, result))
 
-    def typer(typingctx: Any, a: Any, b: Any) -> Any:  # noqa: ARG001
-        if not (isinstance(a, LaneVector) and a == b):
+
+class _Arithmetic(AbstractTemplate):
+    """Typing of ``+``, ``-``, ``*`` on two equal vectors, or a vector and a scalar."""
+
+    def generic(self, args: Any, kws: Any) -> Any:
+        if kws or len(args) != 2:
             return None
-
-        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:  # noqa: ARG001
-            if name == "fmax":  # maxps: the second operand where the first is not greater
-                above = builder.fcmp_ordered(">", args[0], args[1])
-                return builder.select(above, args[0], args[1])
-            flags = _CONTRACT if name in {"fadd", "fsub", "fmul"} else ()
-            return getattr(builder, name)(args[0], args[1], flags=flags)
-
-        return a(a, a), codegen
-
-    typer.__name__ = f"_{name}"
-    return intrinsic(typer)
-
-
-_add = _binary("fadd")
-_sub = _binary("fsub")
-_mul = _binary("fmul")
-_max = _binary("fmax")
-
-
-@intrinsic
-def _abs(typingctx: Any, a: Any) -> Any:  # noqa: ARG001
-    if not isinstance(a, LaneVector):
-        return None
-
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:  # noqa: ARG001
-        vector_ir = args[0].type
-        suffix = f"v{LANES}f{a.dtype.bitwidth}"
-        function = cgutils.get_or_insert_function(  # type: ignore[no-untyped-call]
-            builder.module, ir.FunctionType(vector_ir, [vector_ir]), f"llvm.fabs.{suffix}"
-        )
-        return builder.call(function, [args[0]])
-
-    return a(a), codegen
-
-
-@intrinsic
-def _convert(typingctx: Any, a: Any, kind: Any) -> Any:  # noqa: ARG001
-    if not (isinstance(a, LaneVector) and isinstance(kind, types.NumberClass)):
-        return None
-    result = LaneVector(kind.instance_type)
-
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:  # noqa: ARG001
-        return _cast(builder, args[0], a.dtype, result.dtype, _vector_type(context, result))
-
-    return result(a, kind), codegen
-
-
-@overload(load, inline="always")
-def _load_compiled(array: Any, i: Any, j: Any, kind: Any) -> Any:  # noqa: ARG001
-    def compiled(array: Any, i: Any, j: Any, kind: Any) -> Any:
-        return _load(array, i, j, kind)  # type: ignore[call-arg]  # an intrinsic
-
-    return compiled
-
-
-@overload(store, inline="always")
-def _store_compiled(array: Any, i: Any, j: Any, vector: Any) -> Any:  # noqa: ARG001
-    def compiled(array: Any, i: Any, j: Any, vector: Any) -> None:
-        _store(array, i, j, vector)  # type: ignore[call-arg]  # an intrinsic
-
-    return compiled
-
-
-@overload(splat, inline="always")
-def _splat_compiled(value: Any, kind: Any) -> Any:  # noqa: ARG001
-    def compiled(value: Any, kind: Any) -> Any:
-        return _splat(value, kind)  # type: ignore[call-arg]  # an intrinsic
-
-    return compiled
-
-
-@overload(maximum, inline="always")
-def _maximum_compiled(a: Any, b: Any) -> Any:  # noqa: ARG001
-    def compiled(a: Any, b: Any) -> Any:
-        return _max(a, b)
-
-    return compiled
-
-
-@overload(absolute, inline="always")
-def _absolute_compiled(a: Any) -> Any:  # noqa: ARG001
-    def compiled(a: Any) -> Any:
-        return _abs(a)  # type: ignore[call-arg]  # an intrinsic
-
-    return compiled
-
-
-@overload(convert, inline="always")
-def _convert_compiled(a: Any, kind: Any) -> Any:  # noqa: ARG001
-    def compiled(a: Any, kind: Any) -> Any:
-        return _convert(a, kind)  # type: ignore[call-arg]  # an intrinsic
-
-    return compiled
-
-
-def _operator(op: Any, vectors: Any) -> None:
-    """Overload ``op`` for two vectors, or a vector and a scalar on either side."""
-
-    @overload(op, inline="always")
-    def compiled(a: Any, b: Any) -> Any:
-        def both(a: Any, b: Any) -> Any:
-            return vectors(a, b)
-
-        def scalar_second(a: Any, b: Any) -> Any:
-            return vectors(a, _splat(b, a))  # type: ignore[call-arg]  # an intrinsic
-
-        def scalar_first(a: Any, b: Any) -> Any:
-            return vectors(_splat(a, b), b)  # type: ignore[call-arg]  # an intrinsic
-
-        if isinstance(a, LaneVector) and a == b:
-            return both
-        if isinstance(a, LaneVector) and isinstance(b, types.Number):
-            return scalar_second
+        a, b = args
+        if isinstance(a, LaneVector) and (a == b or isinstance(b, types.Number)):
+            return _signature(a, a, b)
         if isinstance(b, LaneVector) and isinstance(a, types.Number):
-            return scalar_first
+            return _signature(b, a, b)
         return None
 
 
-_operator(operator.add, _add)
-_operator(operator.sub, _sub)
-_operator(operator.mul, _mul)
+def _vector_operand(context: Any, builder: Any, value: Any, given: Any, vector: Any) -> Any:
+    """``value`` (of numba type ``given``) as a vector of the type ``vector``."""
+    if isinstance(given, LaneVector):
+        return value
+    vector_ir = _vector_type(context, vector)
+    return _splat_value(
+        builder, _cast(builder, value, given, vector.dtype, vector_ir.element), vector_ir
+    )
+
+
+def _arithmetic(op: Any, instruction: str) -> None:
+    """Type and lower ``op`` as the lane-wise LLVM float ``instruction`` (``contract``)."""
+    template = type(f"_Vector{instruction.title()}", (_Arithmetic,), {"key": op})
+    infer_global(op)(template)  # type: ignore[no-untyped-call]
+
+    def lower(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        vector = sig.return_type
+        a = _vector_operand(context, builder, args[0], sig.args[0], vector)
+        b = _vector_operand(context, builder, args[1], sig.args[1], vector)
+        return getattr(builder, instruction)(a, b, flags=_CONTRACT)
+
+    for operands in (
+        (LaneVector, LaneVector),
+        (LaneVector, types.Number),
+        (types.Number, LaneVector),
+    ):
+        _lowering(op, *operands)(lower)
+
+
+_arithmetic(operator.add, "fadd")
+_arithmetic(operator.sub, "fsub")
+_arithmetic(operator.mul, "fmul")

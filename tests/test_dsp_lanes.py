@@ -122,3 +122,50 @@ def test_loads_need_c_contiguous_matrices() -> None:
     with pytest.raises(TypingError):
         first(np.zeros((1, LANES), np.complex128))  # neither integers nor floats
     np.testing.assert_array_equal(first(np.ones((1, LANES))), np.ones((1, LANES)))
+
+
+NARROW = 8
+"""A width other than :data:`LANES` (a global: a compile-time constant for numba)."""
+
+
+@numba.njit
+def _narrow(a: np.ndarray, c: float, out: np.ndarray) -> None:
+    kind = out.dtype.type
+    x = load(a, 0, 1, kind, NARROW)  # an unaligned start
+    store(out, 0, 0, x * c + splat(1.0, kind, NARROW))
+    store(out, 1, 2, maximum(absolute(x), splat(c, kind, 8)))  # a literal width
+    store(out, 2, 0, convert(x, np.float64) - c)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_narrow_vectors_compiled_equal_numpy(kind: type) -> None:
+    rng = np.random.default_rng(10)
+    a = rng.normal(0, 10, (1, NARROW + 3)).astype(kind)
+    x = a[0, 1 : 1 + NARROW].astype(float)
+    c = 1.5
+    for function in (_narrow, _narrow.py_func):
+        out = np.full((3, NARROW + 4), np.nan, kind)
+        function(a, c, out)
+        rtol = 4 * np.finfo(kind).eps
+        np.testing.assert_allclose(out[0, :NARROW], x * c + 1.0, rtol=rtol, atol=rtol * 10)
+        np.testing.assert_array_equal(out[1, 2 : 2 + NARROW], np.maximum(np.abs(x), c))
+        np.testing.assert_allclose(out[2, :NARROW], x - c, rtol=rtol, atol=rtol * 10)
+        # a narrow vector writes its own lanes only
+        assert np.isnan(out[0, NARROW:]).all()
+        assert np.isnan(out[1, :2]).all()
+        assert np.isnan(out[1, 2 + NARROW :]).all()
+
+
+def test_widths_must_be_constants_and_agree() -> None:
+    @numba.njit
+    def mixed(array: np.ndarray) -> None:
+        store(array, 0, 0, load(array, 0, 0, np.float64) + load(array, 0, 0, np.float64, 8))
+
+    @numba.njit
+    def variable(array: np.ndarray, width: int) -> None:
+        store(array, 0, 0, load(array, 0, 0, np.float64, width))
+
+    with pytest.raises(TypingError):
+        mixed(np.zeros((1, LANES)))
+    with pytest.raises(TypingError):
+        variable(np.zeros((1, LANES)), 8)
