@@ -45,6 +45,7 @@ from rfpmt.dsp.analysis import (
     noise_sigma,
 )
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
+from rfpmt.dsp.first_order import shape_strips
 from rfpmt.dsp.hitfinding import active_words, tile_words
 from rfpmt.dsp.rf_removal import MASK_TILE
 from rfpmt.dsp.views import column, row
@@ -177,7 +178,7 @@ def _analysis_stage(
 def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     """CPU time per sample (s) of each stage of :func:`rfpmt.dsp.fused.fused_chain` over all blocks.
 
-    The default chain in float32 blocks of its ``block`` waveforms; the stages get the inputs they
+    The default chain in float32 blocks of its ``block`` waveforms (:func:`rfpmt.dsp.fused.block_lanes`); the stages get the inputs they
     get inside the kernel (baseline from the pre-trigger stats, RF coefficients zero, which
     costs the same as fitted ones; the tile sums, the shaping and the hit analysis of every
     block run on the transposed and shaped samples of the last block). The RF fit from the
@@ -186,16 +187,19 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     """
     work = np.float32
     chain = load_chain({})
-    lanes = chain.block
     n, n_samples = raw.shape
-    n = n - n % lanes
     r = resolve(chain, DT, n_samples, (0.0, 4095.0))
+    lanes = fused.block_lanes(r, "float32", chain.block)
+    n = n - n % lanes
     q = fused.block_params(r)
     sos = r.shaping_sos.astype(work)
     rf_sos = r.rf_sos.astype(work)
     n_tiles = -(-n_samples // fused.TILE)
     n_fit_tiles = -(-n_samples // MASK_TILE)
     cos_w, sin_w = r.cos_t.astype(work), r.sin_t.astype(work)
+    # with a value beyond the record, as fused_chain passes them to the strips
+    cos_ahead, sin_ahead = np.append(cos_w, work(0)), np.append(sin_w, work(0))
+    cascade = fused.strips_of(r, "float32")
     stats = np.zeros((n, 2))
     xt = np.zeros((n_samples, lanes), work)
     yt = np.zeros_like(xt)
@@ -206,8 +210,8 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     z1 = np.zeros((sos.shape[0], lanes), work)
     z2 = np.zeros_like(z1)
     z_rf = np.zeros((0, lanes), work)
-    s1 = np.zeros(lanes)
-    s2 = np.zeros(lanes)
+    noise_sums = np.zeros((2, lanes))
+    s1, s2 = noise_sums
     tile_max = np.zeros((n_tiles, lanes), work)
     slots, _ = allocate(lanes, r.max_hits)
     n_pre = q.pre_stop - q.pre_start
@@ -233,6 +237,23 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
 
     def shaping() -> None:
         for k in range(len(level)):
+            if cascade.shape[0]:  # the default chain: first-order stages in strips
+                shape_strips(
+                    sample_major,
+                    yt,
+                    lanes,
+                    q.sign,
+                    pickup[k],
+                    cos_ahead,
+                    sin_ahead,
+                    cascade,
+                    fused.TILE,
+                    q.pre_start,
+                    q.pre_stop,
+                    noise_sums,
+                    tile_max,
+                )
+                continue
             fused.shape_block(
                 sample_major,
                 xt,
@@ -285,7 +306,7 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     stages: list[tuple[str, Callable[[], object]]] = [
         ("padded copy, extremes, pre-trigger mean and RMS, transpose", transpose),
         ("RF-fit tile sums (sums, maxima, basis products)", sums),
-        ("RF subtraction, 2 SOS, sums, tile max", shaping),
+        ("RF subtraction, CR-RC^2 (3 first-order stages in strips), sums, tile max", shaping),
         ("tile masks, hits, cubic CFD, parabola peak, charge, flags", hits),
     ]
     times = [(name, best_of(repeats, function) / (n * n_samples)) for name, function in stages]

@@ -32,6 +32,7 @@ from rfpmt.dsp.rf_removal import rf_basis
 from rfpmt.dsp.shaping import (
     FloatArray,
     crrc_sos,
+    crrc_stages,
     moving_average,
     notch_sos,
     pole_zero_sos,
@@ -154,6 +155,9 @@ class Resolved:
     guard_after: int
     rf_sos: npt.NDArray[np.float64]
     shaping_sos: npt.NDArray[np.float64]
+    shaping_stages: npt.NDArray[np.float64]
+    """``(n_stages, 3)``: the shaping as first-order stages ``[b0, b1, a1]``
+    (:func:`first_order_stages`), or no rows where a stage has a second-order section."""
     analysis: AnalysisParams
     max_hits: int
 
@@ -251,7 +255,7 @@ def _build(c: dict[str, Any]) -> Chain:
         polarity=polarity,
         precision=_choice(c["precision"], "precision", ("float32", "float64")),
         engine=_choice(c["engine"], "engine", ("fused", "composable")),
-        block=_integer(c["block"], "block", 1, 4096),
+        block=_integer(c["block"], "block", 0, 4096),
         threads=_integer(c["threads"], "threads", 0, 1024),
         baseline_start=start,
         baseline_stop=stop,
@@ -462,6 +466,21 @@ def stage_sos(stage: Stage, dt: float) -> npt.NDArray[np.float64]:
     raise ChainConfigError(msg)
 
 
+def first_order_stages(stage: Stage, dt: float) -> npt.NDArray[np.float64] | None:
+    """First-order stages ``[b0, b1, a1]`` of a recursive stage, or None where it has a
+    second-order section (``b2`` or ``a2`` not 0).
+
+    Equal, multiplied out, to :func:`stage_sos` (``crrc`` before its stages are paired).
+    """
+    if stage.kind == "crrc":
+        p = stage.params
+        return crrc_stages(p["tau_diff"], p["tau_int"], int(p["order"]), dt)
+    sos = stage_sos(stage, dt)
+    if np.any(sos[:, 2] != 0.0) or np.any(sos[:, 5] != 0.0):
+        return None
+    return sos[:, [0, 1, 4]]
+
+
 def _samples(value: float, dt: float, name: str, n_samples: int) -> int:
     count = round(value / dt)
     if count > n_samples:
@@ -533,6 +552,12 @@ def resolve(
         rf_sos = np.zeros((0, 6))
     recursive = [stage_sos(stage, dt) for stage in chain.shaping] if chain.fusable else []
     shaping_sos = np.concatenate(recursive) if recursive else np.zeros((0, 6))
+    stages = [first_order_stages(stage, dt) for stage in chain.shaping] if chain.fusable else []
+    first_order = [part for part in stages if part is not None]
+    if first_order and len(first_order) == len(stages):
+        shaping_stages = np.concatenate(first_order)
+    else:
+        shaping_stages = np.zeros((0, 3))
     low, high = chain.saturation if chain.saturation is not None else saturation
     timing_dt = chain.walk_coefficient / dt
     if chain.noise_floor is not None:
@@ -572,6 +597,7 @@ def resolve(
         guard_after=round(chain.rf_guard_after / dt),
         rf_sos=rf_sos,
         shaping_sos=shaping_sos,
+        shaping_stages=shaping_stages,
         analysis=analysis,
         max_hits=chain.max_hits,
     )

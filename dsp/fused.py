@@ -1,9 +1,8 @@
 """The fused kernel of the standard chain, on blocks of waveforms.
 
 baseline -> RF pickup fit and subtraction (or notch) -> recursive shaping -> hits -> CFD or
-leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (64-512,
-256 by default: fewer lanes pay the per-row loop overhead of :func:`shape_block` more often,
-more spill the work blocks out of L3):
+leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` waveforms (by default
+64 where the shaping runs in strips, 256 where it runs row by row: :func:`block_lanes`):
 
 1. row by row (contiguous, vectorised along time): a copy with padded rows, the extremes
    and the pre-trigger mean and RMS of every row (:func:`copy_rows`); then the copy is
@@ -14,10 +13,12 @@ more spill the work blocks out of L3):
    with the RF basis, and their largest magnitudes, in vectors of 16 lanes held in
    registers over a tile (:mod:`rfpmt.dsp.lanes`); the tile masks; the sums over the kept
    tiles (:func:`drop_tiles`); the samples are not read again;
-3. sample-major (:func:`shape_block`): corrected and shaped in the working precision
-   (float32 or float64) with samples outside and waveforms inside, so the recursions that
-   are sequential in time run side by side for neighbouring waveforms and LLVM emits SIMD
-   code for them;
+3. sample-major: corrected and shaped in the working precision (float32 or float64), the
+   recursions that are sequential in time side by side for neighbouring waveforms, in SIMD
+   code: a cascade of first-order stages (every CR-RC^n shaper, pole-zero corrections) in
+   strips of 8 lanes down all the rows, its states in registers
+   (:func:`rfpmt.dsp.first_order.shape_strips`); other sections, and every chain with a
+   notch, row by row with the waveforms inside (:func:`shape_block`);
 4. per waveform: the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) on the
    columns of the block (borrowed views, :mod:`rfpmt.dsp.views`), skipping the tiles whose
    maximum is below the arm threshold (their bit masks for all lanes at once,
@@ -51,6 +52,7 @@ from rfpmt.dsp.analysis import (
 )
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.errors import DspValueError
+from rfpmt.dsp.first_order import runs_in_strips, shape_strips
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit, tile_words
 from rfpmt.dsp.lanes import LANES, absolute, convert, load, maximum, splat, store
@@ -178,7 +180,7 @@ def tile_stats(
 
     Parameters
     ----------
-    sample_major : ndarray, shape (n_samples, >= lanes_of(width))
+    sample_major : ndarray, shape (>= n_samples, >= lanes_of(width))
         Raw samples, one waveform per column (:func:`transpose_block`).
     width : int
         Lanes in use.
@@ -328,16 +330,18 @@ def transpose_buffers(
 
     Returns
     -------
-    sample_major : ndarray, shape (n_samples, lanes_of(lanes)), dtype of ``raw``
+    sample_major : ndarray, shape (n_samples + 1, lanes_of(lanes)), dtype of ``raw``
         Transposed block, zeros at first; ``lanes`` rounded up to whole vectors of
-        :func:`tile_stats` (a multiple of 8: whole 8 x 8 tiles of the transpose).
+        :func:`tile_stats` (a multiple of 8: whole 8 x 8 tiles of the transpose), and one
+        row beyond the record, which stays zero (read ahead by
+        :func:`rfpmt.dsp.first_order.shape_strips`).
     padded : ndarray, shape (lanes, n_samples + one cache line), dtype of ``raw``
         For :func:`copy_rows`: rows of a power-of-two length (1024 int16 = 2 KB) map the same
         sample of every waveform to two L1 sets, so a transpose reading a few samples of all
         rows at a time straight from ``raw`` misses L1 on almost every load.
     """
     n_samples = raw.shape[1]
-    sample_major = np.zeros((n_samples, lanes_of(lanes)), dtype=raw.dtype)
+    sample_major = np.zeros((n_samples + 1, lanes_of(lanes)), dtype=raw.dtype)
     padded = np.empty((lanes, n_samples + 64 // raw.itemsize), dtype=raw.dtype)
     return sample_major, padded
 
@@ -387,7 +391,7 @@ def transpose_block(block: npt.NDArray[Any], sample_major: npt.NDArray[Any], wid
     ----------
     block : ndarray, shape (width, n_samples)
         Raw waveforms, rows contiguous (a copy with padded rows, see :func:`copy_rows`).
-    sample_major : ndarray, shape (n_samples, >= width), dtype of ``block``
+    sample_major : ndarray, shape (>= n_samples, >= width), dtype of ``block``
         Output (:func:`transpose_buffers`); lanes beyond ``width`` are left alone.
     width : int
         Lanes in use.
@@ -440,7 +444,7 @@ def shape_block(
 
     Parameters
     ----------
-    sample_major : ndarray, shape (n_samples, >= width)
+    sample_major : ndarray, shape (>= n_samples, >= width)
         Raw samples, one waveform per column (:func:`transpose_block`).
     xt, yt : ndarray, shape (n_samples, lanes)
         Output blocks: notched unshaped samples (with a notch only) and shaped samples
@@ -695,9 +699,9 @@ def fused_chain(
     sin_t: npt.NDArray[np.float64],
     rf_sos: npt.NDArray[np.floating[Any]],
     sos: npt.NDArray[np.floating[Any]],
+    stages: npt.NDArray[np.float64],
     p: AnalysisParams,
-    xt: npt.NDArray[np.floating[Any]],
-    yt: npt.NDArray[np.floating[Any]],
+    lanes: int,
     slots: HitSlots,
     status: WaveformStatus,
     first: int,
@@ -712,12 +716,16 @@ def fused_chain(
     q : BlockParams
     cos_t, sin_t : ndarray of float64, shape (n_samples,)
         RF basis (unused unless ``q.rf_fit``).
-    rf_sos, sos : ndarray, shape (n_sections, 6)
-        Notch sections (may be empty) and shaping sections, in the working precision.
+    rf_sos, sos : ndarray of float32 or float64, shape (n_sections, 6)
+        Notch sections (may be empty) and shaping sections; their dtype is the working
+        precision.
+    stages : ndarray of float64, shape (n_stages, 3)
+        The shaping as first-order stages, run in strips
+        (:func:`rfpmt.dsp.first_order.shape_strips`; without a notch only, see
+        :func:`strips_of`); no rows: the sections ``sos``, row by row (:func:`shape_block`).
     p : AnalysisParams
-    xt, yt : ndarray of float32 or float64, shape (n_samples, lanes)
-        Work blocks (their dtype is the working precision; contents are overwritten); ``xt``
-        is used only with a notch (it may have no rows without one).
+    lanes : int
+        Waveforms per block (>= 1).
     slots : HitSlots
         Output rows ``first:last`` (times in samples, charges in input units times samples).
     status : WaveformStatus
@@ -726,7 +734,11 @@ def fused_chain(
         Waveform range.
     """
     n_samples = raw.shape[1]
-    lanes = yt.shape[1]
+    notch = rf_sos.shape[0] > 0  # the notched samples xt give the charges; else the raw ones
+    strips = stages.shape[0] > 0
+    # the work blocks in the working precision, whole lane vectors wide (the strips)
+    yt = np.empty((n_samples, lanes_of(lanes)), dtype=sos.dtype)
+    xt = np.empty((n_samples if notch else 0, lanes_of(lanes)), dtype=sos.dtype)
     work = yt.dtype.type
     z_rf1 = np.zeros((rf_sos.shape[0], lanes), dtype=yt.dtype)
     z_rf2 = np.zeros((rf_sos.shape[0], lanes), dtype=yt.dtype)
@@ -743,23 +755,28 @@ def fused_chain(
     pre = (q.pre_start, q.pre_stop)
     base = np.zeros((1, lanes_of(lanes)), dtype=yt.dtype)
     model = np.zeros((3, lanes))  # level, cosine and sine amplitudes (the RF fit's)
-    pickup = np.zeros((3, lanes), dtype=yt.dtype)  # the same in the working precision
-    s1 = np.zeros(lanes)
-    s2 = np.zeros(lanes)
-    tile_max = np.zeros((n_tiles, lanes), dtype=yt.dtype)
+    # the same in the working precision
+    pickup = np.zeros((3, lanes_of(lanes)), dtype=yt.dtype)
+    noise_sums = np.zeros((2, lanes_of(lanes)))  # of the shaped pre-trigger rows and squares
+    s1 = noise_sums[0]
+    s2 = noise_sums[1]
+    tile_max = np.zeros((n_tiles, lanes_of(lanes)), dtype=yt.dtype)
     arm = np.zeros(lanes)
     active = np.zeros((tile_words(n_tiles), lanes), dtype=np.uint64)
     shaped = np.zeros(lanes)
     extremes = np.zeros((2, lanes))  # smallest and largest raw sample of each waveform
-    cos_w = cos_t.astype(yt.dtype)
-    sin_w = sin_t.astype(yt.dtype)
+    # the basis in the working precision, and one zero beyond the record (read ahead by
+    # the strips)
+    cos_w = np.zeros(n_samples + 1, dtype=yt.dtype)
+    sin_w = np.zeros(n_samples + 1, dtype=yt.dtype)
+    cos_w[:n_samples] = cos_t
+    sin_w[:n_samples] = sin_t
     sample_major, padded = transpose_buffers(raw, lanes)
     # the tile sums in the dtype of sign * raw - base (float64 for samples wider than 16 bits)
     stats = np.zeros(
         (4, n_fit_tiles, lanes_of(lanes)), dtype=(sample_major[0, :1] * cos_w[:1]).dtype
     )
     n_pre = q.pre_stop - q.pre_start
-    notch = rf_sos.shape[0] > 0  # the notched samples xt give the charges; else the raw ones
     prefix = basis_prefix(cos_t, sin_t)
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
@@ -774,7 +791,16 @@ def fused_chain(
             base[0, w] = work(q.sign * centre[w])  # the baseline as the block stores it
         transpose_block(padded[:width, :n_samples], sample_major, width)
         if q.rf_fit:
-            tile_stats(sample_major, width, q.sign, base, cos_w, sin_w, stats, scratch.totals)
+            tile_stats(
+                sample_major,
+                width,
+                q.sign,
+                base,
+                cos_w[:n_samples],
+                sin_w[:n_samples],
+                stats,
+                scratch.totals,
+            )
             fit_block(stats, width, q, spread, basis, norm, scratch)
         for w in range(width):
             i = w0 + w
@@ -798,27 +824,44 @@ def fused_chain(
             status.baseline[i] = q.sign * (float(base[0, w]) + offset)
             status.rms[i] = spread[w]
         # sample-major: subtract, notch, shape
-        shape_block(
-            sample_major,
-            xt,
-            yt,
-            width,
-            q.sign,
-            pickup,
-            cos_w,
-            sin_w,
-            rf_sos,
-            z_rf1,
-            z_rf2,
-            sos,
-            z1,
-            z2,
-            q.pre_start,
-            q.pre_stop,
-            s1,
-            s2,
-            tile_max,
-        )
+        if strips:
+            shape_strips(
+                sample_major,
+                yt,
+                width,
+                q.sign,
+                pickup,
+                cos_w,
+                sin_w,
+                stages,
+                TILE,
+                q.pre_start,
+                q.pre_stop,
+                noise_sums,
+                tile_max,
+            )
+        else:
+            shape_block(
+                sample_major,
+                xt,
+                yt,
+                width,
+                q.sign,
+                pickup,
+                cos_w[:n_samples],
+                sin_w[:n_samples],
+                rf_sos,
+                z_rf1,
+                z_rf2,
+                sos,
+                z1,
+                z2,
+                q.pre_start,
+                q.pre_stop,
+                s1,
+                s2,
+                tile_max,
+            )
         for w in range(width):
             mean = s1[w] / n_pre
             shaped[w] = math.sqrt(max(s2[w] - s1[w] * mean, 0.0) / (n_pre - 1))
@@ -861,6 +904,48 @@ def block_params(resolved: Resolved) -> BlockParams:
     )
 
 
+def strips_of(resolved: Resolved, precision: str) -> npt.NDArray[np.float64]:
+    """The first-order stages that :func:`fused_chain` runs in strips for a resolved chain.
+
+    Its shaping stages where :func:`rfpmt.dsp.first_order.runs_in_strips`, in float32, and
+    without a notch (whose unshaped output gives the charges); else none (the sections row by
+    row, :func:`shape_block`). In float64 a strip's states take two registers each and spill:
+    4.03 against 3.95 ns per sample for the whole chain row by row.
+
+    Parameters
+    ----------
+    resolved : Resolved
+    precision : {"float32", "float64"}
+        Working precision.
+
+    Returns
+    -------
+    ndarray of float64, shape (n_stages, 3)
+    """
+    stages = resolved.shaping_stages
+    if precision == "float32" and resolved.rf_sos.shape[0] == 0 and runs_in_strips(stages):
+        return stages
+    return np.zeros((0, 3))
+
+
+STRIP_BLOCK = 64
+"""Waveforms per block for ``block = 0`` where the shaping runs in strips (whole chain 2.46
+ns per sample against 2.48 for 128 and 2.53 for 256 waveforms)."""
+
+ROW_BLOCK = 256
+"""Waveforms per block for ``block = 0`` where the sections run row by row: fewer lanes pay
+the per-row loop overhead of :func:`shape_block` more often (2.60 ns per sample against 2.66
+for 128 and 2.83 for 64 waveforms)."""
+
+
+def block_lanes(resolved: Resolved, precision: str, block: int) -> int:
+    """Waveforms per block: ``block``, or for 0 :data:`STRIP_BLOCK` where the shaping runs in
+    strips (:func:`strips_of`), :data:`ROW_BLOCK` else."""
+    if block:
+        return block
+    return STRIP_BLOCK if strips_of(resolved, precision).shape[0] else ROW_BLOCK
+
+
 def default_threads() -> int:
     """Worker threads used when a chain says ``threads = 0``: the CPUs this process may use."""
     try:
@@ -887,7 +972,7 @@ def run_fused(
     precision : {"float32", "float64"}
         Working precision of the blocks.
     lanes : int
-        Waveforms per block.
+        Waveforms per block; 0: the default of :func:`block_lanes`.
     threads : int
         Worker threads (>= 1).
 
@@ -897,21 +982,20 @@ def run_fused(
         Hit slots (times in samples) and per-waveform status.
     """
     work = np.dtype(precision)
-    n_waveforms, n_samples = raw.shape
+    n_waveforms = raw.shape[0]
     slots, status = allocate(n_waveforms, resolved.max_hits)
     if n_waveforms == 0:
         return slots, status
     q = block_params(resolved)
     rf_sos = resolved.rf_sos.astype(work)
     sos = resolved.shaping_sos.astype(work)
+    stages = strips_of(resolved, precision)
+    lanes = block_lanes(resolved, precision, lanes)
     n_blocks = -(-n_waveforms // lanes)
     threads = max(1, min(threads, n_blocks))
     per_thread = -(-n_blocks // threads) * lanes
 
     def task(first: int) -> None:
-        # xt holds the notched samples; without a notch the charges come from the raw ones
-        xt = np.empty((n_samples if rf_sos.shape[0] else 0, lanes), dtype=work)
-        yt = np.empty((n_samples, lanes), dtype=work)
         last = min(first + per_thread, n_waveforms)
         fused_chain(
             raw,
@@ -920,9 +1004,9 @@ def run_fused(
             resolved.sin_t,
             rf_sos,
             sos,
+            stages,
             resolved.analysis,
-            xt,
-            yt,
+            lanes,
             slots,
             status,
             first,

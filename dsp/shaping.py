@@ -6,6 +6,11 @@ transposed from a zero state (waveforms are baseline-subtracted first). The desi
 discretise the analogue stages exactly at the sampling instants (impulse invariance of the
 exponentials), so a CR-RC^n stage on samples 0.2 ns apart has the poles of the analogue network.
 
+A cascade of first-order stages (a CR-RC^n shaper, a pole-zero correction) is also kept as
+its stages, rows ``[b0, b1, a1]`` (:func:`crrc_stages`; :func:`pair_stages` gives its
+sections), which the fused tier runs in strips with its states in registers
+(:mod:`rfpmt.dsp.first_order`).
+
 Two memory orders share the same recursion: :func:`sosfilt` runs along each row of a
 ``(n_waveforms, n_samples)`` array (the composable tier); :func:`sosfilt_row` advances a
 sample-major block ``(n_samples, n_lanes)`` by one row with the lane loop innermost, so the
@@ -33,8 +38,8 @@ def _positive(value: float, name: str) -> None:
         raise DspValueError(msg)
 
 
-def crrc_sos(tau_diff: float, tau_int: float, order: int, dt: float) -> npt.NDArray[np.float64]:
-    """Second-order sections of a CR-RC^n shaper (one CR differentiator, n RC integrators).
+def crrc_stages(tau_diff: float, tau_int: float, order: int, dt: float) -> npt.NDArray[np.float64]:
+    """First-order stages of a CR-RC^n shaper (one CR differentiator, n RC integrators).
 
     Each stage is discretised with the exact exponential of its time constant: an RC stage is
     ``y[k] = p y[k-1] + (1 - p) x[k]`` with ``p = exp(-dt / tau_int)`` (unit DC gain) and the CR
@@ -54,8 +59,8 @@ def crrc_sos(tau_diff: float, tau_int: float, order: int, dt: float) -> npt.NDAr
 
     Returns
     -------
-    ndarray, shape (n_sections, 6)
-        Second-order sections, first-order stages paired two by two.
+    ndarray, shape (n_stages, 3)
+        Rows ``[b0, b1, a1]`` of ``y[k] = b0 x[k] + b1 x[k-1] - a1 y[k-1]``, the CR stage first.
     """
     _positive(dt, "dt")
     _positive(tau_int, "tau_int")
@@ -65,13 +70,25 @@ def crrc_sos(tau_diff: float, tau_int: float, order: int, dt: float) -> npt.NDAr
     if not 0 <= order <= 8:
         msg = f"order={order!r} must be an integer from 0 to 8"
         raise DspValueError(msg)
-    stages: list[tuple[float, float, float]] = []  # (b0, b1, a1) of first-order stages
+    stages: list[tuple[float, float, float]] = []
     if tau_diff != math.inf:
         p = math.exp(-dt / tau_diff)
         stages.append((p, -p, -p))
     p = math.exp(-dt / tau_int)
     stages.extend([(1.0 - p, 0.0, -p)] * order)
-    return _pair_first_order(stages)
+    return np.array(stages, dtype=np.float64).reshape(-1, 3)
+
+
+def crrc_sos(tau_diff: float, tau_int: float, order: int, dt: float) -> npt.NDArray[np.float64]:
+    """Second-order sections of a CR-RC^n shaper: its :func:`crrc_stages` paired two by two.
+
+    Parameters and errors are those of :func:`crrc_stages`.
+
+    Returns
+    -------
+    ndarray, shape (n_sections, 6)
+    """
+    return pair_stages(crrc_stages(tau_diff, tau_int, order, dt))
 
 
 def pole_zero_sos(tau: float, dt: float) -> npt.NDArray[np.float64]:
@@ -134,7 +151,19 @@ def notch_sos(frequency: float, quality: float, dt: float) -> npt.NDArray[np.flo
     return np.array([[gain, -2.0 * gain * c, gain, 1.0, -2.0 * gain * c, 2.0 * gain - 1.0]])
 
 
-def _pair_first_order(stages: list[tuple[float, float, float]]) -> npt.NDArray[np.float64]:
+def pair_stages(stages: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Second-order sections of a cascade of first-order stages, paired in order.
+
+    Parameters
+    ----------
+    stages : ndarray, shape (n_stages, 3)
+        Rows ``[b0, b1, a1]`` (:func:`crrc_stages`).
+
+    Returns
+    -------
+    ndarray, shape (ceil(n_stages / 2), 6)
+        The product of stages ``2 i`` and ``2 i + 1`` (the last one alone for an odd count).
+    """
     sections = []
     for index in range(0, len(stages), 2):
         b0, b1, a1 = stages[index]

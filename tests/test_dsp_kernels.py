@@ -420,8 +420,6 @@ class TestAnalysisAndFused:
         results = []
         for function in (fused.fused_chain, fused.fused_chain.py_func):
             slots, status = analysis.allocate(raw.shape[0], resolved.max_hits)
-            xt = np.empty((raw.shape[1], 4), work)
-            yt = np.empty_like(xt)
             function(
                 raw,
                 q,
@@ -429,9 +427,9 @@ class TestAnalysisAndFused:
                 resolved.sin_t,
                 resolved.rf_sos.astype(work),
                 resolved.shaping_sos.astype(work),
+                fused.strips_of(resolved, precision),
                 resolved.analysis,
-                xt,
-                yt,
+                4,
                 slots,
                 status,
                 0,
@@ -565,8 +563,9 @@ class TestAnalysisAndFused:
         raw = np.zeros((3, 1024), dtype)
         for function in (fused.transpose_buffers, fused.transpose_buffers.py_func):
             sample_major, padded = function(raw, 5)
-            # 5 lanes rounded up to a whole lane vector of tile_stats (whole 8 x 8 tiles)
-            assert sample_major.shape == (1024, fused.lanes_of(5)) == (1024, LANES)
+            # 5 lanes rounded up to a whole lane vector of tile_stats (whole 8 x 8 tiles), and
+            # a row beyond the record (read ahead by the strips)
+            assert sample_major.shape == (1024 + 1, fused.lanes_of(5)) == (1025, LANES)
             assert LANES % 8 == 0
             assert (sample_major == 0).all()  # the unused lanes hold zeros
             # rows one 64-byte cache line longer than the records
