@@ -732,10 +732,18 @@ def fused_chain(
         Output rows ``first:last``.
     first, last : int
         Waveform range.
+
+    Raises
+    ------
+    DspValueError
+        Both notch sections and stages.
     """
     n_samples = raw.shape[1]
     notch = rf_sos.shape[0] > 0  # the notched samples xt give the charges; else the raw ones
     strips = stages.shape[0] > 0
+    if notch and strips:
+        msg = "fused_chain: the strips have no notch; with one, give no stages (strips_of)"
+        raise DspValueError(msg)
     # the work blocks in the working precision, whole lane vectors wide (the strips)
     yt = np.empty((n_samples, lanes_of(lanes)), dtype=sos.dtype)
     xt = np.empty((n_samples if notch else 0, lanes_of(lanes)), dtype=sos.dtype)

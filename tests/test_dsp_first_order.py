@@ -196,3 +196,18 @@ def test_fused_kernel_runs_first_order_cascades_in_strips(
     expected = fused.STRIP_BLOCK if in_strips else fused.ROW_BLOCK
     assert fused.block_lanes(resolved, precision, chain.block) == expected
     assert fused.block_lanes(resolved, precision, 16) == 16
+
+
+def test_fused_kernel_refuses_strips_with_a_notch() -> None:
+    from rfpmt.dsp.analysis import allocate
+
+    # with a notch the charges come from the notched, unshaped samples, which strips never make
+    resolved = resolve(load_chain({"rf": {"method": "notch"}}), DT, 256, (0.0, 4095.0))
+    raw = np.full((3, 256), 2000, np.int16)
+    slots, status = allocate(3, resolved.max_hits)
+    args = (raw, fused.block_params(resolved), resolved.cos_t, resolved.sin_t)
+    sections = (resolved.rf_sos.astype(np.float32), resolved.shaping_sos.astype(np.float32))
+    with pytest.raises(DspValueError, match="no notch"):
+        fused.fused_chain(
+            *args, *sections, resolved.shaping_stages, resolved.analysis, 8, slots, status, 0, 3
+        )
