@@ -33,6 +33,7 @@ from rfpmt.dsp.timing import (
     walk_correct,
 )
 from rfpmt.dsp.views import row as view_row
+from rfpmt.dsp.views import whole
 from rfpmt.numba_config import kernel
 
 
@@ -119,6 +120,20 @@ class WaveformStatus(NamedTuple):
     rf_amplitude: npt.NDArray[np.float64]
     n_hits: npt.NDArray[np.int64]
     flags: npt.NDArray[np.uint32]
+
+
+@kernel(inline="always")
+def borrowed_slots(slots: HitSlots) -> HitSlots:
+    """``slots`` with borrowed views of its arrays (:func:`rfpmt.dsp.views.whole`), for the
+    loops that pass them to :func:`analyse_waveform` for every waveform."""
+    return HitSlots(
+        whole(slots.start),
+        whole(slots.stop),
+        whole(slots.flags),
+        whole(slots.time),
+        whole(slots.amplitude),
+        whole(slots.charge),
+    )
 
 
 def allocate(n_waveforms: int, max_hits: int) -> tuple[HitSlots, WaveformStatus]:
@@ -365,6 +380,7 @@ def analyse_rows(
     """
     everything = np.ones(1, np.uint64)  # one tile, active: every sample is scanned
     no_prefix = np.zeros((2, 0))
+    hit_slots = borrowed_slots(slots)  # no reference counts per row (fused_chain)
     for i in range(y.shape[0]):
         record = view_row(raw, i)
         n, bits = analyse_waveform(
@@ -376,7 +392,7 @@ def analyse_rows(
             everything,
             y.shape[1],
             p,
-            slots,
+            hit_slots,
             i,
             FROM_X,
             no_prefix,

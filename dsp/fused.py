@@ -48,6 +48,7 @@ from rfpmt.dsp.analysis import (
     allocate,
     analyse_waveform,
     basis_prefix,
+    borrowed_slots,
     noise_sigma,
 )
 from rfpmt.dsp.baseline import median_mad
@@ -786,6 +787,10 @@ def fused_chain(
     )
     n_pre = q.pre_stop - q.pre_start
     prefix = basis_prefix(cos_t, sin_t)
+    # the output arrays that every waveform's analysis takes, as borrowed views: no reference
+    # counts where each enters and leaves the inlined analysis (the arguments outlive the
+    # views; a local array such as ``prefix`` would be freed after its last use as an owner)
+    hit_slots = borrowed_slots(slots)
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
@@ -887,7 +892,7 @@ def fused_chain(
                 column(active, w),
                 TILE,
                 p,
-                slots,
+                hit_slots,
                 i,
                 FROM_X
                 if notch

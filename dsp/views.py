@@ -7,6 +7,7 @@ pruning keeps many of these pairs. Each is an atomic (``lock``-prefixed) instruc
 x86 also waits for the store buffer to drain. :func:`column` and :func:`row` make the same
 views without a reference (a null memory-info pointer, which numba's reference counting
 skips): in the hit analysis of a block, nine views per waveform cost ~120 ns of ~690 ns.
+:func:`whole` does the same for a whole array.
 
 A borrowed view must not outlive its parent: pass it down to callees, never return or store
 it. In pure Python (``NUMBA_DISABLE_JIT=1``, or ``.py_func`` of a caller) both are plain
@@ -34,6 +35,39 @@ def row(parent: npt.NDArray[Any], position: int) -> npt.NDArray[Any]:
     borrowed view, see the module docstring; the index is not checked)."""
     view: npt.NDArray[Any] = parent[position]
     return view
+
+
+def whole(parent: npt.NDArray[Any]) -> npt.NDArray[Any]:
+    """``parent`` itself (compiled: a borrowed view of the whole array, of its type, see the
+    module docstring). For the arrays that a block loop passes on to the analysis of every
+    waveform: numba counts a reference to each where it enters the inlined analysis and
+    leaves it again (for the six hit-slot arrays and the basis prefix sums, 97 of 118 ns per
+    waveform with no pulse; the slots borrowed, the whole chain 2.47 -> 2.38 ns per sample).
+    Borrow arguments of the caller, not its local arrays: numba frees a local array after its
+    last use as an owner, the view's uses not counted."""
+    return parent
+
+
+@intrinsic
+def _whole_view(typingctx: Any, parent: Any) -> Any:  # noqa: ARG001
+    if not isinstance(parent, types.Array):
+        return None
+    signature = parent(parent)
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        source = context.make_array(sig.args[0])(context, builder, args[0])
+        view = context.make_array(sig.return_type)(context, builder)
+        context.populate_array(
+            view,
+            data=source.data,
+            shape=source.shape,
+            strides=source.strides,
+            itemsize=source.itemsize,
+            meminfo=None,
+        )
+        return view._getvalue()
+
+    return signature, codegen
 
 
 def _borrowed(axis: int) -> Any:
@@ -91,5 +125,13 @@ def _column_compiled(parent: Any, position: Any) -> Any:  # noqa: ARG001
 def _row_compiled(parent: Any, position: Any) -> Any:  # noqa: ARG001
     def view(parent: Any, position: Any) -> Any:
         return _row_view(parent, position)
+
+    return view
+
+
+@overload(whole)
+def _whole_compiled(parent: Any) -> Any:  # noqa: ARG001
+    def view(parent: Any) -> Any:
+        return _whole_view(parent)  # type: ignore[call-arg]  # an intrinsic
 
     return view

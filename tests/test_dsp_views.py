@@ -68,3 +68,44 @@ def _layouts(c: np.ndarray, f: np.ndarray) -> tuple[bool, bool, bool]:
 def test_view_strides() -> None:
     c = np.zeros((4, 5))
     assert _layouts(c, np.asfortranarray(c)) == (True, True, True)
+
+
+@numba.njit
+def _through_whole(a: np.ndarray, out: np.ndarray) -> None:
+    """Read every element of ``a`` through its whole-array view, then double them through it."""
+    view = views.whole(a)
+    for i in range(view.shape[0]):
+        for j in range(view.shape[1]):
+            out[i, j] = view[i, j]
+            view[i, j] *= 2
+
+
+@pytest.mark.parametrize("layout", ["C", "F", "strided"])
+def test_whole_view_is_the_array(layout: str) -> None:
+    base = np.arange(60.0).reshape(6, 10)
+    for function in (_through_whole, _through_whole.py_func):
+        a = {"C": base.copy(), "F": np.asfortranarray(base), "strided": base.copy()[::2, 1::3]}[
+            layout
+        ]
+        expected = a.copy()
+        out = np.zeros(a.shape)
+        function(a, out)
+        np.testing.assert_array_equal(out, expected)
+        np.testing.assert_array_equal(a, 2 * expected)  # the writes reached the array
+
+
+def test_borrowed_slots_write_into_the_slots() -> None:
+    from rfpmt.dsp.analysis import allocate, borrowed_slots
+
+    @numba.njit
+    def fill(slots: object) -> None:
+        view = borrowed_slots(slots)
+        view.time[1, 2] = 7.5
+        view.flags[0, 1] = 3
+
+    slots, _ = allocate(2, 4)
+    fill(slots)
+    assert slots.time[1, 2] == 7.5
+    assert slots.flags[0, 1] == 3
+    assert np.count_nonzero(slots.time) == 1
+    assert np.count_nonzero(slots.flags) == 1
