@@ -42,6 +42,7 @@ from rfpmt.dsp.analysis import (
     allocate,
     analyse_waveform,
     basis_prefix,
+    borrowed_slots,
     noise_sigma,
 )
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
@@ -158,6 +159,7 @@ def _analysis_stage(
     for w in range(xt.shape[1]):
         arm[w] = p.arm * noise_sigma(rms[w], p)
     active_words(tile_max, arm, xt.shape[1], active)
+    hit_slots = borrowed_slots(slots)  # as fused_chain passes them
     for w in range(xt.shape[1]):
         analyse_waveform(  # borrowed views, as fused_chain passes them
             column(yt, w),
@@ -168,7 +170,7 @@ def _analysis_stage(
             column(active, w),
             fused.TILE,
             p,
-            slots,
+            hit_slots,
             w,
             ChargeSource(True, sign, float(level[w]), 0.0, 0.0),  # from raw: no notch
             prefix,
