@@ -191,7 +191,8 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     chain = load_chain({})
     n, n_samples = raw.shape
     r = resolve(chain, DT, n_samples, (0.0, 4095.0))
-    lanes = fused.block_lanes(r, "float32", chain.block)
+    cascade = fused.strips_of(r, "float32")
+    lanes = fused.block_lanes(cascade, chain.block)
     n = n - n % lanes
     q = fused.block_params(r)
     sos = r.shaping_sos.astype(work)
@@ -201,7 +202,6 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     cos_w, sin_w = r.cos_t.astype(work), r.sin_t.astype(work)
     # with a value beyond the record, as fused_chain passes them to the strips
     cos_ahead, sin_ahead = np.append(cos_w, work(0)), np.append(sin_w, work(0))
-    cascade = fused.strips_of(r, "float32")
     stats = np.zeros((n, 2))
     xt = np.zeros((n_samples, lanes), work)
     yt = np.zeros_like(xt)

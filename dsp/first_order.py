@@ -58,13 +58,14 @@ MAX_STAGES = 4
 """Most stages of a cascade :func:`shape_strips` runs (one compiled loop per count)."""
 
 
+@kernel()
 def runs_in_strips(stages: npt.NDArray[np.float64]) -> bool:
     """True when :func:`shape_strips` can run the cascade ``stages``: 1 to :data:`MAX_STAGES`
     stages, every ``b0`` nonzero (the gains are folded into the input).
 
     Parameters
     ----------
-    stages : ndarray, shape (n_stages, 3)
+    stages : ndarray of float64, shape (n_stages, 3)
         Rows ``[b0, b1, a1]``.
     """
     return 0 < stages.shape[0] <= MAX_STAGES and bool(np.all(stages[:, 0] != 0.0))
@@ -261,14 +262,10 @@ def shape_strips(
     if min(sample_major.shape[0], cos_w.shape[0], sin_w.shape[0]) <= yt.shape[0]:
         msg = "shape_strips: sample_major and the basis need a row beyond the record"
         raise DspValueError(msg)
-    m = stages.shape[0]
-    if not 0 < m <= MAX_STAGES:
-        msg = "shape_strips: the cascade needs 1 to MAX_STAGES stages"
+    if not runs_in_strips(stages):
+        msg = "shape_strips: the cascade needs 1 to MAX_STAGES stages, each a nonzero b0"
         raise DspValueError(msg)
-    for k in range(m):
-        if stages[k, 0] == 0.0:
-            msg = "shape_strips: every stage needs a nonzero b0"
-            raise DspValueError(msg)
+    m = stages.shape[0]
     if tile < 1:
         msg = "shape_strips: tile must be at least 1"
         raise DspValueError(msg)

@@ -951,12 +951,12 @@ the per-row loop overhead of :func:`shape_block` more often (2.60 ns per sample 
 for 128 and 2.83 for 64 waveforms)."""
 
 
-def block_lanes(resolved: Resolved, precision: str, block: int) -> int:
+def block_lanes(stages: npt.NDArray[np.float64], block: int) -> int:
     """Waveforms per block: ``block``, or for 0 :data:`STRIP_BLOCK` where the shaping runs in
-    strips (:func:`strips_of`), :data:`ROW_BLOCK` else."""
+    strips (``stages``, from :func:`strips_of`, has rows), :data:`ROW_BLOCK` else."""
     if block:
         return block
-    return STRIP_BLOCK if strips_of(resolved, precision).shape[0] else ROW_BLOCK
+    return STRIP_BLOCK if stages.shape[0] else ROW_BLOCK
 
 
 def default_threads() -> int:
@@ -1003,7 +1003,7 @@ def run_fused(
     rf_sos = resolved.rf_sos.astype(work)
     sos = resolved.shaping_sos.astype(work)
     stages = strips_of(resolved, precision)
-    lanes = block_lanes(resolved, precision, lanes)
+    lanes = block_lanes(stages, lanes)
     n_blocks = -(-n_waveforms // lanes)
     threads = max(1, min(threads, n_blocks))
     per_thread = -(-n_blocks // threads) * lanes

@@ -109,8 +109,11 @@ def _vector_type(context: Any, vector: LaneVector) -> ir.VectorType:
 
 
 def _width(width: Any) -> int | None:
-    """The value of a ``width`` argument known at compile time, else None."""
-    if isinstance(width, types.IntegerLiteral):
+    """The lanes of a ``width`` argument: :data:`LANES` where it is left out, its value where
+    it is a positive compile-time constant, else None."""
+    if width is None:
+        return LANES
+    if isinstance(width, types.IntegerLiteral) and width.literal_value > 0:
         return int(width.literal_value)
     return None
 
@@ -183,14 +186,13 @@ def _float_class(kind: Any) -> bool:
 @type_callable(load)
 def _type_load(context: Any) -> Any:  # noqa: ARG001
     def typer(array: Any, i: Any, j: Any, kind: Any, width: Any = None) -> Any:
-        count = LANES if width is None else _width(width)
+        count = _width(width)
         if (
             _is_matrix(array, (types.Integer, types.Float))
             and isinstance(i, types.Integer)
             and isinstance(j, types.Integer)
             and _float_class(kind)
             and count is not None
-            and count > 0
         ):
             return LaneVector(kind.instance_type, count)
         return None  # a width not known: numba tries again with its literal
@@ -244,8 +246,8 @@ def _lower_store(context: Any, builder: Any, sig: Any, args: Any) -> Any:
 @type_callable(splat)
 def _type_splat(context: Any) -> Any:  # noqa: ARG001
     def typer(value: Any, kind: Any, width: Any = None) -> Any:
-        count = LANES if width is None else _width(width)
-        if isinstance(value, types.Number) and _float_class(kind) and count and count > 0:
+        count = _width(width)
+        if isinstance(value, types.Number) and _float_class(kind) and count is not None:
             return LaneVector(kind.instance_type, count)
         return None
 

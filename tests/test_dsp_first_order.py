@@ -194,8 +194,9 @@ def test_fused_kernel_runs_first_order_cascades_in_strips(
     # the default block: small where the strips run (they need no long rows), long else
     assert chain.block == 0
     expected = fused.STRIP_BLOCK if in_strips else fused.ROW_BLOCK
-    assert fused.block_lanes(resolved, precision, chain.block) == expected
-    assert fused.block_lanes(resolved, precision, 16) == 16
+    stages = fused.strips_of(resolved, precision)
+    assert fused.block_lanes(stages, chain.block) == expected
+    assert fused.block_lanes(stages, 16) == 16
 
 
 def test_fused_kernel_refuses_strips_with_a_notch() -> None:
