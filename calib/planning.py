@@ -89,7 +89,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -658,7 +658,7 @@ def events_needed(
             f"(got target_dp_over_p={target_dp_over_p!r}, target_length={target_length!r})"
         )
         raise PlanningError(msg)
-    if allocation not in ("equal", "optimal"):
+    if allocation not in get_args(Allocation):  # a run-time check: callers may pass any str
         msg = f"allocation={allocation!r} must be 'equal' or 'optimal'"
         raise PlanningError(msg)
     setup = _setup(species, p, length, sigma_t, sigma_length, sigma_p)

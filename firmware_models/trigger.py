@@ -688,6 +688,6 @@ def quantisation_bound(
     delta = np.where(s[:, 1] <= error, np.minimum(delta, falls[:, 0]), delta)
     delta = np.where(s[:, 2] >= -error, np.minimum(delta, falls[:, 2]), delta)
     usable = hits.found & (delta > 2.0 * error)
-    bound = np.full(hits.times.shape, np.inf)
+    bound: FloatArray = np.full(hits.times.shape, np.inf)
     bound[usable] = error[usable] / (delta[usable] - 2.0 * error[usable])
     return bound + rho * 2.0**-config.fine_bits

@@ -238,7 +238,7 @@ class PixelAsicConfig:
 
     def dcol_delay(self, col: npt.ArrayLike) -> FloatArray:
         """Clock delay of the double column of pixel column ``col``, ns."""
-        return self.dcol_skew * (np.asarray(col) // 2) / 127.0
+        return self.dcol_skew * (np.asarray(col, dtype=np.int64) // 2) / 127.0
 
     def tot_counts(self, charge: npt.ArrayLike, threshold: npt.ArrayLike) -> IntArray:
         """ToT in 25 ns counts (1..1023) of pixel charges above their thresholds (e)."""

@@ -68,7 +68,7 @@ import math
 import warnings
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Final, Literal
+from typing import Final, Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -85,6 +85,12 @@ from rfpmt.readout.errors import (
 )
 
 FloatArray = npt.NDArray[np.float64]
+
+Velocity = Literal["group", "phase"]
+"""Which light velocity sets the photons' flight time in the radiator."""
+
+BelowThreshold = Literal["raise", "empty"]
+"""What :func:`simulate_photons` does for a particle below the Cherenkov threshold."""
 
 FINE_STRUCTURE: Final = 7.2973525643e-3
 """Fine-structure constant, CODATA 2022."""
@@ -290,7 +296,7 @@ class Radiator:
     thickness: float = 2.0 * mm
     incidence: float = 0.0
     window_index: float = SAPPHIRE_INDEX
-    velocity: Literal["group", "phase"] = "group"
+    velocity: Velocity = "group"
     band: tuple[float, float] = DEFAULT_BAND
 
     def __post_init__(self) -> None:
@@ -303,7 +309,7 @@ class Radiator:
         if not self.window_index >= 1.0:
             msg = f"window_index={self.window_index!r} must be >= 1"
             raise ReadoutValueError(msg)
-        if self.velocity not in ("group", "phase"):
+        if self.velocity not in get_args(Velocity):  # run time: any str may come
             msg = f"velocity={self.velocity!r} must be 'group' or 'phase'"
             raise ReadoutValueError(msg)
         lo, hi = self.band
@@ -904,7 +910,7 @@ def simulate_photons(
     radiator: Radiator = DEFAULT_RADIATOR,
     rng: np.random.Generator | int | None = None,
     *,
-    below_threshold: Literal["raise", "empty"] = "raise",
+    below_threshold: BelowThreshold = "raise",
 ) -> PhotonSample:
     """Monte Carlo of Cherenkov photons from one track geometry to the exit face.
 
@@ -934,7 +940,7 @@ def simulate_photons(
     TrappedLightWarning
         If photons were emitted but none left the radiator.
     """
-    if below_threshold not in ("raise", "empty"):
+    if below_threshold not in get_args(BelowThreshold):  # run time: any str may come
         msg = f"below_threshold={below_threshold!r} must be 'raise' or 'empty'"
         raise ReadoutValueError(msg)
     if int(n_photons) < 0:
