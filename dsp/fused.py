@@ -16,7 +16,7 @@ leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` wavefor
 3. sample-major: corrected and shaped in the working precision (float32 or float64), the
    recursions that are sequential in time side by side for neighbouring waveforms, in SIMD
    code: a cascade of first-order stages (every CR-RC^n shaper, pole-zero corrections) in
-   strips of 8 lanes down all the rows, its states in registers
+   strips of one register of lanes (8 or 16) down all the rows, its states in registers
    (:func:`rfpmt.dsp.first_order.shape_strips`); other sections, and every chain with a
    notch, row by row with the waveforms inside (:func:`shape_block`);
 4. per waveform: the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) on the
@@ -53,7 +53,7 @@ from rfpmt.dsp.analysis import (
 )
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.errors import DspValueError
-from rfpmt.dsp.first_order import runs_in_strips, shape_strips
+from rfpmt.dsp.first_order import STRIP, runs_in_strips, shape_strips
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit, tile_words
 from rfpmt.dsp.lanes import LANES, absolute, convert, load, maximum, splat, store
@@ -852,6 +852,7 @@ def fused_chain(
                 q.pre_stop,
                 noise_sums,
                 tile_max,
+                STRIP,
             )
         else:
             shape_block(

@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 from llvmlite import ir
 from numba.core import cgutils, types
+from numba.core.errors import TypingError
 from numba.core.imputils import lower_builtin
 from numba.core.typing.templates import AbstractTemplate, infer_global, signature
 from numba.extending import models, register_model, type_callable
@@ -110,10 +111,19 @@ def _vector_type(context: Any, vector: LaneVector) -> ir.VectorType:
 
 def _width(width: Any) -> int | None:
     """The lanes of a ``width`` argument: :data:`LANES` where it is left out, its value where
-    it is a positive compile-time constant, else None."""
+    it is a compile-time constant, else None (numba then tries its literal, if it has one).
+
+    Raises
+    ------
+    numba.core.errors.TypingError
+        A constant width below 1 (numba reports it in its compile error).
+    """
     if width is None:
         return LANES
-    if isinstance(width, types.IntegerLiteral) and width.literal_value > 0:
+    if isinstance(width, types.IntegerLiteral):
+        if width.literal_value < 1:
+            msg = f"lanes: width={width.literal_value} must be at least 1"
+            raise TypingError(msg)
         return int(width.literal_value)
     return None
 

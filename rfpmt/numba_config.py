@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Final, TypeVar, cast
 
 import numba
+from numba.core import codegen
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -92,6 +93,20 @@ def _package_folder() -> str:
 
 
 _FOLDER: Final = _package_folder() if CACHE else ""
+
+
+def target_has(feature: str) -> bool:
+    """Whether the CPU that numba compiles for has ``feature`` (LLVM's name, ``"avx512f"``).
+
+    That CPU's features are ``NUMBA_CPU_FEATURES`` where it is set, else the host's (as numba
+    reads them, ``NUMBA_ENABLE_AVX`` included). numba's cache keys compiled code by them, so
+    a choice made from them at import (the width of a kernel's vectors) matches the cached
+    code.
+    """
+    features = numba.config.CPU_FEATURES  # type: ignore[attr-defined]
+    if features is None:
+        features = codegen.get_host_cpu_features()  # type: ignore[no-untyped-call]
+    return f"+{feature}" in str(features).split(",")
 
 
 def kernel(*signatures: Any, **options: Any) -> Callable[[F], F]:

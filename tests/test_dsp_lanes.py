@@ -169,3 +169,10 @@ def test_widths_must_be_constants_and_agree() -> None:
         mixed(np.zeros((1, LANES)))
     with pytest.raises(TypingError):
         variable(np.zeros((1, LANES)), 8)
+
+    @numba.njit
+    def empty(array: np.ndarray) -> None:
+        store(array, 0, 0, splat(1.0, np.float64, 0))
+
+    with pytest.raises(TypingError, match=r"width=0 must be at least 1"):
+        empty(np.zeros((1, LANES)))

@@ -82,3 +82,21 @@ def test_no_home_folder_falls_back_to_numbas_own_places(monkeypatch: pytest.Monk
     assert numba_config._package_folder() == ""
     monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere")  # given: no home needed
     assert numba_config._package_folder().startswith("/somewhere/rfpmt-")
+
+
+@pytest.mark.parametrize(
+    ("features", "has", "strip"), [("+avx2,+fma", False, 8), ("+avx2,+fma,+avx512f", True, 16)]
+)
+def test_vector_width_follows_the_features_numba_compiles_for(
+    features: str, has: bool, strip: int
+) -> None:
+    code = (
+        "from rfpmt.numba_config import target_has\n"
+        "from rfpmt.dsp.first_order import STRIP\n"
+        "print(target_has('avx512f'), target_has('avx512'), STRIP)"
+    )
+    env = {**os.environ, "NUMBA_CPU_FEATURES": features}
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    assert result.stdout.split() == [str(has), "False", str(strip)]  # whole names only
