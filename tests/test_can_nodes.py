@@ -210,7 +210,12 @@ def test_nmt_stopped_node_is_silent_and_malformed_nmt_is_ignored(
     with pytest.raises(SdoCommunicationError):
         hv.sdo[0x1017].raw  # noqa: B018
     hv.nmt.state = "OPERATIONAL"
-    hv.nmt.wait_for_heartbeat(timeout=RECV_TIMEOUT)
+    # a heartbeat the node sent before it took the command may still arrive (seen on a slow
+    # machine): the next ones must report the new state
+    deadline = time.monotonic() + RECV_TIMEOUT
+    while (remaining := deadline - time.monotonic()) > 0:
+        if hv.nmt.wait_for_heartbeat(timeout=remaining) == "OPERATIONAL":
+            break
     assert hv.nmt.state == "OPERATIONAL"
     assert hv.sdo[0x1017].raw == 50
 
