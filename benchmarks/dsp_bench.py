@@ -46,7 +46,7 @@ from rfpmt.dsp.analysis import (
     noise_sigma,
 )
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
-from rfpmt.dsp.first_order import STRIP, shape_strips
+from rfpmt.dsp.first_order import shape_strips
 from rfpmt.dsp.hitfinding import active_words, tile_words
 from rfpmt.dsp.rf_removal import MASK_TILE
 from rfpmt.dsp.views import column, row
@@ -254,7 +254,6 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
                     q.pre_stop,
                     noise_sums,
                     tile_max,
-                    STRIP,
                 )
                 continue
             fused.shape_block(

@@ -46,16 +46,17 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba.misc.special import literally
 
 from rfpmt.dsp.errors import DspValueError
 from rfpmt.dsp.lanes import convert, load, maximum, splat, store
 from rfpmt.numba_config import kernel, target_has
 
 STRIP = 16 if target_has("avx512f") else 8
-"""Lanes per strip of :func:`shape_strips` where the caller does not choose: one register of
-float32, 512 bits where numba compiles for AVX-512 (32 registers), else 256 bits (AVX2's 16
-registers, which 16 lanes would overflow).
+"""Lanes per strip of :func:`shape_strips`: one register of float32, 512 bits where numba
+compiles for AVX-512 (32 registers), else 256 bits (AVX2's 16 registers, which 16 lanes would
+overflow). Chosen at import from the CPU features numba compiles for
+(:func:`rfpmt.numba_config.target_has`), by which numba's cache also keys the compiled code;
+a compile-time constant of the kernels (the pure-Python forms read it when they run).
 
 Measured, shaping alone of the default CR-RC^2 (ns per sample): on Zen 1 (AVX2), 0.58 with 8
 lanes against 0.68 with 16; on Zen 4 (AVX-512), 0.34 with 16 against 0.64 with 8 (32 lanes:
@@ -120,10 +121,8 @@ def _cascade(
     sums: npt.NDArray[np.float64],
     tile_max: npt.NDArray[np.floating[Any]],
     m: int,
-    strip: int,
 ) -> None:
-    """:func:`shape_strips` for a cascade of ``m`` stages in strips of ``strip`` lanes (both
-    constants where it is inlined)."""
+    """:func:`shape_strips` for a cascade of ``m`` stages (a constant where it is inlined)."""
     work = yt.dtype.type
     f64 = np.float64
     n = yt.shape[0]
@@ -137,13 +136,13 @@ def _cascade(
     c0 = work(gain * sign * folded[0, 0])
     c1, c2, c3 = work(folded[0, 1]), work(folded[0, 2]), work(folded[0, 3])
     d0, d1, d2, d3 = work(folded[1, 0]), work(folded[1, 1]), work(folded[1, 2]), work(folded[1, 3])
-    zero = splat(0.0, work, strip)
-    lowest = splat(-np.inf, work, strip)
-    for w0 in range(0, width, strip):
-        level = load(pickup, 0, w0, work, strip) * sign_w
-        ca = load(pickup, 1, w0, work, strip) * sign_w
-        cb = load(pickup, 2, w0, work, strip) * sign_w
-        x = load(sample_major, 0, w0, work, strip) - (level + ca * cos_w[0] + cb * sin_w[0])
+    zero = splat(0.0, work, STRIP)
+    lowest = splat(-np.inf, work, STRIP)
+    for w0 in range(0, width, STRIP):
+        level = load(pickup, 0, w0, work, STRIP) * sign_w
+        ca = load(pickup, 1, w0, work, STRIP) * sign_w
+        cb = load(pickup, 2, w0, work, STRIP) * sign_w
+        x = load(sample_major, 0, w0, work, STRIP) - (level + ca * cos_w[0] + cb * sin_w[0])
         x1 = zero  # the input one sample back, then each stage's output one sample back
         u0 = zero
         u1 = zero
@@ -160,7 +159,7 @@ def _cascade(
         for t in range(n):
             # the next input; past the record, the row and basis values beyond it (unused):
             # a choice of index here costs a tenth of the pass
-            following = load(sample_major, t + 1, w0, work, strip) - (
+            following = load(sample_major, t + 1, w0, work, STRIP) - (
                 level + ca * cos_w[t + 1] + cb * sin_w[t + 1]
             )
             # each stage adds its input last: one addition per stage from the input to the
@@ -187,8 +186,8 @@ def _cascade(
                 store(tile_max, j, w0, top)
                 top = lowest
                 if row < pre_stop and t >= pre_start:  # the tile's pre-trigger rows
-                    store(sums, 0, w0, load(sums, 0, w0, f64, strip) + convert(total, f64))
-                    store(sums, 1, w0, load(sums, 1, w0, f64, strip) + convert(square, f64))
+                    store(sums, 0, w0, load(sums, 0, w0, f64, STRIP) + convert(total, f64))
+                    store(sums, 1, w0, load(sums, 1, w0, f64, STRIP) + convert(square, f64))
                     total = zero
                     square = zero
                 row = t + 1
@@ -216,7 +215,6 @@ def shape_strips(
     pre_stop: int,
     sums: npt.NDArray[np.float64],
     tile_max: npt.NDArray[np.floating[Any]],
-    strip: int,
 ) -> None:
     """Subtract the baseline and RF pickup from a transposed raw block and shape it with a
     cascade of first-order stages, strip by strip (the module's description).
@@ -225,20 +223,21 @@ def shape_strips(
     ``H`` the cascade from a zero state, in the working precision (the dtype of ``yt``), with
     the maximum of every lane over each tile of ``tile`` rows (the last one ragged) and the
     sums of ``yt`` and ``yt^2`` over rows ``pre_start:pre_stop`` (per tile in the working
-    precision, then in float64). The strips cover ``width`` rounded up to ``strip`` lanes: every array needs those columns, and the lanes beyond ``width`` are computed too,
+    precision, then in float64). The strips cover ``width`` rounded up to :data:`STRIP`
+    lanes: every array needs those columns, and the lanes beyond ``width`` are computed too,
     from whatever the arrays hold there.
 
     Parameters
     ----------
-    sample_major : ndarray, shape (>= n_samples + 1, >= width up to strip)
+    sample_major : ndarray, shape (>= n_samples + 1, >= width up to STRIP)
         Raw samples, one waveform per column (C order), and at least one row beyond them.
-    yt : ndarray of float32 or float64, shape (n_samples, >= width up to strip)
+    yt : ndarray of float32 or float64, shape (n_samples, >= width up to STRIP)
         Output: the shaped block.
     width : int
         Lanes in use.
     sign : float
         Polarity factor.
-    pickup : ndarray, shape (3, >= width up to strip)
+    pickup : ndarray, shape (3, >= width up to STRIP)
         ``level, ca, cb`` of every lane: baseline plus fitted offset, fitted cosine and sine
         amplitudes (input units, after the sign flip).
     cos_w, sin_w : ndarray, shape (>= n_samples + 1,)
@@ -249,14 +248,10 @@ def shape_strips(
         Rows per tile of ``tile_max`` (>= 1).
     pre_start, pre_stop : int
         Pre-trigger rows of the sums.
-    sums : ndarray of float64, shape (2, >= width up to strip)
+    sums : ndarray of float64, shape (2, >= width up to STRIP)
         Output: the sums of ``yt`` and of ``yt^2`` over the pre-trigger rows.
-    tile_max : ndarray, shape (ceil(n_samples / tile), >= width up to strip)
+    tile_max : ndarray, shape (ceil(n_samples / tile), >= width up to STRIP)
         Output: the maximum of every lane over each tile.
-    strip : int
-        Lanes per strip (:data:`STRIP` suits the CPU), a compile-time constant: numba
-        compiles the kernel for each value (``numba.literally``); below 1, compiling it
-        fails (a ``TypingError`` that names the width).
 
     Raises
     ------
@@ -265,13 +260,12 @@ def shape_strips(
         with too few columns, or ``sample_major`` or the basis without a row beyond the
         record.
     """
-    literally(strip)
-    padded = -(-width // strip) * strip
+    padded = -(-width // STRIP) * STRIP
     columns = min(
         sample_major.shape[1], yt.shape[1], pickup.shape[1], sums.shape[1], tile_max.shape[1]
     )
     if columns < padded:
-        msg = "shape_strips: every array needs width rounded up to strip columns"
+        msg = "shape_strips: every array needs width rounded up to STRIP columns"
         raise DspValueError(msg)
     if min(sample_major.shape[0], cos_w.shape[0], sin_w.shape[0]) <= yt.shape[0]:
         msg = "shape_strips: sample_major and the basis need a row beyond the record"
@@ -288,20 +282,20 @@ def shape_strips(
     if m == 1:
         _cascade(
             sample_major, yt, padded, sign, pickup, cos_w, sin_w, gain, folded, tile,
-            pre_start, pre_stop, sums, tile_max, 1, strip,
+            pre_start, pre_stop, sums, tile_max, 1,
         )  # fmt: skip
     elif m == 2:
         _cascade(
             sample_major, yt, padded, sign, pickup, cos_w, sin_w, gain, folded, tile,
-            pre_start, pre_stop, sums, tile_max, 2, strip,
+            pre_start, pre_stop, sums, tile_max, 2,
         )  # fmt: skip
     elif m == 3:
         _cascade(
             sample_major, yt, padded, sign, pickup, cos_w, sin_w, gain, folded, tile,
-            pre_start, pre_stop, sums, tile_max, 3, strip,
+            pre_start, pre_stop, sums, tile_max, 3,
         )  # fmt: skip
     else:
         _cascade(
             sample_major, yt, padded, sign, pickup, cos_w, sin_w, gain, folded, tile,
-            pre_start, pre_stop, sums, tile_max, 4, strip,
+            pre_start, pre_stop, sums, tile_max, 4,
         )  # fmt: skip

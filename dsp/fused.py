@@ -53,7 +53,7 @@ from rfpmt.dsp.analysis import (
 )
 from rfpmt.dsp.baseline import median_mad
 from rfpmt.dsp.errors import DspValueError
-from rfpmt.dsp.first_order import STRIP, runs_in_strips, shape_strips
+from rfpmt.dsp.first_order import runs_in_strips, shape_strips
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit, tile_words
 from rfpmt.dsp.lanes import LANES, absolute, convert, load, maximum, splat, store
@@ -852,7 +852,6 @@ def fused_chain(
                 q.pre_stop,
                 noise_sums,
                 tile_max,
-                STRIP,
             )
         else:
             shape_block(

@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-from numba.core.errors import TypingError
 from scipy import signal
 
 from rfpmt.dsp import first_order, fused, shaping
@@ -39,19 +38,12 @@ def _block(rng: np.random.Generator, n: int, lanes: int, columns: int) -> np.nda
 @pytest.mark.parametrize("name", CASCADES)
 @pytest.mark.parametrize("work", [np.float32, np.float64])
 @pytest.mark.parametrize(("lanes", "n", "tile"), [(5, 100, 16), (8, 64, 16), (19, 77, 7)])
-@pytest.mark.parametrize("strip", [8, 16])  # 256- and 512-bit registers of float32
 def test_strips_equal_scipy_compiled_and_python(
-    name: str,
-    work: type,
-    lanes: int,
-    n: int,
-    tile: int,
-    strip: int,
-    monkeypatch: pytest.MonkeyPatch,
+    name: str, work: type, lanes: int, n: int, tile: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     stages = CASCADES[name]
     rng = np.random.default_rng(11)
-    columns = -(-lanes // strip) * strip
+    columns = -(-lanes // 16) * 16  # whole strips of 8 and of 16 lanes
     sample_major = _block(rng, n, lanes, columns)
     pickup = np.zeros((3, columns), work)
     pickup[0] = -2000 + rng.normal(0, 1, columns)  # the baseline after the sign flip
@@ -72,18 +64,22 @@ def test_strips_equal_scipy_compiled_and_python(
     # at random over the memory of the slowest pole (1000 samples, its square root ~32):
     # 64 eps; seen 3.7e-7 (float32) and 6.2e-15 (float64) of the largest value
     tolerance = 64 * np.finfo(work).eps * scale
-    pure_python = first_order.shape_strips.py_func
-    for function in (first_order.shape_strips, pure_python):
-        if function is pure_python:  # its loops in Python too (the vectors in numpy)
-            monkeypatch.setattr(first_order, "_cascade", first_order._cascade.py_func)
+    # compiled, in strips of the STRIP of this CPU; in Python (the loops too, the vectors in
+    # numpy), in strips of 8 and 16 lanes (256- and 512-bit registers of float32)
+    runs = [(first_order.shape_strips, first_order.STRIP)]
+    runs += [(first_order.shape_strips.py_func, strip) for strip in (8, 16)]
+    python_cascade = first_order._cascade.py_func
+    for function, strip in runs:
+        if function is not first_order.shape_strips:
+            monkeypatch.setattr(first_order, "_cascade", python_cascade)
+            monkeypatch.setattr(first_order, "STRIP", strip)
         yt = np.full((n, columns), np.nan, work)
         sums = np.full((2, columns), np.nan)
         n_tiles = -(-n // tile)
         tile_max = np.full((n_tiles, columns), np.nan, work)
         function(
-            sample_major, yt, lanes, -1.0, pickup, cos_w, sin_w, stages, tile, *pre, sums,
-            tile_max, strip,
-        )  # fmt: skip
+            sample_major, yt, lanes, -1.0, pickup, cos_w, sin_w, stages, tile, *pre, sums, tile_max
+        )
         np.testing.assert_allclose(yt[:, :lanes], expected, rtol=0, atol=tolerance)
         # tile maxima and pre-trigger sums of the output itself
         for j in range(n_tiles):
@@ -124,7 +120,7 @@ def test_which_cascades_run_in_strips() -> None:
 
 
 def test_shape_strips_rejects_what_it_cannot_run() -> None:
-    n, columns = 32, 8
+    n, columns = 32, first_order.STRIP
     sample_major = np.zeros((n + 1, columns), np.int16)
     yt = np.zeros((n, columns), np.float32)
     pickup = np.zeros((3, columns), np.float32)
@@ -141,21 +137,16 @@ def test_shape_strips_rejects_what_it_cannot_run() -> None:
             "stages": stages,
             "tile": 16,
             "cos_w": basis,
-            "strip": 8,
         }
         args.update(change)
         first_order.shape_strips(
             args["sample_major"], args["yt"], args["width"], -1.0, pickup, args["cos_w"],
-            basis, args["stages"], args["tile"], 0, 8, sums, tile_max, args["strip"],
+            basis, args["stages"], args["tile"], 0, 8, sums, tile_max,
         )  # fmt: skip
 
     run()
-    with pytest.raises(DspValueError, match="strip columns"):
+    with pytest.raises(DspValueError, match="STRIP columns"):
         run(width=columns + 1)
-    with pytest.raises(DspValueError, match="strip columns"):
-        run(strip=16)  # 8 columns
-    with pytest.raises(TypingError, match=r"width=0 must be at least 1"):
-        run(strip=0)  # when compiling
     with pytest.raises(DspValueError, match="1 to MAX_STAGES"):
         run(stages=shaping.crrc_stages(20.0, 0.4, 4, DT))
     with pytest.raises(DspValueError, match="nonzero b0"):
