@@ -973,6 +973,7 @@ def run_fused(
     precision: str,
     lanes: int,
     threads: int,
+    out: tuple[HitSlots, WaveformStatus] | None = None,
 ) -> tuple[HitSlots, WaveformStatus]:
     """Run :func:`fused_chain` on every waveform, blocks spread over ``threads`` threads.
 
@@ -988,6 +989,9 @@ def run_fused(
         Waveforms per block; 0: the default of :func:`block_lanes`.
     threads : int
         Worker threads (>= 1).
+    out : (HitSlots, WaveformStatus), optional
+        Arrays to fill (their first ``n_waveforms`` rows; ``resolved.max_hits`` slots), e.g.
+        reused from a previous call; by default new ones (:func:`~rfpmt.dsp.analysis.allocate`).
 
     Returns
     -------
@@ -996,7 +1000,11 @@ def run_fused(
     """
     work = np.dtype(precision)
     n_waveforms = raw.shape[0]
-    slots, status = allocate(n_waveforms, resolved.max_hits)
+    if out is None:
+        slots, status = allocate(n_waveforms, resolved.max_hits)
+    else:
+        slots, status = out
+        status.flags[:n_waveforms] = 0  # the kernel adds its bits
     if n_waveforms == 0:
         return slots, status
     q = block_params(resolved)

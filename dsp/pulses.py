@@ -55,6 +55,12 @@ pickup amplitude (input units), number of hits, status flags."""
 
 ChainLike = Chain | Mapping[str, Any] | str | os.PathLike[str] | None
 
+FUSED_CHUNK = 8192
+"""Waveforms per pass of the fused kernel in :func:`run_chain`. The hit slots (``max_hits``
+per waveform, 352 bytes at 8) and status arrays of one pass are reused by the next, and only
+the hits found are kept: fresh slots for a batch of 1e5 waveforms were 35 MB of new pages,
+whose faults cost 0.1 to 0.3 ns per sample of system time on a VM (the chain: ~2)."""
+
 
 def _saturation_default(dtype: np.dtype[Any]) -> tuple[float, float]:
     if np.issubdtype(dtype, np.integer):
@@ -192,13 +198,32 @@ def run_chain(
     resolved = resolve(chain, float(dt), raw.shape[1], limits, quantised=quantised)
     if chain.engine == "fused" and chain.fusable:
         workers = threads if threads is not None else chain.threads or default_threads()
-        slots, status = run_fused(raw, resolved, chain.precision, chain.block, workers)
+        pulses, table = _run_fused_chunks(raw, chain, resolved, workers, float(dt))
     else:
         slots, status = run_composable(raw, chain, resolved)
+        pulses, table = pulse_table(slots, status, float(dt)), status_table(status)
     silent = 0
     if resolved.analysis.noise_floor == 0.0:
-        silent = int(np.count_nonzero(~(status.rms_shaped > 0.0)))
-    return pulse_table(slots, status, float(dt)), status_table(status), silent
+        silent = int(np.count_nonzero(~(table["rms_shaped"] > 0.0)))
+    return pulses, table, silent
+
+
+def _run_fused_chunks(
+    raw: npt.NDArray[Any], chain: Chain, resolved: Resolved, workers: int, dt: float
+) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
+    """The pulse and status tables of the fused chain, :data:`FUSED_CHUNK` waveforms at a time
+    into the same hit slots and status arrays."""
+    n_waveforms = raw.shape[0]
+    slots, status = allocate(min(n_waveforms, FUSED_CHUNK), resolved.max_hits)
+    table = np.empty(n_waveforms, dtype=STATUS_DTYPE)
+    pulses = []
+    for first in range(0, n_waveforms, FUSED_CHUNK):
+        last = min(first + FUSED_CHUNK, n_waveforms)
+        chunk = WaveformStatus._make(field[: last - first] for field in status)
+        run_fused(raw[first:last], resolved, chain.precision, chain.block, workers, (slots, chunk))
+        pulses.append(pulse_table(slots, chunk, dt, first))
+        status_table(chunk, table[first:last], first)
+    return (pulses[0] if len(pulses) == 1 else np.concatenate(pulses)), table
 
 
 def warn_silent(silent: int, total: int, stacklevel: int) -> None:
@@ -215,24 +240,28 @@ def warn_silent(silent: int, total: int, stacklevel: int) -> None:
         warnings.warn(msg, DspWarning, stacklevel=stacklevel + 1)
 
 
-def pulse_table(slots: HitSlots, status: WaveformStatus, dt: float) -> npt.NDArray[np.void]:
-    """Compact hit slots into a :data:`PULSE_DTYPE` table (times and charges times ``dt``)."""
+def pulse_table(
+    slots: HitSlots, status: WaveformStatus, dt: float, first: int = 0
+) -> npt.NDArray[np.void]:
+    """Compact hit slots into a :data:`PULSE_DTYPE` table (times and charges times ``dt``);
+    ``first`` is the waveform index of row 0 of ``status``."""
     table = np.empty(int(status.n_hits.sum()), dtype=PULSE_DTYPE)
-    gather_hits(slots, status, dt, table)
+    gather_hits(slots, status, dt, first, table)
     return table
 
 
 @kernel()
 def gather_hits(
-    slots: HitSlots, status: WaveformStatus, dt: float, table: npt.NDArray[np.void]
+    slots: HitSlots, status: WaveformStatus, dt: float, first: int, table: npt.NDArray[np.void]
 ) -> None:
     """Fill ``table`` (:data:`PULSE_DTYPE`, one row per used slot) from the hit slots, in
-    waveform then slot order; compiled, one pass (numpy's masks and fancy indexing of the
-    slot arrays took ~3 % of the whole chain's time)."""
+    waveform then slot order, the waveform indices counted from ``first``; compiled, one pass
+    (numpy's masks and fancy indexing of the slot arrays took ~3 % of the whole chain's
+    time)."""
     k = 0
     for i in range(status.n_hits.shape[0]):
         for h in range(status.n_hits[i]):
-            table[k]["wf"] = i
+            table[k]["wf"] = first + i
             table[k]["time"] = slots.time[i, h] * dt
             table[k]["amplitude"] = slots.amplitude[i, h]
             table[k]["charge"] = slots.charge[i, h] * dt
@@ -240,10 +269,14 @@ def gather_hits(
             k += 1
 
 
-def status_table(status: WaveformStatus) -> npt.NDArray[np.void]:
-    """Per-waveform :data:`STATUS_DTYPE` table."""
-    table = np.empty(status.baseline.shape[0], dtype=STATUS_DTYPE)
-    table["wf"] = np.arange(table.shape[0])
+def status_table(
+    status: WaveformStatus, table: npt.NDArray[np.void] | None = None, first: int = 0
+) -> npt.NDArray[np.void]:
+    """Per-waveform :data:`STATUS_DTYPE` table of ``status``, whose row 0 is waveform
+    ``first``: a new one, or written into ``table`` (as many rows) and returned."""
+    if table is None:
+        table = np.empty(status.baseline.shape[0], dtype=STATUS_DTYPE)
+    table["wf"] = np.arange(first, first + table.shape[0])
     for name in STATUS_DTYPE.names or ():
         if name != "wf":
             table[name] = getattr(status, name)

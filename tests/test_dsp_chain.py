@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from hepunits import MHz, ns
 
-from rfpmt.dsp import find_pulses, synthetic
+from rfpmt.dsp import find_pulses, flags, synthetic
+from rfpmt.dsp import pulses as pulses_module
 from rfpmt.dsp.chain import default_chain_text, load_chain, resolve
 from rfpmt.dsp.errors import ChainConfigError, DspTypeError, DspValueError
 from rfpmt.dsp.pulses import process_waveforms
@@ -137,6 +138,27 @@ def test_fused_and_composable_tiers_agree(extra: dict) -> None:
     single, _ = process_waveforms(raw, DT, {**extra, "block": 16}, threads=3)
     assert np.array_equal(single["wf"], fused["wf"])
     np.testing.assert_allclose(single["time"], fused["time"], atol=1e-5 * ns)
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_fused_passes_over_chunks_give_the_tables_of_one_pass(
+    threads: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a waveform's results depend on it alone: the same tables from one pass and from passes
+    # of 23 waveforms (ragged against blocks of 16) through the same reused hit slots
+    raw, _ = _waves(100)
+    raw[5, 300:310] = np.iinfo(raw.dtype).min  # saturated (SATURATED); no pulse (NO_PULSE)
+    raw[7] = 2000
+    config = {"block": 16}
+    whole, whole_status = process_waveforms(raw, DT, config, threads=threads)
+    monkeypatch.setattr(pulses_module, "FUSED_CHUNK", 23)
+    assert raw.shape[0] > 3 * 23
+    chunked, chunked_status = process_waveforms(raw, DT, config, threads=threads)
+    assert np.array_equal(chunked, whole)
+    assert np.array_equal(chunked_status, whole_status)
+    assert np.array_equal(whole_status["wf"], np.arange(raw.shape[0]))
+    assert whole_status["flags"][7] & flags.NO_PULSE
+    assert np.any(whole["flags"][whole["wf"] == 5] & flags.SATURATED)
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float32])

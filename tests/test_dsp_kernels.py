@@ -682,11 +682,12 @@ def test_pulse_table_equals_masked_slots(rng: np.random.Generator) -> None:
     slots.flags[:] = rng.integers(0, 2**10, (n, max_hits))
     used = np.arange(max_hits)[None, :] < status.n_hits[:, None]
     wf, _ = np.nonzero(used)
-    table = pulse_table(slots, status, dt)
+    first = 1000  # the waveform index of row 0 (a pass of the fused chain over a later chunk)
+    table = pulse_table(slots, status, dt, first)
     python = np.empty(table.shape, PULSE_DTYPE)
-    gather_hits.py_func(slots, status, dt, python)
+    gather_hits.py_func(slots, status, dt, first, python)
     for got in (table, python):
-        np.testing.assert_array_equal(got["wf"], wf)
+        np.testing.assert_array_equal(got["wf"], first + wf)
         np.testing.assert_array_equal(got["time"], slots.time[used] * dt)
         np.testing.assert_array_equal(got["amplitude"], slots.amplitude[used])
         np.testing.assert_array_equal(got["charge"], slots.charge[used] * dt)
