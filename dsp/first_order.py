@@ -26,11 +26,13 @@ The same pass takes the maximum of every lane over each tile of rows (for the hi
 skipping of quiet tiles) and the sums of the output and its square over the pre-trigger rows
 (the shaped noise RMS).
 
-Measured on a 2-core Zen-1 VM (default chain CR-RC^2 in float32, ns per sample): 0.74 for
-subtraction, shaping, tile maxima and sums against 0.86 for the sections row by row
-(:func:`~rfpmt.dsp.fused.shape_block`); the whole chain 2.60 -> 2.47 (blocks of 64
-waveforms, which the strips allow: 2.53 in blocks of 256). Tried, timings of the shaping
-alone: 16 lanes per strip (the states spill out of the 16 registers: 0.68 against 0.58);
+Measured on a 2-core Zen-1 VM (AVX2, strips of 8; default chain CR-RC^2 in float32, ns per
+sample): 0.74 for subtraction, shaping, tile maxima and sums against 0.86 for the sections row
+by row (:func:`~rfpmt.dsp.fused.shape_block`); the whole chain 2.60 -> 2.47 (blocks of 64
+waveforms, which the strips allow: 2.53 in blocks of 256). On a Zen-4 VM (AVX-512) strips of
+16 lanes: the shaping alone 0.64 -> 0.34, the whole chain 2.30 -> 2.07. Tried on Zen 1,
+timings of the shaping alone: 16 lanes per strip (the states spill out of the 16 registers:
+0.68 against 0.58);
 the two sections of ``shape_block`` in registers, their kinds (which coefficients are zero)
 tested in the loop (0.87) or fixed at compile time (0.58, but a compiled loop per pair of
 kinds: 11 s of compiling for 9 pairs); every stage a general biquad (0.85); one pass per

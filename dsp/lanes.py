@@ -7,13 +7,13 @@ keeps in vector registers, so
 sums that run down many rows for a few lanes need no load and store per row: numba's loops
 over the lanes keep such running sums in memory unless their rows are unrolled
 (:func:`rfpmt.dsp.fused.tile_stats`: 0.43 -> 0.34 ns per sample). ``LANES = 16`` float32
-values are one 64-byte cache line, and four 128-bit (or two 256-bit) registers: four
-independent chains of additions.
+values are one 64-byte cache line, and two 256-bit registers (AVX2) or one 512-bit register
+(AVX-512).
 
 Recursions that keep many vectors in registers at once (:mod:`rfpmt.dsp.first_order`) take
-narrower vectors: ``load`` and ``splat`` take an optional ``width`` (a compile-time constant),
-and 8 float32 lanes are one 256-bit register, so that all the states of a cascade fit in the
-16 registers of AVX2 (16 lanes spill them: 0.68 against 0.58 ns per sample).
+vectors of one register: ``load`` and ``splat`` take an optional ``width`` (a compile-time
+constant), 8 float32 lanes with AVX2, so that all the states of a cascade fit in its 16
+registers (16 lanes spill them: 0.68 against 0.58 ns per sample), 16 with AVX-512.
 
 The operations: :func:`load` (with conversion from the array's dtype: integers and floats),
 :func:`store`, :func:`splat`, the operators ``+``, ``-``, ``*`` (vector with vector, or with

@@ -61,8 +61,15 @@ class TestBaseline:
         assert np.all(np.abs(sigma / 2 - 1) < 0.2)
         assert np.all(np.abs(median - 100) < 4 * 2 * 1.25 / math.sqrt(401) + 2 * 10 / 401)
 
-    def test_fused_pre_trigger_stats(self, rng: np.random.Generator) -> None:
-        row = rng.normal(1500, 3, 500).astype(np.float32)
+    @pytest.mark.parametrize("dtype", [np.float32, np.int16, np.uint16, np.int8])
+    def test_fused_pre_trigger_stats(self, rng: np.random.Generator, dtype: type) -> None:
+        if dtype is np.float32:
+            row = rng.normal(1500, 3, 500).astype(np.float32)
+        else:  # ADC codes over the whole range: deviations up to 2^16 - 1, exact integer sums
+            info = np.iinfo(dtype)
+            row = rng.integers(info.min, info.max, 500, endpoint=True).astype(dtype)
+            row[0], row[1] = info.min, info.max
+        assert fused.narrow_integers(row) == (dtype is not np.float32)
         got = fused.pre_trigger_stats(row, 0, 400)
         py = fused.pre_trigger_stats.py_func(row, 0, 400)
         ref = baseline.mean_rms(row[None, :], 0, 400)
