@@ -1,4 +1,4 @@
-"""Vector shuffles that numba cannot write: an 8 x 8 transpose of 16-bit samples.
+"""Instructions that numba cannot write: an 8 x 8 transpose of 16-bit samples, prefetches.
 
 :func:`transpose_tile8` moves an 8 x 8 tile of a row-major array into a sample-major one. In
 compiled code, for 16-bit samples in rows with unit stride, it is eight vector loads, the
@@ -123,3 +123,58 @@ def _transpose_tile8_compiled(src: Any, row: Any, col: Any, dst: Any) -> Any:  #
             _transpose_elementwise(src, row, col, dst)
 
     return shuffled
+
+
+PREFETCH_LINE = 64
+"""Bytes per prefetch of :func:`prefetch_row` (a cache line)."""
+
+
+def prefetch_row(array: npt.NDArray[Any], i: int) -> None:
+    """Ask for row ``i`` of a 2-D array to be brought into the L2 cache, without waiting.
+
+    Compiled: one ``llvm.prefetch`` (x86 ``prefetcht1``) per cache line of the row, which
+    must lie inside the array (not checked); in Python: nothing. For data that a later step
+    reads (the next block's raw waveforms) while the core computes on the current one.
+    """
+
+
+@intrinsic
+def _prefetch_row(typingctx: Any, array: Any, i: Any) -> Any:  # noqa: ARG001
+    """LLVM IR of :func:`prefetch_row`."""
+    if not (isinstance(array, types.Array) and array.ndim == 2 and isinstance(i, types.Integer)):
+        return None
+    signature = types.void(array, types.intp)
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        source = context.make_array(sig.args[0])(context, builder, args[0])
+        intp = context.get_value_type(types.intp)
+        shape = cgutils.unpack_tuple(builder, source.shape, 2)  # type: ignore[no-untyped-call]
+        strides = cgutils.unpack_tuple(builder, source.strides, 2)  # type: ignore[no-untyped-call]
+        start = builder.add(builder.ptrtoint(source.data, intp), builder.mul(args[1], strides[0]))
+        size = builder.mul(shape[1], strides[1])
+        byte = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        prefetch = cgutils.get_or_insert_function(  # type: ignore[no-untyped-call]
+            builder.module,
+            ir.FunctionType(ir.VoidType(), [byte, i32, i32, i32]),
+            "llvm.prefetch.p0",
+        )
+        read, into_l2, data = ir.Constant(i32, 0), ir.Constant(i32, 2), ir.Constant(i32, 1)
+        zero, line = ir.Constant(intp, 0), ir.Constant(intp, PREFETCH_LINE)
+        lines = cgutils.for_range_slice(builder, zero, size, line, intp=intp)
+        with lines as (offset, _):
+            address = builder.inttoptr(builder.add(start, offset), byte)
+            builder.call(prefetch, [address, read, into_l2, data])
+        return context.get_dummy_value()
+
+    return signature, codegen
+
+
+# not ``inline="always"``: numba-IR inlining into fused_chain's inlined analysis loop zeroed
+# its hits (the trouble of rfpmt.dsp.views.column); as a call, LLVM inlines it all the same
+@overload(prefetch_row)
+def _prefetch_row_compiled(array: Any, i: Any) -> Any:  # noqa: ARG001
+    def compiled(array: Any, i: Any) -> None:
+        _prefetch_row(array, i)  # type: ignore[call-arg]  # an intrinsic
+
+    return compiled

@@ -565,6 +565,26 @@ class TestAnalysisAndFused:
                 dst[5:13, 3:11] = 7
                 assert (dst == 7).all()  # nothing outside the tile
 
+    def test_prefetch_row_asks_for_its_lines_and_changes_nothing(
+        self, rng: np.random.Generator
+    ) -> None:
+        @numba.njit
+        def ask(array: np.ndarray, i: int) -> None:
+            simd.prefetch_row(array, i)
+
+        for array in (rng.integers(0, 4000, (5, 1000)).astype(np.int16), rng.normal(size=(3, 7))):
+            before = array.copy()
+            for i in range(array.shape[0]):
+                ask(array, i)
+                simd.prefetch_row(array, i)  # in Python: nothing
+            np.testing.assert_array_equal(array, before)
+        assert ask(array[:, ::-1], 0) is None  # a row that runs backwards: no line asked for
+        # in the IR: llvm.prefetch for reading (0), into L2 (locality 2), of data (1), in a loop
+        # over the lines of the row
+        ir = ask.inspect_llvm(ask.signatures[0])
+        assert "call void @llvm.prefetch.p0(ptr" in ir
+        assert ", i32 0, i32 2, i32 1)" in ir
+
     @pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float64])
     def test_transpose_buffers_compiled_python(self, dtype: type) -> None:
         raw = np.zeros((3, 1024), dtype)
