@@ -33,7 +33,9 @@ def _quiet_canopen() -> Iterator[None]:
 def bus_options() -> Iterator[tuple[list[str], SimulatedCrate]]:
     channel = f"cli-{uuid.uuid4().hex}"
     with simulated_crate(channel, heartbeat_time=20 * ms) as crate:  # wall clock
-        yield ["--interface", "virtual", "--channel", channel], crate
+        # a patient SDO timeout: a VM can hold the simulated crate's thread back for longer than
+        # the default 500 ms (seen once in a fresh-clone CI run: "HV supply did not answer")
+        yield ["--interface", "virtual", "--channel", channel, "--timeout", "5 s"], crate
 
 
 def test_status_json(
@@ -160,8 +162,9 @@ def test_failed_monitor_leaves_no_files(
 
     monkeypatch.setattr(slow_control, "iter_samples", samples_then_silence)
     output, traffic = tmp_path / "sc.h5", tmp_path / "sc.asc"
-    command = ["sc", "monitor", "--period", "20 ms", "--duration", "3 s", "--timeout", "50 ms"]
-    assert main([*command, "--output", str(output), "--traffic", str(traffic), *options]) == 2
+    command = ["sc", "monitor", "--period", "20 ms", "--duration", "3 s"]
+    files = ["--output", str(output), "--traffic", str(traffic)]
+    assert main([*command, *files, *options, "--timeout", "50 ms"]) == 2  # the last --timeout
     assert re.search(r"HV supply \(node 10\) did not answer", capsys.readouterr().err)
     assert list(tmp_path.iterdir()) == []  # neither a partial HDF5 file nor a partial log
 
