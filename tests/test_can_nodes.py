@@ -26,7 +26,8 @@ from rfpmt.firmware_models.can_nodes import (
     simulated_crate,
 )
 
-RECV_TIMEOUT = 0.5  # s; every wait is bounded
+# s; every wait for a frame that must come is bounded, with room for the stalls of a VM
+RECV_TIMEOUT = 2.0
 
 
 @pytest.fixture(autouse=True)
@@ -52,6 +53,8 @@ class Master:
             device: self.network.add_node(node_id, str(eds_path(device)))
             for device, node_id in DEVICE_NODE_IDS.items()
         }
+        for node in self.nodes.values():  # answers that must come (tests of silence set less)
+            node.sdo.RESPONSE_TIMEOUT = RECV_TIMEOUT
         self.raw = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
 
     def start(self) -> None:
