@@ -26,7 +26,7 @@ leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` wavefor
    in the sums (:class:`rfpmt.dsp.analysis.ChargeSource`), or with a notch from its output.
    Meanwhile the next block's raw rows are asked into L2 (:func:`rfpmt.dsp.simd.prefetch_row`,
    one row per waveform analysed), so that its copy in step 1 reads the cache instead of
-   waiting for memory (Zen 4 VM, A/B on 1e5 waveforms: 1.74 -> 1.56 ns per sample).
+   waiting for memory (Zen 4 VM, A/B on 1e5 waveforms: 2.19 -> 1.91 ns per sample).
 
 The kernel releases the GIL; :func:`run_fused` spreads blocks over threads. Results equal the
 composable chain of :mod:`rfpmt.dsp.pulses` to rounding.
@@ -131,8 +131,9 @@ def pre_trigger_stats(row: npt.NDArray[Any], start: int, stop: int) -> tuple[flo
     Sums run relative to the first sample of the window (no cancellation for large offsets).
     For integers of up to 16 bits (ADC codes) they are exact int64 sums (``|d| < 2^16``: 2^31
     squares fit), 57 against 86 ns per 200 int16 samples for float64 sums on Zen 4, whose
-    conversions of int16 cost more than the sums. Else float64 sums that ``fastmath`` lets LLVM reorder into SIMD
-    partial sums. Results equal :func:`rfpmt.dsp.baseline.mean_rms` to rounding.
+    conversions of int16 cost more than the sums. Else float64 sums that ``fastmath`` lets
+    LLVM reorder into SIMD partial sums. Results equal :func:`rfpmt.dsp.baseline.mean_rms` to
+    rounding.
     """
     count = stop - start
     if narrow_integers(row):

@@ -223,9 +223,9 @@ def _run_fused_chunks(
         run_fused(raw[first:last], resolved, chain.precision, chain.block, workers, (slots, chunk))
         pulses.append(pulse_table(slots, chunk, dt, first))
         status_table(chunk, table[first:last], first)
-    if len(pulses) == 1:
-        return pulses[0], table
-    return np.concatenate([np.empty(0, dtype=PULSE_DTYPE), *pulses]), table  # none: no chunks
+    if not pulses:  # no waveforms, no pass
+        return np.empty(0, dtype=PULSE_DTYPE), table
+    return (pulses[0] if len(pulses) == 1 else np.concatenate(pulses)), table
 
 
 def warn_silent(silent: int, total: int, stacklevel: int) -> None:
