@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import os
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -991,6 +991,13 @@ ROW_BLOCK = 256
 the per-row loop overhead of :func:`shape_block` more often (2.60 ns per sample against 2.66
 for 128 and 2.83 for 64 waveforms)."""
 
+PIECES = 4
+"""Pieces of a batch per thread in :func:`run_fused`: a thread that finishes early takes the
+next piece, so a core slowed by another process does not hold the others back at the end of
+the batch, as equal halves did. 2 threads on the 2-vCPU VM, 1e5 waveforms, interleaved runs:
+best 0.82 -> 0.74 and 0.98 -> 0.85 ns/sample (16 and 30 runs; their medians 1.20 -> 1.17 in
+the slower second set)."""
+
 
 def block_lanes(stages: npt.NDArray[np.float64], block: int) -> int:
     """Waveforms per block: ``block``, or for 0 :data:`STRIP_BLOCK` where the shaping runs in
@@ -1015,6 +1022,7 @@ def run_fused(
     lanes: int,
     threads: int,
     out: tuple[HitSlots, WaveformStatus] | None = None,
+    pool: Executor | None = None,
 ) -> tuple[HitSlots, WaveformStatus]:
     """Run :func:`fused_chain` on every waveform, blocks spread over ``threads`` threads.
 
@@ -1033,6 +1041,9 @@ def run_fused(
     out : (HitSlots, WaveformStatus), optional
         Arrays to fill (their first ``n_waveforms`` rows; ``resolved.max_hits`` slots), e.g.
         reused from a previous call; by default new ones (:func:`~rfpmt.dsp.analysis.allocate`).
+    pool : Executor, optional
+        Runs the pieces when ``threads > 1``, e.g. one pool for many calls; by default one of
+        ``threads`` threads made for this call.
 
     Returns
     -------
@@ -1055,10 +1066,12 @@ def run_fused(
     lanes = block_lanes(stages, lanes)
     n_blocks = -(-n_waveforms // lanes)
     threads = max(1, min(threads, n_blocks))
-    per_thread = -(-n_blocks // threads) * lanes
+    # whole blocks; with threads, PIECES per thread, each taken by the next free thread
+    pieces = 1 if threads == 1 else min(n_blocks, threads * PIECES)
+    per_piece = -(-n_blocks // pieces) * lanes
 
     def task(first: int) -> None:
-        last = min(first + per_thread, n_waveforms)
+        last = min(first + per_piece, n_waveforms)
         fused_chain(
             raw,
             q,
@@ -1075,11 +1088,13 @@ def run_fused(
             last,
         )
 
-    starts = range(0, n_waveforms, per_thread)
+    starts = range(0, n_waveforms, per_piece)
     if threads == 1:
         for first in starts:
             task(first)
+    elif pool is not None:
+        list(pool.map(task, starts))
     else:
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            list(pool.map(task, starts))
+        with ThreadPoolExecutor(max_workers=threads) as own:
+            list(own.map(task, starts))
     return slots, status

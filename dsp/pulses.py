@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from typing import Any
 
 import numpy as np
@@ -217,12 +219,14 @@ def _run_fused_chunks(
     slots, status = allocate(min(n_waveforms, FUSED_CHUNK), resolved.max_hits)
     table = np.empty(n_waveforms, dtype=STATUS_DTYPE)
     pulses = []
-    for first in range(0, n_waveforms, FUSED_CHUNK):
-        last = min(first + FUSED_CHUNK, n_waveforms)
-        chunk = WaveformStatus._make(field[: last - first] for field in status)
-        run_fused(raw[first:last], resolved, chain.precision, chain.block, workers, (slots, chunk))
-        pulses.append(pulse_table(slots, chunk, dt, first))
-        status_table(chunk, table[first:last], first)
+    with ThreadPoolExecutor(max_workers=workers) if workers > 1 else nullcontext() as pool:
+        for first in range(0, n_waveforms, FUSED_CHUNK):
+            last = min(first + FUSED_CHUNK, n_waveforms)
+            chunk = WaveformStatus._make(field[: last - first] for field in status)
+            out = (slots, chunk)
+            run_fused(raw[first:last], resolved, chain.precision, chain.block, workers, out, pool)
+            pulses.append(pulse_table(slots, chunk, dt, first))
+            status_table(chunk, table[first:last], first)
     if not pulses:  # no waveforms, no pass
         return np.empty(0, dtype=PULSE_DTYPE), table
     return (pulses[0] if len(pulses) == 1 else np.concatenate(pulses)), table

@@ -6,6 +6,7 @@ import math
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from rfpmt.dsp import find_pulses, flags, synthetic
 from rfpmt.dsp import pulses as pulses_module
 from rfpmt.dsp.chain import default_chain_text, load_chain, resolve
 from rfpmt.dsp.errors import ChainConfigError, DspTypeError, DspValueError
+from rfpmt.dsp.fused import run_fused
 from rfpmt.dsp.pulses import process_waveforms
 
 DT = 0.2 * ns
@@ -159,6 +161,24 @@ def test_fused_passes_over_chunks_give_the_tables_of_one_pass(
     assert np.array_equal(whole_status["wf"], np.arange(raw.shape[0]))
     assert whole_status["flags"][7] & flags.NO_PULSE
     assert np.any(whole["flags"][whole["wf"] == 5] & flags.SATURATED)
+
+
+def test_run_fused_pieces_on_any_pool_fill_the_slots_of_one_thread() -> None:
+    # 25 blocks of 4 in pieces of 3 blocks (the last ragged), taken by 3 threads of a pool
+    # made per call or given for several calls: every slot and status row as one thread's
+    raw, _ = _waves(99)
+    chain = load_chain()
+    resolved = resolve(chain, DT, raw.shape[1], (-32768.0, 32767.0), quantised=True)
+    one = run_fused(raw, resolved, "float32", 4, 1)
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        runs = [
+            run_fused(raw, resolved, "float32", 4, 3),
+            run_fused(raw, resolved, "float32", 4, 3, pool=pool),
+        ]
+    assert int(one[1].n_hits.sum()) >= raw.shape[0]
+    for slots, status in runs:
+        for mine, theirs in zip((*slots, *status), (*one[0], *one[1]), strict=True):
+            assert np.array_equal(mine, theirs, equal_nan=True)
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float32])
