@@ -25,13 +25,7 @@ from rfpmt.dsp.flags import (
     TRUNCATED,
 )
 from rfpmt.dsp.hitfinding import find_hits
-from rfpmt.dsp.timing import (
-    cfd_time,
-    peak_index,
-    peak_value,
-    threshold_crossing,
-    walk_correct,
-)
+from rfpmt.dsp.timing import cfd_at_peak, peak_value, threshold_crossing, walk_correct
 from rfpmt.dsp.views import row as view_row
 from rfpmt.dsp.views import whole
 from rfpmt.numba_config import kernel
@@ -101,10 +95,14 @@ FROM_X = ChargeSource(False, 1.0, 0.0, 0.0, 0.0)
 
 
 class HitSlots(NamedTuple):
-    """Fixed-size hit outputs, arrays of shape ``(n_waveforms, max_hits)``."""
+    """Fixed-size hit outputs, arrays of shape ``(n_waveforms, max_hits)``: the hit intervals
+    ``start:stop`` and the index of their highest shaped sample ``peak``
+    (:func:`~rfpmt.dsp.hitfinding.find_hits`, samples), flags, and the measured time
+    (samples), amplitude and charge."""
 
     start: npt.NDArray[np.int64]
     stop: npt.NDArray[np.int64]
+    peak: npt.NDArray[np.int64]
     flags: npt.NDArray[np.uint32]
     time: npt.NDArray[np.float64]
     amplitude: npt.NDArray[np.float64]
@@ -129,6 +127,7 @@ def borrowed_slots(slots: HitSlots) -> HitSlots:
     return HitSlots(
         whole(slots.start),
         whole(slots.stop),
+        whole(slots.peak),
         whole(slots.flags),
         whole(slots.time),
         whole(slots.amplitude),
@@ -140,6 +139,7 @@ def allocate(n_waveforms: int, max_hits: int) -> tuple[HitSlots, WaveformStatus]
     """Allocate the output arrays for ``n_waveforms`` waveforms of up to ``max_hits`` hits."""
     shape = (n_waveforms, max_hits)
     slots = HitSlots(
+        np.zeros(shape, np.int64),
         np.zeros(shape, np.int64),
         np.zeros(shape, np.int64),
         np.zeros(shape, np.uint32),
@@ -314,6 +314,7 @@ def analyse_waveform(
     n_samples = y.shape[0]
     starts = view_row(slots.start, row)
     stops = view_row(slots.stop, row)
+    peaks = view_row(slots.peak, row)
     flags = view_row(slots.flags, row)
     n, overflow = find_hits(
         y,
@@ -327,19 +328,20 @@ def analyse_waveform(
         starts,
         stops,
         flags,
+        peaks,
     )
     for k in range(n):
         start = starts[k]
         stop = stops[k]
+        peak = peaks[k]
         if p.leading_edge:
-            peak = peak_index(y, start, stop)
             amplitude = peak_value(y, peak, p.parabola)
             threshold = p.le_threshold * sigma
             time, ok = threshold_crossing(y, peak, threshold, p.cubic)
             if ok:
                 time = walk_correct(time, amplitude, threshold, p.walk_coefficient, p.walk_exponent)
         else:
-            time, amplitude, ok = cfd_time(y, start, stop, p.fraction, p.cubic, p.parabola)
+            time, amplitude, ok = cfd_at_peak(y, peak, p.fraction, p.cubic, p.parabola)
         if not ok:
             flags[k] |= TIMING_FAILED
         low = start - p.pre

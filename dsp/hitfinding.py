@@ -110,6 +110,7 @@ def find_hits(
     starts: npt.NDArray[np.int64],
     stops: npt.NDArray[np.int64],
     flags: npt.NDArray[np.uint32],
+    peaks: npt.NDArray[np.int64],
 ) -> tuple[int, bool]:
     """Find the hit intervals of one shaped waveform.
 
@@ -136,6 +137,10 @@ def find_hits(
         (exclusive end; ``n_samples`` when the record ends inside the hit).
     flags : ndarray of uint32, shape (max_hits,)
         Output: ``PILEUP`` and ``TRUNCATED`` bits per hit.
+    peaks : ndarray of int64, shape (max_hits,)
+        Output: index of the maximum of ``y[start:stop]`` (the first one on ties), what
+        :func:`rfpmt.dsp.timing.peak_index` returns, tracked during the scan instead of
+        read again.
 
     Returns
     -------
@@ -152,6 +157,8 @@ def find_hits(
     flag = np.uint32(0)
     peak = 0.0
     valley = 0.0
+    top = 0.0  # the largest sample of the hit, at index top_at
+    top_at = 0
     overflow = False
     t = 0
     one = np.uint64(1)
@@ -171,6 +178,8 @@ def find_hits(
             n -= 1
             start = starts[n]
             flag = flags[n]
+            top_at = peaks[n]
+            top = float(y[np.uint64(top_at)])  # the samples skipped since are below arm
         elif n == capacity:
             overflow = True
             continue
@@ -179,9 +188,14 @@ def find_hits(
             flag = np.uint32(0)
             peak = v
             valley = v
+            top = v
+            top_at = t
         armed = True
         while armed and t < n_samples:  # the hit, from its arming sample to the disarm
             v = float(y[np.uint64(t)])
+            if v > top:
+                top = v
+                top_at = t
             t += 1
             valley = min(valley, v)
             if peak - valley >= prominence and v - valley >= prominence:
@@ -196,11 +210,13 @@ def find_hits(
                 starts[n] = start
                 stops[n] = t - 1
                 flags[n] = flag
+                peaks[n] = top_at
                 n += 1
     if armed:
         starts[n] = start
         stops[n] = n_samples
         flags[n] = flag | TRUNCATED
+        peaks[n] = top_at
         n += 1
     for k in range(1, n):
         if starts[k] - stops[k - 1] < resolution:

@@ -173,7 +173,15 @@ def cfd_time(
     ok : bool
         False when no crossing was found (time is then the peak index).
     """
-    peak = peak_index(y, start, stop)
+    return cfd_at_peak(y, peak_index(y, start, stop), fraction, cubic, parabola)
+
+
+@kernel()
+def cfd_at_peak(
+    y: npt.NDArray[Any], peak: int, fraction: float, cubic: bool, parabola: bool
+) -> tuple[float, float, bool]:
+    """:func:`cfd_time` of the pulse whose highest sample is ``y[peak]`` (known already, e.g.
+    from :func:`rfpmt.dsp.hitfinding.find_hits`): time, amplitude and ok as there."""
     amplitude = peak_value(y, peak, parabola)
     time, ok = threshold_crossing(y, peak, fraction * amplitude, cubic)
     return time, amplitude, ok

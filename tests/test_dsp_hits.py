@@ -21,10 +21,11 @@ def _hits(y: np.ndarray, arm: float, disarm: float, min_gap: int, capacity: int 
     starts = np.zeros(capacity, np.int64)
     stops = np.zeros(capacity, np.int64)
     bits = np.zeros(capacity, np.uint32)
+    peaks = np.zeros(capacity, np.int64)
     n, overflow = find_hits(
-        y, EVERYTHING, y.size, arm, disarm, min_gap, 1e9, 0, starts, stops, bits
+        y, EVERYTHING, y.size, arm, disarm, min_gap, 1e9, 0, starts, stops, bits, peaks
     )
-    return starts[:n], stops[:n], bits[:n], overflow
+    return starts[:n], stops[:n], bits[:n], peaks[:n], overflow
 
 
 @given(
@@ -35,8 +36,10 @@ def _hits(y: np.ndarray, arm: float, disarm: float, min_gap: int, capacity: int 
 )
 def test_hit_intervals(y: np.ndarray, arm: float, hysteresis: float, min_gap: int) -> None:
     disarm = arm - hysteresis
-    starts, stops, bits, overflow = _hits(y, arm, disarm, min_gap, capacity=y.size)
+    starts, stops, bits, peaks, overflow = _hits(y, arm, disarm, min_gap, capacity=y.size)
     assert not overflow
+    # the peak of each hit is the first maximum of its interval, as numpy finds it
+    assert [a + int(np.argmax(y[a:b])) for a, b in zip(starts, stops, strict=True)] == list(peaks)
     # sorted, disjoint, separated by at least min_gap
     assert np.all(starts < stops)
     assert np.all(starts[1:] - stops[:-1] >= max(min_gap, 1))
@@ -61,8 +64,8 @@ def test_hit_intervals(y: np.ndarray, arm: float, hysteresis: float, min_gap: in
     capacity=st.integers(1, 4),
 )
 def test_overflow_keeps_the_first_hits(y: np.ndarray, capacity: int) -> None:
-    all_starts, all_stops, _, _ = _hits(y, 6.0, 3.0, 2, capacity=y.size)
-    starts, stops, _, overflow = _hits(y, 6.0, 3.0, 2, capacity=capacity)
+    all_starts, all_stops, _, _, _ = _hits(y, 6.0, 3.0, 2, capacity=y.size)
+    starts, stops, _, _, overflow = _hits(y, 6.0, 3.0, 2, capacity=capacity)
     assert overflow == (all_starts.size > capacity)
     assert np.array_equal(starts, all_starts[:capacity])
     assert np.array_equal(stops, all_stops[:capacity])
@@ -73,7 +76,7 @@ def test_noisy_tail_is_one_hit() -> None:
     y = np.zeros(200)
     y[50:60] = 40.0
     y[60:100] = 5.0 + 3.0 * np.sin(np.arange(40) * 1.3)  # crosses arm = 5 many times
-    starts, stops, _, _ = _hits(y, 5.0, 1.0, 5)
+    starts, stops, _, _, _ = _hits(y, 5.0, 1.0, 5)
     assert starts.size == 1
     assert starts[0] == 50
     assert stops[0] == 100
@@ -182,10 +185,22 @@ def test_tile_skipping_finds_the_same_hits(
         starts = np.zeros(8, np.int64)
         stops = np.zeros(8, np.int64)
         bits = np.zeros(8, np.uint32)
+        peaks = np.zeros(8, np.int64)
         n, overflow = find_hits(
-            y, bounds, size, arm, arm - hysteresis, min_gap, prominence, 3, starts, stops, bits
+            y,
+            bounds,
+            size,
+            arm,
+            arm - hysteresis,
+            min_gap,
+            prominence,
+            3,
+            starts,
+            stops,
+            bits,
+            peaks,
         )
-        results.append((n, overflow, starts[:n].tolist(), stops[:n].tolist(), bits[:n].tolist()))
+        results.append((n, overflow, *(a[:n].tolist() for a in (starts, stops, bits, peaks))))
     assert results[0] == results[1]
 
 

@@ -371,6 +371,7 @@ class TestHitFinding:
         y[300:305] += 8
         everything = np.ones(1, np.uint64)
         out = [np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.uint32)]
+        out.append(np.zeros(4, np.int64))
         ref = [a.copy() for a in out]
         got = hitfinding.find_hits(y, everything, 500, 5.0, 2.0, 10, 6.0, 20, *out)
         py = hitfinding.find_hits.py_func(y, everything, 500, 5.0, 2.0, 10, 6.0, 20, *ref)
@@ -387,6 +388,7 @@ class TestHitFinding:
         hitfinding.active_words(tiles[:, None], np.array([5.0]), 1, words)
         assert int(words[0, 0]).bit_count() == np.count_nonzero(tiles >= 5.0) >= 1
         a = [np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.uint32)]
+        a.append(np.zeros(4, np.int64))
         b = [x.copy() for x in a]
         c = [x.copy() for x in a]
         n_tiled = hitfinding.find_hits(y, words[:, 0], 16, 5.0, 2.0, 10, 6.0, 20, *a)
