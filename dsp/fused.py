@@ -129,21 +129,26 @@ def pre_trigger_stats(row: npt.NDArray[Any], start: int, stop: int) -> tuple[flo
     """Mean and standard deviation (``n - 1``) of ``row[start:stop]``, vectorised sums.
 
     Sums run relative to the first sample of the window (no cancellation for large offsets).
-    For integers of up to 16 bits (ADC codes) they are exact int64 sums (``|d| < 2^16``: 2^31
-    squares fit), 57 against 86 ns per 200 int16 samples for float64 sums on Zen 4, whose
-    conversions of int16 cost more than the sums. Else float64 sums that ``fastmath`` lets
-    LLVM reorder into SIMD partial sums. Results equal :func:`rfpmt.dsp.baseline.mean_rms` to
-    rounding.
+    For integers of up to 16 bits (ADC codes) they are exact int64 sums of the int32
+    differences and of their 64-bit products (``|d| < 2^16``: 2^31 squares fit). Else float64
+    sums that ``fastmath`` lets LLVM reorder into SIMD partial sums. Results equal
+    :func:`rfpmt.dsp.baseline.mean_rms` to rounding. The loops index with unsigned integers:
+    with signed ones, LLVM did not vectorise them (a test for a negative index at every
+    sample). Zen 4, 200 int16 samples of a row in L1: 207 ns signed, 84 ns unsigned (float64
+    sums: 91 ns); the whole chain, interleaved runs, 1.59 -> 1.44 ns per sample.
     """
     count = stop - start
+    # unsigned indices: no tests for negative ones, which kept LLVM from vectorising
+    begin = np.uint64(start)
+    end = np.uint64(stop)
     if narrow_integers(row):
-        first = np.int64(row[start])
+        first = np.int32(row[start])
         n1 = np.int64(0)
         n2 = np.int64(0)
-        for t in range(start, stop):
-            d = np.int64(row[t]) - first
-            n1 += d
-            n2 += d * d
+        for t in range(begin, end):
+            d = np.int32(row[t]) - first
+            n1 += np.int64(d)
+            n2 += np.int64(d) * np.int64(d)  # 32 x 32 -> 64-bit products
         ref = float(first)
         s1 = float(n1)
         s2 = float(n2)
@@ -151,7 +156,7 @@ def pre_trigger_stats(row: npt.NDArray[Any], start: int, stop: int) -> tuple[flo
         ref = float(row[start])
         s1 = 0.0
         s2 = 0.0
-        for t in range(start, stop):
+        for t in range(begin, end):
             deviation = float(row[t]) - ref
             s1 += deviation
             s2 += deviation * deviation

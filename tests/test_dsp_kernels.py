@@ -70,12 +70,13 @@ class TestBaseline:
             row = rng.integers(info.min, info.max, 500, endpoint=True).astype(dtype)
             row[0], row[1] = info.min, info.max
         assert fused.narrow_integers(row) == (dtype is not np.float32)
-        got = fused.pre_trigger_stats(row, 0, 400)
-        py = fused.pre_trigger_stats.py_func(row, 0, 400)
-        ref = baseline.mean_rms(row[None, :], 0, 400)
-        # fastmath reorders the float64 sums: agreement to rounding of ~1e-12 per term
-        np.testing.assert_allclose(got, py, rtol=1e-8)
-        np.testing.assert_allclose(got, [ref[0][0], ref[1][0]], rtol=1e-8)
+        for start, stop in ((0, 400), (37, 500)):  # from the first sample, and to the last
+            got = fused.pre_trigger_stats(row, start, stop)
+            py = fused.pre_trigger_stats.py_func(row, start, stop)
+            ref = baseline.mean_rms(row[None, :], start, stop)
+            # fastmath reorders the float64 sums: agreement to rounding of ~1e-12 per term
+            np.testing.assert_allclose(got, py, rtol=1e-8)
+            np.testing.assert_allclose(got, [ref[0][0], ref[1][0]], rtol=1e-8)
 
 
 class TestShaping:
