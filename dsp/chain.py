@@ -14,7 +14,9 @@ with the ``"auto"`` noise floor of :func:`quantisation_floor` for integer record
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import math
 import os
 import tomllib
@@ -167,6 +169,14 @@ def default_chain_text() -> str:
     return resources.files("rfpmt.dsp").joinpath("default_chain.toml").read_text()
 
 
+@functools.cache
+def _default_tables() -> dict[str, Any]:
+    """The built-in chain parsed, once per process (parsing it took 0.5 ms, most of a
+    :func:`find_pulses <rfpmt.dsp.pulses.find_pulses>` call on one waveform); callers get
+    deep copies (:func:`load_chain`)."""
+    return tomllib.loads(default_chain_text())
+
+
 def load_chain(config: Chain | Mapping[str, Any] | str | os.PathLike[str] | None = None) -> Chain:
     """Validate a chain configuration merged over the defaults.
 
@@ -187,7 +197,7 @@ def load_chain(config: Chain | Mapping[str, Any] | str | os.PathLike[str] | None
     """
     if isinstance(config, Chain):
         return config
-    defaults = tomllib.loads(default_chain_text())
+    defaults = copy.deepcopy(_default_tables())  # the merged tables become Chain.source
     if config is None:
         given: Mapping[str, Any] = {}
     elif isinstance(config, Mapping):

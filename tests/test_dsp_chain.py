@@ -35,6 +35,18 @@ def test_default_chain_values() -> None:
     assert "612.25 MHz" in default_chain_text()
 
 
+def test_default_tables_are_parsed_once_and_copied() -> None:
+    # the built-in tables are parsed once per process; every chain gets its own copy, so a
+    # caller who edits a chain's source tables does not change the next default chain
+    first = load_chain()
+    first.source["rf"]["threshold"] = 99.0
+    first.source["shaping"].append({"type": "trapezoid"})
+    again = load_chain()
+    assert again.source["rf"]["threshold"] == 5.0
+    assert len(again.source["shaping"]) == 1
+    assert again == load_chain({"rf": {"threshold": 5.0}})
+
+
 @pytest.mark.parametrize(
     ("config", "match"),
     [
