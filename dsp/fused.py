@@ -999,9 +999,10 @@ for 128 and 2.83 for 64 waveforms)."""
 PIECES = 4
 """Pieces of a batch per thread in :func:`run_fused`: a thread that finishes early takes the
 next piece, so a core slowed by another process does not hold the others back at the end of
-the batch, as equal halves did. 2 threads on the 2-vCPU VM, 1e5 waveforms, interleaved runs:
-best 0.82 -> 0.74 and 0.98 -> 0.85 ns/sample (16 and 30 runs; their medians 1.20 -> 1.17 in
-the slower second set)."""
+the batch, as equal halves would (two single-thread processes side by side on the 2-vCPU VM:
+1.32 and 1.71 ns/sample). Each piece is a call with its own set-up (~50 us). 2 threads, 1e5
+waveforms, in one process, 20 interleaved rounds: 1, 2 and 4 pieces per thread gave medians of
+1.43, 1.48 and 1.44 ns/sample, the same within the VM's noise."""
 
 
 def block_lanes(stages: npt.NDArray[np.float64], block: int) -> int:
