@@ -208,7 +208,7 @@ def _read_chunk(
         rows = values[: stop - start]
         group["values"].read_direct(rows, np.s_[start:stop])
         return (rows, *(group[key][start:stop] for key in ("event", "channel", "t0", "dt")))
-    except (OSError, KeyError, ValueError, TypeError) as error:
+    except (OSError, KeyError, ValueError) as error:
         msg = (
             f"{source.filename}: /waveforms rows {start}:{stop} cannot be read "
             f"(truncated or damaged file): {error}"
