@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 import os
 from concurrent.futures import Executor, ThreadPoolExecutor
+from contextlib import nullcontext
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -1098,9 +1099,7 @@ def run_fused(
     if threads == 1:
         for first in starts:
             task(first)
-    elif pool is not None:
-        list(pool.map(task, starts))
     else:
-        with ThreadPoolExecutor(max_workers=threads) as own:
-            list(own.map(task, starts))
+        with nullcontext(pool) if pool is not None else ThreadPoolExecutor(threads) as runner:
+            list(runner.map(task, starts))
     return slots, status

@@ -581,7 +581,9 @@ class TestAnalysisAndFused:
                 ask(array, i)
                 simd.prefetch_row(array, i)  # in Python: nothing
             np.testing.assert_array_equal(array, before)
-        assert ask(array[:, ::-1], 0) is None  # a row that runs backwards: no line asked for
+        # a row that runs backwards (negative stride) compiles and runs: its byte count is
+        # negative, so no line is asked for (a prefetch never faults, so this checks only that)
+        assert ask(array[:, ::-1], 0) is None
         # in the IR: llvm.prefetch for reading (0), into L2 (locality 2), of data (1), in a loop
         # over the lines of the row
         ir = ask.inspect_llvm(ask.signatures[0])
