@@ -12,17 +12,29 @@ monitor, a CLI command) share one bus without any CAN hardware:
   ``< frame ID SECONDS.MICROSECONDS DATAHEX >``, like a SocketCAN socket that does not receive its
   own frames.
 
-Malformed commands are dropped (and counted in :attr:`SocketcandBroker.dropped`). The broker
-binds to a loopback address only. Each client is served by a thread of its own (named
-``socketcand-client-PORT`` after the client's port) that ends, and is forgotten, when the
-client disconnects; the counters are updated under the broker's lock, so they are exact with
-any number of concurrent clients.
+Sharing: nothing one client does can stall the others. Each client has a bounded queue of
+outgoing text and a writer thread of its own; forwarding a frame only appends it to the
+queues. A client that stops reading fills its queue (or a send to it blocks for longer than
+``send_timeout``) and is dropped, with a warning in the log (:attr:`SocketcandBroker.slow_drops`).
+At most ``max_clients`` are connected at once; one more is told ``< error ... >`` and
+closed (:attr:`SocketcandBroker.refused`). The broker binds to a loopback address only.
+
+Frames for a client that has just entered raw mode are queued at once and sent after its
+first command, or :data:`HANDSHAKE_HOLD_OFF` after the ``< ok >`` if it sends nothing: the
+client has then read the ``< ok >``, which python-can's handshake compares verbatim, so no
+frame arrives glued to it, and no frame is lost meanwhile.
+
+Malformed commands are dropped (and counted in :attr:`SocketcandBroker.dropped`). Each client
+is served by two threads (named ``socketcand-client-PORT`` and ``socketcand-writer-PORT`` after
+the client's port) that end, and are forgotten, when the client disconnects; the counters are
+updated under the broker's lock, so they are exact with any number of concurrent clients.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import queue
 import re
 import socket
 import threading
@@ -32,31 +44,44 @@ from types import TracebackType
 from typing import Final, Self
 
 from rfpmt.firmware_models.can_bus import DEFAULT_HOST, check_loopback
+from rfpmt.firmware_models.errors import FirmwareValueError
 
 logger = logging.getLogger(__name__)
 
 _SEND = re.compile(r"^< send ([0-9A-Fa-f]{1,8}) ([0-9A-Fa-f]) ((?:[0-9A-Fa-f]{1,2} )*) ?>$")
 _OPEN = re.compile(r"^< open (\S+) >$")
-#: a new client receives frames only after this hold-off (s), so that no frame can arrive glued
-#: to the ``< ok >`` that python-can's handshake compares verbatim
+#: longest wait (s) after the raw-mode ``< ok >`` before frames go to a client that sends
+#: nothing (one that sends has read the ``< ok >``, and gets its frames at once)
 HANDSHAKE_HOLD_OFF: Final[float] = 0.05
 _MAX_COMMAND = 200
+_CLOSE: Final = object()  # end of a client's queue
 
 
 class _Client:
-    def __init__(self, connection: socket.socket) -> None:
-        self.connection = connection
-        self.bus: str | None = None
-        self.ready_at = float("inf")
-        self.send_lock = threading.Lock()
+    """One connection: its bus, raw-mode state and the bounded queue of its writer."""
 
-    def send_text(self, text: str) -> bool:
+    def __init__(self, connection: socket.socket, name: str, queue_size: int) -> None:
+        self.connection = connection
+        self.name = name
+        self.bus: str | None = None
+        self.raw = False  # in raw mode: receives frames
+        self.spoke = threading.Event()  # sent a command after entering raw mode
+        self.outgoing: queue.Queue[str | object] = queue.Queue(queue_size)
+
+    def offer(self, text: str) -> bool:
+        """Queue text for the writer; False if the queue is full."""
         try:
-            with self.send_lock:
-                self.connection.sendall(text.encode("ascii"))
-        except OSError:
+            self.outgoing.put_nowait(text)
+        except queue.Full:
             return False
         return True
+
+    def hang_up(self) -> None:
+        """End both directions: the reader and the writer thread return."""
+        with contextlib.suppress(OSError):
+            self.connection.shutdown(socket.SHUT_RDWR)
+        with contextlib.suppress(queue.Full):
+            self.outgoing.put_nowait(_CLOSE)
 
 
 class SocketcandBroker:
@@ -65,9 +90,19 @@ class SocketcandBroker:
     Parameters
     ----------
     host : str
-        Loopback address to bind (default ``127.0.0.1``).
+        Loopback address to bind (default ``127.0.0.1``; any other address is refused).
     port : int
         TCP port; 0 picks a free one (read it back from :attr:`port`).
+    max_clients : int
+        Most clients connected at once (>= 1).
+    queue_size : int
+        Most messages waiting to be sent to one client (>= 1); a client whose queue is full
+        is dropped.
+    send_timeout : float
+        Longest time (s, > 0) one send to a client may block before the client is dropped.
+    send_buffer : int
+        Kernel send buffer of each connection (bytes, >= 4096), so that a client that stops
+        reading is noticed after a bounded amount of traffic.
 
     Attributes
     ----------
@@ -75,11 +110,47 @@ class SocketcandBroker:
         Frames forwarded (each counted once, however many clients receive it).
     dropped : int
         Malformed commands dropped.
+    slow_drops : int
+        Clients dropped because they did not keep up.
+    refused : int
+        Connections refused because ``max_clients`` were connected.
+
+    Raises
+    ------
+    ConfigError
+        If ``host`` is not a loopback address.
+    FirmwareValueError
+        For a limit outside its range.
     """
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = 0) -> None:
+    def __init__(
+        self,
+        host: str = DEFAULT_HOST,
+        port: int = 0,
+        *,
+        max_clients: int = 64,
+        queue_size: int = 4096,
+        send_timeout: float = 1.0,
+        send_buffer: int = 65536,
+    ) -> None:
         self.host = check_loopback(host)
-        self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        for name, value, low in (
+            ("max_clients", max_clients, 1),
+            ("queue_size", queue_size, 1),
+            ("send_buffer", send_buffer, 4096),
+        ):
+            if value < low:
+                msg = f"{name}={value!r} must be an integer >= {low}"
+                raise FirmwareValueError(msg)
+        if not send_timeout > 0:
+            msg = f"send_timeout={send_timeout!r} s must be > 0"
+            raise FirmwareValueError(msg)
+        self.max_clients = max_clients
+        self.queue_size = queue_size
+        self.send_timeout = send_timeout
+        self.send_buffer = send_buffer
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self._server = socket.socket(family, socket.SOCK_STREAM)
         self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._server.bind((host, port))
         self.port: int = self._server.getsockname()[1]
@@ -90,6 +161,8 @@ class SocketcandBroker:
         self._stopping = threading.Event()
         self.frames = 0
         self.dropped = 0
+        self.slow_drops = 0
+        self.refused = 0
 
     def start(self) -> SocketcandBroker:
         """Start accepting clients in a background thread."""
@@ -103,9 +176,9 @@ class SocketcandBroker:
 
     @property
     def connections(self) -> int:
-        """Number of clients connected now (each has one serving thread)."""
+        """Number of clients connected now."""
         with self._lock:
-            return len(self._serving)
+            return len(self._clients)
 
     def stop(self) -> None:
         """Close every connection and the listening socket, and join the threads."""
@@ -113,9 +186,7 @@ class SocketcandBroker:
         with self._lock:
             clients = list(self._clients)
         for client in clients:
-            with contextlib.suppress(OSError):
-                client.connection.shutdown(socket.SHUT_RDWR)
-            client.connection.close()
+            client.hang_up()
         if self._accepting is not None:
             self._accepting.join(timeout=2.0)  # then no client thread is added any more
         with self._lock:
@@ -145,30 +216,83 @@ class SocketcandBroker:
                 continue
             except OSError:
                 return
-            connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            client = _Client(connection)
-            thread = threading.Thread(
-                target=self._serve,
-                args=(client,),
-                name=f"socketcand-client-{address[1]}",
-                daemon=True,
+            self._admit(connection, address[1])
+
+    def _admit(self, connection: socket.socket, port: int) -> None:
+        with self._lock:
+            full = len(self._clients) >= self.max_clients
+            if full:
+                self.refused += 1
+        if full:
+            logger.warning(
+                "socketcand broker: refused a client (port %d): %d clients connected",
+                port,
+                self.max_clients,
             )
-            with self._lock:
-                self._clients.append(client)
-                self._serving.add(thread)
+            connection.settimeout(self.send_timeout)
+            with contextlib.suppress(OSError):
+                connection.sendall(f"< error {self.max_clients} clients connected >".encode())
+            connection.close()
+            return
+        connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        connection.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, self.send_buffer)
+        connection.settimeout(self.send_timeout)
+        client = _Client(connection, f"port {port}", self.queue_size)
+        threads = [
+            threading.Thread(target=target, args=(client,), name=name, daemon=True)
+            for target, name in (
+                (self._serve, f"socketcand-client-{port}"),
+                (self._write, f"socketcand-writer-{port}"),
+            )
+        ]
+        with self._lock:
+            self._clients.append(client)
+            self._serving.update(threads)
+        client.offer("< hi >")
+        for thread in threads:
             thread.start()
+
+    def _forget(self, client: _Client) -> None:
+        with self._lock:
+            if client in self._clients:
+                self._clients.remove(client)
+            self._serving.discard(threading.current_thread())
 
     def _serve(self, client: _Client) -> None:
         try:
-            if client.send_text("< hi >"):
-                for command in _commands(client.connection, self._stopping):
-                    self._handle(client, command)
+            for command in _commands(client.connection, self._stopping):
+                self._handle(client, command)
         finally:
-            with self._lock:
-                if client in self._clients:
-                    self._clients.remove(client)
-                self._serving.discard(threading.current_thread())
+            self._forget(client)
+            client.hang_up()
+
+    def _write(self, client: _Client) -> None:
+        try:
+            while (item := client.outgoing.get()) is not _CLOSE:
+                text = str(item)
+                if text.startswith("< frame") and not client.spoke.is_set():
+                    client.spoke.wait(HANDSHAKE_HOLD_OFF)
+                    client.spoke.set()
+                try:
+                    client.connection.sendall(text.encode("ascii"))
+                except TimeoutError:
+                    self._drop_slow(client, f"a send blocked for {self.send_timeout:g} s")
+                    return
+                except OSError:
+                    return
+        finally:
+            self._forget(client)
+            client.hang_up()
             client.connection.close()
+
+    def _drop_slow(self, client: _Client, why: str) -> None:
+        with self._lock:
+            if client not in self._clients:
+                return
+            self._clients.remove(client)
+            self.slow_drops += 1
+        logger.warning("socketcand broker: dropped the client on %s: %s", client.name, why)
+        client.hang_up()
 
     def _handle(self, client: _Client, command: str) -> None:
         if client.bus is None:
@@ -177,12 +301,14 @@ class SocketcandBroker:
                 self._count_dropped()
                 return
             client.bus = match.group(1)
-            client.send_text("< ok >")
+            client.offer("< ok >")
             return
         if command == "< rawmode >":
-            client.send_text("< ok >")
-            client.ready_at = time.monotonic() + HANDSHAKE_HOLD_OFF
+            client.offer("< ok >")
+            client.raw = True
             return
+        if client.raw:
+            client.spoke.set()
         frame = _parse_send(command)
         if frame is None:
             self._count_dropped()
@@ -199,12 +325,11 @@ class SocketcandBroker:
         with self._lock:
             self.frames += 1
             receivers = [
-                c
-                for c in self._clients
-                if c is not sender and c.bus == sender.bus and c.ready_at <= time.monotonic()
+                c for c in self._clients if c is not sender and c.bus == sender.bus and c.raw
             ]
         for client in receivers:
-            client.send_text(text)
+            if not client.offer(text):
+                self._drop_slow(client, f"it stopped reading ({self.queue_size} messages queued)")
 
 
 def _parse_send(command: str) -> tuple[str, bytes] | None:
@@ -226,7 +351,6 @@ def _parse_send(command: str) -> tuple[str, bytes] | None:
 def _commands(connection: socket.socket, stopping: threading.Event) -> Iterator[str]:
     """Yield the ``< ... >`` commands received on a connection until it closes."""
     buffer = ""
-    connection.settimeout(0.2)
     while not stopping.is_set():
         try:
             chunk = connection.recv(4096)

@@ -24,6 +24,7 @@ from typing import Final
 import can
 
 from rfpmt.errors import ConfigError
+from rfpmt.firmware_models.errors import BusUnavailableError
 
 INTERFACES: Final[tuple[str, ...]] = ("virtual", "socketcand", "socketcan")
 DEFAULT_HOST: Final[str] = "127.0.0.1"
@@ -80,8 +81,9 @@ def open_bus(
     Raises
     ------
     ConfigError
-        For an unknown interface, a non-loopback host, a port outside 1-65535, or no broker
-        listening there.
+        For an unknown interface, a non-loopback host or a port outside 1-65535.
+    BusUnavailableError
+        If no socketcand broker listens at ``host:port`` (a ``ConnectionError``).
     """
     if interface == "virtual":
         return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -97,7 +99,7 @@ def open_bus(
                 f"no socketcand broker at {host}:{port} ({error}); start one with "
                 f"'rfpmt sc simulate --interface socketcand --port {port}'"
             )
-            raise ConfigError(msg) from error
+            raise BusUnavailableError(msg) from error
         return can.Bus(interface="socketcand", channel=channel, host=host, port=port)
     if interface == "socketcan":
         return can.Bus(interface="socketcan", channel=channel)

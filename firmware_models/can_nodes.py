@@ -12,18 +12,26 @@ A :class:`DeviceNode` is a :class:`canopen.LocalNode` whose behaviour follows Ci
 * NMT: boot-up message, then PRE-OPERATIONAL with heartbeat (object 0x1017). Start, stop,
   pre-operational, reset node (power-on values) and reset communication are obeyed. A STOPPED
   node answers no SDO and sends no PDO or EMCY; only OPERATIONAL nodes process PDOs.
-* SDO: expedited and segmented transfers. Set values (writable objects 0x2000-0x5FFF) are
-  accepted only in OPERATIONAL (else abort 0x08000022). Writes are checked against the EDS:
-  read-only 0x06010002, unknown object 0x06020000 / sub-index 0x06090011, wrong length
-  0x06070010, NaN 0x06090030, above ``HighLimit`` 0x06090031, below ``LowLimit`` 0x06090032, and
-  refused by the device in its present state 0x08000022 (e.g. HV on while interlocked). Frames
-  that are not 8 bytes long are ignored.
+* SDO: expedited, segmented and block-upload transfers (block download is refused with
+  0x05040001), on the default channel and on :data:`SDO_CHANNELS` additional server channels
+  (objects 0x1201 ff., identifiers from :func:`sdo_channel_cob_ids`), one per client program,
+  each with its own transfer state. The detector's ratings (the model's
+  ``configuration_indices``, e.g. HV 0x2030-0x2033) are accepted only in PRE-OPERATIONAL, the
+  other set values (writable objects 0x2000-0x5FFF) only in OPERATIONAL (else abort
+  0x08000022). Writes are checked against the EDS: read-only 0x06010002, unknown object
+  0x06020000 / sub-index 0x06090011, wrong length 0x06070010, NaN 0x06090030, above
+  ``HighLimit`` 0x06090031, below ``LowLimit`` 0x06090032; then against the limits the device
+  holds (above a rating 0x06090031, a rating below the present value 0x06090032); and refused
+  by the device in its present state 0x08000022 (e.g. HV on while interlocked). Frames that are
+  not 8 bytes long are ignored.
 * PDO: the mappings and COB-IDs are fixed by the EDS; the transmission type is writable. A TPDO
   of type n (1-240) goes out on every n-th SYNC. An RPDO of type 254/255 is applied at once, of
   type 0-240 at the next SYNC, through the same checks as an SDO write; a refused value applies
   nothing and sends EMCY 0x6320, a wrong length EMCY 0x8210.
-* EMCY on device events (HV trip 0x2310, interlock 0x9000, PLL unlock 0xFF10; 0x0000 when the
-  error register 0x1001 clears).
+* EMCY on device events (HV trip 0x2310, interlock 0x9000, MCP group held a channel 0xFF20, PLL
+  unlock 0xFF10; 0x0000 when the error register 0x1001 clears). Every EMCY carries the error
+  register, in which the node's own errors (0x8210, 0x6320) latch, and is entered in the
+  pre-defined error field 0x1003 (newest first; write 0 to sub-index 0 to clear both).
 
 :func:`simulated_crate` runs the three nodes on a bus; the environment's interlock chain is wired
 to the HV supply's interlock input as a cable would be.
@@ -51,13 +59,28 @@ import can
 import canopen
 from canopen.nmt import NmtSlave
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable, datatypes
-from canopen.sdo.constants import EXPEDITED, NO_MORE_DATA, SDO_STRUCT, SIZE_SPECIFIED
+from canopen.sdo.constants import (
+    BLOCK_SIZE_SPECIFIED,
+    BLOCK_TRANSFER_RESPONSE,
+    CRC_SUPPORTED,
+    END_BLOCK_TRANSFER,
+    EXPEDITED,
+    INITIATE_BLOCK_TRANSFER,
+    NO_MORE_BLOCKS,
+    NO_MORE_DATA,
+    RESPONSE_BLOCK_UPLOAD,
+    SDO_STRUCT,
+    SIZE_SPECIFIED,
+    START_BLOCK_UPLOAD,
+)
 from canopen.sdo.exceptions import SdoAbortedError
 from canopen.sdo.server import SdoServer
 from hepunits import ms, s
 
 from rfpmt.firmware_models.can_bus import DEFAULT_CHANNEL, DEFAULT_HOST, DEFAULT_PORT, open_bus
 from rfpmt.firmware_models.can_devices import (
+    EMCY_RESET,
+    ERROR_GENERIC,
     Clock,
     DeviceModel,
     Environment,
@@ -65,6 +88,7 @@ from rfpmt.firmware_models.can_devices import (
     Number,
     ObjectKey,
     RfDriver,
+    SetValueLimitError,
     SimulatedClock,
     WallClock,
 )
@@ -79,6 +103,8 @@ SYNC_COB_ID: Final[int] = 0x80
 NOTIFIER_CYCLE: Final[float] = 0.05
 
 ABORT_COMMAND: Final[int] = 0x05040001
+ABORT_BLOCK_SIZE: Final[int] = 0x05040002
+ABORT_SEQUENCE: Final[int] = 0x05040003
 ABORT_READ_ONLY: Final[int] = 0x06010002
 ABORT_LENGTH: Final[int] = 0x06070010
 ABORT_SUBINDEX: Final[int] = 0x06090011
@@ -86,12 +112,67 @@ ABORT_RANGE: Final[int] = 0x06090030
 ABORT_TOO_HIGH: Final[int] = 0x06090031
 ABORT_TOO_LOW: Final[int] = 0x06090032
 ABORT_STATE: Final[int] = 0x08000022
+ABORT_NO_DATA: Final[int] = 0x08000024
 
 EMCY_PDO_LENGTH: Final[int] = 0x8210
 EMCY_PARAMETER: Final[int] = 0x6320
+#: error register bit 4 (CiA 301): communication error
+ERROR_COMMUNICATION: Final[int] = 0x10
+#: length of the pre-defined error field 0x1003 (EMCY history, newest first)
+ERROR_HISTORY: Final[int] = 8
+#: segment payload of SDO block and segmented transfers (bytes)
+SEGMENT: Final[int] = 7
+
+#: additional SDO server channels of every node (CiA 301 objects 0x1201 to 0x1200 + SDO_CHANNELS)
+SDO_CHANNELS: Final[int] = 16
+#: bit position of the channel number in the 29-bit CAN identifiers of the additional channels
+SDO_CHANNEL_SHIFT: Final[int] = 16
+#: COB-ID object bit 29 (CiA 301): the CAN identifier is a 29-bit (extended) one
+COB_ID_EXTENDED: Final[int] = 0x20000000
 
 _MODELS: Final[dict[str, type[DeviceModel]]] = {"hv": HvSupply, "rf": RfDriver, "env": Environment}
 _SECTION: Final = re.compile(r"^([0-9A-Fa-f]{4})(?:sub([0-9A-Fa-f]+))?$")
+
+
+def sdo_channel_cob_ids(node_id: int, channel: int) -> tuple[int, int]:
+    """CAN identifiers of SDO server channel ``channel`` of node ``node_id``.
+
+    Channel 0 is the default SDO of the predefined connection set (0x600 + node ID from the
+    client, 0x580 + node ID from the server, 11-bit identifiers). Channel ``k`` = 1 to
+    :data:`SDO_CHANNELS` is the additional SDO server of object 0x1200 + k; CiA 301 gives those
+    no predefined identifiers, and this project allocates 29-bit (extended) identifiers that
+    clash with nothing of the predefined set: the default pair with ``k`` in bits 16-22,
+    ``(k << 16) | (0x600 + node ID)`` and ``(k << 16) | (0x580 + node ID)`` (channel 3 of node
+    10: 0x3060A and 0x3058A). The EDS objects 0x1201 ff. hold the same values as COB-IDs (with
+    the 29-bit frame flag, bit 29).
+
+    Parameters
+    ----------
+    node_id : int
+        CANopen node ID, 1-127.
+    channel : int
+        SDO channel, 0 to :data:`SDO_CHANNELS`.
+
+    Returns
+    -------
+    tuple of int
+        ``(client_to_server, server_to_client)`` CAN identifiers, as python-can's
+        ``arbitration_id`` and ``canopen.RemoteNode.add_sdo(rx_cobid, tx_cobid)`` take them
+        (an identifier above 0x7FF goes out as an extended frame).
+
+    Raises
+    ------
+    FirmwareValueError
+        For a node ID outside 1-127 or a channel outside 0 to :data:`SDO_CHANNELS`.
+    """
+    if not 1 <= node_id <= 127:
+        msg = f"node_id={node_id!r} is not a CANopen node ID; use 1-127"
+        raise FirmwareValueError(msg)
+    if not 0 <= channel <= SDO_CHANNELS:
+        msg = f"channel={channel!r} is not an SDO channel; use 0-{SDO_CHANNELS}"
+        raise FirmwareValueError(msg)
+    base = channel << SDO_CHANNEL_SHIFT
+    return base | (0x600 + node_id), base | (0x580 + node_id)
 
 
 def eds_path(device: str) -> Path:
@@ -113,7 +194,8 @@ def eds_path(device: str) -> Path:
 def eds_limits(device: str) -> dict[ObjectKey, tuple[Number | None, Number | None]]:
     """``LowLimit``/``HighLimit`` of every object of an EDS that has one, as numbers.
 
-    canopen's EDS reader skips limits of REAL32/REAL64 objects; this reads them all.
+    canopen's EDS reader takes a limit only if ``int(text, 0)`` reads it, so it skips the
+    fractional limits of REAL32/REAL64 objects (0.1, 1e-09); this reads them all.
     """
     parser = configparser.RawConfigParser(inline_comment_prefixes=(";",))
     parser.optionxform = str  # type: ignore[assignment,method-assign]
@@ -243,12 +325,22 @@ def device_defaults(od: canopen.ObjectDictionary) -> dict[ObjectKey, Number]:
 
 
 class _DeviceSdoServer(SdoServer):
-    """canopen's SDO server, made strict: NMT gating, frame length, checks at initiate."""
+    """canopen's SDO server, made strict (NMT gating, frame length, checks at initiate), with
+    SDO block upload (CiA 301 7.2.4.3.13 ff.).
 
-    def __init__(self, node: DeviceNode, node_id: int) -> None:
-        super().__init__(0x600 + node_id, 0x580 + node_id, node)
+    Parameters
+    ----------
+    node : DeviceNode
+        The node whose object dictionary it serves.
+    node_id, channel : int
+        Node ID and SDO channel (identifiers from :func:`sdo_channel_cob_ids`).
+    """
+
+    def __init__(self, node: DeviceNode, node_id: int, channel: int) -> None:
+        super().__init__(*sdo_channel_cob_ids(node_id, channel), node)
         self._index = 0
         self._subindex = 0
+        self._block: _BlockUpload | None = None
 
     def on_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self._node.nmt.state == "STOPPED" or len(data) != 8:
@@ -259,6 +351,7 @@ class _DeviceSdoServer(SdoServer):
         command, index, subindex = SDO_STRUCT.unpack_from(request)
         self._index, self._subindex = index, subindex
         self._buffer = None
+        self._block = None  # a new transfer ends any block upload in progress
         obj = self._node._find_object(index, subindex)
         if not obj.writable:
             raise SdoAbortedError(ABORT_READ_ONLY)
@@ -287,7 +380,92 @@ class _DeviceSdoServer(SdoServer):
 
     def abort(self, abort_code: int = 0x08000000) -> None:
         self._buffer = None
+        self._block = None
         super().abort(abort_code)
+
+    def request_aborted(self, data: bytearray) -> None:
+        self._block = None
+        super().request_aborted(data)
+
+    def block_upload(self, data: bytearray) -> None:
+        subcommand = data[0] & 0x03
+        block = self._block
+        if subcommand == INITIATE_BLOCK_TRANSFER:
+            self._init_block_upload(data)
+        elif block is None or subcommand != block.expected:
+            raise SdoAbortedError(ABORT_COMMAND)
+        elif subcommand == START_BLOCK_UPLOAD:
+            self._send_block(block)
+        elif subcommand == BLOCK_TRANSFER_RESPONSE:
+            self._acknowledged(block, ackseq=data[1], blksize=data[2])
+        else:  # END_BLOCK_TRANSFER from the client: done
+            self._block = None
+
+    def _init_block_upload(self, request: bytearray) -> None:
+        command, index, subindex = SDO_STRUCT.unpack_from(request)
+        self._index, self._subindex = index, subindex
+        self._block = None
+        blksize, threshold = request[4], request[5]
+        if not 1 <= blksize <= 127:
+            raise SdoAbortedError(ABORT_BLOCK_SIZE)
+        payload = bytes(self._node.get_data(index, subindex, check_readable=True))
+        if not payload:
+            raise SdoAbortedError(ABORT_NO_DATA)
+        if len(payload) <= threshold:  # protocol switch: the client accepts a plain upload
+            self.init_upload(request)
+            return
+        crc = bool(command & CRC_SUPPORTED)
+        self._block = _BlockUpload(payload, blksize, crc)
+        response = bytearray(8)
+        flags = RESPONSE_BLOCK_UPLOAD | BLOCK_SIZE_SPECIFIED | (CRC_SUPPORTED if crc else 0)
+        SDO_STRUCT.pack_into(response, 0, flags, index, subindex)
+        struct.pack_into("<L", response, 4, len(payload))
+        self.send_response(response)
+
+    def _send_block(self, block: _BlockUpload) -> None:
+        block.sent = min(block.blksize, -(-(len(block.payload) - block.position) // SEGMENT))
+        for seqno in range(1, block.sent + 1):
+            start = block.position + (seqno - 1) * SEGMENT
+            chunk = block.payload[start : start + SEGMENT]
+            last = start + SEGMENT >= len(block.payload)
+            self.send_response(
+                bytes([seqno | (NO_MORE_BLOCKS if last else 0)]) + chunk.ljust(7, b"\0")
+            )
+        block.expected = BLOCK_TRANSFER_RESPONSE
+
+    def _acknowledged(self, block: _BlockUpload, ackseq: int, blksize: int) -> None:
+        if ackseq > block.sent:
+            raise SdoAbortedError(ABORT_SEQUENCE)
+        if not 1 <= blksize <= 127:
+            raise SdoAbortedError(ABORT_BLOCK_SIZE)
+        block.position = min(len(block.payload), block.position + ackseq * SEGMENT)
+        block.blksize = blksize
+        if block.position < len(block.payload):  # more to send, or segments to repeat
+            self._send_block(block)
+            return
+        unused = -len(block.payload) % SEGMENT
+        crc = 0
+        if block.crc:
+            calculator = self.crc_cls()
+            calculator.process(block.payload)
+            crc = calculator.final()
+        response = bytearray(8)
+        command = RESPONSE_BLOCK_UPLOAD | unused << 2 | END_BLOCK_TRANSFER
+        struct.pack_into("<BH", response, 0, command, crc)
+        self.send_response(response)
+        block.expected = END_BLOCK_TRANSFER
+
+
+@dataclass
+class _BlockUpload:
+    """State of one SDO block upload: the data, what the client acknowledged, what comes next."""
+
+    payload: bytes
+    blksize: int
+    crc: bool
+    position: int = 0  # bytes acknowledged by the client
+    sent: int = 0  # segments sent in the present block
+    expected: int = START_BLOCK_UPLOAD  # client subcommand expected next
 
 
 class _DeviceNmt(NmtSlave):
@@ -325,7 +503,13 @@ class DeviceNode(canopen.LocalNode):
         self.device = device
         self.clock = clock
         self.model: DeviceModel = _MODELS[device](device_defaults(od))
-        self.sdo = _DeviceSdoServer(self, node_id)
+        self.sdo = _DeviceSdoServer(self, node_id, 0)
+        #: the additional SDO servers, channel k at index k - 1 (objects 0x1201 ff.)
+        self.sdo_channels = [
+            _DeviceSdoServer(self, node_id, channel) for channel in range(1, SDO_CHANNELS + 1)
+        ]
+        self._error_history: list[int] = []
+        self._latched_errors = 0
         self.nmt = _DeviceNmt(node_id, self)
         self._write_callbacks = [self._on_write, self.nmt.on_write]
         self.add_read_callback(self._on_read)
@@ -341,6 +525,9 @@ class DeviceNode(canopen.LocalNode):
 
     def associate_network(self, network: canopen.Network) -> None:
         super().associate_network(network)
+        for server in self.sdo_channels:
+            server.network = network
+            network.subscribe(server.rx_cobid, server.on_request)
         network.subscribe(SYNC_COB_ID, self._on_sync)
         for pdo, callback in zip(self.rpdos, self._rpdo_callbacks, strict=True):
             network.subscribe(pdo.cob_id, callback)
@@ -350,6 +537,9 @@ class DeviceNode(canopen.LocalNode):
             return
         self.nmt.stop_heartbeat()
         self.network.unsubscribe(SYNC_COB_ID, self._on_sync)
+        for server in self.sdo_channels:
+            self.network.unsubscribe(server.rx_cobid, server.on_request)
+            server.network = canopen.network._UNINITIALIZED_NETWORK
         for pdo, callback in zip(self.rpdos, self._rpdo_callbacks, strict=True):
             self.network.unsubscribe(pdo.cob_id, callback)
         super().remove_network()
@@ -368,6 +558,8 @@ class DeviceNode(canopen.LocalNode):
             self.sync_count = 0
         if application:
             self.data_store.clear()
+            self._error_history.clear()
+            self._latched_errors = 0
             self.model.reset()
         else:
             for index in [i for i in self.data_store if i < 0x2000]:
@@ -382,24 +574,39 @@ class DeviceNode(canopen.LocalNode):
             raise SdoAbortedError(ABORT_SUBINDEX)
         return super()._find_object(index, subindex)  # type: ignore[no-any-return]
 
+    @property
+    def error_register(self) -> int:
+        """Error register (object 0x1001): the model's bits and the node's latched ones."""
+        return self.model.error_register | self._latched_errors
+
     def _on_read(self, index: int, subindex: int, od: ODVariable, **_: Any) -> Number | None:
         if index == 0x1001:
-            return self.model.error_register
+            return self.error_register
+        if index == 0x1003:
+            if subindex == 0:
+                return len(self._error_history)
+            if subindex > len(self._error_history):
+                raise SdoAbortedError(ABORT_NO_DATA)
+            return self._error_history[subindex - 1]
         if index in self.model.indices and not _is_count(od):
             return self.model.read_at(self.clock.now(), index, subindex)
         return None
 
     def check_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> object:
-        """Validate a write against the EDS and the NMT state; return the decoded value.
+        """Validate a write (EDS range, NMT state, the device's limits); return the value.
 
         Raises
         ------
         canopen.SdoAbortedError
-            With the CiA 301 abort code of the first check that fails.
+            With the CiA 301 abort code of the first check that fails: the EDS range, then
+            the NMT state (ratings in PRE-OPERATIONAL only, other set values in OPERATIONAL
+            only), then the limits the device holds and its present state
+            (:meth:`DeviceModel.check`: 0x06090031/0x06090032, 0x08000022).
         """
         value = od.decode_raw(data)
         code = None
-        if isinstance(value, float) and math.isnan(value):
+        nan = isinstance(value, float) and math.isnan(value)
+        if nan or (index == 0x1003 and value != 0):  # 0x1003: only 0 (clear the history)
             code = ABORT_RANGE
         elif isinstance(value, int | float) and od.max is not None and value > od.max:
             code = ABORT_TOO_HIGH
@@ -408,18 +615,36 @@ class DeviceNode(canopen.LocalNode):
         if code is not None:
             self.model.refuse_input(index, subindex)
             raise SdoAbortedError(code)
-        if index in MANUFACTURER_RANGE and self.nmt.state != "OPERATIONAL":
+        if index in self.model.configuration_indices:
+            if self.nmt.state != "PRE-OPERATIONAL":
+                raise SdoAbortedError(ABORT_STATE)
+        elif index in MANUFACTURER_RANGE and self.nmt.state != "OPERATIONAL":
             raise SdoAbortedError(ABORT_STATE)
+        if isinstance(value, int | float):
+            try:
+                self.model.check(index, subindex, value)
+            except SetValueLimitError as error:
+                logger.info("node %d refused 0x%04X:%d: %s", self.id, index, subindex, error)
+                self.model.refuse_input(index, subindex)
+                raise SdoAbortedError(_limit_abort(error)) from error
+            except DeviceStateError as error:
+                logger.info("node %d refused 0x%04X:%d: %s", self.id, index, subindex, error)
+                raise SdoAbortedError(ABORT_STATE) from error
         return value
 
     def _on_write(self, index: int, subindex: int, od: ODVariable, data: bytes, **_: Any) -> None:
         value = self.check_write(index, subindex, od, data)
+        if index == 0x1003:
+            self._clear_errors()
         if index in self.model.indices and isinstance(value, int | float):
             try:
                 self.model.write_at(self.clock.now(), index, subindex, value)
             except DeviceStateError as error:
                 logger.info("node %d refused 0x%04X:%d: %s", self.id, index, subindex, error)
                 raise SdoAbortedError(ABORT_STATE) from error
+            except SetValueLimitError as error:  # the model moved on since check_write
+                logger.info("node %d refused 0x%04X:%d: %s", self.id, index, subindex, error)
+                raise SdoAbortedError(_limit_abort(error)) from error
 
     # -- PDO, SYNC, EMCY ---------------------------------------------------------------------------
 
@@ -469,8 +694,31 @@ class DeviceNode(canopen.LocalNode):
             self._on_emcy(EMCY_PARAMETER, bytes([pdo.number]))
 
     def _on_emcy(self, code: int, data: bytes) -> None:
+        """Send an EMCY with the present error register; note it in the error field 0x1003."""
+        if code in (EMCY_PDO_LENGTH, EMCY_PARAMETER):  # the node's own errors latch
+            self._latched_errors |= ERROR_GENERIC
+            if code == EMCY_PDO_LENGTH:
+                self._latched_errors |= ERROR_COMMUNICATION
+        if code == EMCY_RESET:
+            if self.error_register != 0:
+                return  # the model's errors cleared, the node's latched ones not yet
+        else:
+            self._error_history.insert(0, code | (data[0] << 16 if data else 0))
+            del self._error_history[ERROR_HISTORY:]
         if self.has_network() and self.nmt.state != "STOPPED":
-            self.emcy.send(code, self.model.error_register, data)
+            self.emcy.send(code, self.error_register, data)
+
+    def _clear_errors(self) -> None:
+        """Written 0 to 0x1003:0: forget the history and the latched errors."""
+        self._error_history.clear()
+        latched, self._latched_errors = self._latched_errors, 0
+        if latched and self.error_register == 0:
+            self._on_emcy(EMCY_RESET, b"")
+
+
+def _limit_abort(error: SetValueLimitError) -> int:
+    """CiA 301 abort code of a value beyond a limit the device holds."""
+    return ABORT_TOO_HIGH if error.too_high else ABORT_TOO_LOW
 
 
 def _is_count(od: ODVariable) -> bool:

@@ -19,6 +19,10 @@ class CorruptPacketError(DataFileError, FirmwareModelError):
     """A raw data stream is truncated or corrupt; the message gives the byte offset."""
 
 
+class BusUnavailableError(FirmwareModelError, ConnectionError):
+    """A CAN bus cannot be reached (no socketcand broker listening at the address)."""
+
+
 class FirmwareWarning(RfpmtWarning):
     """A soft firmware-model problem (e.g. a FIFO overflow that drops data by design)."""
 

@@ -28,7 +28,8 @@ Packets (bits, 63 = most significant; the top nibble is the packet type)
     sub-type ``0x4`` (word ``0x44``): ``47..16`` the low 32 bits of the 48-bit global clock
     (25 ns); sub-type ``0x5`` (``0x45``): ``31..16`` its high 16 bits; ``15..0`` the SPIDR time
     of the readout in both.
-``0x5``, ``0x7`` control words (SPIDR packet ids, end of readout, shutter): kept raw.
+``0x5``, ``0x7`` control words
+    SPIDR packet ids, end of readout, shutter: kept raw.
 
 Any other type (including ``0xA``, the frame-mode count packet, not produced in data-driven
 mode) is corrupt input and raises :class:`~rfpmt.firmware_models.errors.CorruptPacketError`

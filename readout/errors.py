@@ -35,6 +35,10 @@ class NodeTimeoutError(SlowControlError, TimeoutError):
     """A device did not answer in time, or its heartbeat stopped."""
 
 
+class SlowControlProtocolError(SlowControlError, ConnectionError):
+    """A peer broke the protocol: an SDO response that answers another request, a bad greeting."""
+
+
 class TrappedLightError(ReadoutValueError):
     """No Cherenkov light leaves the radiator: it is totally internally reflected at the window."""
 

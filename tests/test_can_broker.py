@@ -13,25 +13,21 @@ import sys
 import threading
 import time
 import weakref
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import can
 import pytest
 from hepunits import kilovolt, ms, s, volt
 
+from rfpmt.cli import main
 from rfpmt.errors import ConfigError
 from rfpmt.firmware_models.can_broker import HANDSHAKE_HOLD_OFF, SocketcandBroker
 from rfpmt.firmware_models.can_bus import check_loopback, open_bus
-from rfpmt.readout.slow_control import SlowControl
+from rfpmt.firmware_models.errors import BusUnavailableError, FirmwareValueError
+from rfpmt.readout.errors import SlowControlProtocolError
+from rfpmt.readout.slow_control import SlowControl, quiet_socketcand_parser
 
-
-@pytest.fixture(autouse=True)
-def _quiet_canopen() -> Iterator[None]:
-    logger = logging.getLogger("canopen")
-    level = logger.level
-    logger.setLevel(logging.WARNING)
-    yield
-    logger.setLevel(level)
+pytestmark = pytest.mark.usefixtures("quiet_canopen")
 
 
 def _recv_text(sock: socket.socket, timeout: float = 1.0) -> str:
@@ -232,5 +228,163 @@ def test_crate_in_another_process_through_the_broker() -> None:
 
 def test_no_broker_is_a_clear_error() -> None:
     port = _free_port()
-    with pytest.raises(ConfigError, match=f"no socketcand broker at 127.0.0.1:{port}"):
+    with pytest.raises(BusUnavailableError, match=f"no socketcand broker at 127.0.0.1:{port}"):
         open_bus("socketcand", port=port)
+
+
+def test_no_broker_is_a_runtime_failure(capsys: pytest.CaptureFixture[str]) -> None:
+    # nothing listens: a device that cannot be reached is exit 1, not a usage error
+    port = _free_port()
+    assert main(["sc", "status", "--port", str(port), "--timeout", "200 ms"]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"rfpmt: error: no socketcand broker at 127.0.0.1:{port}")
+
+
+def _raw_frames(sock: socket.socket, wanted: int, timeout: float = 5.0) -> int:
+    """Count ``< frame`` messages read from a raw client until ``wanted`` or the timeout."""
+    sock.settimeout(timeout)
+    text, deadline = "", time.monotonic() + timeout
+    while text.count("< frame") < wanted and time.monotonic() < deadline:
+        chunk = sock.recv(65536).decode("ascii")
+        if not chunk:
+            break
+        text += chunk
+    return text.count("< frame")
+
+
+def test_a_client_that_stops_reading_is_dropped_and_logged(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    frames = 5000
+    with SocketcandBroker(queue_size=64, send_buffer=4096) as broker:
+        slow = socket.socket()
+        slow.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # fills after a few frames
+        slow.connect(("127.0.0.1", broker.port))
+        slow.settimeout(1)
+        assert slow.recv(4096) == b"< hi >"
+        slow.sendall(b"< open can0 >")
+        assert slow.recv(4096) == b"< ok >"
+        slow.sendall(b"< rawmode >")
+        assert slow.recv(4096) == b"< ok >"
+        sender, reader = _open_raw(broker.port, "can0"), _open_raw(broker.port, "can0")
+        batch = "".join(f"< send 123 1 {n:X} >" for n in range(50)).encode()
+        with caplog.at_level(logging.WARNING, logger="rfpmt.firmware_models.can_broker"):
+            received = 0
+            for _ in range(frames // 50):  # in batches that fit the reader's queue
+                sender.sendall(batch)
+                received += _raw_frames(reader, 50)
+            # the others get every frame although one client reads none of them
+            assert received == frames
+            assert _wait_until(lambda: broker.slow_drops == 1)
+        assert "dropped the client on port" in caplog.text
+        assert broker.connections == 2
+        for sock in (slow, sender, reader):
+            sock.close()
+
+
+def test_connections_are_capped() -> None:
+    with SocketcandBroker(max_clients=2) as broker:
+        first, second = _open_raw(broker.port, "can0"), _open_raw(broker.port, "can0")
+        with socket.create_connection(("127.0.0.1", broker.port), timeout=1) as third:
+            assert _recv_text(third) == "< error 2 clients connected >"
+            assert _recv_text(third) == ""  # and closed
+        assert broker.refused == 1
+        with pytest.raises(SlowControlProtocolError, match="greeted b'< error 2 clients"):
+            SlowControl.connect("socketcand", port=broker.port)
+        first.close()
+        assert _wait_until(lambda: broker.connections == 1)
+        with _open_raw(broker.port, "can0"):  # a place is free again
+            assert broker.connections == 2
+        second.close()
+
+
+def test_frames_right_after_the_handshake_are_kept() -> None:
+    with SocketcandBroker() as broker:
+        sender = _open_raw(broker.port, "can0")
+        listener = _open_raw(broker.port, "can0")  # read its '< ok >' alone, sent nothing
+        sender.sendall(b"< send 181 2 1 2 >")  # at once, inside the hold-off
+        assert _raw_frames(listener, 1) == 1  # queued and delivered, not dropped
+        listener.sendall(b"< send 182 0  >")  # a client that speaks gets its frames at once
+        assert _raw_frames(sender, 1) == 1
+        sender.close()
+        listener.close()
+
+
+def test_only_loopback_is_bound() -> None:
+    with pytest.raises(ConfigError, match=r"host='0\.0\.0\.0' is not a loopback address"):
+        SocketcandBroker(host="0.0.0.0")
+    with SocketcandBroker(host="::1") as broker, _open_raw_v6(broker.port):
+        assert _wait_until(lambda: broker.connections == 1)
+
+
+def _open_raw_v6(port: int) -> socket.socket:
+    sock = socket.create_connection(("::1", port), timeout=1)
+    assert _recv_text(sock) == "< hi >"
+    return sock
+
+
+def test_broker_limits_are_checked() -> None:
+    with pytest.raises(FirmwareValueError, match="max_clients=0 must be an integer >= 1"):
+        SocketcandBroker(max_clients=0)
+    with pytest.raises(FirmwareValueError, match=r"send_timeout=0 s must be > 0"):
+        SocketcandBroker(send_timeout=0)
+
+
+def test_status_against_a_silent_peer_fails_within_its_timeout(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # a TCP listener that accepts (the kernel does, from its backlog) and never says a word
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(8)
+        port = silent.getsockname()[1]
+        command = ["sc", "status", "--interface", "socketcand", "--port", str(port)]
+        status: list[int] = []
+        runner = threading.Thread(
+            target=lambda: status.append(main([*command, "--timeout", "300 ms"]))
+        )
+        runner.start()
+        runner.join(timeout=20)  # python-can alone waits for ever
+        assert not runner.is_alive()
+    assert status == [1]
+    err = capsys.readouterr().err
+    expected = f"the socketcand peer at 127.0.0.1:{port} did not greet within 300 ms"
+    assert err.splitlines() == [f"rfpmt: error: {expected}"]
+
+
+def test_a_peer_that_is_not_a_broker_is_a_clear_error() -> None:
+    with socket.socket() as peer:
+        peer.bind(("127.0.0.1", 0))
+        peer.listen(8)
+        port = peer.getsockname()[1]
+
+        def greet_wrongly() -> None:
+            connection, _ = peer.accept()
+            with connection:
+                connection.sendall(b"SSH-2.0-OpenSSH\r\n")
+
+        thread = threading.Thread(target=greet_wrongly)
+        thread.start()
+        error = rf"127.0.0.1:{port} is not a socketcand broker: it greeted b'SSH-2.0"
+        with pytest.raises(SlowControlProtocolError, match=error):
+            SlowControl.connect("socketcand", port=port, timeout=300 * ms)
+        thread.join(timeout=5)
+        assert not thread.is_alive()
+
+
+def test_incomplete_message_warnings_are_debug_records(caplog: pytest.LogCaptureFixture) -> None:
+    quiet_socketcand_parser()
+    quiet_socketcand_parser()  # idempotent: one filter
+    logger = logging.getLogger("can.interfaces.socketcand.socketcand")
+    assert len(logger.filters) == 1
+    with caplog.at_level(logging.DEBUG, logger=logger.name):
+        logger.warning("Got incomplete message => waiting for more data")
+        logger.warning("Could not parse ascii message: < junk >")
+    assert [(r.levelno, r.getMessage()[:14]) for r in caplog.records] == [
+        (logging.DEBUG, "Got incomplete"),
+        (logging.WARNING, "Could not pars"),
+    ]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger=logger.name):  # debug not wanted: dropped
+        logger.warning("Got incomplete message => waiting for more data")
+    assert caplog.records == []

@@ -57,45 +57,47 @@ def test_trip_after_trip_time_then_latched_until_cleared() -> None:
     mcp_out = hv.channel_number("MCP-out")
     for index, value in [
         (dev.HV_VOLTAGE_SET, 2000.0),
-        (dev.HV_RAMP_RATE, 500.0),
+        (dev.HV_RAMP_RATE, 100.0),
         (dev.HV_TRIP_CURRENT, 5.0),
         (dev.HV_TRIP_TIME, 100),
         (dev.HV_COMMAND, 1),
     ]:
         hv.write_at(0.0, index, mcp_out, value)
-    # 200 MOhm load: I > 5 uA once V > 1000 V, i.e. from t = 2 s; trip 100 ms later
-    hv.advance_to(2.1 * s - 2 * STEP)
+    # 200 MOhm load: I > 5 uA once V > 1000 V, i.e. from t = 10 s; trip 100 ms later
+    hv.advance_to(10.1 * s - 2 * STEP)
     assert hv.read(dev.HV_STATUS, mcp_out) & dev.HV_LIMIT
     assert not hv.read(dev.HV_STATUS, mcp_out) & dev.HV_TRIP
     assert log == []
-    hv.advance_to(2.1 * s + 2 * STEP)
+    hv.advance_to(10.1 * s + 2 * STEP)
     status = hv.read(dev.HV_STATUS, mcp_out)
     assert status & dev.HV_TRIP
     assert not status & dev.HV_ON
     assert log == [(dev.EMCY_OVER_CURRENT, bytes([mcp_out]))]
     assert hv.error_register & dev.ERROR_CURRENT
-    v_trip = 1050.0  # 2.1 s at 500 V/s
+    v_trip = 1010.0  # 10.1 s at 100 V/s
     # exponential discharge with the 50 ms load time constant
-    voltage = hv.read_at(2.1 * s + 50 * ms, dev.HV_VOLTAGE, mcp_out)
+    voltage = hv.read_at(10.1 * s + 50 * ms, dev.HV_VOLTAGE, mcp_out)
     assert voltage == pytest.approx(v_trip / math.e, rel=0.02)
     with pytest.raises(DeviceStateError, match="trip latched"):
-        hv.write_at(3 * s, dev.HV_COMMAND, mcp_out, 1)
-    hv.write_at(3 * s, dev.HV_EVENTS, mcp_out, dev.HV_TRIP)
+        hv.write_at(11 * s, dev.HV_COMMAND, mcp_out, 1)
+    hv.write_at(11 * s, dev.HV_EVENTS, mcp_out, dev.HV_TRIP)
     assert hv.error_register == 0
     assert log[-1] == (dev.EMCY_RESET, b"")
-    hv.write_at(3 * s, dev.HV_COMMAND, mcp_out, 1)
+    hv.write_at(11 * s, dev.HV_COMMAND, mcp_out, 1)
     assert hv.read(dev.HV_STATUS, mcp_out) & dev.HV_ON
 
 
 def test_leakage_fault_trips_a_channel() -> None:
     hv = _model("hv")
     hv.write_at(0.0, dev.HV_VOLTAGE_SET, 1, 1000.0)
-    hv.write_at(0.0, dev.HV_RAMP_RATE, 1, 500.0)
+    hv.write_at(0.0, dev.HV_RAMP_RATE, 1, 100.0)
     hv.write_at(0.0, dev.HV_COMMAND, 1, 1)
-    hv.advance_to(3 * s)
+    hv.advance_to(11 * s)
     assert hv.read(dev.HV_STATUS, 1) == dev.HV_ON
-    hv.set_leakage("photocathode", 10e6 * ohm, 3 * s)  # 1000 V / 10 MOhm = 100 uA > 50 uA
-    hv.advance_to(3 * s + 100 * ms + 2 * STEP)
+    hv.set_leakage("photocathode", 12.5e6 * ohm, 11 * s)  # 1000 V / 12.5 MOhm = 80 uA > 50 uA
+    hv.advance_to(11 * s + 100 * ms - 2 * STEP)
+    assert not hv.read(dev.HV_STATUS, 1) & dev.HV_TRIP  # below the 100 uA current limit
+    hv.advance_to(11 * s + 100 * ms + 2 * STEP)
     assert hv.read(dev.HV_STATUS, 1) & dev.HV_TRIP
 
 
@@ -123,7 +125,7 @@ def test_pressure_rise_opens_the_chain_at_the_analytic_time() -> None:
     env.add_chain_listener(hv.set_interlock)
     env_log, hv_log = _emcy_log(env), _emcy_log(hv)
     hv.write_at(0.0, dev.HV_VOLTAGE_SET, 1, 100.0)
-    hv.write_at(0.0, dev.HV_RAMP_RATE, 1, 500.0)
+    hv.write_at(0.0, dev.HV_RAMP_RATE, 1, 100.0)
     hv.write_at(0.0, dev.HV_COMMAND, 1, 1)
     env.set_pressure_target(1e-3 * millibar, 0.0)
     p0, pt, threshold, tau = 1e-7, 1e-3, 1e-5, 10.0  # mbar, s

@@ -1,5 +1,5 @@
-"""Fuzz the device nodes with random frames: they never crash and never accept a set value
-outside the limits of their EDS."""
+"""Fuzz the device nodes with random frames: they never crash, never accept a set value
+outside the limits of their EDS or beyond the detector's ratings, and keep the MCP range."""
 
 from __future__ import annotations
 
@@ -9,15 +9,18 @@ from collections.abc import Iterator
 
 import can
 import pytest
+from hepunits import volt
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rfpmt.firmware_models.can_devices import SimulatedClock
 from rfpmt.firmware_models.can_nodes import (
     DEVICE_NODE_IDS,
+    SDO_CHANNELS,
     SimulatedCrate,
     eds_limits,
     iter_variables,
+    sdo_channel_cob_ids,
     simulated_crate,
 )
 
@@ -38,7 +41,10 @@ def crate() -> Iterator[tuple[SimulatedCrate, can.BusABC]]:
 
 
 node_ids = st.sampled_from(sorted(DEVICE_NODE_IDS.values()))
-manufacturer = st.integers(0x2000, 0x2030)
+manufacturer = st.integers(0x2000, 0x2034)
+sdo_servers = st.tuples(node_ids, st.integers(0, SDO_CHANNELS)).map(
+    lambda pair: sdo_channel_cob_ids(*pair)[0]
+)
 sdo_requests = st.builds(
     lambda ccs, flags, index, sub, payload: (
         bytes([ccs << 5 | flags]) + index.to_bytes(2, "little") + bytes([sub]) + payload
@@ -50,7 +56,7 @@ sdo_requests = st.builds(
     st.binary(min_size=0, max_size=4),
 )
 frames = st.one_of(
-    st.tuples(node_ids.map(lambda n: 0x600 + n), sdo_requests),
+    st.tuples(sdo_servers, sdo_requests),
     st.tuples(node_ids.map(lambda n: 0x600 + n), st.binary(max_size=8)),
     st.tuples(
         node_ids.flatmap(lambda n: st.sampled_from([0x200 + n, 0x300 + n, 0x400 + n])),
@@ -86,7 +92,7 @@ def test_random_frames_never_crash_nor_break_limits(
     sim, bus = crate
     start_all = (0x000, b"\x01\x00")  # OPERATIONAL, so that set values get range-checked
     for can_id, data in [start_all, *sequence, start_all]:
-        bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=can_id > 0x7FF))
     # a full SDO round trip to every node after the frames: they still work, in order
     for device, node_id in DEVICE_NODE_IDS.items():
         bus.send(
@@ -108,3 +114,24 @@ def test_random_frames_never_crash_nor_break_limits(
     assert sim.network.notifier is not None
     assert sim.network.notifier.exception is None
     assert _in_limits(sim) == []
+    assert _beyond_ratings(sim) == []
+
+
+def _beyond_ratings(crate: SimulatedCrate) -> list[str]:
+    """Set values above the detector's ratings, and an MCP gap out of range (none expected)."""
+    bad = []
+    for number, ch in enumerate(crate.hv.channels, start=1):
+        for value, limit in (
+            (ch.voltage_set, ch.voltage_limit),
+            (ch.voltage, ch.voltage_limit),
+            (ch.ramp_rate, ch.ramp_limit),
+            (ch.trip_current, ch.current_limit),
+        ):
+            if value > limit:
+                bad.append(f"HV channel {number}: {value} > {limit}")
+    mcp_in, mcp_out = crate.hv.mcp_pair
+    if not -1e-9 * volt <= mcp_out.voltage - mcp_in.voltage <= crate.hv.mcp_differential:
+        bad.append(f"MCP gap {(mcp_out.voltage - mcp_in.voltage) / volt} V")
+    if crate.rf.amplitude_set > crate.rf.amplitude_limit:
+        bad.append(f"RF amplitude {crate.rf.amplitude_set / volt} V")
+    return bad

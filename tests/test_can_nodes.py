@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import math
 import struct
 import time
@@ -30,14 +29,7 @@ from rfpmt.firmware_models.can_nodes import (
 RECV_TIMEOUT = 2.0
 
 
-@pytest.fixture(autouse=True)
-def _quiet_canopen() -> Iterator[None]:
-    """canopen logs every SDO transfer at INFO; keep the test log readable (and fast)."""
-    logger = logging.getLogger("canopen")
-    level = logger.level
-    logger.setLevel(logging.WARNING)
-    yield
-    logger.setLevel(level)
+pytestmark = pytest.mark.usefixtures("quiet_canopen")
 
 
 class Master:
@@ -111,14 +103,25 @@ ACTIONS = {("hv", 0x2002), ("env", 0x2024)}
 def test_every_object_reads_and_writes_as_its_eds_says(
     setup: tuple[SimulatedCrate, Master], device: str
 ) -> None:
-    _, master = setup
-    master.start()
+    crate, master = setup
     node = master.nodes[device]
-    counted = {"read": 0, "write": 0, "ro": 0}
+    ratings = crate.nodes[device].model.configuration_indices
+    counted = {"read": 0, "write": 0, "ro": 0, "rating": 0}
     # limits of REAL objects from the EDS (canopen's reader leaves them out)
-    for var in iter_variables(load_object_dictionary(device)):
+    variables = list(iter_variables(load_object_dictionary(device)))
+    # the ratings first, in PRE-OPERATIONAL; left at their EDS maxima for the set values
+    for var in (var for var in variables if var.index in ratings and var.writable):
+        for written in (var.min, var.default, var.max):
+            _sdo(node, var).raw = written
+            assert _sdo(node, var).raw == pytest.approx(written, rel=1e-7), var.qualname
+        counted["rating"] += 1
+    master.start()
+    for var in (var for var in variables if not (var.index in ratings and var.writable)):
         sdo = _sdo(node, var)
         assert var.readable
+        if var.index == 0x1003 and var.subindex > 0:  # empty error history: no entries
+            assert _abort(lambda sdo=sdo: sdo.raw) == 0x08000024  # type: ignore[misc]
+            continue
         value = sdo.raw
         counted["read"] += 1
         if var.access_type == "const":
@@ -134,7 +137,8 @@ def test_every_object_reads_and_writes_as_its_eds_says(
             expected = 0 if (device, var.index) in ACTIONS else written
             assert sdo.raw == pytest.approx(expected, rel=1e-7), var.qualname
         counted["write"] += 1
-    assert min(counted.values()) >= 3
+    assert counted["rating"] >= len(ratings)
+    assert min(counted["read"], counted["write"], counted["ro"]) >= 3
 
 
 def _abort(action: object) -> int:
@@ -317,18 +321,66 @@ def test_rpdos_apply_through_the_same_checks(setup: tuple[SimulatedCrate, Master
     assert hv.sdo[0x2000][1].raw == 1
 
 
-def test_emcy_on_trip_reaches_the_master(setup: tuple[SimulatedCrate, Master]) -> None:
-    crate, master = setup
+def _trip_mcp_out(crate: SimulatedCrate, master: Master) -> canopen.RemoteNode:
+    """Start the nodes, ramp MCP-out (200 MOhm) past its 5 uA trip current; return the HV node."""
     hv = master.nodes["hv"]
     master.start()
     hv.sdo[0x2014][3].raw = 5.0
-    hv.sdo[0x2013][3].raw = 500.0
+    hv.sdo[0x2013][3].raw = 100.0
     hv.sdo[0x2010][3].raw = 2000.0
     hv.sdo[0x2000][3].raw = 1
-    crate.advance(3 * s)
+    crate.advance(11 * s)  # 5 uA at 1 kV, reached after 10 s
+    return hv
+
+
+def test_an_rpdo_refused_for_the_device_state_applies_nothing(
+    setup: tuple[SimulatedCrate, Master],
+) -> None:
+    # RPDO3 switches the four channels at once: with MCP-out's trip latched MCP-in may not be
+    # switched on, and the photocathode before it in the same PDO must stay off too
+    crate, master = setup
+    hv = _trip_mcp_out(crate, master)
+    assert hv.sdo[0x2001][3].raw & 0x04  # MCP-out tripped, latched
+    master.send(0x40A, bytes([1, 1, 0, 0]))
+    assert _emcy(hv, 0x6320) is not None
+    assert [hv.sdo[0x2000][n].raw for n in range(1, 5)] == [0, 0, 0, 0]
+    master.send(0x40A, bytes([1, 0, 0, 0]))  # the photocathode alone may
+    hv.sdo[0x1017].raw  # noqa: B018  (round trip: the RPDO has been processed)
+    assert hv.sdo[0x2000][1].raw == 1
+
+
+def test_emcy_on_trip_reaches_the_master(setup: tuple[SimulatedCrate, Master]) -> None:
+    hv = _trip_mcp_out(*setup)
     emcy = _emcy(hv, 0x2310)
     assert emcy is not None
     assert emcy.data[0] == 3
     assert emcy.register & 0x02
     assert hv.sdo[0x2001][3].raw & 0x04
     assert hv.sdo[0x1001].raw & 0x02
+
+
+def test_emcy_carries_the_error_register_and_fills_the_error_field(
+    setup: tuple[SimulatedCrate, Master],
+) -> None:
+    _, master = setup
+    hv = master.nodes["hv"]
+    master.start()
+    assert hv.sdo[0x1003][0].raw == 0
+    master.send(0x20A, b"\x00\x00")  # RPDO1 of the wrong length: EMCY 0x8210
+    emcy = _emcy(hv, 0x8210)
+    assert emcy is not None
+    # generic + communication error, latched until the error field is cleared
+    assert emcy.register == hv.sdo[0x1001].raw == 0x11
+    assert hv.sdo[0x1003][0].raw == 1
+    assert hv.sdo[0x1003][1].raw == 0x8210 | 1 << 16  # vendor byte 0: the PDO number
+    with pytest.raises(SdoAbortedError) as error:
+        hv.sdo[0x1003][2].raw  # noqa: B018  (one entry only)
+    assert error.value.code == 0x08000024
+    with pytest.raises(SdoAbortedError) as error:
+        hv.sdo.download(0x1003, 0, b"\x01")  # only 0 may be written
+    assert error.value.code == 0x06090030
+    hv.sdo[0x1003][0].raw = 0
+    assert (hv.sdo[0x1003][0].raw, hv.sdo[0x1001].raw) == (0, 0)
+    reset = _emcy(hv, 0x0000)
+    assert reset is not None
+    assert reset.register == 0

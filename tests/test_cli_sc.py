@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import logging
 import re
 import uuid
 from collections.abc import Iterator
@@ -19,14 +18,7 @@ from rfpmt.cli import main
 from rfpmt.firmware_models.can_nodes import SimulatedCrate, simulated_crate
 from rfpmt.readout import slow_control
 
-
-@pytest.fixture(autouse=True)
-def _quiet_canopen() -> Iterator[None]:
-    logger = logging.getLogger("canopen")
-    level = logger.level
-    logger.setLevel(logging.WARNING)
-    yield
-    logger.setLevel(level)
+pytestmark = pytest.mark.usefixtures("quiet_canopen")
 
 
 @pytest.fixture
@@ -70,15 +62,16 @@ def test_set_then_status_table(
     assert "612.250000 MHz (2449 MHz / 4)" in out
 
 
-def test_refusals_exit_with_status_2(
+def test_refusals_exit_with_their_status(
     bus_options: tuple[list[str], SimulatedCrate], capsys: pytest.CaptureFixture[str]
 ) -> None:
     options, _ = bus_options
-    assert main(["sc", "set", "hv.anode gap.voltage", "1 V", *options, "--no-start"]) == 2
+    # refused by the device: a runtime failure (1); refused on the host: a usage error (2)
+    assert main(["sc", "set", "hv.anode gap.voltage", "1 V", *options, "--no-start"]) == 1
     assert "0x08000022" in capsys.readouterr().err  # still PRE-OPERATIONAL
     assert main(["sc", "set", "hv.photocathode.voltage", "9 kV", *options]) == 2
     assert "safety limit allows 0 to 3000 V" in capsys.readouterr().err
-    assert main(["sc", "set", "rf.divider", "1", *options]) == 2
+    assert main(["sc", "set", "rf.divider", "1", *options]) == 1
     assert "0x06090032" in capsys.readouterr().err
     assert main(["sc", "set", "hv.MCP.voltage", "1 V", *options]) == 2
     assert "not an HV channel" in capsys.readouterr().err
@@ -107,14 +100,17 @@ def _screen(text: str) -> list[str]:
 
 
 def test_failed_ramp_closes_the_bar_once_and_reports_once(
-    bus_options: tuple[list[str], SimulatedCrate], capsys: pytest.CaptureFixture[str]
+    bus_options: tuple[list[str], SimulatedCrate],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    monkeypatch.setattr("sys.stderr.isatty", lambda: True)  # the bar is drawn on a terminal only
     options, crate = bus_options
     assert main(["sc", "set", "hv.anode gap.trip-current", "5 uA", *options]) == 0
     assert main(["sc", "set", "hv.anode gap.trip-time", "10 ms", *options]) == 0
     crate.hv.set_leakage("anode gap", 4e6 * ohm, crate.clock.now())  # trips above 20 V
     capsys.readouterr()
-    assert main(["sc", "ramp", "anode gap", "100 V", "--rate", "100 V/s", *options]) == 2
+    assert main(["sc", "ramp", "anode gap", "100 V", "--rate", "100 V/s", *options]) == 1
     captured = capsys.readouterr()
     assert captured.out == ""
     error = r"rfpmt: error: anode gap ramp to 100 V stopped at \d+\.\d V: \['trip'\]"
@@ -164,7 +160,7 @@ def test_failed_monitor_leaves_no_files(
     output, traffic = tmp_path / "sc.h5", tmp_path / "sc.asc"
     command = ["sc", "monitor", "--period", "20 ms", "--duration", "3 s"]
     files = ["--output", str(output), "--traffic", str(traffic)]
-    assert main([*command, *files, *options, "--timeout", "50 ms"]) == 2  # the last --timeout
+    assert main([*command, *files, *options, "--timeout", "50 ms"]) == 1  # the last --timeout
     assert re.search(r"HV supply \(node 10\) did not answer", capsys.readouterr().err)
     assert list(tmp_path.iterdir()) == []  # neither a partial HDF5 file nor a partial log
 
@@ -187,3 +183,63 @@ def test_simulate_for_a_moment(capsys: pytest.CaptureFixture[str]) -> None:
         == 0
     )
     assert "HV node 10, RF node 11, environment node 12" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        (
+            ["sc", "monitor", "--period", "0 s"],
+            r"argument --period: '0 s' is out of range: allowed > 0 s",
+        ),
+        (
+            ["sc", "status", "--timeout", "-1 s"],
+            r"argument --timeout: '-1 s' is out of range: allowed > 0 s",
+        ),
+        (
+            ["sc", "monitor", "--duration", "-2 s"],
+            r"argument --duration: '-2 s' is out of range: allowed >= 0 s",
+        ),
+        (
+            ["sc", "ramp", "MCP-in", "-5 V"],
+            r"argument voltage: '-5 V' is out of range: allowed >= 0 V",
+        ),
+        (["sc", "status", "--sdo-channel", "-1"], r"argument --sdo-channel: '-1' is out of range"),
+        (
+            ["sc", "ramp", "MCP", "1 V", "2 V", "--rate", "-5 V/s"],
+            r"'-5 V/s' is out of range: allowed > 0 V/s",
+        ),
+        (["sc", "ramp", "MCP-in", "1 V", "--rate", "5 V"], r"'5 V' must be a voltage per second"),
+    ],
+)
+def test_out_of_range_options_are_refused_in_one_line(
+    command: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main(command)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1
+    assert re.search(message, err)
+
+
+def test_sdo_channel_option(
+    bus_options: tuple[list[str], SimulatedCrate], capsys: pytest.CaptureFixture[str]
+) -> None:
+    options, _ = bus_options
+    assert main(["sc", "status", *options, "--json", "--sdo-channel", "16"]) == 0
+    assert json.loads(capsys.readouterr().out)["rf"]["frequency_Hz"] == 612.25e6
+    assert main(["sc", "status", *options, "--sdo-channel", "17"]) == 2
+    assert "sdo_channel=17 is not an SDO channel; use 0 to 16" in capsys.readouterr().err
+
+
+def test_ramp_of_the_mcp_group_needs_two_voltages_and_a_rate(
+    bus_options: tuple[list[str], SimulatedCrate], capsys: pytest.CaptureFixture[str]
+) -> None:
+    options, _ = bus_options
+    assert main(["sc", "ramp", "MCP", "800 V", "--rate", "50 V/s", *options]) == 2
+    assert "MCP takes two voltages (MCP-in, MCP-out); got 1" in capsys.readouterr().err
+    assert main(["sc", "ramp", "MCP", "800 V", "2000 V", *options]) == 2
+    assert "ramping the MCP group needs --rate" in capsys.readouterr().err
+    assert main(["sc", "ramp", "MCP-in", "800 V", "900 V", *options]) == 2
+    assert "MCP-in takes one voltage; got 2" in capsys.readouterr().err

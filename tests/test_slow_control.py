@@ -3,10 +3,8 @@ thread safety, and recording (HDF5 time series, ASC/BLF raw traffic)."""
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,8 +15,8 @@ from hepunits import degree, hertz, kelvin, kilovolt, microampere, millibar, ms,
 
 from rfpmt import h5io
 from rfpmt.firmware_models.can_bus import open_bus
-from rfpmt.firmware_models.can_devices import CELSIUS_ZERO, SimulatedClock
-from rfpmt.firmware_models.can_nodes import SimulatedCrate, simulated_crate
+from rfpmt.firmware_models.can_devices import CELSIUS_ZERO
+from rfpmt.firmware_models.can_nodes import SimulatedCrate
 from rfpmt.readout.errors import (
     DeviceRefusedError,
     NodeTimeoutError,
@@ -34,25 +32,7 @@ from rfpmt.readout.slow_control import (
     TrafficLog,
 )
 
-
-@pytest.fixture(autouse=True)
-def _quiet_canopen() -> Iterator[None]:
-    logger = logging.getLogger("canopen")
-    level = logger.level
-    logger.setLevel(logging.WARNING)
-    yield
-    logger.setLevel(level)
-
-
-@pytest.fixture
-def channel() -> str:
-    return f"sc-{uuid.uuid4().hex}"
-
-
-@pytest.fixture
-def crate(channel: str) -> Iterator[SimulatedCrate]:
-    with simulated_crate(channel, clock=SimulatedClock(), heartbeat_time=20 * ms) as crate:
-        yield crate
+pytestmark = pytest.mark.usefixtures("quiet_canopen")
 
 
 @pytest.fixture
@@ -99,14 +79,16 @@ def test_safety_limits_refuse_before_sending(
 
 def test_mcp_differential(crate: SimulatedCrate, client: SlowControl) -> None:
     del crate
-    with pytest.raises(SafetyLimitError, match="MCP-out - MCP-in would head for -1000 V"):
+    with pytest.raises(
+        SafetyLimitError, match=r"MCP-out - MCP-in would reach -1000\.0 V on the way"
+    ):
         client.hv.ramp("MCP-in", 1 * kilovolt)
-    with pytest.raises(SafetyLimitError, match="would head for 3000 V"):
+    with pytest.raises(SafetyLimitError, match=r"would reach 3000\.0 V"):
         client.hv.ramp("MCP-out", 3 * kilovolt)  # alone, 3 kV across the chevron
     client.hv.ramp("MCP-out", 2 * kilovolt)
     client.hv.ramp("MCP-in", 1 * kilovolt)
     client.hv.ramp("MCP-out", 3 * kilovolt)
-    with pytest.raises(SafetyLimitError, match="would head for 2800 V"):
+    with pytest.raises(SafetyLimitError, match=r"would reach 2800\.0 V"):
         client.hv.set_voltage("MCP-in", 0.2 * kilovolt)
     with pytest.raises(SafetyLimitError, match="switching off refused"):
         client.hv.switch("MCP-out", False)
@@ -182,9 +164,13 @@ def test_heartbeat_loss_detected_within_the_timeout(
 ) -> None:
     lost = threading.Event()
     when: list[float] = []
-    client.on_node_lost(
-        lambda device: (when.append(time.monotonic()), lost.set()) if device == "rf" else None
-    )
+
+    def on_lost(device: str) -> None:
+        if device == "rf":
+            when.append(time.monotonic())
+            lost.set()
+
+    client.on_node_lost(on_lost)
     assert client.lost_nodes() == set()
     start = time.monotonic()
     crate.disconnect("rf")
@@ -274,8 +260,8 @@ def test_recorder_writes_an_lh5_table_atomically(
     assert list(tmp_path.iterdir()) == [path]
 
 
-@pytest.mark.parametrize("suffix", [".asc", ".blf"])
-def test_traffic_log_is_readable_by_python_can(
+@pytest.mark.parametrize("suffix", [".asc", ".blf", ".log"])
+def test_traffic_log_holds_both_directions(
     client: SlowControl, tmp_path: Path, suffix: str
 ) -> None:
     path = tmp_path / f"traffic{suffix}"
@@ -286,10 +272,36 @@ def test_traffic_log_is_readable_by_python_can(
     log.close()
     with can.LogReader(path) as reader:
         frames = list(reader)
-    ids = {frame.arbitration_id for frame in frames}
-    assert {0x58A, 0x18A, 0x70A} <= ids  # SDO responses, a TPDO, heartbeats
+    received = {frame.arbitration_id for frame in frames if frame.is_rx}
+    sent = {frame.arbitration_id for frame in frames if not frame.is_rx}
+    assert {0x58A, 0x18A, 0x70A} <= received  # SDO responses, a TPDO, heartbeats
+    assert {0x60A, 0x080} <= sent  # SDO requests and the SYNC
+    assert not sent & received
+    requests = [f for f in frames if f.arbitration_id == 0x60A]
     responses = [f for f in frames if f.arbitration_id == 0x58A]
-    assert all(len(f.data) == 8 for f in responses)
+    assert len(requests) == len(responses) == 8  # the eight objects of a channel status
+    assert all(len(f.data) == 8 for f in requests + responses)
+    # in the order they were on the bus: each request before its response
+    order = [f.arbitration_id for f in frames if f.arbitration_id in (0x60A, 0x58A)]
+    assert order == [0x60A, 0x58A] * 8
+
+
+def test_traffic_log_of_an_extra_sdo_channel(
+    crate: SimulatedCrate, channel: str, tmp_path: Path
+) -> None:
+    del crate
+    path = tmp_path / "traffic.asc"
+    with (
+        SlowControl(open_bus("virtual", channel), sdo_channel=5) as other,
+        TrafficLog(other, path),
+    ):
+        other.hv.read(0x2011, 2)
+    with can.LogReader(path) as reader:
+        frames = [(f.arbitration_id, f.is_rx, f.is_extended_id) for f in reader]
+    # channel 5 of node 10: 29-bit (5 << 16) | 0x60A and | 0x58A
+    assert (0x5060A, False, True) in frames
+    assert (0x5058A, True, True) in frames
+    assert not {0x60A, 0x58A} & {f[0] for f in frames}
 
 
 class _Counter(can.Listener):
@@ -490,3 +502,19 @@ def test_binary_logs_cannot_be_gzipped(client: SlowControl, tmp_path: Path) -> N
     ):
         TrafficLog(client, tmp_path / "traffic.blf.gz")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_snapshot_reads_the_hv_voltages_back_to_back(client: SlowControl, channel: str) -> None:
+    # the MCP differential of a record is V(MCP-out) - V(MCP-in) read at (nearly) one moment:
+    # read within two whole channel statuses, a ramp of 100 V/s skewed it by ~8 V on a loaded
+    # machine (the 8 exchanges of MCP-in's status between the two voltages)
+    with open_bus("virtual", channel) as spy:
+        client.snapshot()
+        requests = []
+        while (frame := spy.recv(timeout=0)) is not None:
+            if frame.arbitration_id == 0x600 + 10 and frame.data[0] == 0x40:  # HV uploads
+                requests.append((int.from_bytes(frame.data[1:3], "little"), frame.data[3]))
+    voltages = [(0x2011, n) for n in range(1, 5)]
+    first = requests.index(voltages[0])
+    assert requests[first : first + 4] == voltages
+    assert requests.count(voltages[0]) == 1

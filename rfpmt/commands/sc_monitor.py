@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 from rfpmt.commands._common import quantity
-from rfpmt.commands._sc_options import add_master_arguments, connect
+from rfpmt.commands._sc_options import POSITIVE_TIME, add_master_arguments, connect
 from rfpmt.commands.sc_status import status_payload
 
 COMMAND = ("sc", "monitor")
@@ -17,9 +17,14 @@ HELP = "poll the crate periodically; record the time series (HDF5) and raw traff
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add --period, --duration, --output, --traffic, --json and the bus options."""
-    parser.add_argument("--period", type=quantity("time"), default="1 s", help="poll period")
     parser.add_argument(
-        "--duration", type=quantity("time"), default=None, help="stop after this (default: never)"
+        "--period", type=POSITIVE_TIME, default="1 s", help="poll period (> 0; default 1 s)"
+    )
+    parser.add_argument(
+        "--duration",
+        type=quantity("time", 0.0, unit="s"),
+        default=None,
+        help="stop after this (>= 0; default: never)",
     )
     parser.add_argument("--output", type=Path, help="HDF5 file for the slow-control time series")
     parser.add_argument(

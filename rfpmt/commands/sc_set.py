@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import re
 
+from rfpmt.commands._common import quantity
 from rfpmt.commands._sc_options import add_master_arguments, connect
 from rfpmt.errors import ConfigError
+from rfpmt.validation import OptionError
 
 COMMAND = ("sc", "set")
 HELP = "set one value, e.g. 'hv.MCP-out.voltage 2000 V', 'rf.divider 4', 'hv.MCP-in.on 1'"
@@ -46,16 +48,27 @@ def parse_flag(text: str) -> bool:
     return words[text.lower()]
 
 
-def parse_rate(text: str) -> float:
-    """``'50 V/s'`` -> hepunits volt / s."""
-    from hepunits import s
+_RATE_VOLTAGE = quantity("voltage")
 
-    from rfpmt.units import parse_quantity
+
+def parse_rate(text: str) -> float:
+    """``'50 V/s'`` -> hepunits volt / s (> 0).
+
+    Raises
+    ------
+    OptionError
+        Not a voltage per second, or not > 0 (also an argparse type error).
+    """
+    from hepunits import s
 
     if not text.strip().endswith("/s"):
         msg = f"ramp rate {text!r} must be a voltage per second, e.g. '50 V/s'"
-        raise ConfigError(msg)
-    return parse_quantity(text.strip()[:-2], "voltage", name="ramp rate") / s
+        raise OptionError(msg)
+    rate = float(_RATE_VOLTAGE(text.strip()[:-2])) / s
+    if not rate > 0:
+        msg = f"ramp rate {text!r} is out of range: allowed > 0 V/s"
+        raise OptionError(msg)
+    return rate
 
 
 def parse_angle(text: str) -> float:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from hepunits import ms
+
 from rfpmt.commands._common import quantity
 from rfpmt.commands._sc_options import add_bus_arguments
 
@@ -14,10 +16,16 @@ HELP = "run the simulated slow-control crate (nodes 10 HV, 11 RF, 12 environment
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add --duration, --heartbeat, --no-broker and the bus options."""
     parser.add_argument(
-        "--duration", type=quantity("time"), default=None, help="stop after this (default: never)"
+        "--duration",
+        type=quantity("time", 0.0, unit="s"),
+        default=None,
+        help="stop after this (>= 0; default: never)",
     )
     parser.add_argument(
-        "--heartbeat", type=quantity("time"), default="100 ms", help="heartbeat period"
+        "--heartbeat",
+        type=quantity("time", 1 * ms, 65535 * ms, unit="ms"),
+        default="100 ms",
+        help="heartbeat period (1 to 65535 ms, object 0x1017; default 100 ms)",
     )
     parser.add_argument(
         "--no-broker",
@@ -38,6 +46,9 @@ def run(args: argparse.Namespace) -> int:
 
     from rfpmt.firmware_models.can_broker import SocketcandBroker
     from rfpmt.firmware_models.can_nodes import simulated_crate
+    from rfpmt.readout.slow_control import quiet_socketcand_parser
+
+    quiet_socketcand_parser()
 
     with contextlib.ExitStack() as stack:
         port = args.port
