@@ -2,7 +2,7 @@
 # /// script
 # dependencies = ["nox"]
 # ///
-"""Task runner: ``nox -s tests``, ``nox -s lint``, ``nox -s bench``."""
+"""Task runner: ``nox -s tests``, ``nox -s lint``, ``nox -s docs``, ``nox -s bench``."""
 
 from __future__ import annotations
 
@@ -28,6 +28,23 @@ def tests(session: nox.Session) -> None:
     """The test suite against the installed package."""
     session.install(".[test]")
     session.run("pytest", *session.posargs)
+
+
+@nox.session(default=True)
+def docs(session: nox.Session) -> None:
+    """The documentation site (docs/_build/html), warnings as errors."""
+    groups = nox.project.load_toml("pyproject.toml")["dependency-groups"]
+    session.install(".", *groups["docs"])
+    session.run(
+        "sphinx-build",
+        "-W",
+        "--keep-going",
+        "-b",
+        "html",
+        "docs",
+        "docs/_build/html",
+        *session.posargs,
+    )
 
 
 @nox.session(default=False)

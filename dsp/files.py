@@ -9,8 +9,10 @@ Output: a table ``/hits`` (``event``, ``channel``, ``wf`` = input row, ``time`` 
 ``amplitude`` and ``charge`` in ADC units, ``flags``) and a table ``/waveform_status`` (one row
 per input row), with provenance at the root. The run is read ``chunk_rows`` rows at a time, so
 memory stays bounded for any file size, and written through
-:func:`rfpmt.h5io.atomic_output`: a damaged or truncated input raises
-:class:`~rfpmt.dsp.errors.WaveformFileError` and leaves no output file.
+:func:`rfpmt.h5io.create_output`: a damaged or truncated input, or digitizer attributes out
+of range (``polarity`` not +1 or -1, ``adc_bits`` not 1 to 32, ...), raise
+:class:`~rfpmt.dsp.errors.WaveformFileError` naming the file and the attribute and leave no
+output file; the output is never the input.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ from rfpmt.dsp.errors import DspValueError, WaveformFileError
 from rfpmt.dsp.flags import count_flags
 from rfpmt.dsp.pulses import PULSE_DTYPE, STATUS_DTYPE, ChainLike, run_chain, warn_silent
 from rfpmt.errors import DataFileError
-from rfpmt.h5io import TableAppender, atomic_output, open_input, write_provenance
+from rfpmt.h5io import TableAppender, create_output, open_input, write_provenance
+from rfpmt.waveform_io import check_waveform_attributes
 
 PathLike = str | os.PathLike[str]
 
@@ -50,8 +53,8 @@ def _explicit_polarity(config: ChainLike) -> bool:
     if isinstance(config, Mapping):
         return "polarity" in config
     try:
-        return "polarity" in tomllib.loads(Path(config).read_text())
-    except (OSError, tomllib.TOMLDecodeError):
+        return "polarity" in tomllib.loads(Path(config).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return True  # load_chain reports the problem
 
 
@@ -165,21 +168,25 @@ def process_file(
         source = open_input(in_path)
     except DataFileError as error:
         raise WaveformFileError(str(error)) from error
-    with source, atomic_output(out_path) as temporary:
+    with source:
         if "waveforms" not in source or not isinstance(source["waveforms"], h5py.Group):
             msg = f"{os.fspath(in_path)} has no /waveforms table"
             raise WaveformFileError(msg)
         group = source["waveforms"]
         n_rows, n_samples = _layout(group, in_path)
         attrs = dict(group.attrs)
+        try:
+            check_waveform_attributes(attrs, f"{os.fspath(in_path)}:/waveforms")
+        except DataFileError as error:
+            raise WaveformFileError(str(error)) from error
         if "polarity" in attrs and not _explicit_polarity(config):
-            chain = chain.replace(polarity=int(np.sign(attrs["polarity"]) or -1))
+            chain = chain.replace(polarity=int(attrs["polarity"]))
         if chain.saturation is None and "adc_bits" in attrs:
             chain = chain.replace(saturation=(0.0, float(2 ** int(attrs["adc_bits"]) - 1)))
-        summary = _stream(
-            source, group, temporary, chain, n_rows, n_samples, chunk_rows, threads, progress
-        )
-        with h5py.File(temporary, "a") as out:
+        with create_output(out_path, inputs=(in_path,)) as out:
+            summary = _stream(
+                source, group, out, chain, n_rows, n_samples, chunk_rows, threads, progress
+            )
             write_provenance(out, {**chain.source, "input": os.fspath(in_path)}, None)
             out.attrs["input_config_hash"] = str(source.attrs.get("config_hash", ""))
             out.attrs["summary_json"] = json.dumps(summary, sort_keys=True)
@@ -248,7 +255,7 @@ def _read_ahead(
 def _stream(
     source: h5py.File,
     group: h5py.Group,
-    temporary: Path,
+    out: h5py.File,
     chain: Chain,
     n_rows: int,
     n_samples: int,
@@ -281,10 +288,7 @@ def _stream(
     wf_totals: dict[str, int] = {}
     n_hits = 0
     n_silent = 0
-    with (
-        h5py.File(temporary, "w") as out,
-        closing(_read_ahead(source, group, n_rows, chunk_rows)) as chunks,
-    ):
+    with closing(_read_ahead(source, group, n_rows, chunk_rows)) as chunks:
         hits = _Buffered(out, "hits", hit_units)
         statuses = _Buffered(out, "waveform_status", status_units)
         for start, stop, (values, event, channel, t0, dt) in chunks:

@@ -9,22 +9,30 @@ of equal length along axis 0 with attributes ``units`` (a hepunits-style symbol 
 every file carries provenance attributes (:func:`provenance`). Numbers in files are in the units
 their ``units`` attribute names; values stored are plain numbers in those units.
 
-Writers go through :func:`atomic_output`: the file is written under a temporary name in the
-target folder and renamed over the target only when complete, so an interrupted run leaves no
-partial file.
+Writers go through :func:`atomic_output` (or :func:`create_output`, which also opens the HDF5
+file): the file is written under a temporary name in the target folder and renamed over the
+target only when complete, so an interrupted run (an exception, Ctrl-C, SIGTERM) leaves no
+partial file; a temporary that a killed run left is found by :func:`temporaries_of`. A failed
+write (disk full) ends in a :class:`WriteError` and leaves nothing. :func:`check_output` refuses
+an output that is one of the inputs, or that exists unless it may be replaced.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import glob
 import hashlib
+import io
 import json
+import logging
 import os
 import platform
+import shutil
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import h5py
@@ -32,9 +40,12 @@ import numpy as np
 import numpy.typing as npt
 
 import rfpmt
-from rfpmt.errors import DataFileError
+from rfpmt.errors import DataFileError, RfpmtError
+from rfpmt.validation import OutputExistsError
 
 PathLike = str | os.PathLike[str]
+
+log = logging.getLogger(__name__)
 
 
 def config_hash(config: Mapping[str, Any] | None) -> str:
@@ -71,26 +82,373 @@ def provenance(config: Mapping[str, Any] | None = None, seed: int | None = None)
     }
 
 
-@contextlib.contextmanager
-def atomic_output(path: PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it to ``path`` only on success.
+TEMPORARY_SUFFIX = ".part"
+"""Temporaries are ``.<output name>.<pid>.<random>.part`` beside the output."""
 
-    On any exception the temporary file is removed and ``path`` is left untouched.
+
+class WriteError(RfpmtError, OSError):
+    """An output could not be written (disk full, a file-size limit, no permission)."""
+
+
+def temporaries_of(path: PathLike) -> list[Path]:
+    """Temporary files of ``path`` left by processes that no longer run (stale ones).
+
+    A temporary whose process still runs (another run writing the same output) is not stale.
     """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    os.close(handle)
-    temporary = Path(name)
-    umask = os.umask(0)
-    os.umask(umask)
-    temporary.chmod(0o666 & ~umask)  # mkstemp creates 0600; give the file the usual mode
+    if not target.parent.is_dir():
+        return []
+    stale = []
+    for candidate in sorted(target.parent.glob(f".{glob.escape(target.name)}.*{TEMPORARY_SUFFIX}")):
+        pid = candidate.name[len(target.name) + 2 :].split(".", 1)[0]
+        if not (pid.isdigit() and _running(int(pid))):
+            stale.append(candidate)
+    return stale
+
+
+def _running(pid: int) -> bool:
     try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def same_path(a: PathLike, b: PathLike) -> bool:
+    """Whether two paths name the same file (after links), whether or not they exist."""
+    first, second = Path(a), Path(b)
+    try:
+        if first.exists() and second.exists():
+            return os.path.samefile(first, second)
+    except OSError:
+        pass
+    return first.resolve() == second.resolve()
+
+
+def check_output(
+    path: PathLike,
+    *,
+    inputs: Sequence[PathLike] = (),
+    force: bool = False,
+    folder: bool = False,
+    option: str = "-o",
+) -> None:
+    """Refuse an output that would destroy something; report (or remove) its stale temporaries.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file (or folder, with ``folder=True``).
+    inputs : sequence of path-like
+        Inputs of the run: an output that is one of them, or (a folder) holds one, is refused
+        even with ``force``.
+    force : bool
+        Replace an existing output and remove stale temporaries.
+    folder : bool
+        The output is a folder.
+    option : str
+        Name of the option, for messages.
+
+    Raises
+    ------
+    OutputExistsError
+        If the output is an input, exists (without ``force``), or is a folder where a file is
+        expected (or the other way round).
+    """
+    target = Path(path)
+    _refuse(target, inputs, force=force, folder=folder, option=option)
+    stale = temporaries_of(target)
+    if stale and force:
+        for temporary in stale:
+            if temporary.is_dir():
+                shutil.rmtree(temporary, ignore_errors=True)
+            else:
+                temporary.unlink(missing_ok=True)
+        log.warning("removed %d stale temporary file(s) of %s: %s", len(stale), target, stale[0])
+    elif stale:
+        log.warning(
+            "%d stale temporary file(s) of an interrupted run beside %s (%s); --force removes them",
+            len(stale),
+            target,
+            stale[0].name,
+        )
+
+
+def _refuse(
+    target: Path, inputs: Sequence[PathLike], *, force: bool, folder: bool, option: str
+) -> None:
+    """The refusals of :func:`check_output` (see there)."""
+    for source in inputs:
+        inside = folder and Path(source).resolve().is_relative_to(target.resolve())
+        if same_path(target, source) or inside:
+            msg = (
+                f"{option} {str(target)!r} would overwrite the input {str(source)!r}: "
+                "refused (even with --force); choose another output"
+            )
+            raise OutputExistsError(msg)
+    if target.is_dir() and not folder:
+        msg = f"{option} {str(target)!r} is a folder; give the name of a file to write"
+        raise OutputExistsError(msg)
+    if target.exists() and folder and not target.is_dir():
+        msg = f"{option} {str(target)!r} is a file; give the name of a folder to write into"
+        raise OutputExistsError(msg)
+    for parent in target.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                msg = f"{option} {str(target)!r}: {str(parent)!r} is a file, not a folder"
+                raise OutputExistsError(msg)
+            break
+    if target.exists() and not force:
+        msg = f"{option} {str(target)!r} exists; give --force to replace it"
+        raise OutputExistsError(msg)
+
+
+_SIGNALLED: list[BaseException] = []
+"""The exception of a signal that asked the command to stop (set by the command line)."""
+
+
+def note_signal(interrupt: BaseException | None) -> None:
+    """Remember (or, with None, forget) that a signal asked the command to stop.
+
+    Once noted, :func:`atomic_output` and :func:`atomic_folder` commit nothing and raise
+    ``interrupt`` instead, even where the signal's own exception was lost (a handler that ran
+    inside a destructor, whose exceptions Python only prints).
+    """
+    _SIGNALLED[:] = [] if interrupt is None else [interrupt]
+
+
+def raise_if_signalled() -> None:
+    """Raise the exception of a signal noted by :func:`note_signal`, if any."""
+    if _SIGNALLED:
+        raise _SIGNALLED[0].with_traceback(None)
+
+
+@contextlib.contextmanager
+def atomic_output(
+    path: PathLike, *, inputs: Sequence[PathLike] = (), overwrite: bool = True
+) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it to ``path`` only on success.
+
+    On any exception (and on a signal turned into one) the temporary file is removed and
+    ``path`` is left untouched. The temporary is named ``.<name>.<pid>.<random>.part`` so that
+    :func:`temporaries_of` finds one that a killed run left.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+    inputs : sequence of path-like
+        Files the output must not replace, whatever ``overwrite`` says.
+    overwrite : bool
+        Replace an existing ``path`` (the default of the library); the command line refuses
+        one before any work unless ``--force`` is given (:func:`check_output`).
+
+    Raises
+    ------
+    OutputExistsError
+        If ``path`` is one of ``inputs``, a folder, or exists and ``overwrite`` is false.
+    """
+    target = Path(path)
+    _refuse(target, inputs, force=overwrite, folder=False, option="output")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    handle, name = tempfile.mkstemp(
+        prefix=f".{target.name}.{os.getpid()}.", suffix=TEMPORARY_SUFFIX, dir=target.parent
+    )
+    temporary = Path(name)
+    try:
+        os.close(handle)
+        umask = os.umask(0)
+        os.umask(umask)
+        temporary.chmod(0o666 & ~umask)  # mkstemp creates 0600; give the file the usual mode
         yield temporary
+        raise_if_signalled()
         temporary.replace(target)
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def atomic_folder(path: PathLike) -> Iterator[Path]:
+    """Yield a new temporary folder beside ``path`` that becomes ``path`` only on success.
+
+    A run that fails half-way leaves no folder that looks finished: on any exception the
+    temporary folder (``.<name>.<pid>.part``) is removed. An existing ``path`` is replaced
+    on success (the caller decides whether it may be, e.g. with :func:`check_output`): it is
+    moved aside (``.<name>.<pid>.old.part``), and moved back if the new folder cannot take
+    its place; a process killed while it removes the old folder leaves a temporary that
+    :func:`temporaries_of` finds.
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    temporary = target.parent / f".{target.name}.{os.getpid()}{TEMPORARY_SUFFIX}"
+    old = target.parent / f".{target.name}.{os.getpid()}.old{TEMPORARY_SUFFIX}"
+    temporary.mkdir()
+    replaced = False
+    try:
+        yield temporary
+        raise_if_signalled()
+        if target.exists():
+            target.rename(old)
+            replaced = True
+        temporary.rename(target)
+    except BaseException:
+        shutil.rmtree(temporary, ignore_errors=True)
+        if replaced and not target.exists():
+            old.rename(target)
+        raise
+    if replaced:
+        shutil.rmtree(old)
+
+
+class _GuardedFile(io.FileIO):
+    """A file for h5py's ``fileobj`` driver that keeps the first write error instead of
+    passing it to HDF5.
+
+    HDF5 2.0 crashes (SIGSEGV) when it closes a file after a failed write (disk full, a
+    file-size limit): this file accepts and drops every write after the first failure, so
+    that HDF5 closes cleanly, and :func:`create_output` then raises the kept error. The
+    exception of a signal (Ctrl-C, SIGTERM) that arrives while HDF5 calls this file would
+    be a failed write too: it is kept (here, or by the signal handler through
+    :func:`keep_interrupt`) and raised at the next :func:`check_written`.
+    """
+
+    error: OSError | None = None
+    interrupt: BaseException | None = None
+    target: Path | None = None
+    """The output that the temporary becomes, for messages."""
+
+    def __repr__(self) -> str:  # h5py names the file by it (``File.filename``)
+        return str(self.name)
+
+    def _guarded(self, call: Any, *args: Any) -> Any:
+        """``call(*args)`` unless a write failed; True if it was not made or it failed."""
+        try:
+            if self.error is None:
+                try:
+                    return call(*args)
+                except OSError as error:
+                    self.error = error
+        except BaseException as interrupt:  # noqa: BLE001 - HDF5 must not see it; re-raised
+            self.interrupt = interrupt
+        return True
+
+    def write(self, data: Any) -> int:
+        written = self._guarded(super().write, data)
+        return memoryview(data).nbytes if written is True else int(written)
+
+    def truncate(self, size: int | None = None) -> int:
+        done = self._guarded(super().truncate, size)
+        return (0 if size is None else size) if done is True else int(done)
+
+    def flush(self) -> None:
+        self._guarded(super().flush)
+
+
+_OPEN_OUTPUTS: dict[str, _GuardedFile] = {}
+
+_GUARDED_CODE = frozenset(
+    method.__code__
+    for method in (
+        _GuardedFile._guarded,
+        _GuardedFile.write,
+        _GuardedFile.truncate,
+        _GuardedFile.flush,
+    )
+)
+
+
+def keep_interrupt(frame: FrameType | None, interrupt: BaseException) -> bool:
+    """Keep a signal's exception in the output file that HDF5 is writing, if it is.
+
+    A signal handler that raises (Ctrl-C, SIGTERM) runs at the next Python instruction, which
+    may be the first one of a method of an output file of :func:`create_output` that HDF5
+    calls: raised there, the exception would reach HDF5 as a failed write. A handler calls
+    this with its ``frame`` first and raises only if it returns False.
+
+    Parameters
+    ----------
+    frame : types.FrameType or None
+        The frame in which the handler runs (its second argument).
+    interrupt : BaseException
+        The exception the handler would raise.
+
+    Returns
+    -------
+    bool
+        True if ``frame`` (or a caller of it) is a method of an output file of
+        :func:`create_output`: ``interrupt`` is kept and raised at its next
+        :func:`check_written` (or when the output closes).
+    """
+    while frame is not None:
+        guard = frame.f_locals.get("self") if frame.f_code in _GUARDED_CODE else None
+        if isinstance(guard, _GuardedFile):
+            if guard.interrupt is None:
+                guard.interrupt = interrupt
+            return True
+        frame = frame.f_back
+    return False
+
+
+def check_written(file: h5py.File | h5py.Group) -> None:
+    """Raise :class:`WriteError` if a write to an output of :func:`create_output` failed, or
+    the exception of a signal noted by :func:`note_signal` (one whose own exception was lost
+    stops the writer at its next block)."""
+    raise_if_signalled()
+    guard = _OPEN_OUTPUTS.get(file.file.filename)
+    if guard is not None:
+        _raise_kept(guard)
+
+
+def _raise_kept(guard: _GuardedFile) -> None:
+    """Raise the signal's exception or the write error that ``guard`` kept, if any."""
+    if guard.interrupt is not None:
+        interrupt, guard.interrupt = guard.interrupt, None
+        raise interrupt
+    if guard.error is not None:
+        raise _write_error(guard)
+
+
+def _write_error(guard: _GuardedFile) -> WriteError:
+    error = guard.error
+    assert error is not None
+    reason = os.strerror(error.errno) if error.errno else str(error)
+    msg = (
+        f"cannot write {guard.target or guard.name}: {reason} (is the disk full?); nothing was left"
+    )
+    return WriteError(msg)
+
+
+@contextlib.contextmanager
+def create_output(
+    path: PathLike, *, inputs: Sequence[PathLike] = (), overwrite: bool = True
+) -> Iterator[h5py.File]:
+    """Create an HDF5 file through :func:`atomic_output` and yield it open for writing.
+
+    A write that fails (disk full, a file-size limit) stops the writer at its next
+    :func:`check_written` (every :class:`TableAppender` block) and ends in one
+    :class:`WriteError`; the temporary is removed and ``path`` is untouched.
+
+    Raises
+    ------
+    WriteError
+        If any write failed.
+    OutputExistsError
+        As :func:`atomic_output`.
+    """
+    with atomic_output(path, inputs=inputs, overwrite=overwrite) as temporary:
+        guard = _GuardedFile(temporary, "w+")
+        guard.target = Path(path)
+        _OPEN_OUTPUTS[str(temporary)] = guard
+        try:
+            with guard, h5py.File(guard, "w") as file:
+                yield file
+                check_written(file)
+            _raise_kept(guard)
+        finally:
+            del _OPEN_OUTPUTS[str(temporary)]
 
 
 def _column_datatype(array: npt.NDArray[Any]) -> str:
@@ -252,6 +610,7 @@ class TableAppender:
             msg = f"block columns must have equal length; got {n}"
             raise ValueError(msg)
         count = n.pop()
+        check_written(self.group)
         for key in self.columns:
             dataset = self.group[key]
             dataset.resize(self.rows + count, axis=0)

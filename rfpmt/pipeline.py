@@ -71,13 +71,13 @@ Units are hepunits: MeV, mm, ns.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 import numpy.typing as npt
 from hepunits import GHz, MeV, mm, ns, ps
@@ -88,7 +88,7 @@ from rfpmt.calib.estimators import PairEstimate, TripletEstimate, estimate_pair,
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.studies import PAIR_RADIATOR, TRIPLET_RADIATOR
 from rfpmt.calib.tof import flight_time
-from rfpmt.h5io import atomic_output, create_table, open_input, read_table, write_provenance
+from rfpmt.h5io import create_output, create_table, open_input, read_table, write_provenance
 from rfpmt.readout.charge_window import sampled_noise, window_fraction_bias
 from rfpmt.readout.deflector import Deflector, deflect
 from rfpmt.readout.delay_line import DelayLineRing, reconstruct_angle, time_sum, time_sum_ok
@@ -122,6 +122,8 @@ DSP_ALTERNATIVE: dict[str, Any] = {"rf": {"method": "fit", "threshold": 3.0}}
 TIME_SUM_TOLERANCE = 1.0 * ns
 """Accepted deviation of a delay-line record's time sum from the run's median (pulses of
 two different hits or a missed pulse are tens of ns off)."""
+
+log = logging.getLogger(__name__)
 
 
 def file_tag(species: str) -> str:
@@ -703,7 +705,7 @@ def write_table(
     path: Path, name: str, columns: Mapping[str, Any], units: Mapping[str, str], config: RunConfig
 ) -> None:
     """One table ``name`` in a new HDF5 file with the run's provenance (atomically)."""
-    with atomic_output(path) as temporary, h5py.File(temporary, "w") as file:
+    with create_output(path) as file:
         write_provenance(file, config.to_dict(), config.seed)
         create_table(file, name, columns, units)
 
@@ -1069,6 +1071,7 @@ def run_pipeline(
     check_record(config.detector, config.readout)
     out.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {"config": config.to_dict()}
+    log.info("%s readout, %d particles per species, into %s", config.readout, config.particles, out)
     if config.readout == "pixel":
         from rfpmt.pixel_chain import pixel_runs  # noqa: PLC0415 - imports this module
 
@@ -1078,6 +1081,7 @@ def run_pipeline(
             config, out, workers=workers, scheduler=scheduler, progress=progress
         )
         summary |= extra
+    log.info("simulated and reconstructed %d runs; estimating the triplet and the pair", len(runs))
     triplet = estimate_triplet_stage(
         config=config, **stage_inputs(runs, alternative["triplet"], "triplet")
     )
@@ -1093,7 +1097,9 @@ def run_pipeline(
         "chain_triplet": triplet.to_dict(),
         "chain_pair": pair.to_dict(),
     }
-    from rfpmt.figures import write_figures  # noqa: PLC0415 - heavy or optional, imported when used
+    from rfpmt.figures import run_figures, save_figures  # noqa: PLC0415 - imports this module
 
-    summary["figures"] = [p.name for p in write_figures(out, runs, triplet, pair, config)]
+    log.info("L = %.1f mm, p = %.4f MeV/c; writing figures", triplet.value, pair.value)
+    figures = run_figures(runs, triplet, pair, config)
+    summary["figures"] = [p.name for p in save_figures(figures, out)]
     return summary

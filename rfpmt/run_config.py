@@ -392,9 +392,12 @@ def load(path: str | Path) -> RunConfig:
         If the file cannot be read, is not TOML or does not validate.
     """
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8")
     except OSError as error:
         msg = f"cannot read run configuration {str(path)!r}: {error}"
+        raise ConfigError(msg) from None
+    except UnicodeDecodeError as error:
+        msg = f"run configuration {str(path)!r} is not UTF-8 text (byte {error.start})"
         raise ConfigError(msg) from None
     try:
         table = tomllib.loads(text)

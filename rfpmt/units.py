@@ -16,6 +16,14 @@ from rfpmt.errors import UnitError
 
 # unit symbol -> (value in hepunits base units, dimension)
 _UNITS: Final[dict[str, tuple[float, str]]] = {
+    "day": (u.day, "time"),
+    "days": (u.day, "time"),
+    "h": (u.hour, "time"),
+    "hour": (u.hour, "time"),
+    "hours": (u.hour, "time"),
+    "min": (u.minute, "time"),
+    "minute": (u.minute, "time"),
+    "minutes": (u.minute, "time"),
     "s": (u.s, "time"),
     "ms": (u.ms, "time"),
     "us": (u.us, "time"),

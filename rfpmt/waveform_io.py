@@ -36,7 +36,7 @@ from rfpmt.errors import DataFileError
 from rfpmt.h5io import (
     PathLike,
     TableAppender,
-    atomic_output,
+    create_output,
     open_input,
     read_table,
     table_length,
@@ -230,7 +230,7 @@ def write_waveform_run(
             "must all be >= 1"
         )
         raise ValueError(msg)
-    with atomic_output(path) as temporary, h5py.File(temporary, "w") as file:
+    with create_output(path) as file:
         write_provenance(file, config, seed)
         writer = WaveformWriter(
             file, anode, n_channels, n_samples, calibration, attributes or {}, chunk_rows
@@ -241,15 +241,59 @@ def write_waveform_run(
             raise ValueError(msg)
 
 
+def _number_attribute(value: Any) -> float | None:
+    """A real number of an attribute (a numpy scalar or a 1-element array), else None."""
+    array = np.asarray(value)
+    if array.size != 1 or not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
+        return None
+    number = float(array.reshape(()))
+    return number if np.isfinite(number) else None
+
+
+def check_waveform_attributes(attrs: Mapping[str, Any], where: str) -> None:
+    """Check the digitizer attributes of a ``/waveforms`` table that a reader relies on.
+
+    ``polarity`` must be +1 or -1, ``adc_bits`` an integer 1 to 32, ``sampling_rate_GHz`` and
+    ``adc_lsb_mV`` finite and > 0, ``adc_offset`` finite, ``n_samples`` an integer >= 1
+    (those present: a file without one is read with the reader's default).
+
+    Raises
+    ------
+    DataFileError
+        Naming ``where`` (the file and table) and the attribute, its value and what is allowed.
+    """
+    rules: dict[str, tuple[str, Any]] = {
+        "polarity": ("+1 or -1", lambda x: x in (1.0, -1.0)),
+        "adc_bits": ("an integer 1 to 32", lambda x: x == int(x) and 1 <= x <= 32),
+        "n_samples": ("an integer >= 1", lambda x: x == int(x) and x >= 1),
+        "sampling_rate_GHz": ("a finite number > 0", lambda x: x > 0),
+        "adc_lsb_mV": ("a finite number > 0", lambda x: x > 0),
+        "adc_offset": ("a finite number", np.isfinite),
+    }
+    for name, (allowed, valid) in rules.items():
+        if name not in attrs:
+            continue
+        value = attrs[name]
+        number = _number_attribute(value)
+        if number is None or not valid(number):
+            shown = value.item() if isinstance(value, np.generic) else value
+            msg = f"{where}: attribute {name}={shown!r} is invalid: must be {allowed}"
+            raise DataFileError(msg)
+
+
 def _waveform_group(file: h5py.File) -> h5py.Group:
     if "waveforms" not in file:
         msg = f"{file.filename}: no /waveforms table"
         raise DataFileError(msg)
     group = file["waveforms"]
+    if not isinstance(group, h5py.Group):
+        msg = f"{file.filename}: /waveforms is not a table"
+        raise DataFileError(msg)
     missing = [key for key in ("event", "channel", "t0", "dt", "values") if key not in group]
     if missing:
         msg = f"{file.filename}: /waveforms lacks columns {missing}"
         raise DataFileError(msg)
+    check_waveform_attributes(group.attrs, f"{file.filename}:/waveforms")
     return group
 
 

@@ -124,8 +124,12 @@ class TestCommand:
         assert "plot:" in capsys.readouterr().out
 
     def test_bad_options(self, capsys: pytest.CaptureFixture[str]) -> None:
-        assert main(["fw", "cfd", "--bits", "3", *FAST]) == 2
-        assert "bits=3" in capsys.readouterr().err
+        with pytest.raises(SystemExit) as refused:
+            main(["fw", "cfd", "--bits", "3", *FAST])
+        assert refused.value.code == 2
+        assert "argument --bits: '3' is out of range: allowed integers 4 to 24" in (
+            capsys.readouterr().err
+        )
         assert main(["fw", "cfd", "--amplitude", "0.5", "0.2", *FAST]) == 2
         assert "--amplitude" in capsys.readouterr().err
         with pytest.raises(SystemExit):

@@ -119,8 +119,9 @@ def test_demo_default_folder(
     ("argv", "match"),
     [
         (["mc", "pair", "--length", "3 ns"], "unit 'ns' is a time, expected a length"),
-        (["mc", "pair", "--events", "1"], "must be an integer >= 2"),
-        (["mc", "triplet", "--p", "fast"], "--p='fast' is not a number"),
+        (["mc", "pair", "--events", "1"], "--events: '1' is out of range: allowed integers >= 2"),
+        (["mc", "triplet", "--p", "fast"], "--p: 'fast' is not a number followed by a unit"),
+        (["mc", "pair", "--species", "e", "X"], "--species: unknown particle 'X'"),
     ],
 )
 def test_bad_options(argv: list[str], match: str, capsys: pytest.CaptureFixture[str]) -> None:
@@ -130,6 +131,8 @@ def test_bad_options(argv: list[str], match: str, capsys: pytest.CaptureFixture[
     assert match in capsys.readouterr().err
 
 
-def test_library_error_becomes_exit_status(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["mc", "pair", "--species", "e", "X", "--events", "10"]) == 2
-    assert "unknown particle 'X'" in capsys.readouterr().err
+def test_degenerate_species_refused_before_simulating(capsys: pytest.CaptureFixture[str]) -> None:
+    """p, p, p cannot solve a triplet: refused by check(), before any event is simulated."""
+    assert main(["mc", "triplet", "--species", "p", "p", "p"], check_only=True) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line == "rfpmt: error: --species p p p: the species must have different masses"

@@ -133,7 +133,7 @@ def test_errors(capsys: pytest.CaptureFixture[str]) -> None:
     bare[bare.index("pi")] = "139.57"
     with pytest.raises(SystemExit):
         main(bare)
-    assert "a custom mass needs its unit" in capsys.readouterr().err
+    assert "'139.57': a custom mass needs its unit, e.g. '139.57 MeV'" in capsys.readouterr().err
     wrong_unit = [*PAIR]
     wrong_unit[wrong_unit.index("10 ps")] = "10 mm"
     with pytest.raises(SystemExit):

@@ -68,6 +68,6 @@ def test_process_errors(run_file: Path, tmp_path: Path, capsys: pytest.CaptureFi
     out = tmp_path / "hits.h5"
     assert main(["process", str(run_file), "-o", str(out), "--config", str(config)]) == 2
     assert "hits.arm" in capsys.readouterr().err
-    assert main(["process", str(tmp_path / "none.h5"), "-o", str(out)]) == 2
+    assert main(["process", str(tmp_path / "none.h5"), "-o", str(out)]) == 1  # a file: runtime
     assert "none.h5" in capsys.readouterr().err
     assert not out.exists()

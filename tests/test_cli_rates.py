@@ -66,6 +66,8 @@ def test_table_with_units(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
         (["--rates", "1 mm:1e5"], "frequency"),
         (["--points", "0"], "--points"),
         (["--readout", "wire"], "invalid choice"),
+        (["--hits", "5"], "--hits: '5' is out of range: allowed integers 100 to 10000000"),
+        (["--rates", "1e3:inf"], "--rates: 'inf' is not a finite number"),
     ],
 )
 def test_bad_options(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
@@ -73,9 +75,3 @@ def test_bad_options(argv: list[str], message: str, capsys: pytest.CaptureFixtur
         main(["rates", *argv])
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
-
-
-def test_library_error_is_exit_status_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    status = main(["rates", "--hits", "5", "--points", "1", "--out", str(tmp_path)])
-    assert status == 2
-    assert "n_hits=5" in capsys.readouterr().err

@@ -65,3 +65,27 @@ def test_cli_run_several_configs_with_a_bad_one(
     assert second["ok"]
     assert (out / "good" / "summary.json").is_file()
     assert not (out / "bad").exists()
+
+
+def test_default_folder_of_a_run_in_the_same_second_is_new(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import datetime as dt
+
+    from rfpmt.commands import run
+
+    class _Frozen(dt.datetime):
+        @classmethod
+        def now(cls, tz: dt.tzinfo | None = None) -> _Frozen:  # noqa: ARG003 - as datetime.now
+            return cls(2026, 12, 25, 1, 2, 3)
+
+    monkeypatch.setattr(run.dt, "datetime", _Frozen)
+    monkeypatch.chdir(tmp_path)
+    first = run.default_out()
+    assert first.name == "rfpmt-run-20261225-010203"
+    assert run.default_out() == first  # nothing there yet: the plain name
+    (tmp_path / f".{first.name}.4242.part").mkdir()  # a run still being written
+    assert run.default_out().name == "rfpmt-run-20261225-010203-2"
+    first.mkdir()
+    (tmp_path / f".{first.name}-2.4243.part").mkdir()
+    assert run.default_out().name == "rfpmt-run-20261225-010203-3"

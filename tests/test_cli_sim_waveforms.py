@@ -117,19 +117,24 @@ def test_bunched_source_sags_gain() -> None:
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--events", "0"], "--events=0"),
+        (["--events", "0"], "argument --events: '0' is out of range: allowed integers >= 1"),
         (["--anode", "delay-line", "--closed"], "--closed"),
-        (["--bits", "20"], "bits=20"),
-        (["--rate", "0 MHz"], "rate="),
+        (["--bits", "20"], "argument --bits: '20' is out of range: allowed integers 4 to 15"),
+        (["--rate", "0 MHz"], "argument --rate: '0 MHz' is out of range: allowed > 0 MHz"),
     ],
 )
 def test_bad_options_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
 ) -> None:
+    """A value out of range is refused by the parser (SystemExit), a combination by check()."""
     out = tmp_path / "x.h5"
-    status = main(["sim", "waveforms", "-o", str(out), "--no-progress", *argv])
+    try:
+        status = main(["sim", "waveforms", "-o", str(out), "--no-progress", *argv])
+    except SystemExit as done:
+        status = int(str(done.code))
     assert status == 2
-    assert message in capsys.readouterr().err
+    (line,) = capsys.readouterr().err.splitlines()
+    assert message in line
     assert not out.exists()
 
 

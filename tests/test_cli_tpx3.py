@@ -62,11 +62,11 @@ def test_cluster_simulated_file(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 def test_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     missing = tmp_path / "none.tpx3"
-    assert main(["tpx3", "decode", str(missing), "-o", str(tmp_path / "o.h5")]) == 2
+    assert main(["tpx3", "decode", str(missing), "-o", str(tmp_path / "o.h5")]) == 1
     assert "does not exist" in capsys.readouterr().err
     corrupt = tmp_path / "bad.tpx3"
     pixel = tpx3.encode_hits(1, 2, 3, 4, 5, 6).tobytes()
     corrupt.write_bytes(b"TPX3\x00\x00\x10\x00" + pixel + pixel[:4])
-    assert main(["tpx3", "decode", str(corrupt), "-o", str(tmp_path / "o.h5")]) == 2
+    assert main(["tpx3", "decode", str(corrupt), "-o", str(tmp_path / "o.h5")]) == 1
     assert "truncated at byte offset 16" in capsys.readouterr().err
     assert not (tmp_path / "o.h5").exists()

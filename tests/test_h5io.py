@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 import rfpmt
 from rfpmt import h5io
 from rfpmt.errors import DataFileError
+from rfpmt.validation import OutputExistsError
 
 
 def test_table_round_trip_with_attributes(tmp_path: Path) -> None:
@@ -99,3 +101,78 @@ def test_open_input_errors(tmp_path: Path) -> None:
             h5io.read_table(file, "plain")
         with pytest.raises(DataFileError, match="no table 'none'"):
             h5io.read_table(file, "none")
+
+
+def test_atomic_folder_appears_only_when_complete(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+
+    def half_a_run() -> None:
+        with h5io.atomic_folder(out) as folder:
+            (folder / "tof.png").write_bytes(b"half of a run")
+            raise RuntimeError
+
+    with pytest.raises(RuntimeError):
+        half_a_run()
+    assert list(tmp_path.iterdir()) == []  # neither the run nor its temporary folder
+    out.mkdir()
+    (out / "old.h5").write_bytes(b"the previous run")
+    with h5io.atomic_folder(out) as folder:
+        (folder / "summary.json").write_text("{}")
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_atomic_folder_keeps_the_old_run_if_the_new_cannot_replace_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "summary.json").write_text("the previous run")
+    rename = Path.rename
+
+    def failing(self: Path, target: Any) -> Path:
+        if self.name.endswith(".part") and not self.name.endswith(".old.part"):
+            raise OSError(28, "No space left on device")  # the new folder cannot move in
+        return rename(self, target)
+
+    monkeypatch.setattr(Path, "rename", failing)
+    with pytest.raises(OSError, match="No space"), h5io.atomic_folder(out) as folder:
+        (folder / "summary.json").write_text("the new run")
+    assert (out / "summary.json").read_text() == "the previous run"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_create_output_refuses_an_input_and_keeps_it(tmp_path: Path) -> None:
+    source = tmp_path / "in.h5"
+    with h5io.create_output(source) as file:
+        h5io.create_table(file, "t", {"x": np.arange(3)}, {"x": ""})
+    before = source.read_bytes()
+
+    def reopen(**options: Any) -> None:
+        with h5io.create_output(source, **options):
+            pass
+
+    with pytest.raises(OutputExistsError, match="would overwrite the input"):
+        reopen(inputs=[tmp_path / "." / "in.h5"])
+    with pytest.raises(OutputExistsError, match="exists; give --force"):
+        reopen(overwrite=False)
+    assert source.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.h5"]
+
+
+def test_temporaries_of_a_killed_run(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    stale = tmp_path / f".out.h5.{gone}.k3j2.part"
+    stale.write_bytes(b"")
+    (tmp_path / ".other.h5.1.x.part").write_bytes(b"")  # another output's
+    assert h5io.temporaries_of(tmp_path / "out.h5") == [stale]
+    h5io.check_output(tmp_path / "out.h5", force=True)
+    assert not stale.exists()

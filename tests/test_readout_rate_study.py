@@ -171,9 +171,10 @@ class TestKnownPicture:
     rates = np.array([10 * kHz, 100 * kHz, 1 * MHz, 10 * MHz])
 
     @pytest.fixture(scope="class")
-    def studies(self) -> dict[str, RateStudy]:
+    @classmethod
+    def studies(cls) -> dict[str, RateStudy]:
         return {
-            name: rate_study(name, self.rates, n_hits=4000, seed=8)
+            name: rate_study(name, cls.rates, n_hits=4000, seed=8)
             for name in ("resistive", "quantar", "delay-line", "pixel")
         }
 

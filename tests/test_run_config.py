@@ -116,3 +116,10 @@ def test_to_dict_names_the_unit_of_every_quantity() -> None:
         assert not {"length", "momentum", "tts", "phase_drift"} & set(plain[section])
     assert plain["detector"]["qe"] == config.detector.qe
     assert list(plain["pair"]["species"]) == ["e", "pi"]
+
+
+def test_file_that_is_not_utf8(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes("[run]\nseed = 1  # Müller\n".encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"latin1.toml' is not UTF-8 text \(byte 19\)"):
+        load(path)

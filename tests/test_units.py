@@ -23,6 +23,13 @@ from rfpmt.units import DIMENSIONS, UnitError, parse_quantity, units_of
         ("133 MeV/c", "momentum", 133 * MeV),
         ("5 GS/s", "frequency", 5 * GHz),
         ("-2.5e1 ps", "time", -25 * ps),
+        ("10 min", "time", 600e9 * ns),
+        ("1.5 h", "time", 5400e9 * ns),
+        ("2 hour", "time", 7200e9 * ns),
+        ("3 hours", "time", 10800e9 * ns),
+        ("1 day", "time", 86400e9 * ns),
+        ("2 days", "time", 172800e9 * ns),
+        ("30 minutes", "time", 1800e9 * ns),
     ],
 )
 def test_parse_quantity_values(text: str, dimension: str, expected: float) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import h5py
@@ -208,3 +209,25 @@ def test_bad_reads(tmp_path: Path) -> None:
         list(iter_waveforms(other, block_rows=0))
     with pytest.raises(ValueError, match="start"):
         read_waveforms(other, start=-1)
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "allowed"),
+    [
+        ("polarity", "sideways", "+1 or -1"),
+        ("polarity", 2, "+1 or -1"),
+        ("adc_bits", 0, "an integer 1 to 32"),
+        ("adc_bits", 12.5, "an integer 1 to 32"),
+        ("sampling_rate_GHz", -5.0, "a finite number > 0"),
+        ("adc_offset", np.inf, "a finite number"),
+    ],
+)
+def test_attributes_checked_on_open(tmp_path: Path, name: str, value: object, allowed: str) -> None:
+    path = tmp_path / "run.h5"
+    _write(path, [_block(np.random.default_rng(1), 0, 2, 16)], 16)
+    with h5py.File(path, "a") as file:
+        file["waveforms"].attrs[name] = value
+    message = f"run.h5:/waveforms: attribute {name}=.* is invalid: must be {re.escape(allowed)}$"
+    for read in (read_calibration, read_attributes, waveform_rows, read_waveforms):
+        with pytest.raises(DataFileError, match=message):
+            read(path)

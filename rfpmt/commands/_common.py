@@ -1,29 +1,128 @@
-"""Helpers shared by the command modules: units on options, tables, JSON output."""
+"""Helpers shared by the command modules: option types, outputs, progress, tables, JSON."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
-from collections.abc import Callable, Sequence
+import sys
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rfpmt.units import parse_quantity
+from rfpmt.validation import LARGEST_INTEGER, integer, path, quantity
+
+__all__ = ["quantity"]  # re-exported: the command modules' quantity type is the validator
+
+SEED = integer(0, LARGEST_INTEGER)
+"""A random seed: a non-negative integer."""
 
 
-def quantity(dimension: str) -> Callable[[str], float]:
-    """Return an argparse ``type`` that parses a string with a unit of ``dimension``."""
+def species_name(text: str) -> str:
+    """Argparse type: a species name or alias ("e", "pi", "p", "deuteron", ...)."""
+    from rfpmt.calib.errors import UnknownParticleError
+    from rfpmt.calib.particles import canonical
+    from rfpmt.validation import OptionError, utf8_text
 
-    def parse(text: str) -> float:
+    try:
+        canonical(utf8_text(text))
+    except UnknownParticleError as error:
+        raise OptionError(str(error).strip("\"'")) from None
+    return text
+
+
+def species_or_mass(text: str) -> str | float:
+    """Argparse type: a species name, or a custom mass with its unit ("938.3 MeV", > 0)."""
+    from rfpmt.validation import OptionError, utf8_text
+
+    text = utf8_text(text)
+    if text[:1].isdigit() or text[:1] in ".+-":
         try:
-            return parse_quantity(text, dimension, name="option")
-        except ValueError as error:
-            raise argparse.ArgumentTypeError(str(error)) from None
+            return float(_MASS(text))
+        except OptionError as error:
+            if "needs a unit" in str(error):  # a bare number
+                msg = f"{text!r}: a custom mass needs its unit, e.g. '{text.strip()} MeV'"
+            else:
+                msg = f"{error} (a custom mass needs its unit, e.g. '938.3 MeV')"
+            raise OptionError(msg) from None
+    return species_name(text)
 
-    parse.__name__ = dimension
-    return parse
+
+_MASS = quantity("energy", 0.0, 1e6, low_open=True, unit="MeV")
+
+
+def distinct_species(species: Sequence[str | float], option: str = "--species") -> None:
+    """Refuse species of equal mass (their flight times cannot be told apart)."""
+    from rfpmt.calib.particles import mass
+    from rfpmt.errors import ConfigError
+
+    masses = [mass(name) for name in species]
+    if len(set(masses)) != len(masses):
+        shown = " ".join(str(name) for name in species)
+        msg = f"{option} {shown}: the species must have different masses"
+        raise ConfigError(msg)
+
+
+def add_seed_argument(parser: argparse.ArgumentParser, default: int = 1) -> None:
+    """Add ``--seed`` (a non-negative integer)."""
+    parser.add_argument(
+        "--seed", type=SEED, default=default, help=f"random seed, an integer >= 0 ({default})"
+    )
+
+
+def add_output_argument(
+    parser: argparse.ArgumentParser, *flags: str, help: str, required: bool = True
+) -> None:
+    """Add an output option (``-o``/``--output`` unless ``flags`` are given) and ``--force``."""
+    parser.add_argument(
+        *(flags or ("-o", "--output")), type=path(), required=required, default=None, help=help
+    )
+    add_force_flag(parser)
+
+
+def add_force_flag(parser: argparse.ArgumentParser) -> None:
+    """Add ``--force`` (alias ``--overwrite``): replace an existing output."""
+    parser.add_argument(
+        "--force",
+        "--overwrite",
+        dest="force",
+        action="store_true",
+        help="replace an existing output (never one of the inputs) and remove stale temporaries",
+    )
+
+
+def check_inputs(paths: Sequence[str | Path], what: str = "input file") -> None:
+    """Raise :class:`~rfpmt.errors.DataFileError` unless every path is an existing file."""
+    from rfpmt.errors import DataFileError
+
+    for source in paths:
+        if not Path(source).is_file():
+            state = "is a folder" if Path(source).is_dir() else "does not exist"
+            msg = f"{what} {str(source)!r} {state}"
+            raise DataFileError(msg)
+
+
+def check_text_files(paths: Sequence[str | Path], what: str) -> None:
+    """Raise :class:`~rfpmt.errors.ConfigError` unless every (existing) file is UTF-8 text."""
+    from rfpmt.errors import ConfigError
+
+    check_inputs(paths, what)
+    for source in paths:
+        try:
+            Path(source).read_bytes().decode("utf-8")
+        except UnicodeDecodeError as error:
+            msg = f"{what} {str(source)!r} is not UTF-8 text (byte {error.start})"
+            raise ConfigError(msg) from None
+
+
+def progress_hidden(args: argparse.Namespace) -> bool:
+    """Whether to hide the progress bars: asked to, JSON output, or stderr not a terminal."""
+    return (
+        bool(getattr(args, "no_progress", False) or getattr(args, "json", False))
+        or not sys.stderr.isatty()
+    )
 
 
 def add_json_flag(parser: argparse.ArgumentParser) -> None:

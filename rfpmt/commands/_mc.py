@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from rfpmt.commands._common import quantity
-from rfpmt.units import parse_quantity
+from hepunits import GeV, GHz, km, ns
+
+from rfpmt.commands._common import SEED, distinct_species, quantity
+from rfpmt.validation import integer
 
 if TYPE_CHECKING:
     from rfpmt.calib.studies import Setting
@@ -20,30 +22,18 @@ DEFAULT_SIGMA_T = "10 ps"
 DEFAULT_RF = "612.25 MHz"
 DEFAULT_EVENTS = 100_000
 
+BYTES_PER_EVENT = 200
+"""Peak memory per event per species of a study (measured slope: pair 129 B, triplet 177 B)."""
 
-def momentum(text: str) -> float:
-    """Argparse type: a momentum with unit ('133 MeV/c') or a bare number in MeV/c."""
-    try:
-        return float(text) * parse_quantity("1 MeV/c", "momentum")
-    except ValueError:
-        pass
-    try:
-        return parse_quantity(text, "momentum", name="--p")
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
+momentum = quantity("momentum", 0.0, 1000 * GeV, low_open=True, unit="MeV/c", bare_unit="MeV/c")
+"""Argparse type: a momentum with unit ('133 MeV/c') or a bare number in MeV/c, > 0."""
 
+EVENTS = integer(2)
+"""Events per species: a mean with an error needs two."""
 
-def positive_int(text: str) -> int:
-    """Argparse type: an integer >= 2 (a mean with an error needs two events)."""
-    try:
-        value = int(float(text))
-    except ValueError:
-        msg = f"{text!r} is not an integer"
-        raise argparse.ArgumentTypeError(msg) from None
-    if value < 2 or value != float(text):
-        msg = f"{text!r} must be an integer >= 2"
-        raise argparse.ArgumentTypeError(msg)
-    return value
+SPREAD_P = quantity("momentum", 0.0, 1000 * GeV, unit="MeV/c")
+SIGMA_T = quantity("time", 0.0, 1000 * ns, low_open=True, unit="ps")
+RF = quantity("frequency", 0.0, 100 * GHz, low_open=True, unit="MHz")
 
 
 RADIATORS = ("pbf2", "rutile", "none")
@@ -73,7 +63,8 @@ def add_radiator_argument(parser: argparse.ArgumentParser, default: str) -> None
 
 def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the spectrometer setting and run-size options (units given with the values)."""
-    length = quantity("length")
+    length = quantity("length", 0.0, 100 * km, low_open=True, unit="cm")
+    spread = quantity("length", 0.0, 100 * km, unit="cm")
     parser.add_argument(
         "--length",
         type=length,
@@ -82,35 +73,35 @@ def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--sigma-length",
-        type=length,
-        default=length(DEFAULT_SIGMA_LENGTH),
+        type=spread,
+        default=spread(DEFAULT_SIGMA_LENGTH),
         help=f"per-particle path spread (default {DEFAULT_SIGMA_LENGTH})",
     )
     parser.add_argument(
         "--sigma-p",
-        type=quantity("momentum"),
-        default=quantity("momentum")(DEFAULT_SIGMA_P),
+        type=SPREAD_P,
+        default=SPREAD_P(DEFAULT_SIGMA_P),
         help=f"per-particle momentum spread (default {DEFAULT_SIGMA_P})",
     )
     parser.add_argument(
         "--sigma-t",
-        type=quantity("time"),
-        default=quantity("time")(DEFAULT_SIGMA_T),
+        type=SIGMA_T,
+        default=SIGMA_T(DEFAULT_SIGMA_T),
         help=f"timing resolution per event (default {DEFAULT_SIGMA_T})",
     )
     parser.add_argument(
         "--rf",
-        type=quantity("frequency"),
-        default=quantity("frequency")(DEFAULT_RF),
+        type=RF,
+        default=RF(DEFAULT_RF),
         help=f"RFPMT drive frequency; the period is its inverse (default {DEFAULT_RF})",
     )
     parser.add_argument(
         "--events",
-        type=positive_int,
+        type=EVENTS,
         default=DEFAULT_EVENTS,
         help=f"events per species (default {DEFAULT_EVENTS})",
     )
-    parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    parser.add_argument("--seed", type=SEED, default=1, help="random seed, >= 0 (default 1)")
     parser.add_argument(
         "--no-radiator-correction",
         dest="radiator_correction",
@@ -126,6 +117,17 @@ def add_method_argument(parser: argparse.ArgumentParser, note: str = "") -> None
         choices=("average", "event"),
         default="average",
         help=f"average-then-solve (default) or event-by-event{note}",
+    )
+
+
+def check_setting(args: argparse.Namespace, species: tuple[str, ...]) -> None:
+    """Refuse, before simulating, species of equal mass and a run that exceeds the memory
+    (the momenta of a pair are simulated one after the other)."""
+    from rfpmt import resources
+
+    distinct_species(species)
+    resources.require(
+        f"mc --events {args.events}", memory=args.events * len(species) * BYTES_PER_EVENT
     )
 
 

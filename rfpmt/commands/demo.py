@@ -19,11 +19,18 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from pathlib import Path
 from typing import Any
 
 from rfpmt.commands._common import add_json_flag, print_json, print_table
-from rfpmt.commands._mc import add_setting_arguments
-from rfpmt.commands.run import add_chain_arguments, chain_rows, default_out, write_summary
+from rfpmt.commands._mc import EVENTS, add_setting_arguments, check_setting
+from rfpmt.commands.run import (
+    add_chain_arguments,
+    chain_rows,
+    check_out,
+    default_out,
+    run_chain,
+)
 
 COMMAND = ("demo",)
 HELP = (
@@ -46,13 +53,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--particles",
-        type=int,
+        type=EVENTS,
         default=defaults.particles,
         help=f"full chain: particles per species (default: {defaults.particles})",
     )
     parser.add_argument(
         "--flat-field",
-        type=int,
+        type=EVENTS,
         default=defaults.flat_field,
         help="full chain: records of the charge-division calibration run "
         f"(default: {defaults.flat_field})",
@@ -61,12 +68,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_json_flag(parser)
 
 
+def check(args: argparse.Namespace) -> None:
+    """Refuse an output folder that exists and a study that exceeds the memory."""
+    from rfpmt.calib.studies import PAIR_SPECIES, TRIPLET_SPECIES
+
+    for species in (TRIPLET_SPECIES, PAIR_SPECIES):  # the stages run one after the other
+        check_setting(args, species)
+    if args.out is not None:
+        check_out(Path(args.out), [], force=args.force)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run both stages, print the table (or JSON) and write summary.json."""
     from hepunits import cm, ps
 
     from rfpmt.calib.studies import spekc_calibration
-    from rfpmt.pipeline import run_pipeline
     from rfpmt.run_config import from_mapping
 
     detector = _detector_stage(args.seed)
@@ -80,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         radiator_correction=args.radiator_correction,
     )
-    out = args.out if args.out is not None else default_out()
+    out = Path(args.out) if args.out is not None else default_out()
     chain_config = from_mapping(
         {
             "run": {
@@ -102,17 +118,9 @@ def run(args: argparse.Namespace) -> int:
             rf_frequency=args.rf,
         ),
     )
-    chain = run_pipeline(
-        chain_config,
-        out,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        progress=not args.no_progress,
-    )
-    summary = {"detector": detector, **result.to_dict(), **chain}
-    write_summary(out, summary)
+    summary = run_chain(args, chain_config, out, {"detector": detector, **result.to_dict()})
     if args.json:
-        print_json({**summary, "summary_path": str(out / "summary.json")})
+        print_json(summary)
         return 0
     print("Detector: 2 mm PbF2, sapphire window, 10 ps RFPMT, 20 photoelectrons, 133 MeV/c")
     print_table(

@@ -4,26 +4,36 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table, quantity
+from rfpmt.commands._common import (
+    add_force_flag,
+    add_json_flag,
+    add_seed_argument,
+    print_json,
+    print_table,
+)
+from rfpmt.validation import integer, number, path, quantity
 
 if TYPE_CHECKING:
-    from rfpmt.firmware_models.cfd_word_width import WidthResult
+    from rfpmt.firmware_models.trigger import TriggerConfig
 
 COMMAND = ("fw", "cfd")
 HELP = "fixed-point CFD: timing resolution and bias versus the float chain per word width"
 
 _ROUNDING = {"truncate": 0, "half-up": 1, "half-even": 2}
+_TIME = quantity("time", 0.0, 1e6, low_open=True, unit="ns")
+_FRACTION = number(0.0, 1.0, low_open=True, high_open=True)
+_BITS = integer(1, 32)
+_SAMPLES = integer(1, 4096)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt fw cfd``."""
     parser.add_argument(
         "--bits",
-        type=int,
+        type=integer(4, 24),
         nargs="+",
         default=[8, 10, 12, 14],
         metavar="N",
@@ -36,47 +46,57 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="amplitude-fraction CFD (float chain: dsp.timing.cfd_time), delay-and-subtract "
         "CFD or leading edge (float chain: the same algorithm in float64); default fraction",
     )
-    parser.add_argument("--pulses", type=int, default=2000, help="synthetic pulses (default 2000)")
-    parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     parser.add_argument(
-        "--sample-period", type=quantity("time"), default=1.0, help="ADC period (default '1 ns')"
+        "--pulses", type=integer(2, 10_000_000), default=2000, help="synthetic pulses (2000)"
+    )
+    add_seed_argument(parser)
+    parser.add_argument(
+        "--sample-period", type=_TIME, default=1.0, help="ADC period (default '1 ns')"
     )
     parser.add_argument(
         "--rise-time",
-        type=quantity("time"),
+        type=_TIME,
         default=0.2,
         help="10-90 %% rise of the MCP current pulse (default '200 ps')",
     )
     parser.add_argument(
         "--shaping",
-        type=quantity("time"),
+        type=_TIME,
         default=1.5,
         help="CR-RC^2 shaper time constant: the ns rise of the anode signal (default '1.5 ns')",
     )
     parser.add_argument(
         "--amplitude",
-        type=float,
+        type=number(0.0, 1.0, low_open=True, high_open=True),
         nargs=2,
         default=[0.1, 0.8],
         metavar=("MIN", "MAX"),
         help="uniform amplitude range, fractions of full scale (default 0.1 0.8)",
     )
     parser.add_argument(
-        "--noise", type=float, default=0.002, help="RMS noise, fraction of full scale (0.002)"
+        "--noise",
+        type=number(0.0, 1.0),
+        default=0.002,
+        help="RMS noise, fraction of full scale (0.002)",
     )
     parser.add_argument(
-        "--threshold", type=float, default=0.05, help="arming threshold, full scale (0.05)"
+        "--threshold", type=_FRACTION, default=0.05, help="arming threshold, full scale (0.05)"
     )
     parser.add_argument(
-        "--hysteresis", type=float, default=0.02, help="re-arm hysteresis, full scale (0.02)"
+        "--hysteresis",
+        type=number(0.0, 1.0, high_open=True),
+        default=0.02,
+        help="re-arm hysteresis, full scale (0.02)",
     )
-    parser.add_argument("--fraction", type=float, default=0.3, help="CFD fraction (0.3)")
+    parser.add_argument("--fraction", type=_FRACTION, default=0.3, help="CFD fraction (0.3)")
     parser.add_argument(
-        "--fraction-bits", type=int, default=8, help="bits of the attenuation multiplier (8)"
+        "--fraction-bits", type=_BITS, default=8, help="bits of the attenuation multiplier (8)"
     )
-    parser.add_argument("--delay", type=int, default=3, help="CFD delay / look-back, samples (3)")
-    parser.add_argument("--fine-bits", type=int, default=10, help="bits of the fine time (10)")
-    parser.add_argument("--window", type=int, default=16, help="window, samples (16)")
+    parser.add_argument(
+        "--delay", type=_SAMPLES, default=3, help="CFD delay / look-back, samples (3)"
+    )
+    parser.add_argument("--fine-bits", type=_BITS, default=10, help="bits of the fine time (10)")
+    parser.add_argument("--window", type=_SAMPLES, default=16, help="window, samples (16)")
     parser.add_argument(
         "--rounding",
         choices=tuple(_ROUNDING),
@@ -85,37 +105,53 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--max-extra-resolution",
-        type=quantity("time"),
+        type=_TIME,
         default=None,
         help="print the narrowest width adding at most this RMS to the float chain, e.g. '1 ps'",
     )
-    parser.add_argument("--out", type=Path, default=None, help="folder for fw_cfd.png")
-    parser.add_argument("--plot", type=Path, default=None, help="PNG file to write")
+    parser.add_argument("--out", type=path(), default=None, help="folder for fw_cfd.png")
+    add_force_flag(parser)
+    parser.add_argument("--plot", type=path(), default=None, help="PNG file to write")
     add_json_flag(parser)
 
 
-def _plot(results: list[WidthResult], max_extra: float | None, path: Path) -> None:
-    import matplotlib as mpl
+def _trigger_config(args: argparse.Namespace) -> TriggerConfig:
+    from rfpmt.firmware_models.fixed_point import Rounding
+    from rfpmt.firmware_models.trigger import TriggerConfig
 
-    mpl.use("Agg")
-    import matplotlib.pyplot as plt
-    from hepunits import ps
+    return TriggerConfig(
+        threshold=1,
+        mode=args.mode,
+        delay=args.delay,
+        fraction=args.fraction,
+        fraction_bits=args.fraction_bits,
+        fine_bits=args.fine_bits,
+        window=args.window,
+        rounding=Rounding(_ROUNDING[args.rounding]),
+    )
 
-    from rfpmt.figures import save_png
 
-    bits = [r.bits for r in results]
-    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
-    left.plot(bits, [r.resolution / ps for r in results], "o-", label="fixed point")
-    left.plot(bits, [r.float_resolution / ps for r in results], "s--", label="float chain")
-    left.set(xlabel="input word width (bits)", ylabel="timing resolution (ps)")
-    left.legend()
-    right.semilogy(bits, [r.extra_resolution / ps for r in results], "o-", label="extra RMS")
-    right.semilogy(bits, [max(abs(r.bias) / ps, 1e-3) for r in results], "s--", label="|bias|")
-    if max_extra is not None:
-        right.axhline(max_extra / ps, color="grey", linestyle=":", label="allowed extra")
-    right.set(xlabel="input word width (bits)", ylabel="fixed minus float (ps)")
-    right.legend()
-    save_png(figure, path)
+def check(args: argparse.Namespace) -> None:
+    """Refuse an empty amplitude range and a trigger the firmware model refuses, up front."""
+    from rfpmt.errors import ConfigError
+
+    low, high = args.amplitude
+    if low > high:
+        msg = f"--amplitude {low} {high} must satisfy 0 < MIN <= MAX < 1"
+        raise ConfigError(msg)
+    _trigger_config(args)
+    plot = _plot_path(args)
+    if plot is not None:
+        from rfpmt import h5io
+
+        h5io.check_output(plot, force=args.force, option="--plot" if args.plot else "--out")
+
+
+def _plot_path(args: argparse.Namespace) -> Path | None:
+    """The PNG to write: ``--plot``, else ``fw_cfd.png`` in ``--out``, else none."""
+    if args.plot is not None:
+        return Path(args.plot)
+    return None if args.out is None else Path(args.out) / "fw_cfd.png"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -123,19 +159,12 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from hepunits import ps
 
+    from rfpmt.figures import save_png
     from rfpmt.firmware_models.cfd_word_width import narrowest_width, width_study
-    from rfpmt.firmware_models.fixed_point import Rounding
     from rfpmt.firmware_models.synthetic_pulses import pulse_train
-    from rfpmt.firmware_models.trigger import TriggerConfig
+    from rfpmt.study_figures import cfd_width_figure
 
     low, high = args.amplitude
-    if not 0.0 < low <= high < 1.0:
-        msg = f"rfpmt fw cfd: error: --amplitude {low} {high} must satisfy 0 < MIN <= MAX < 1"
-        print(msg, file=sys.stderr)
-        return 2
-    if args.pulses < 2:
-        print(f"rfpmt fw cfd: error: --pulses {args.pulses} must be >= 2", file=sys.stderr)
-        return 2
     rng = np.random.default_rng(args.seed)
     train = pulse_train(
         args.pulses,
@@ -147,27 +176,16 @@ def run(args: argparse.Namespace) -> int:
         spacing=max(48, 3 * args.window),
         seed=args.seed,
     )
-    config = TriggerConfig(
-        threshold=1,
-        mode=args.mode,
-        delay=args.delay,
-        fraction=args.fraction,
-        fraction_bits=args.fraction_bits,
-        fine_bits=args.fine_bits,
-        window=args.window,
-        rounding=Rounding(_ROUNDING[args.rounding]),
-    )
+    config = _trigger_config(args)
     results = width_study(
         train, config, args.bits, threshold=args.threshold, hysteresis=args.hysteresis
     )
     best = None
     if args.max_extra_resolution is not None:
         best = narrowest_width(results, args.max_extra_resolution)
-    plot_path = args.plot
-    if plot_path is None and args.out is not None:
-        plot_path = args.out / "fw_cfd.png"
+    plot_path = _plot_path(args)
     if plot_path is not None:
-        _plot(results, args.max_extra_resolution, plot_path)
+        save_png(cfd_width_figure(results, args.max_extra_resolution), plot_path)
     rows: list[dict[str, Any]] = [
         {
             "bits": r.bits,

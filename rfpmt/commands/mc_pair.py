@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import argparse
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table
+from rfpmt.commands._common import add_json_flag, print_json, print_table, species_name
 from rfpmt.commands._mc import (
     add_method_argument,
     add_radiator_argument,
     add_setting_arguments,
+    check_setting,
     momentum,
     radiator_choice,
     setting_from_args,
@@ -36,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--species",
         nargs=2,
+        type=species_name,
         default=["e", "pi"],
         metavar=("LIGHT", "HEAVY"),
         help="light and heavy species (default e pi)",
@@ -53,6 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_radiator_argument(parser, "pbf2")
     add_method_argument(parser)
     add_json_flag(parser)
+
+
+def check(args: argparse.Namespace) -> None:
+    """Refuse species of equal mass and a run that exceeds the memory, before simulating."""
+    check_setting(args, tuple(args.species))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import argparse
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table
+from rfpmt.commands._common import add_json_flag, print_json, print_table, species_name
 from rfpmt.commands._mc import (
     add_method_argument,
     add_radiator_argument,
     add_setting_arguments,
+    check_setting,
     momentum,
     radiator_choice,
     setting_from_args,
@@ -33,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--species",
         nargs=3,
+        type=species_name,
         default=["e+", "p", "d"],
         metavar=("REF", "S1", "S2"),
         help="reference and two other species (default e+ p d)",
@@ -47,6 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_radiator_argument(parser, "rutile")
     add_method_argument(parser, " (biased)")
     add_json_flag(parser)
+
+
+def check(args: argparse.Namespace) -> None:
+    """Refuse species of equal mass and a run that exceeds the memory, before simulating."""
+    check_setting(args, tuple(args.species))
 
 
 def run(args: argparse.Namespace) -> int:

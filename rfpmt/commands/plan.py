@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import re
 from typing import TYPE_CHECKING
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table, quantity
-from rfpmt.units import parse_quantity
+from hepunits import GeV, km, ns
+
+from rfpmt.commands._common import add_json_flag, print_json, print_table, species_or_mass
+from rfpmt.validation import number, quantity
 
 if TYPE_CHECKING:
     from rfpmt.calib.planning import PairJacobian, TripletJacobian
@@ -15,20 +16,9 @@ if TYPE_CHECKING:
 COMMAND = ("plan",)
 HELP = "plan a TOF calibration run: events per species for a target dp/p or path error"
 
-_BARE_NUMBER = re.compile(r"(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
-
-
-def _species(text: str) -> str | float:
-    """A species name ("e", "pi", "d", ...) or a custom mass with its unit ("938.3 MeV")."""
-    if text[:1].isdigit() or text[:1] == ".":
-        if _BARE_NUMBER.fullmatch(text.strip()):
-            msg = f"--species={text!r}: a custom mass needs its unit, e.g. '{text} MeV'"
-            raise argparse.ArgumentTypeError(msg)
-        try:
-            return parse_quantity(text, "energy", name="--species")
-        except ValueError as error:
-            raise argparse.ArgumentTypeError(str(error)) from None
-    return text
+_P = quantity("momentum", 0.0, 1000 * GeV, low_open=True, unit="MeV/c")
+_LENGTH = quantity("length", 0.0, 100 * km, low_open=True, unit="cm")
+_SPREAD = quantity("length", 0.0, 100 * km, unit="cm")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,39 +26,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--species",
         nargs="+",
-        type=_species,
+        type=species_or_mass,
         required=True,
         metavar="NAME",
         help="(light, heavy) for a pair with known path or (reference, 1, 2) for a triplet; "
         "names (e, mu, pi, K, p, d, ...) or masses such as '938.3 MeV'",
     )
-    parser.add_argument("--p", type=quantity("momentum"), required=True, help="e.g. '133 MeV/c'")
+    parser.add_argument("--p", type=_P, required=True, help="e.g. '133 MeV/c'")
+    parser.add_argument("--length", type=_LENGTH, required=True, help="flight path, e.g. '853 cm'")
     parser.add_argument(
-        "--length", type=quantity("length"), required=True, help="flight path, e.g. '853 cm'"
-    )
-    parser.add_argument(
-        "--sigma-t", type=quantity("time"), required=True, help="timing resolution per event"
+        "--sigma-t",
+        type=quantity("time", 0.0, 1000 * ns, low_open=True, unit="ps"),
+        required=True,
+        help="timing resolution per event",
     )
     parser.add_argument(
         "--sigma-length",
-        type=quantity("length"),
+        type=_SPREAD,
         default=0.0,
         help="per-particle spread of the path (default 0)",
     )
     parser.add_argument(
         "--sigma-p",
-        type=quantity("momentum"),
+        type=quantity("momentum", 0.0, 1000 * GeV, unit="MeV/c"),
         default=0.0,
         help="per-particle spread of the momentum (default 0)",
     )
     target = parser.add_mutually_exclusive_group(required=True)
-    target.add_argument("--target-dp-over-p", type=float, help="target relative error of p")
     target.add_argument(
-        "--target-length", type=quantity("length"), help="target error of the path (triplet)"
+        "--target-dp-over-p",
+        type=number(0.0, 1.0, low_open=True, high_open=True),
+        help="target relative error of p",
     )
+    target.add_argument("--target-length", type=_LENGTH, help="target error of the path (triplet)")
     parser.add_argument(
         "--length-uncertainty",
-        type=quantity("length"),
+        type=_SPREAD,
         default=0.0,
         help="systematic uncertainty of the known path of a pair (default 0)",
     )

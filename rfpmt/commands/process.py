@@ -1,10 +1,12 @@
 """``rfpmt process``: digitised waveforms (HDF5) to hit tables, one file or many.
 
-One input: ``-o`` names the hit file, and a progress bar follows the waveforms. Several inputs:
-``-o`` names a folder that receives ``<input stem>.hits.h5`` for each, processed serially, on
-a local Dask cluster (``--workers N``) or on an existing ``dask.distributed`` cluster
-(``--scheduler ADDRESS``); a file that fails is reported and the others still complete (exit
-status 1 then).
+One input: ``-o`` names the hit file (also with ``--workers`` or ``--scheduler``), and a
+progress bar follows the waveforms. Several inputs: ``-o`` names a folder that receives
+``<input stem>.hits.h5`` for each (a name ending in ``.h5`` is refused as a usage error),
+processed serially, on a local Dask cluster (``--workers N``) or on an existing
+``dask.distributed`` cluster (``--scheduler ADDRESS``); a file that fails is reported and the
+others still complete (exit status 1 then). An output that exists is refused unless
+``--force``; an output that is an input is always refused.
 """
 
 from __future__ import annotations
@@ -13,7 +15,21 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table
+from rfpmt.commands._common import (
+    add_force_flag,
+    add_json_flag,
+    check_inputs,
+    check_text_files,
+    print_json,
+    print_table,
+    progress_hidden,
+)
+from rfpmt.validation import integer, path, text
+
+BUFFER_BYTES_PER_SAMPLE = 14
+"""Peak memory per sample of a chunk: two int16 read buffers and the chain's float32 work."""
+
+FILE_SUFFIXES = (".h5", ".hdf5", ".lh5")
 
 COMMAND = ("process",)
 HELP = "find pulses in HDF5 waveform runs and write hit tables (time, charge, flags)"
@@ -22,32 +38,93 @@ HELP = "find pulses in HDF5 waveform runs and write hit tables (time, charge, fl
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt process``."""
     parser.add_argument(
-        "inputs", type=Path, nargs="+", help="HDF5 waveform file(s) (table /waveforms)"
+        "inputs", type=path(), nargs="+", help="HDF5 waveform file(s) (table /waveforms)"
     )
     parser.add_argument(
         "-o",
         "--output",
-        type=Path,
+        type=path(),
         required=True,
         help="hit file to write (one input) or output folder (several inputs)",
     )
+    add_force_flag(parser)
     parser.add_argument(
-        "--config", type=Path, default=None, help="chain configuration (TOML); default: built-in"
+        "--config", type=path(), default=None, help="chain configuration (TOML); default: built-in"
     )
     parser.add_argument(
-        "--threads", type=int, default=None, help="threads per file (default: one per core)"
+        "--threads", type=integer(1, 1024), default=None, help="threads per file (default: cores)"
     )
     parser.add_argument(
-        "--chunk", type=int, default=16384, help="waveforms read per chunk (default 16384)"
+        "--chunk",
+        type=integer(1, 1 << 24),
+        default=16384,
+        help="waveforms read per chunk (default 16384)",
     )
     parser.add_argument(
-        "--workers", type=int, default=None, help="several inputs: a local Dask cluster of N"
+        "--workers", type=integer(1, 1024), default=None, help="a local Dask cluster of N"
     )
     parser.add_argument(
-        "--scheduler", default=None, help="several inputs: address of a dask.distributed cluster"
+        "--scheduler", type=text(), default=None, help="address of a dask.distributed cluster"
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_json_flag(parser)
+
+
+def outputs(args: argparse.Namespace) -> list[Path]:
+    """The hit file of each input: ``-o`` itself for one input, else ``-o/<stem>.hits.h5``."""
+    if len(args.inputs) == 1:
+        return [Path(args.output)]
+    return [Path(args.output) / f"{Path(source).stem}.hits.h5" for source in args.inputs]
+
+
+def check(args: argparse.Namespace) -> None:
+    """Inputs exist; outputs may be written; the chunks fit the memory (before any work)."""
+    import h5py
+
+    from rfpmt import h5io, resources
+    from rfpmt.dsp.errors import WaveformFileError
+    from rfpmt.errors import ConfigError
+
+    check_inputs(args.inputs, "input file")
+    sources = [*args.inputs, *([args.config] if args.config is not None else [])]
+    check_text_files(sources[len(args.inputs) :], "chain configuration")
+    folder = Path(args.output)
+    if len(args.inputs) > 1:
+        if folder.suffix.lower() in FILE_SUFFIXES and not folder.is_dir():
+            msg = (
+                f"-o {str(folder)!r}: with {len(args.inputs)} inputs -o names a folder "
+                "(one <stem>.hits.h5 each), not a file"
+            )
+            raise ConfigError(msg)
+        h5io.check_output(folder, force=True, folder=True, option="-o")  # files checked below
+        by_output: dict[Path, list[str]] = {}
+        for source, output in zip(args.inputs, outputs(args), strict=True):
+            by_output.setdefault(output, []).append(str(source))
+        clashes = [names for names in by_output.values() if len(names) > 1]
+        if clashes:
+            msg = f"inputs {clashes[0]} would all write {folder}/<stem>.hits.h5: rename or split"
+            raise ConfigError(msg)
+    for output in outputs(args):
+        h5io.check_output(output, inputs=sources, force=args.force, option="-o")
+    widest = 0
+    for source in args.inputs:
+        try:
+            with h5py.File(source, "r") as file:
+                values = file.get("waveforms/values")
+                if not (isinstance(values, h5py.Dataset) and values.ndim == 2):
+                    msg = "no 2-D dataset /waveforms/values (rows x samples)"
+                    raise KeyError(msg)
+                widest = max(widest, int(values.shape[1]))
+        except (OSError, KeyError) as error:
+            if len(args.inputs) > 1:
+                continue  # a batch reports the file that fails and completes the others
+            reason = error.args[0] if isinstance(error, KeyError) and error.args else error
+            msg = f"input file {str(source)!r} is not a readable waveform file: {reason}"
+            raise WaveformFileError(msg) from error
+    resources.require(
+        f"process --chunk {args.chunk}",
+        memory=args.chunk * widest * BUFFER_BYTES_PER_SAMPLE,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,16 +139,11 @@ def _single(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from rfpmt.dsp import process_file
-    from rfpmt.dsp.errors import WaveformFileError
 
     source_path = args.inputs[0]
-    try:
-        with h5py.File(source_path, "r") as source:
-            total = int(source["waveforms/values"].shape[0])
-    except (OSError, KeyError) as error:
-        msg = f"input file {str(source_path)!r} is not a readable waveform file: {error}"
-        raise WaveformFileError(msg) from error
-    with tqdm(total=total, unit="wf", disable=args.no_progress or args.json, desc="process") as bar:
+    with h5py.File(source_path, "r") as source:  # check() read it
+        total = int(source["waveforms/values"].shape[0])
+    with tqdm(total=total, unit="wf", disable=progress_hidden(args), desc="process") as bar:
         summary = process_file(
             source_path,
             args.output,
@@ -108,27 +180,19 @@ def _batch(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from rfpmt.dsp import process_file
-    from rfpmt.errors import ConfigError
     from rfpmt.scaleout import map_files
 
-    folder: Path = args.output
-    outputs = [folder / f"{path.stem}.hits.h5" for path in args.inputs]
-    by_output: dict[Path, list[str]] = {}
-    for path, output in zip(args.inputs, outputs, strict=True):
-        by_output.setdefault(output, []).append(str(path))
-    clashes = [names for names in by_output.values() if len(names) > 1]
-    if clashes:
-        msg = f"inputs {clashes[0]} would all write {folder}/<stem>.hits.h5: rename or split them"
-        raise ConfigError(msg)
+    files = outputs(args)
+    folder = files[0].parent
     folder.mkdir(parents=True, exist_ok=True)
     task = functools.partial(process_file, chunk_rows=args.chunk, threads=args.threads)
     with tqdm(
-        total=len(args.inputs), unit="file", disable=args.no_progress or args.json, desc="process"
+        total=len(args.inputs), unit="file", disable=progress_hidden(args), desc="process"
     ) as bar:
         results = map_files(
             task,
             args.inputs,
-            outputs,
+            files,
             args.config,
             workers=args.workers,
             scheduler=args.scheduler,

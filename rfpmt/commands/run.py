@@ -2,7 +2,10 @@
 
 The configuration (:mod:`rfpmt.run_config`) selects species, momenta, statistics and detector;
 every stage's HDF5 file, ``summary.json`` and the PNG figures go to ``--out`` (default a new
-``rfpmt-run-YYYYmmdd-HHMMSS`` folder here). The DSP of the waveform files runs serially, on a
+``rfpmt-run-YYYYmmdd-HHMMSS`` folder here). The folder is written under a temporary name and
+appears only when the run has finished: a run that fails leaves no folder that looks done. An
+existing folder is refused unless ``--force`` is given and it is a finished run (it has a
+``summary.json``) or empty. The DSP of the waveform files runs serially, on a
 local Dask cluster (``--workers N``) or on an existing one (``--scheduler ADDRESS``); the
 pixel readout (``run.readout = "pixel"``) has no waveforms and runs serially.
 
@@ -17,9 +20,20 @@ import argparse
 import datetime as dt
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table
+from rfpmt.commands._common import (
+    add_force_flag,
+    add_json_flag,
+    check_inputs,
+    print_json,
+    print_table,
+    progress_hidden,
+)
+from rfpmt.validation import integer, path, text
+
+if TYPE_CHECKING:
+    from rfpmt.run_config import RunConfig
 
 COMMAND = ("run",)
 HELP = "simulate a calibration run through the full chain (triplet -> L, pair -> p) from TOML"
@@ -29,15 +43,22 @@ def add_chain_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``rfpmt run`` and ``rfpmt demo``: output, scale-out, progress."""
     parser.add_argument(
         "--out",
-        type=Path,
+        type=path(),
         default=None,
         help="output folder (default: a new rfpmt-run-YYYYmmdd-HHMMSS here)",
     )
+    add_force_flag(parser)
     parser.add_argument(
-        "--workers", type=int, default=None, help="run the DSP on a local Dask cluster of N"
+        "--workers",
+        type=integer(1, 1024),
+        default=None,
+        help="run the DSP on a local Dask cluster of N",
     )
     parser.add_argument(
-        "--scheduler", default=None, help="address of an existing dask.distributed scheduler"
+        "--scheduler",
+        type=text(),
+        default=None,
+        help="address of an existing dask.distributed scheduler",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -45,16 +66,63 @@ def add_chain_arguments(parser: argparse.ArgumentParser) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt run``."""
     parser.add_argument(
-        "configs", type=Path, nargs="+", help="run configuration(s) (TOML)", metavar="CONFIG"
+        "configs", type=path(), nargs="+", help="run configuration(s) (TOML)", metavar="CONFIG"
     )
     add_chain_arguments(parser)
     add_json_flag(parser)
 
 
 def default_out() -> Path:
-    """A new ``rfpmt-run-YYYYmmdd-HHMMSS`` folder name in the working directory."""
+    """A new ``rfpmt-run-YYYYmmdd-HHMMSS`` folder name in the working directory.
+
+    While that name is taken (a folder, or the temporary folder of a run still being
+    written), ``-2``, ``-3``, ... is appended: a run started in the same second as the one
+    before it never replaces it.
+    """
     stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path.cwd() / f"rfpmt-run-{stamp}"
+    base = Path.cwd() / f"rfpmt-run-{stamp}"
+    out, number = base, 1
+    while out.exists() or any(out.parent.glob(f".{out.name}.*.part")):
+        number += 1
+        out = base.with_name(f"{base.name}-{number}")
+    return out
+
+
+def check_out(out: Path, inputs: list[Path], *, force: bool) -> None:
+    """Refuse an output folder that exists (unless ``force`` and it is a finished run or
+    empty) or that holds one of the inputs."""
+    from rfpmt import h5io
+    from rfpmt.validation import OutputExistsError
+
+    h5io.check_output(out, inputs=inputs, force=force, folder=True, option="--out")
+    if out.is_dir() and any(out.iterdir()) and not (out / "summary.json").is_file():
+        msg = (
+            f"--out {str(out)!r} is a folder that is not a finished rfpmt run (no "
+            "summary.json): refused even with --force; choose another folder"
+        )
+        raise OutputExistsError(msg)
+
+
+def check(args: argparse.Namespace) -> None:
+    """Refuse output folders that exist and configurations of the same name (and read and
+    validate a single configuration) before any run starts."""
+    from rfpmt.errors import ConfigError
+    from rfpmt.run_config import load
+
+    configs = [Path(name) for name in args.configs]
+    if len(configs) == 1:  # several: one that fails is reported and the others still run
+        check_inputs(configs, "run configuration")
+        load(configs[0])
+        if args.out is not None:
+            check_out(Path(args.out), configs, force=args.force)
+        return
+    stems = [config.stem for config in configs]
+    if len(set(stems)) != len(stems):
+        msg = f"configurations {[str(p) for p in configs]} must have distinct file names"
+        raise ConfigError(msg)
+    if args.out is not None:
+        for config in configs:
+            check_out(Path(args.out) / config.stem, configs, force=args.force)
 
 
 def chain_rows(summary: dict[str, Any]) -> list[list[str]]:
@@ -106,19 +174,35 @@ def run(args: argparse.Namespace) -> int:
     return _many(args)
 
 
-def _run_one(args: argparse.Namespace, config_path: Path, out: Path) -> dict[str, Any]:
+def run_chain(
+    args: argparse.Namespace, config: RunConfig, out: Path, before: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The full chain into a temporary folder that becomes ``out`` with its ``summary.json``
+    (``before`` first, then the chain's keys) only when everything is written."""
+    from rfpmt.h5io import atomic_folder
     from rfpmt.pipeline import run_pipeline
+
+    with atomic_folder(out) as folder:
+        chain = run_pipeline(
+            config,
+            folder,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=not progress_hidden(args),
+        )
+        summary = {**(before or {}), **chain}
+        write_summary(folder, summary)
+    return {**summary, "summary_path": str(out / "summary.json")}
+
+
+def _run_one(args: argparse.Namespace, config_path: Path, out: Path) -> dict[str, Any]:
     from rfpmt.run_config import load
 
-    config = load(config_path)
-    summary = run_pipeline(
-        config, out, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress
-    )
-    return {**summary, "summary_path": str(write_summary(out, summary))}
+    return run_chain(args, load(config_path), out)
 
 
 def _single(args: argparse.Namespace, config_path: Path) -> int:
-    out = args.out if args.out is not None else default_out()
+    out = Path(args.out) if args.out is not None else default_out()
     summary = _run_one(args, config_path, out)
     if args.json:
         print_json(summary)
@@ -129,15 +213,12 @@ def _single(args: argparse.Namespace, config_path: Path) -> int:
 
 
 def _many(args: argparse.Namespace) -> int:
-    from rfpmt.errors import ConfigError, RfpmtError
+    from rfpmt.errors import RfpmtError
 
-    parent = args.out if args.out is not None else default_out()
-    stems = [path.stem for path in args.configs]
-    if len(set(stems)) != len(stems):
-        msg = f"configurations {[str(p) for p in args.configs]} must have distinct file names"
-        raise ConfigError(msg)
+    parent = Path(args.out) if args.out is not None else default_out()
     results: list[dict[str, Any]] = []
-    for path in args.configs:
+    for name in args.configs:
+        path = Path(name)
         try:
             summary = _run_one(args, path, parent / path.stem)
         except RfpmtError as error:

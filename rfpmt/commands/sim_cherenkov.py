@@ -12,35 +12,35 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table, quantity
-from rfpmt.units import parse_quantity
+from hepunits import GeV, mm, ns
+
+from rfpmt.commands._common import (
+    add_force_flag,
+    add_json_flag,
+    add_seed_argument,
+    print_json,
+    print_table,
+    species_or_mass,
+)
+from rfpmt.validation import integer, number, path, quantity, text, utf8_text
 
 if TYPE_CHECKING:
-    from rfpmt.readout.cherenkov_study import SpeciesStudy
     from rfpmt.readout.radiator import Material, Radiator
 
 COMMAND = ("sim", "cherenkov")
 HELP = "Cherenkov radiator + RFPMT timing: theta_c, photon window, spreads, FWHM of the PE mean"
 
 
-def _species(text: str) -> str | float:
-    """A species name or a custom mass with its unit ("938.3 MeV")."""
-    if text[:1].isdigit() or text[:1] == ".":
-        try:
-            return parse_quantity(text, "energy", name="--species")
-        except ValueError as error:
-            raise argparse.ArgumentTypeError(str(error)) from None
-    return text
-
-
 def _sellmeier(text: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Parse "B1:L1,B2:L2,..." with resonance wavelengths L in micrometres."""
     try:
-        pairs = [item.split(":") for item in text.split(",")]
+        pairs = [item.split(":") for item in utf8_text(text).split(",")]
         b = tuple(float(pair[0]) for pair in pairs)
         lam = tuple(float(pair[1]) for pair in pairs)
+        if not all(math.isfinite(x) and x >= 0 for x in (*b, *lam)):
+            raise ValueError(text)
     except (ValueError, IndexError):
-        msg = f"--sellmeier={text!r} must read 'B1:L1,B2:L2,...' (L in um)"
+        msg = f"--sellmeier={text!r} must read 'B1:L1,B2:L2,...' (finite B >= 0, L >= 0 in um)"
         raise argparse.ArgumentTypeError(msg) from None
     return b, lam
 
@@ -50,24 +50,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--species",
         nargs="+",
-        type=_species,
+        type=species_or_mass,
         default=["pi", "e"],
         metavar="NAME",
         help="species names (e, mu, pi, K, p, d) or masses such as '938.3 MeV' (default pi e)",
     )
     parser.add_argument(
-        "--p", type=quantity("momentum"), default="133 MeV/c", help="momentum (133 MeV/c)"
+        "--p",
+        type=quantity("momentum", 0.0, 1e3 * GeV, low_open=True, unit="MeV/c"),
+        default="133 MeV/c",
+        help="momentum (133 MeV/c)",
     )
     parser.add_argument(
         "--material",
+        type=text(),
         default="PbF2",
         help="PbF2 (n 1.82, sigma_n 0.008), TiO2/rutile (2.6), fused_silica (Sellmeier)",
     )
     parser.add_argument(
-        "--index", type=float, default=None, help="user material: constant refractive index"
+        "--index",
+        type=number(1.0, 10.0),
+        default=None,
+        help="user material: constant refractive index",
     )
     parser.add_argument(
-        "--sigma-n", type=float, default=0.0, help="user material: per-photon index spread"
+        "--sigma-n", type=number(0.0, 1.0), default=0.0, help="user material: index spread"
     )
     parser.add_argument(
         "--sellmeier",
@@ -77,14 +84,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="user material: Sellmeier terms, resonance wavelengths in um",
     )
     parser.add_argument(
-        "--thickness", type=quantity("length"), default="2 mm", help="radiator (2 mm)"
+        "--thickness",
+        type=quantity("length", 0.0, 1000 * mm, low_open=True, unit="mm"),
+        default="2 mm",
+        help="radiator (2 mm)",
     )
     parser.add_argument(
-        "--incidence", type=float, default=0.0, help="track angle to the normal, degrees (0)"
+        "--incidence",
+        type=number(-90.0, 90.0, low_open=True, high_open=True),
+        default=0.0,
+        help="track angle to the normal, degrees (0)",
     )
     parser.add_argument(
         "--window-index",
-        type=float,
+        type=number(1.0, 10.0),
         default=None,
         help="smallest index between radiator and photocathode (default sapphire 1.77; "
         "ordinary glass 1.5 traps the beta~1 light of PbF2)",
@@ -94,23 +107,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--n-pe",
-        type=int,
+        type=integer(0, 1_000_000),
         default=20,
         help="photoelectrons averaged per event (20); 0 = Poisson from the yield",
     )
     parser.add_argument(
         "--sigma-t",
-        type=quantity("time"),
+        type=quantity("time", 0.0, 1000 * ns, unit="ps"),
         default="10 ps",
         help="photon-detector (tube) resolution, Gaussian sigma (10 ps)",
     )
-    parser.add_argument("--qe", type=float, default=0.25, help="flat quantum efficiency (0.25)")
-    parser.add_argument("--n-events", type=int, default=50_000, help="events (50000)")
-    parser.add_argument("--seed", type=int, default=1, help="random seed (1)")
     parser.add_argument(
-        "--out", type=Path, default=None, help="folder for PNG histograms (one per species)"
+        "--qe", type=number(0.0, 1.0, low_open=True), default=0.25, help="flat QE (0.25)"
     )
+    parser.add_argument(
+        "--n-events", type=integer(1, 10_000_000), default=50_000, help="events (50000)"
+    )
+    add_seed_argument(parser)
+    parser.add_argument(
+        "--out", type=path(), default=None, help="folder for PNG histograms (one per species)"
+    )
+    add_force_flag(parser)
     add_json_flag(parser)
+
+
+def check(args: argparse.Namespace) -> None:
+    """Refuse an unknown material, an impossible user material or a PNG that exists, before
+    simulating."""
+    from rfpmt import h5io
+
+    _material(args)
+    if args.out is not None:
+        for species in args.species:
+            h5io.check_output(_png(args.out, species), force=args.force, option="--out")
+
+
+def _png(folder: Path, species: str | float) -> Path:
+    """The histogram PNG of one species in ``folder``."""
+    name = species if isinstance(species, str) else f"m{species:g}MeV"
+    return Path(folder) / f"cherenkov_{name}.png"
 
 
 def _material(args: argparse.Namespace) -> Material:
@@ -130,41 +165,16 @@ def _material(args: argparse.Namespace) -> Material:
     return get_material(args.material)
 
 
-def _plot(study: SpeciesStudy, path: Path) -> None:
-    import matplotlib as mpl
-
-    mpl.use("Agg")
-    import matplotlib.pyplot as plt
-    from hepunits import ps
-
-    from rfpmt.figures import save_png
-
-    label = study.species if isinstance(study.species, str) else f"m={study.species:g} MeV"
-    figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    panels = (
-        (study.photon_times, "(a) single Cherenkov photons"),
-        (study.pe_times, "(b) single photoelectrons"),
-        (study.mean_times, f"(c) mean of {study.mean_pe:.3g} photoelectrons"),
-    )
-    for axis, (values, title) in zip(axes, panels, strict=True):
-        axis.hist(values / ps, bins=120, histtype="stepfilled", alpha=0.7)
-        axis.set_xlabel("time after the particle enters the radiator (ps)")
-        axis.set_title(title, fontsize=10)
-    axes[0].set_ylabel("entries")
-    figure.suptitle(
-        f"{label}, p = {study.p:.4g} MeV/c: FWHM of the mean {study.mean_fwhm / ps:.2f} ps"
-    )
-    save_png(figure, path)
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the study for each species and print (or write) the results."""
     from hepunits import ps
 
+    from rfpmt.figures import save_png
     from rfpmt.readout.cherenkov_study import study_species
     from rfpmt.readout.errors import BelowThresholdError, TrappedLightError
     from rfpmt.readout.phototube import Phototube, QuantumEfficiency
     from rfpmt.readout.radiator import SAPPHIRE_INDEX, Radiator
+    from rfpmt.study_figures import cherenkov_figure
 
     radiator = Radiator(
         material=_material(args),
@@ -194,9 +204,7 @@ def run(args: argparse.Namespace) -> int:
             continue
         entry.update(light=True, **study.to_dict())
         if args.out is not None:
-            name = species if isinstance(species, str) else f"m{species:g}MeV"
-            path = args.out / f"cherenkov_{name}.png"
-            _plot(study, path)
+            path = save_png(cherenkov_figure(study), _png(args.out, species))
             entry["png"] = str(path)
         results.append(entry)
     if args.json:

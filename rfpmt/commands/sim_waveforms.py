@@ -3,11 +3,41 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table, quantity
+from hepunits import GHz, ns
+
+from rfpmt.commands._common import (
+    add_json_flag,
+    add_output_argument,
+    add_seed_argument,
+    print_json,
+    print_table,
+    progress_hidden,
+)
+from rfpmt.validation import integer, positive, quantity
+
+if TYPE_CHECKING:
+    from rfpmt.readout.waveform_sim import WaveformSimConfig
 
 COMMAND = ("sim", "waveforms")
 HELP = "simulate digitized waveforms (resistive anode or delay line) into an HDF5 run file"
+
+ROW_BYTES = 35
+"""Bytes of one waveform row besides its samples (event, channel, t0, dt, saturated, trigger)."""
+
+TRUTH_BYTES = 80
+"""Bytes of one truth row (one photoelectron: event, times, x, y, charge, theta, anode columns)."""
+
+BYTES_PER_BLOCK_SAMPLE = 16
+"""Peak memory per sample of the block being simulated (measured: 15 B, from the slope between
+500 events of 4096 and of 32768 samples)."""
+
+BLOCK_EVENTS = 500
+"""Events simulated per block (the default of :func:`~rfpmt.readout.waveform_sim.simulate_run`)."""
+
+WAVEFORM_CHUNK, TRUTH_CHUNK = 1024, 65536
+"""Rows per HDF5 chunk of the two tables (:mod:`rfpmt.waveform_io`): whole chunks are stored."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--rate",
-        type=quantity("frequency"),
+        type=quantity("frequency", 0.0, 10 * GHz, low_open=True, unit="MHz"),
         default="1 MHz",
         help="photoelectron rate (default: %(default)s)",
     )
@@ -36,64 +66,68 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="Poisson hits at any time, or on the beam's bunch lattice (one spot: gain sag)",
     )
     parser.add_argument(
-        "--events", type=int, default=1000, help="records to simulate (default: %(default)s)"
+        "--events", type=integer(1), default=1000, help="records to simulate (default: %(default)s)"
     )
     parser.add_argument(
-        "--samples", type=int, default=1024, help="samples per record (default: %(default)s)"
+        "--samples",
+        type=integer(1, 1 << 20),
+        default=1024,
+        help="samples per record (default: %(default)s)",
     )
     parser.add_argument(
         "--sampling-rate",
-        type=quantity("frequency"),
+        type=quantity("frequency", 0.0, 1000 * GHz, low_open=True, unit="GS/s"),
         default="5 GS/s",
         help="digitizer rate (default: %(default)s)",
     )
     parser.add_argument(
-        "--bits", type=int, default=12, help="ADC resolution in bits (default: %(default)s)"
+        "--bits",
+        type=integer(4, 15),
+        default=12,
+        help="ADC resolution in bits (default: %(default)s)",
     )
     parser.add_argument(
         "--shaping",
-        type=quantity("time"),
+        type=quantity("time", 0.0, 1000 * ns, low_open=True, unit="ns"),
         default="1 ns",
         help="shaper time constant tau (default: %(default)s)",
     )
     parser.add_argument(
-        "--order", type=int, default=2, help="shaper order n of CR-RC^n (default: %(default)s)"
+        "--order",
+        type=integer(1, 10),
+        default=2,
+        help="shaper order n of CR-RC^n (default: %(default)s)",
     )
     parser.add_argument(
-        "--gain", type=float, default=5e6, help="mean MCP gain (default: %(default)s)"
+        "--gain", type=positive(1e10), default=5e6, help="mean MCP gain (default: %(default)s)"
     )
     parser.add_argument(
         "--rf",
-        type=quantity("frequency"),
+        type=quantity("frequency", 0.0, 100 * GHz, low_open=True, unit="MHz"),
         default="612.25 MHz",
         help="RF (sweep) frequency (default: %(default)s)",
     )
-    parser.add_argument("--seed", type=int, default=1, help="random seed (default: %(default)s)")
-    parser.add_argument("-o", "--output", required=True, help="output HDF5 file")
+    add_seed_argument(parser)
+    add_output_argument(parser, help="output HDF5 file")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_json_flag(parser)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Simulate the run and print a summary."""
-    from tqdm import tqdm
-
+def _config(args: argparse.Namespace) -> WaveformSimConfig:
+    """The simulation configuration of the options (a value it refuses is a ConfigError)."""
     from rfpmt.errors import ConfigError
     from rfpmt.readout.delay_line import DelayLineRing
     from rfpmt.readout.frontend import Digitizer, Shaper
     from rfpmt.readout.mcp import MCPChevron
     from rfpmt.readout.resistive_anode import ResistiveRing
-    from rfpmt.readout.waveform_sim import WaveformSimConfig, simulate_run
+    from rfpmt.readout.waveform_sim import WaveformSimConfig
 
-    if args.events < 1:
-        msg = f"--events={args.events} must be >= 1"
-        raise ConfigError(msg)
     if args.closed and args.anode != "resistive":
         msg = "--closed applies to --anode resistive only"
         raise ConfigError(msg)
     try:
         anode = ResistiveRing(closed=args.closed) if args.anode == "resistive" else DelayLineRing()
-        config = WaveformSimConfig(
+        return WaveformSimConfig(
             anode=anode,
             mcp=MCPChevron(mean_gain=args.gain),
             shaper=Shaper(tau=args.shaping, order=args.order),
@@ -105,9 +139,46 @@ def run(args: argparse.Namespace) -> int:
         )
     except ValueError as error:
         raise ConfigError(str(error)) from error
-    with tqdm(
-        total=args.events, unit="ev", disable=args.no_progress or args.json, desc="waveforms"
-    ) as bar:
+
+
+def estimated_bytes(config: WaveformSimConfig, events: int) -> float:
+    """Estimated size of the run file (bytes): the rows of every channel and the truth rows.
+
+    The truth holds one row per photoelectron, ``rate * record length`` per record on
+    average (at least the one that opens it); both tables are stored in whole chunks.
+    """
+    rows = -(-events * config.anode.n_channels // WAVEFORM_CHUNK) * WAVEFORM_CHUNK
+    record = config.n_samples / config.digitizer.sampling_rate
+    hits = -(-events * max(1.0, config.rate * record) // TRUTH_CHUNK) * TRUTH_CHUNK
+    return rows * (2 * config.n_samples + ROW_BYTES) + hits * TRUTH_BYTES
+
+
+def check(args: argparse.Namespace) -> None:
+    """Refuse an output that exists or a run that does not fit the disk or the memory, before
+    simulating."""
+    from pathlib import Path
+
+    from rfpmt import h5io, resources
+
+    config = _config(args)
+    h5io.check_output(args.output, force=args.force)
+    block = min(args.events, BLOCK_EVENTS) * config.anode.n_channels * config.n_samples
+    resources.require(
+        f"sim waveforms --events {args.events} --samples {args.samples}",
+        disk=estimated_bytes(config, args.events),
+        folder=Path(args.output).parent,
+        memory=BYTES_PER_BLOCK_SAMPLE * block,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate the run and print a summary."""
+    from tqdm import tqdm
+
+    from rfpmt.readout.waveform_sim import simulate_run
+
+    config = _config(args)
+    with tqdm(total=args.events, unit="ev", disable=progress_hidden(args), desc="waveforms") as bar:
         summary = simulate_run(args.output, config, args.events, args.seed, progress=bar.update)
     payload = {
         "output": str(summary.path),

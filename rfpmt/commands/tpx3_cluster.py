@@ -6,7 +6,17 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table, quantity
+from hepunits import ms
+
+from rfpmt.commands._common import (
+    add_json_flag,
+    add_output_argument,
+    check_inputs,
+    print_json,
+    print_table,
+    progress_hidden,
+)
+from rfpmt.validation import integer, path, quantity
 
 COMMAND = ("tpx3", "cluster")
 HELP = "cluster Timepix3 hits (from 'tpx3 decode' HDF5 or a .tpx3 file) into centroids"
@@ -16,15 +26,19 @@ STAGES = ("read", "sort", "label", "time walk", "centroids", "write")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt tpx3 cluster``."""
-    parser.add_argument("input", help="hits HDF5 file from 'rfpmt tpx3 decode', or a .tpx3 file")
-    parser.add_argument("-o", "--output", required=True, help="output HDF5 file")
+    parser.add_argument(
+        "input", type=path(), help="hits HDF5 file from 'rfpmt tpx3 decode', or a .tpx3 file"
+    )
+    add_output_argument(parser, help="output HDF5 file")
     parser.add_argument(
         "--window",
-        type=quantity("time"),
+        type=quantity("time", 0.0, 1000 * ms, low_open=True, unit="ns"),
         default="250 ns",
         help="largest time difference of neighbouring hits",
     )
-    parser.add_argument("--radius", type=int, default=1, help="neighbour distance, pixels")
+    parser.add_argument(
+        "--radius", type=integer(1, 255), default=1, help="neighbour distance, pixels"
+    )
     parser.add_argument(
         "--no-walk-correction", action="store_true", help="skip the time-walk calibration"
     )
@@ -50,9 +64,16 @@ def _read_hits(path: Path) -> Any:
     return hits
 
 
+def check(args: argparse.Namespace) -> None:
+    """The input exists and the output may be written, before any work."""
+    from rfpmt import h5io
+
+    check_inputs([args.input])
+    h5io.check_output(args.output, inputs=[args.input], force=args.force)
+
+
 def run(args: argparse.Namespace) -> int:
     """Cluster the hits and print a summary."""
-    import h5py
     import numpy as np
     from tqdm import tqdm
 
@@ -62,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
     source = Path(args.input)
     notes: list[str] = []
-    with tqdm(total=len(STAGES), disable=args.no_progress or args.json, desc="cluster") as bar:
+    with tqdm(total=len(STAGES), disable=progress_hidden(args), desc="cluster") as bar:
         hits = _read_hits(source)
         bar.update()
         hits = pc.sort_by_time(hits)
@@ -85,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
             "walk_correction": calibration is not None,
         }
         units = {"x": "mm", "y": "mm", "time": "ns"}
-        with h5io.atomic_output(args.output) as temporary, h5py.File(temporary, "w") as file:
+        with h5io.create_output(args.output, inputs=[source]) as file:
             h5io.write_provenance(file, config, seed=None)
             columns = {name: clusters[name] for name in clusters.dtype.names or ()}
             h5io.create_table(file, "clusters", columns, {k: units.get(k, "") for k in columns})
@@ -95,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         bar.update()
     sizes = clusters["n_hits"]
     payload: dict[str, Any] = {
-        "output": args.output,
+        "output": str(args.output),
         "hits": len(hits),
         "clusters": len(clusters),
         "mean_cluster_size": float(sizes.mean()) if len(sizes) else 0.0,

@@ -6,7 +6,21 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from rfpmt.commands._common import add_json_flag, print_json, print_table
+from rfpmt.commands._common import (
+    add_json_flag,
+    add_output_argument,
+    check_inputs,
+    print_json,
+    print_table,
+    progress_hidden,
+)
+from rfpmt.validation import integer, path
+
+MEMORY_PER_BLOCK_BYTE = 1.1
+"""Peak memory per byte of ``--block-mib``: the raw block and its decoded records (reused)."""
+
+OUTPUT_PER_INPUT_BYTE = 3.0
+"""Output bytes per input byte at most: a 64-bit hit word decodes to a 24-byte record."""
 
 COMMAND = ("tpx3", "decode")
 HELP = "decode a raw Timepix3 (.tpx3) file into HDF5 tables (hits, tdc, gtime, control)"
@@ -17,15 +31,22 @@ UNITS = {"time": "ns"}
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt tpx3 decode``."""
-    parser.add_argument("input", help="raw file: Serval .tpx3 chunks or a bare word stream")
-    parser.add_argument("-o", "--output", required=True, help="output HDF5 file")
     parser.add_argument(
-        "--block-mib", type=int, default=64, help="MiB decoded per block (bounds the memory)"
+        "input", type=path(), help="raw file: Serval .tpx3 chunks or a bare word stream"
+    )
+    add_output_argument(parser, help="output HDF5 file")
+    parser.add_argument(
+        "--block-mib",
+        type=integer(1, 4096),
+        default=64,
+        help="MiB decoded per block (bounds the memory)",
     )
     parser.add_argument(
         "--bare", action="store_true", help="the input has no chunk headers (bare words)"
     )
-    parser.add_argument("--chip", type=int, default=0, help="chip index of a bare stream")
+    parser.add_argument(
+        "--chip", type=integer(0, 255), default=0, help="chip index of a bare stream"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_json_flag(parser)
 
@@ -34,7 +55,6 @@ def decode_to_hdf5(
     in_path: Path, out_path: Path, *, block_bytes: int, framed: bool | None, chip: int, bar: Any
 ) -> dict[str, int]:
     """Decode ``in_path`` block by block into tables of ``out_path``; return row counts."""
-    import h5py
 
     from rfpmt import h5io
     from rfpmt.firmware_models import tpx3
@@ -42,7 +62,7 @@ def decode_to_hdf5(
     kinds = ("hits", "tdc", "gtime", "control")
     counts = dict.fromkeys(kinds, 0)
     config = {"input": str(in_path), "block_bytes": block_bytes, "framed": framed, "chip": chip}
-    with h5io.atomic_output(out_path) as temporary, h5py.File(temporary, "w") as file:
+    with h5io.create_output(out_path, inputs=[in_path]) as file:
         h5io.write_provenance(file, config, seed=None)
         file.attrs["source_file"] = in_path.name
         appenders: dict[str, h5io.TableAppender] = {}
@@ -64,24 +84,32 @@ def decode_to_hdf5(
     return counts
 
 
+def check(args: argparse.Namespace) -> None:
+    """The input exists, the output may be written, the blocks fit the memory and the
+    decoded tables the disk."""
+    from rfpmt import h5io, resources
+
+    check_inputs([args.input])
+    h5io.check_output(args.output, inputs=[args.input], force=args.force)
+    block = min(args.block_mib << 20, Path(args.input).stat().st_size)
+    resources.require(
+        f"tpx3 decode --block-mib {args.block_mib}",
+        memory=MEMORY_PER_BLOCK_BYTE * block,
+        disk=OUTPUT_PER_INPUT_BYTE * Path(args.input).stat().st_size,
+        folder=Path(args.output).parent,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Decode the file and print the record counts."""
     from tqdm import tqdm
 
-    from rfpmt.errors import ConfigError, DataFileError
-
     source = Path(args.input)
-    if not source.is_file():
-        msg = f"input file {str(source)!r} does not exist"
-        raise DataFileError(msg)
-    if not 1 <= args.block_mib <= 4096:
-        msg = f"--block-mib={args.block_mib} must be in 1..4096"
-        raise ConfigError(msg)
     with tqdm(
         total=source.stat().st_size,
         unit="B",
         unit_scale=True,
-        disable=args.no_progress or args.json,
+        disable=progress_hidden(args),
         desc="decode",
     ) as bar:
         counts = decode_to_hdf5(
@@ -92,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             chip=args.chip,
             bar=bar,
         )
-    payload: dict[str, Any] = {"output": args.output, **counts}
+    payload: dict[str, Any] = {"output": str(args.output), **counts}
     if args.json:
         print_json(payload)
     else:
