@@ -22,9 +22,9 @@ import uuid
 import can
 import canopen
 
-from rfpmt.firmware_models.can_devices import SimulatedClock
-from rfpmt.firmware_models.can_nodes import NOTIFIER_CYCLE, eds_path, simulated_crate
-from rfpmt.readout.slow_control import SlowControl
+from rfpmt.slow_control.devices import SimulatedClock
+from rfpmt.slow_control.master import SlowControl
+from rfpmt.slow_control.nodes import NOTIFIER_CYCLE, eds_path, simulated_crate
 
 
 def _master(channel: str) -> canopen.Network:

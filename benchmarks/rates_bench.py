@@ -22,8 +22,8 @@ from hepunits import MHz, s
 
 from rfpmt.dsp import find_pulses
 from rfpmt.readout import rate_models
-from rfpmt.readout.rate_study import readout_config
 from rfpmt.readout.waveform_sim import WaveformSimConfig, WaveformSimulator
+from rfpmt.studies.rates import readout_config
 
 
 def best_of(func: Callable[[], float], repeat: int) -> tuple[float, float]:

@@ -1,6 +1,6 @@
 """Exceptions and warnings of :mod:`rfpmt.calib`."""
 
-from rfpmt.errors import RfpmtError, RfpmtWarning
+from rfpmt.core.errors import RfpmtError, RfpmtWarning
 
 
 class CalibError(RfpmtError):

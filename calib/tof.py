@@ -60,7 +60,7 @@ from numba import types
 from numba.extending import overload
 
 from rfpmt.calib.errors import IllConditionedWarning, PhysicsValueError
-from rfpmt.numba_config import kernel
+from rfpmt.core.numba_config import kernel
 
 ArrayLike = npt.ArrayLike
 FloatArray = npt.NDArray[np.float64]

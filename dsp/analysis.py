@@ -16,6 +16,7 @@ import numpy.typing as npt
 from numba.core import types
 from numba.extending import overload
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.dsp.flags import (
     NO_PULSE,
     NOISE_ZERO,
@@ -28,7 +29,6 @@ from rfpmt.dsp.hitfinding import find_hits
 from rfpmt.dsp.timing import cfd_at_peak, peak_value, threshold_crossing, walk_correct
 from rfpmt.dsp.views import row as view_row
 from rfpmt.dsp.views import whole
-from rfpmt.numba_config import kernel
 
 
 class AnalysisParams(NamedTuple):

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from rfpmt.numba_config import kernel
+from rfpmt.core.numba_config import kernel
 
 MAD_TO_SIGMA = 1.482602218505602
 """``1 / Phi^-1(3/4)``: the MAD of a Gaussian times this is its standard deviation."""

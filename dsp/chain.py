@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from rfpmt.core.errors import UnitError
+from rfpmt.core.units import parse_quantity
 from rfpmt.dsp.analysis import AnalysisParams
 from rfpmt.dsp.errors import ChainConfigError
 from rfpmt.dsp.rf_removal import rf_basis
@@ -41,8 +43,6 @@ from rfpmt.dsp.shaping import (
     sosfilt,
     trapezoid,
 )
-from rfpmt.errors import UnitError
-from rfpmt.units import parse_quantity
 
 _TOP = {"polarity", "precision", "engine", "block", "threads", "baseline", "rf", "shaping"}
 _TOP |= {"hits", "timing", "saturation"}

@@ -1,6 +1,6 @@
 """Exceptions and warnings of :mod:`rfpmt.dsp`."""
 
-from rfpmt.errors import ConfigError, DataFileError, RfpmtError, RfpmtWarning
+from rfpmt.core.errors import ConfigError, DataFileError, RfpmtError, RfpmtWarning
 
 
 class DspError(RfpmtError):

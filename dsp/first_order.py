@@ -49,15 +49,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from rfpmt.core.numba_config import kernel, target_has
 from rfpmt.dsp.errors import DspValueError
 from rfpmt.dsp.lanes import convert, load, maximum, splat, store
-from rfpmt.numba_config import kernel, target_has
 
 STRIP = 16 if target_has("avx512f") else 8
 """Lanes per strip of :func:`shape_strips`: one register of float32, 512 bits where numba
 compiles for AVX-512 (32 registers), else 256 bits (AVX2's 16 registers, which 16 lanes would
 overflow). Chosen at import from the CPU features numba compiles for
-(:func:`rfpmt.numba_config.target_has`), by which numba's cache also keys the compiled code;
+(:func:`rfpmt.core.numba_config.target_has`), by which numba's cache also keys the compiled code;
 a compile-time constant of the kernels (the pure-Python forms read it when they run).
 
 Measured, shaping alone of the default CR-RC^2 (ns per sample): on Zen 1 (AVX2), 0.58 with 8

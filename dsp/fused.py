@@ -45,6 +45,7 @@ import numpy.typing as npt
 from numba.core import types
 from numba.extending import overload
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.dsp.analysis import (
     FROM_X,
     AnalysisParams,
@@ -74,7 +75,6 @@ from rfpmt.dsp.rf_removal import (
 from rfpmt.dsp.shaping import sosfilt_row
 from rfpmt.dsp.simd import TILE8, prefetch_row, transpose_tile8
 from rfpmt.dsp.views import column, row
-from rfpmt.numba_config import kernel
 
 if TYPE_CHECKING:
     from rfpmt.dsp.chain import Resolved

@@ -18,8 +18,8 @@ import numpy.typing as npt
 from numba.cpython.unsafe.numbers import trailing_zeros
 from numba.extending import overload
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.dsp.flags import PILEUP, TRUNCATED
-from rfpmt.numba_config import kernel
 
 WORD = 64
 """Tiles per word of the active-tile bit masks (:func:`active_words`)."""

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.dsp import baseline, rf_removal, shaping
 from rfpmt.dsp.analysis import HitSlots, WaveformStatus, allocate, analyse_rows
 from rfpmt.dsp.chain import Chain, Resolved, load_chain, resolve, shape_rows
@@ -25,7 +26,6 @@ from rfpmt.dsp.errors import DspTypeError, DspValueError, DspWarning
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.fused import default_threads, run_fused
 from rfpmt.dsp.shaping import FloatArray
-from rfpmt.numba_config import kernel
 
 PULSE_DTYPE = np.dtype(
     [

@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.dsp.errors import DspValueError
 from rfpmt.dsp.hitfinding import WORD, tile_words
-from rfpmt.numba_config import kernel
 
 MASK_TILE = 16
 """Granularity (samples) of the pulse-free mask: excursions exclude whole tiles."""

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.dsp.errors import DspValueError
-from rfpmt.numba_config import kernel
 
 FloatArray = npt.NDArray[np.floating[Any]]
 

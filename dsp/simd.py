@@ -18,7 +18,7 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic, overload
 
-from rfpmt.numba_config import kernel
+from rfpmt.core.numba_config import kernel
 
 TILE8 = 8
 """Rows and columns of a tile of :func:`transpose_tile8`."""

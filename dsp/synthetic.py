@@ -18,7 +18,7 @@ import numpy.typing as npt
 from hepunits import ns, ps
 
 from rfpmt.calib.cycles import DEFAULT_RF_FREQUENCY
-from rfpmt.waveform_io import DigitizerCalibration, write_waveform_run
+from rfpmt.io.waveform_files import DigitizerCalibration, write_waveform_run
 
 
 class Template(NamedTuple):
@@ -143,9 +143,9 @@ def write_waveform_file(
     polarity: int = -1,
     chunk_rows: int = 256,
 ) -> None:
-    """Write waveforms as a one-channel run file of :mod:`rfpmt.waveform_io` (tests, benchmarks).
+    """Write waveforms as a one-channel run file of :mod:`rfpmt.io.waveform_files` (tests, benchmarks).
 
-    A thin front of :func:`rfpmt.waveform_io.write_waveform_run`, so the chain can be exercised
+    A thin front of :func:`rfpmt.io.waveform_files.write_waveform_run`, so the chain can be exercised
     on synthetic records without the detector simulation.
 
     Parameters

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from rfpmt.numba_config import kernel
+from rfpmt.core.numba_config import kernel
 
 
 @kernel()

@@ -1,6 +1,6 @@
 """Exceptions and warnings of :mod:`rfpmt.firmware_models`."""
 
-from rfpmt.errors import DataFileError, RfpmtError, RfpmtWarning
+from rfpmt.core.errors import DataFileError, RfpmtError, RfpmtWarning
 
 
 class FirmwareModelError(RfpmtError):

@@ -42,8 +42,8 @@ import numpy as np
 import numpy.typing as npt
 from hepunits import MHz
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.firmware_models.errors import FirmwareValueError
-from rfpmt.numba_config import kernel
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]

@@ -40,8 +40,8 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.firmware_models.errors import FirmwareValueError, FixedPointOverflowError
-from rfpmt.numba_config import kernel
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]

@@ -74,8 +74,8 @@ from numba import types
 from numba.core.typing.templates import Signature
 from numba.extending import intrinsic, overload
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.firmware_models.errors import CorruptPacketError, FirmwareValueError
-from rfpmt.numba_config import kernel
 
 PathLike = str | os.PathLike[str]
 U64Array = npt.NDArray[np.uint64]

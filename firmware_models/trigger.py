@@ -81,6 +81,7 @@ from typing import Final, Literal
 import numpy as np
 import numpy.typing as npt
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.firmware_models.errors import FirmwareValueError, FixedPointOverflowError
 from rfpmt.firmware_models.fixed_point import (
     MAX_BITS,
@@ -92,7 +93,6 @@ from rfpmt.firmware_models.fixed_point import (
     rounding_error_bound,
     shift_round,
 )
-from rfpmt.numba_config import kernel
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]

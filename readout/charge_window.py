@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 from hepunits import ns
 
-from rfpmt.errors import ConfigError
+from rfpmt.core.errors import ConfigError
 from rfpmt.readout.frontend import Shaper
 from rfpmt.readout.resistive_anode import ResistiveRing, rc_line_charge
 

@@ -1,6 +1,6 @@
 """Exceptions and warnings of :mod:`rfpmt.readout`."""
 
-from rfpmt.errors import RfpmtError, RfpmtWarning
+from rfpmt.core.errors import RfpmtError, RfpmtWarning
 
 
 class ReadoutError(RfpmtError):

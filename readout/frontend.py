@@ -42,7 +42,7 @@ from hepunits import GHz, K, MHz, ampere, coulomb, hertz, k_Boltzmann, ns, ps, v
 from scipy import signal
 
 from rfpmt.calib.cycles import DEFAULT_RF_FREQUENCY
-from rfpmt.numba_config import kernel
+from rfpmt.core.numba_config import kernel
 from rfpmt.readout.errors import ReadoutValueError
 
 FloatArray = npt.NDArray[np.float64]

@@ -41,7 +41,7 @@ import numpy.typing as npt
 from hepunits import ampere, mm, ms, ns, ps
 from scipy import optimize
 
-from rfpmt.numba_config import kernel
+from rfpmt.core.numba_config import kernel
 from rfpmt.readout.errors import ReadoutValueError
 
 FloatArray = npt.NDArray[np.float64]

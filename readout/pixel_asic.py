@@ -51,9 +51,9 @@ import numpy as np
 import numpy.typing as npt
 from hepunits import cm, micrometer, mm, ns, ps
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.firmware_models import tpx3
-from rfpmt.h5io import atomic_output
-from rfpmt.numba_config import kernel
+from rfpmt.io.hdf5 import atomic_output
 from rfpmt.readout.errors import ReadoutValueError
 
 FloatArray = npt.NDArray[np.float64]

@@ -53,8 +53,8 @@ from hepunits import ns
 
 from rfpmt.calib.circle import SweepEllipse, phase_from_xy
 from rfpmt.calib.cycles import resolve_cycles
+from rfpmt.core.numba_config import kernel
 from rfpmt.firmware_models.tpx3 import FTOA_STEP
-from rfpmt.numba_config import kernel
 from rfpmt.readout.errors import ReadoutValueError
 from rfpmt.readout.pixel_asic import N_PIXELS, PITCH, PixelAsicConfig
 

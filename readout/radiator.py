@@ -76,7 +76,7 @@ from hepunits import c_light, mm, nanometer
 from scipy import special
 
 from rfpmt.calib.particles import mass
-from rfpmt.numba_config import kernel
+from rfpmt.core.numba_config import kernel
 from rfpmt.readout.errors import (
     BelowThresholdError,
     ReadoutValueError,

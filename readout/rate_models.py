@@ -53,8 +53,8 @@ import numpy.typing as npt
 from hepunits import mm, ns, ps, us
 from scipy import optimize
 
+from rfpmt.core.numba_config import kernel
 from rfpmt.firmware_models import tpx3
-from rfpmt.numba_config import kernel
 from rfpmt.readout import deadtime, pixel_asic, pixel_clustering
 from rfpmt.readout.delay_line import DelayLineRing, reconstruct_position
 from rfpmt.readout.errors import ReadoutValueError

@@ -52,8 +52,9 @@ from hepunits import GHz, MHz, mm, ns, ps
 from scipy import signal
 
 from rfpmt.calib.cycles import DEFAULT_BUNCH_SPACING, DEFAULT_RF_FREQUENCY
-from rfpmt.h5io import PathLike
-from rfpmt.numba_config import kernel
+from rfpmt.core.numba_config import kernel
+from rfpmt.io.hdf5 import PathLike
+from rfpmt.io.waveform_files import DigitizerCalibration, write_waveform_run
 from rfpmt.readout.delay_line import DelayLineRing
 from rfpmt.readout.errors import ReadoutValueError
 from rfpmt.readout.frontend import (
@@ -67,7 +68,6 @@ from rfpmt.readout.frontend import (
 )
 from rfpmt.readout.mcp import MCPChevron, RateSag, single_electron_peak_current
 from rfpmt.readout.resistive_anode import ResistiveRing
-from rfpmt.waveform_io import DigitizerCalibration, write_waveform_run
 
 FloatArray = npt.NDArray[np.float64]
 Anode = ResistiveRing | DelayLineRing

@@ -10,7 +10,7 @@ defines
     one line of help;
 ``add_arguments(parser)``
     adds its options to an :class:`argparse.ArgumentParser` (their values are checked by the
-    validators of :mod:`rfpmt.validation` while parsing);
+    validators of :mod:`rfpmt.core.validation` while parsing);
 ``check(args)`` (optional)
     the checks that need several options or the file system (inputs exist, outputs may be
     written, the run fits the disk and the memory), before any work;
@@ -44,7 +44,7 @@ from typing import Any, NoReturn
 import rfpmt
 import rfpmt.commands
 from rfpmt.calib.errors import PlanningError, UnknownParticleError
-from rfpmt.errors import ConfigError, RfpmtError
+from rfpmt.core.errors import ConfigError, RfpmtError
 from rfpmt.readout.errors import SafetyLimitError, SlowControlValueError
 
 GROUP_HELP = {
@@ -75,7 +75,7 @@ log = logging.getLogger("rfpmt")
 
 class Terminated(BaseException):
     """SIGTERM arrived: raised in the main thread so that every ``finally`` (and the cleanup
-    of :func:`rfpmt.h5io.atomic_output`) runs as for Ctrl-C."""
+    of :func:`rfpmt.io.hdf5.atomic_output`) runs as for Ctrl-C."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -214,8 +214,8 @@ def _quiet_third_parties(record: logging.LogRecord) -> bool:
 
 def _raise(interrupt: BaseException, frame: FrameType | None) -> None:
     """Raise a signal's exception, unless HDF5 is writing an output (then it is kept there
-    and raised when HDF5 has returned: :func:`rfpmt.h5io.keep_interrupt`)."""
-    h5io = sys.modules.get("rfpmt.h5io")  # not imported: no output is open
+    and raised when HDF5 has returned: :func:`rfpmt.io.hdf5.keep_interrupt`)."""
+    h5io = sys.modules.get("rfpmt.io.hdf5")  # not imported: no output is open
     if h5io is not None:
         h5io.note_signal(interrupt)  # nothing is committed after it, whatever catches it
     if h5io is None or not h5io.keep_interrupt(frame, interrupt):
@@ -233,7 +233,7 @@ def _interrupt(_number: int, frame: FrameType | None) -> None:
 def _raise_lost_signal() -> None:
     """Raise the exception of a signal that arrived during the run but was lost on the way
     (raised inside a destructor, say): the command still ends as signalled."""
-    h5io = sys.modules.get("rfpmt.h5io")
+    h5io = sys.modules.get("rfpmt.io.hdf5")
     if h5io is not None:
         h5io.raise_if_signalled()
 
@@ -266,7 +266,7 @@ def _signals() -> Iterator[None]:
     finally:
         sys.unraisablehook = unraisable
         signal.signal(signal.SIGTERM, previous)
-        h5io = sys.modules.get("rfpmt.h5io")
+        h5io = sys.modules.get("rfpmt.io.hdf5")
         if h5io is not None:
             h5io.note_signal(None)  # the caller's later writes are its own
         if interrupt is signal.default_int_handler:

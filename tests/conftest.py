@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 if TYPE_CHECKING:
-    from rfpmt.firmware_models.can_nodes import SimulatedCrate
+    from rfpmt.slow_control.nodes import SimulatedCrate
 
 # numba compiles on first call: no per-example deadline, and a fixed derandomised profile in CI
 settings.register_profile(
@@ -60,8 +60,8 @@ def crate(channel: str) -> Iterator[SimulatedCrate]:
     the test advances it) and heartbeats every 20 ms."""
     from hepunits import ms
 
-    from rfpmt.firmware_models.can_devices import SimulatedClock
-    from rfpmt.firmware_models.can_nodes import simulated_crate
+    from rfpmt.slow_control.devices import SimulatedClock
+    from rfpmt.slow_control.nodes import simulated_crate
 
     with simulated_crate(channel, clock=SimulatedClock(), heartbeat_time=20 * ms) as crate:
         yield crate

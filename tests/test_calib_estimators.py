@@ -13,7 +13,7 @@ from rfpmt.calib.cycles import DEFAULT_PERIOD, split_time
 from rfpmt.calib.errors import PhysicsValueError
 from rfpmt.calib.montecarlo import simulate_run
 from rfpmt.calib.particles import mass
-from rfpmt.calib.studies import pair_study, triplet_study
+from rfpmt.studies.calibration import pair_study, triplet_study
 
 SPEKC = {"sigma_p": 0.1 * MeV, "sigma_length": 1 * cm, "sigma_t": 10 * ps}
 

@@ -9,9 +9,9 @@ from hepunits import MeV, cm, ps
 from rfpmt.calib import estimators, planning
 from rfpmt.calib.montecarlo import simulate_run
 from rfpmt.calib.particles import mass
-from rfpmt.calib.studies import PAIR_RADIATOR, TRIPLET_RADIATOR, pair_study, triplet_study
 from rfpmt.readout.errors import BelowThresholdError
 from rfpmt.readout.radiator import radiator_delay
+from rfpmt.studies.calibration import PAIR_RADIATOR, TRIPLET_RADIATOR, pair_study, triplet_study
 
 SPEKC = {"sigma_p": 0.1 * MeV, "sigma_length": 1 * cm, "sigma_t": 10 * ps}
 

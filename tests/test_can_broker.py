@@ -20,12 +20,12 @@ import pytest
 from hepunits import kilovolt, ms, s, volt
 
 from rfpmt.cli import main
-from rfpmt.errors import ConfigError
-from rfpmt.firmware_models.can_broker import HANDSHAKE_HOLD_OFF, SocketcandBroker
-from rfpmt.firmware_models.can_bus import check_loopback, open_bus
+from rfpmt.core.errors import ConfigError
 from rfpmt.firmware_models.errors import BusUnavailableError, FirmwareValueError
 from rfpmt.readout.errors import SlowControlProtocolError
-from rfpmt.readout.slow_control import SlowControl, quiet_socketcand_parser
+from rfpmt.slow_control.broker import HANDSHAKE_HOLD_OFF, SocketcandBroker
+from rfpmt.slow_control.bus import check_loopback, open_bus
+from rfpmt.slow_control.master import SlowControl, quiet_socketcand_parser
 
 pytestmark = pytest.mark.usefixtures("quiet_canopen")
 
@@ -268,7 +268,7 @@ def test_a_client_that_stops_reading_is_dropped_and_logged(
         assert slow.recv(4096) == b"< ok >"
         sender, reader = _open_raw(broker.port, "can0"), _open_raw(broker.port, "can0")
         batch = "".join(f"< send 123 1 {n:X} >" for n in range(50)).encode()
-        with caplog.at_level(logging.WARNING, logger="rfpmt.firmware_models.can_broker"):
+        with caplog.at_level(logging.WARNING, logger="rfpmt.slow_control.broker"):
             received = 0
             for _ in range(frames // 50):  # in batches that fit the reader's queue
                 sender.sendall(batch)

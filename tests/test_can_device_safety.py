@@ -17,9 +17,10 @@ from hepunits import ms, ohm, s, volt
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rfpmt.firmware_models import can_devices as dev
-from rfpmt.firmware_models.can_devices import SimulatedClock
-from rfpmt.firmware_models.can_nodes import (
+from rfpmt.firmware_models.errors import DeviceStateError
+from rfpmt.slow_control import devices as dev
+from rfpmt.slow_control.devices import SimulatedClock
+from rfpmt.slow_control.nodes import (
     DEVICE_NODE_IDS,
     SimulatedCrate,
     device_defaults,
@@ -27,7 +28,6 @@ from rfpmt.firmware_models.can_nodes import (
     load_object_dictionary,
     simulated_crate,
 )
-from rfpmt.firmware_models.errors import DeviceStateError
 
 IN, OUT = dev.MCP_IN, dev.MCP_OUT
 #: sampling slack of the issue's acceptance (V): the invariant itself holds to rounding

@@ -7,9 +7,9 @@ import math
 import pytest
 from hepunits import kelvin, microampere, millibar, ms, ohm, s, volt
 
-from rfpmt.firmware_models import can_devices as dev
-from rfpmt.firmware_models.can_nodes import device_defaults, load_object_dictionary
 from rfpmt.firmware_models.errors import DeviceStateError, FirmwareValueError
+from rfpmt.slow_control import devices as dev
+from rfpmt.slow_control.nodes import device_defaults, load_object_dictionary
 
 STEP = dev.HvSupply.step
 

@@ -10,8 +10,9 @@ import canopen
 import pytest
 from canopen.objectdictionary import datatypes
 
-from rfpmt.firmware_models.can_devices import HV_VOLTAGE_LIMIT, HvSupply
-from rfpmt.firmware_models.can_nodes import (
+from rfpmt.firmware_models.errors import FirmwareValueError
+from rfpmt.slow_control.devices import HV_VOLTAGE_LIMIT, HvSupply
+from rfpmt.slow_control.nodes import (
     COB_ID_EXTENDED,
     DEVICE_NODE_IDS,
     SDO_CHANNELS,
@@ -23,7 +24,6 @@ from rfpmt.firmware_models.can_nodes import (
     pdo_mappings,
     sdo_channel_cob_ids,
 )
-from rfpmt.firmware_models.errors import FirmwareValueError
 
 DEVICES = sorted(DEVICE_NODE_IDS)
 NUMERIC = set(datatypes.NUMBER_TYPES)

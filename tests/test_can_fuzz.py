@@ -13,8 +13,8 @@ from hepunits import volt
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rfpmt.firmware_models.can_devices import SimulatedClock
-from rfpmt.firmware_models.can_nodes import (
+from rfpmt.slow_control.devices import SimulatedClock
+from rfpmt.slow_control.nodes import (
     DEVICE_NODE_IDS,
     SDO_CHANNELS,
     SimulatedCrate,

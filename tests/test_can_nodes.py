@@ -15,8 +15,8 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 from hepunits import ms, s
 
-from rfpmt.firmware_models.can_devices import SimulatedClock
-from rfpmt.firmware_models.can_nodes import (
+from rfpmt.slow_control.devices import SimulatedClock
+from rfpmt.slow_control.nodes import (
     DEVICE_NODE_IDS,
     SimulatedCrate,
     eds_path,

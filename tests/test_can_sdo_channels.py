@@ -14,16 +14,16 @@ import pytest
 from canopen.sdo.client import BlockUploadStream
 from canopen.sdo.exceptions import SdoAbortedError
 
-from rfpmt.firmware_models.can_broker import SocketcandBroker
-from rfpmt.firmware_models.can_bus import open_bus
-from rfpmt.firmware_models.can_devices import SimulatedClock
-from rfpmt.firmware_models.can_nodes import (
+from rfpmt.firmware_models.errors import FirmwareValueError
+from rfpmt.slow_control.broker import SocketcandBroker
+from rfpmt.slow_control.bus import open_bus
+from rfpmt.slow_control.devices import SimulatedClock
+from rfpmt.slow_control.nodes import (
     SDO_CHANNELS,
     eds_path,
     sdo_channel_cob_ids,
     simulated_crate,
 )
-from rfpmt.firmware_models.errors import FirmwareValueError
 
 
 def test_channel_zero_is_the_default_sdo() -> None:

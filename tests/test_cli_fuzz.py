@@ -5,7 +5,7 @@ that takes a value, so an option is covered the day it is added. Each case runs 
 and check stages in this process (``main(argv, check_only=True)``, which never starts the
 work), in an empty working folder, under a time limit. Whatever the value, the command line
 must end with status 0, 1 or 2, never a traceback; a refusal is one line on stderr; nothing is
-written. Values that an option's declared range excludes (:class:`rfpmt.validation.Validator`)
+written. Values that an option's declared range excludes (:class:`rfpmt.core.validation.Validator`)
 must be refused with status 2.
 """
 
@@ -24,8 +24,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from rfpmt.cli import build_parser, main
-from rfpmt.units import parse_quantity
-from rfpmt.validation import Validator
+from rfpmt.core.units import parse_quantity
+from rfpmt.core.validation import Validator
 
 TIME_LIMIT = 30
 """Seconds one case may take before it counts as a hang (a case takes milliseconds)."""
@@ -262,7 +262,7 @@ NUMERIC = [
 def test_numeric_validators_never_raise_anything_else(index: int, text: str) -> None:
     """Any text given to a numeric option is a value in range or an OptionError (a usage
     error that argparse turns into one line), never another exception."""
-    from rfpmt.validation import OptionError
+    from rfpmt.core.validation import OptionError
 
     _, action = NUMERIC[index]
     validator = action.type

@@ -13,8 +13,8 @@ from rfpmt.commands._common import progress_hidden
 
 
 def _emit() -> None:
-    logging.getLogger("rfpmt.pipeline").info("a stage")
-    logging.getLogger("rfpmt.h5io").warning("a stale file")
+    logging.getLogger("rfpmt.chain.pipeline").info("a stage")
+    logging.getLogger("rfpmt.io.hdf5").warning("a stale file")
     distributed = logging.getLogger("distributed.scheduler")
     distributed.setLevel(logging.INFO)  # distributed sets its own levels on import
     distributed.info("State start")
@@ -25,14 +25,14 @@ def _emit() -> None:
 @pytest.mark.parametrize(
     ("verbose", "quiet", "level", "expected"),
     [
-        (0, 0, None, ["rfpmt.h5io: warning: a stale file", "canopen.sdo: error: SDO abort"]),
+        (0, 0, None, ["rfpmt.io.hdf5: warning: a stale file", "canopen.sdo: error: SDO abort"]),
         (
             1,
             0,
             None,
             [
-                "rfpmt.pipeline: info: a stage",
-                "rfpmt.h5io: warning: a stale file",
+                "rfpmt.chain.pipeline: info: a stage",
+                "rfpmt.io.hdf5: warning: a stale file",
                 "canopen.sdo: error: SDO abort",
             ],
         ),
@@ -43,8 +43,8 @@ def _emit() -> None:
             0,
             None,
             [
-                "rfpmt.pipeline: info: a stage",
-                "rfpmt.h5io: warning: a stale file",
+                "rfpmt.chain.pipeline: info: a stage",
+                "rfpmt.io.hdf5: warning: a stale file",
                 "distributed.scheduler: info: State start",
                 "can.bus: info: bus opened",
                 "canopen.sdo: error: SDO abort",
@@ -87,7 +87,7 @@ def test_verbose_after_the_subcommand(
     argv = ["sim", "waveforms", "--events", "10", "-o", "x.h5", "-v"]
     assert main(argv, check_only=True) == 0
     disk, memory = capsys.readouterr().err.splitlines()
-    what = "rfpmt.resources: info: sim waveforms --events 10 --samples 1024: about "
+    what = "rfpmt.core.resources: info: sim waveforms --events 10 --samples 1024: about "
     assert disk.startswith(what)
     assert disk.endswith(" free")
     assert memory.startswith(what)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from hepunits import ns
 
-from rfpmt import h5io
 from rfpmt.cli import main
 from rfpmt.dsp import synthetic
+from rfpmt.io import hdf5
 
 
 def _write_run(path: Path, seed: int) -> None:
@@ -39,8 +39,8 @@ def batch(tmp_path: Path) -> list[Path]:
 
 
 def _hits(path: Path) -> dict[str, np.ndarray]:  # type: ignore[type-arg]
-    with h5io.open_input(path) as file:
-        return h5io.read_table(file, "hits")
+    with hdf5.open_input(path) as file:
+        return hdf5.read_table(file, "hits")
 
 
 def test_serial_batch_equals_single_file_runs(

@@ -13,10 +13,10 @@ import can
 import pytest
 from hepunits import ms, ohm
 
-from rfpmt import h5io
 from rfpmt.cli import main
-from rfpmt.firmware_models.can_nodes import SimulatedCrate, simulated_crate
-from rfpmt.readout import slow_control
+from rfpmt.io import hdf5
+from rfpmt.slow_control import master as slow_control
+from rfpmt.slow_control.nodes import SimulatedCrate, simulated_crate
 
 pytestmark = pytest.mark.usefixtures("quiet_canopen")
 
@@ -135,8 +135,8 @@ def test_monitor_records(
     lines = capsys.readouterr().out.strip().splitlines()
     assert 2 <= len(lines) <= 4
     assert json.loads(lines[0])["rf"]["locked"] in (True, False)
-    with h5io.open_input(output) as file:
-        assert h5io.table_length(file, "slow_control") == len(lines)
+    with hdf5.open_input(output) as file:
+        assert hdf5.table_length(file, "slow_control") == len(lines)
     with can.LogReader(traffic) as reader:
         assert any(frame.arbitration_id == 0x58A for frame in reader)
 

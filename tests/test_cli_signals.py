@@ -96,8 +96,8 @@ def test_full_disk_is_one_message_and_no_file(tmp_path: Path) -> None:
         "import resource, signal, sys\n"
         "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
         "resource.setrlimit(resource.RLIMIT_FSIZE, (2 << 20, 2 << 20))\n"
-        "import rfpmt.resources\n"
-        "rfpmt.resources.free_space = lambda folder: 1 << 60\n"
+        "import rfpmt.core.resources\n"
+        "rfpmt.core.resources.free_space = lambda folder: 1 << 60\n"
         "from rfpmt.cli import main\n"
         "sys.exit(main(sys.argv[1:]))\n"
     )
@@ -163,10 +163,10 @@ def test_a_signal_at_the_first_instruction_of_a_write_waits_for_hdf5(tmp_path: P
     as a failed write, and the temporary is removed."""
     import numpy as np
 
-    from rfpmt import h5io
     from rfpmt.cli import Terminated, _signals
+    from rfpmt.io import hdf5
 
-    write = h5io._GuardedFile.write.__code__
+    write = hdf5._GuardedFile.write.__code__
     frames: list[FrameType] = []
 
     def at_a_write(frame: FrameType, event: str, _arg: object) -> None:
@@ -179,9 +179,9 @@ def test_a_signal_at_the_first_instruction_of_a_write_waits_for_hdf5(tmp_path: P
     with (  # noqa: PT012 - the write and its flush
         _signals(),
         pytest.raises(Terminated),
-        h5io.create_output(tmp_path / "x.h5") as file,
+        hdf5.create_output(tmp_path / "x.h5") as file,
     ):
-        h5io.create_table(file, "t", {"x": np.arange(100_000)}, {"x": ""})
+        hdf5.create_table(file, "t", {"x": np.arange(100_000)}, {"x": ""})
         sys.settrace(at_a_write)
         try:
             file.flush()
@@ -195,20 +195,20 @@ def test_a_signal_whose_exception_is_lost_still_commits_nothing(tmp_path: Path) 
     """A SIGTERM whose exception something swallows (a handler run inside a destructor, whose
     exceptions Python only prints): no output is committed after it, and the command still
     ends as terminated; the caller's writes after the command are not affected."""
-    from rfpmt import h5io
     from rfpmt.cli import Terminated, _raise_lost_signal, _signals
+    from rfpmt.io import hdf5
 
     with _signals():
         handler = signal.getsignal(signal.SIGTERM)
         assert callable(handler)
-        with pytest.raises(Terminated), h5io.atomic_output(tmp_path / "x.h5") as temporary:  # noqa: PT012 - the write, then the lost signal
+        with pytest.raises(Terminated), hdf5.atomic_output(tmp_path / "x.h5") as temporary:  # noqa: PT012 - the write, then the lost signal
             temporary.write_bytes(b"half a run")
             with contextlib.suppress(Terminated):  # lost, as in a destructor
                 handler(signal.SIGTERM, None)
         with pytest.raises(Terminated):
             _raise_lost_signal()
     assert list(tmp_path.iterdir()) == []
-    with h5io.atomic_output(tmp_path / "later.h5") as temporary:
+    with hdf5.atomic_output(tmp_path / "later.h5") as temporary:
         temporary.write_bytes(b"")
     assert [p.name for p in tmp_path.iterdir()] == ["later.h5"]
 
@@ -219,8 +219,8 @@ def test_a_signal_in_a_destructor_is_silent_and_stops_the_writer(
     """SIGTERM's handler run inside a destructor (seen in CI: a weakref callback of the
     writer): Python cannot raise its exception there, prints nothing for it, and the writer
     stops at its next block with nothing left."""
-    from rfpmt import h5io
     from rfpmt.cli import Terminated, _signals
+    from rfpmt.io import hdf5
 
     blocks_after: list[int] = []
     with _signals():
@@ -231,10 +231,10 @@ def test_a_signal_in_a_destructor_is_silent_and_stops_the_writer(
             def __del__(self) -> None:
                 handler(signal.SIGTERM, None)
 
-        with pytest.raises(Terminated), h5io.create_output(tmp_path / "x.h5") as file:  # noqa: PT012 - a block, the signal, the next block's check
+        with pytest.raises(Terminated), hdf5.create_output(tmp_path / "x.h5") as file:  # noqa: PT012 - a block, the signal, the next block's check
             file["block"] = [1, 2, 3]
             _Collected()  # destroyed at once: the handler's exception is lost
-            h5io.check_written(file)
+            hdf5.check_written(file)
             blocks_after.append(1)
     assert blocks_after == []
     assert list(tmp_path.iterdir()) == []

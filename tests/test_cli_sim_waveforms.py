@@ -11,8 +11,8 @@ import pytest
 from hepunits import MHz
 
 from rfpmt.cli import main
+from rfpmt.io.waveform_files import read_attributes, read_calibration, read_truth, read_waveforms
 from rfpmt.readout.waveform_sim import WaveformSimConfig, WaveformSimulator
-from rfpmt.waveform_io import read_attributes, read_calibration, read_truth, read_waveforms
 
 
 def test_resistive_run_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

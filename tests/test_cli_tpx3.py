@@ -9,9 +9,9 @@ import h5py
 import numpy as np
 import pytest
 
-from rfpmt import h5io
 from rfpmt.cli import main
 from rfpmt.firmware_models import tpx3
+from rfpmt.io import hdf5
 from rfpmt.readout import pixel_asic as pa
 
 
@@ -24,8 +24,8 @@ def test_decode_real_file_to_hdf5(
     summary = json.loads(capsys.readouterr().out)
     assert (summary["hits"], summary["tdc"], summary["gtime"]) == (365, 13291, 1712)
     with h5py.File(out, "r") as file:
-        hits = h5io.read_table(file, "hits")
-        assert h5io.table_units(file, "hits")["time"] == "ns"
+        hits = hdf5.read_table(file, "hits")
+        assert hdf5.table_units(file, "hits")["time"] == "ns"
         assert file.attrs["source_file"] == source.name
         assert "config_hash" in file.attrs
     reference = tpx3.decode_file(source)
@@ -36,7 +36,7 @@ def test_decode_real_file_to_hdf5(
     assert main(["tpx3", "cluster", str(out), "-o", str(from_h5), "--no-progress"]) == 0
     assert main(["tpx3", "cluster", str(source), "-o", str(from_raw), "--no-progress"]) == 0
     with h5py.File(from_h5, "r") as a, h5py.File(from_raw, "r") as b:
-        ca, cb = h5io.read_table(a, "clusters"), h5io.read_table(b, "clusters")
+        ca, cb = hdf5.read_table(a, "clusters"), hdf5.read_table(b, "clusters")
     np.testing.assert_array_equal(ca["x"], cb["x"])
     assert np.sum(ca["n_hits"]) == 365
 
@@ -54,7 +54,7 @@ def test_cluster_simulated_file(tmp_path: Path, capsys: pytest.CaptureFixture[st
     summary = json.loads(capsys.readouterr().out)
     assert abs(summary["clusters"] - n) <= 5  # a few pairs merge or split
     with h5py.File(result, "r") as file:
-        clusters = h5io.read_table(file, "clusters")
+        clusters = hdf5.read_table(file, "clusters")
         assert "time_walk" in file
     radius = np.hypot(clusters["x"], clusters["y"])
     assert np.median(np.abs(radius - 10.0)) < 0.05  # mm

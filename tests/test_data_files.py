@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from hepunits import MeV, cm, ns
 
-from rfpmt.run_config import load
+from rfpmt.chain.config import load
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from hepunits import ns
 
-from rfpmt import h5io
 from rfpmt.cli import _status, main
+from rfpmt.core.validation import OutputExistsError
 from rfpmt.dsp import synthetic
-from rfpmt.validation import OutputExistsError
+from rfpmt.io import hdf5
 
 
 def _digest(path: Path) -> str:
@@ -69,7 +69,7 @@ class TestNeverDestroy:
         assert _left(run_file.parent) == ["link.h5", "wf.h5"]
 
     def test_library_refuses_the_input_as_output(self, run_file: Path) -> None:
-        from rfpmt.dsp import process_file
+        from rfpmt.chain.process_file import process_file
 
         with pytest.raises(OutputExistsError, match="would overwrite the input"):
             process_file(run_file, run_file)
@@ -111,9 +111,9 @@ class TestNeverDestroy:
         assert not stale.exists()
 
     def test_a_running_writer_is_not_stale(self, tmp_path: Path) -> None:
-        with h5io.atomic_output(tmp_path / "out.h5") as temporary:
+        with hdf5.atomic_output(tmp_path / "out.h5") as temporary:
             temporary.write_bytes(b"in progress")
-            assert h5io.temporaries_of(tmp_path / "out.h5") == []
+            assert hdf5.temporaries_of(tmp_path / "out.h5") == []
         assert (tmp_path / "out.h5").read_bytes() == b"in progress"
 
 
@@ -192,7 +192,7 @@ class TestBadInput:
         raw = tmp_path / "big.tpx3"
         with raw.open("wb") as file:
             file.truncate(100 << 20)  # sparse: 100 MiB of zeros
-        monkeypatch.setattr("rfpmt.resources.available_memory", lambda: 50 << 20)
+        monkeypatch.setattr("rfpmt.core.resources.available_memory", lambda: 50 << 20)
         assert (
             _run(["tpx3", "decode", str(raw), "-o", str(tmp_path / "d.h5"), "--block-mib", "4096"])
             == 1
@@ -260,14 +260,14 @@ class TestOutputs:
     def test_failed_run_leaves_no_folder(
         self, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
     ) -> None:
-        from rfpmt.errors import DataFileError
+        from rfpmt.core.errors import DataFileError
 
         def half_a_run(_config: object, out: Path, **_options: object) -> dict[str, Any]:
             (out / "tof.png").write_bytes(b"a figure")
             msg = "the DSP of waveforms_triplet_e.h5 failed"
             raise DataFileError(msg)
 
-        monkeypatch.setattr("rfpmt.pipeline.run_pipeline", half_a_run)
+        monkeypatch.setattr("rfpmt.chain.pipeline.run_pipeline", half_a_run)
         config = tmp_path / "run.toml"
         config.write_text("")
         assert _run(["run", str(config), "--out", str(tmp_path / "out")]) == 1
@@ -299,8 +299,8 @@ class TestOutputs:
     ],
 )
 def test_exit_status_of_each_error(error: str, stage: str, status: int) -> None:
-    from rfpmt import errors
     from rfpmt.calib import errors as calib_errors
+    from rfpmt.core import errors
     from rfpmt.readout import errors as readout_errors
 
     cls = next(

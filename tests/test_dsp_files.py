@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from hepunits import ns
 
-from rfpmt.dsp import find_pulses, process_file, synthetic
+from rfpmt.chain.process_file import process_file
+from rfpmt.dsp import find_pulses, synthetic
 from rfpmt.dsp.errors import ChainConfigError, WaveformFileError
-from rfpmt.h5io import read_table
+from rfpmt.io.hdf5 import read_table
 
 DT = 0.2 * ns
 
@@ -141,7 +142,7 @@ def test_bad_config_leaves_no_output(
 def test_synthetic_writer_is_a_waveform_io_run(
     run_file: tuple[Path, np.ndarray, np.ndarray],
 ) -> None:
-    from rfpmt.waveform_io import DigitizerCalibration, read_calibration, waveform_rows
+    from rfpmt.io.waveform_files import DigitizerCalibration, read_calibration, waveform_rows
 
     path, values, t0 = run_file
     assert waveform_rows(path) == values.shape[0]

@@ -17,7 +17,8 @@ import pytest
 from hepunits import ns
 from scipy import signal
 
-from rfpmt.dsp import find_pulses, process_file, process_waveforms, synthetic
+from rfpmt.chain.process_file import process_file
+from rfpmt.dsp import find_pulses, process_waveforms, synthetic
 from rfpmt.dsp.chain import load_chain, quantisation_floor, resolve, stage_sos
 from rfpmt.dsp.errors import ChainConfigError, DspWarning
 from rfpmt.dsp.flags import NO_PULSE, NOISE_ZERO

@@ -18,21 +18,21 @@ from hepunits import MeV, MHz, kHz, ps
 
 import rfpmt
 from rfpmt.calib.montecarlo import simulate_run
-from rfpmt.errors import ConfigError
-from rfpmt.figures import RUN_FIGURES, run_figures, save_png
-from rfpmt.firmware_models.cfd_word_width import WidthResult
-from rfpmt.pipeline import (
+from rfpmt.chain.config import RunConfig
+from rfpmt.chain.figures import RUN_FIGURES, run_figures, save_png
+from rfpmt.chain.pipeline import (
     SpeciesRun,
     StageResult,
     estimate_pair_stage,
     estimate_triplet_stage,
     stage_radiator,
 )
-from rfpmt.readout.cherenkov_study import SpeciesStudy, study_species
+from rfpmt.core.errors import ConfigError
+from rfpmt.firmware_models.cfd_word_width import WidthResult
 from rfpmt.readout.radiator import radiator_delay
-from rfpmt.readout.rate_study import RateStudy, rate_study
-from rfpmt.run_config import RunConfig
-from rfpmt.study_figures import cfd_width_figure, cherenkov_figure, rates_figure
+from rfpmt.studies.cherenkov import SpeciesStudy, study_species
+from rfpmt.studies.figures import cfd_width_figure, cherenkov_figure, rates_figure
+from rfpmt.studies.rates import RateStudy, rate_study
 
 if TYPE_CHECKING:
     from matplotlib.artist import Artist
@@ -217,7 +217,7 @@ def test_saved_as_png(name: str, tmp_path: Path) -> None:
 
 
 def test_a_failed_render_leaves_no_file(tmp_path: Path) -> None:
-    from rfpmt.figures import new_figure
+    from rfpmt.chain.figures import new_figure
 
     figure = new_figure(2.0, 2.0)
     figure.suptitle(r"$\notacommand$")  # mathtext fails only when drawn
@@ -275,7 +275,7 @@ import matplotlib
 before = matplotlib.get_backend()
 import test_figures
 from pathlib import Path
-from rfpmt.figures import save_png
+from rfpmt.chain.figures import save_png
 
 for name in sys.argv[2:]:
     save_png(test_figures.FIGURES[name](), Path(sys.argv[1]) / f"{name}.png", dpi=30)

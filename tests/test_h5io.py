@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import rfpmt
-from rfpmt import h5io
-from rfpmt.errors import DataFileError
-from rfpmt.validation import OutputExistsError
+from rfpmt.core.errors import DataFileError
+from rfpmt.core.validation import OutputExistsError
+from rfpmt.io import hdf5
 
 
 def test_table_round_trip_with_attributes(tmp_path: Path) -> None:
@@ -24,19 +24,19 @@ def test_table_round_trip_with_attributes(tmp_path: Path) -> None:
         "flags": np.arange(50, dtype=np.uint16),
     }
     path = tmp_path / "t.h5"
-    with h5io.atomic_output(path) as tmp, h5py.File(tmp, "w") as file:
-        h5io.write_provenance(file, {"a": 1}, seed=7)
-        h5io.create_table(file, "hits", columns, {"time": "ns", "values": "ADC", "flags": ""})
+    with hdf5.atomic_output(path) as tmp, h5py.File(tmp, "w") as file:
+        hdf5.write_provenance(file, {"a": 1}, seed=7)
+        hdf5.create_table(file, "hits", columns, {"time": "ns", "values": "ADC", "flags": ""})
     with h5py.File(path, "r") as file:
-        back = h5io.read_table(file, "hits")
-        units = h5io.table_units(file, "hits")
+        back = hdf5.read_table(file, "hits")
+        units = hdf5.table_units(file, "hits")
         assert file["hits"].attrs["datatype"] == "table{time,values,flags}"
         assert file["hits/values"].attrs["datatype"] == "array_of_equalsized_arrays<1,1>{real}"
         assert file["hits/time"].attrs["datatype"] == "array<1>{real}"
         assert file.attrs["rfpmt_version"] == rfpmt.__version__
         assert file.attrs["seed"] == 7
         assert json.loads(file.attrs["config_json"]) == {"a": 1}
-        assert file.attrs["config_hash"] == h5io.config_hash({"a": 1})
+        assert file.attrs["config_hash"] == hdf5.config_hash({"a": 1})
     assert units == {"time": "ns", "values": "ADC", "flags": ""}
     for key, value in columns.items():
         np.testing.assert_array_equal(back[key], value)
@@ -49,17 +49,17 @@ def test_appender_streams_blocks(tmp_path: Path) -> None:
         {"x": np.arange(n, dtype=np.float64), "w": np.ones((n, 4), np.int16)} for n in (3, 5, 1)
     ]
     with h5py.File(path, "w") as file:
-        appender = h5io.TableAppender(file, "t", blocks[0], {"x": "mm", "w": "ADC"}, chunk_rows=2)
+        appender = hdf5.TableAppender(file, "t", blocks[0], {"x": "mm", "w": "ADC"}, chunk_rows=2)
         for block in blocks[1:]:
             appender.append(block)
         assert appender.rows == 9
     with h5py.File(path, "r") as file:
-        assert h5io.table_length(file, "t") == 9
+        assert hdf5.table_length(file, "t") == 9
         np.testing.assert_array_equal(
-            h5io.read_table(file, "t", start=3, stop=8)["x"], np.arange(5)
+            hdf5.read_table(file, "t", start=3, stop=8)["x"], np.arange(5)
         )
     with h5py.File(path, "a") as file:
-        appender = h5io.TableAppender(file, "u", blocks[0], {"x": "mm", "w": "ADC"})
+        appender = hdf5.TableAppender(file, "u", blocks[0], {"x": "mm", "w": "ADC"})
         with pytest.raises(ValueError, match=r"block columns \['x'\] differ"):
             appender.append({"x": np.zeros(2)})
 
@@ -69,7 +69,7 @@ def test_atomic_output_leaves_nothing_on_failure(tmp_path: Path) -> None:
     path.write_bytes(b"old")
 
     def write_then_fail() -> None:
-        with h5io.atomic_output(path) as tmp:
+        with hdf5.atomic_output(path) as tmp:
             tmp.write_bytes(b"partial")
             msg = "boom"
             raise RuntimeError(msg)
@@ -83,31 +83,31 @@ def test_atomic_output_leaves_nothing_on_failure(tmp_path: Path) -> None:
 def test_unequal_columns_and_missing_units_rejected(tmp_path: Path) -> None:
     with h5py.File(tmp_path / "x.h5", "w") as file:
         with pytest.raises(ValueError, match="equal length"):
-            h5io.create_table(file, "t", {"a": np.zeros(2), "b": np.zeros(3)}, {"a": "", "b": ""})
+            hdf5.create_table(file, "t", {"a": np.zeros(2), "b": np.zeros(3)}, {"a": "", "b": ""})
         with pytest.raises(ValueError, match=r"units missing for columns \['b'\]"):
-            h5io.create_table(file, "t", {"a": np.zeros(2), "b": np.zeros(2)}, {"a": ""})
+            hdf5.create_table(file, "t", {"a": np.zeros(2), "b": np.zeros(2)}, {"a": ""})
 
 
 def test_open_input_errors(tmp_path: Path) -> None:
     with pytest.raises(DataFileError, match="does not exist"):
-        h5io.open_input(tmp_path / "missing.h5")
+        hdf5.open_input(tmp_path / "missing.h5")
     bad = tmp_path / "bad.h5"
     bad.write_bytes(b"not hdf5 at all")
     with pytest.raises(DataFileError, match="not a readable HDF5 file"):
-        h5io.open_input(bad)
+        hdf5.open_input(bad)
     with h5py.File(tmp_path / "g.h5", "w") as file:
         file.create_group("plain")
         with pytest.raises(DataFileError, match="is not a table"):
-            h5io.read_table(file, "plain")
+            hdf5.read_table(file, "plain")
         with pytest.raises(DataFileError, match="no table 'none'"):
-            h5io.read_table(file, "none")
+            hdf5.read_table(file, "none")
 
 
 def test_atomic_folder_appears_only_when_complete(tmp_path: Path) -> None:
     out = tmp_path / "run"
 
     def half_a_run() -> None:
-        with h5io.atomic_folder(out) as folder:
+        with hdf5.atomic_folder(out) as folder:
             (folder / "tof.png").write_bytes(b"half of a run")
             raise RuntimeError
 
@@ -116,7 +116,7 @@ def test_atomic_folder_appears_only_when_complete(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []  # neither the run nor its temporary folder
     out.mkdir()
     (out / "old.h5").write_bytes(b"the previous run")
-    with h5io.atomic_folder(out) as folder:
+    with hdf5.atomic_folder(out) as folder:
         (folder / "summary.json").write_text("{}")
     assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
@@ -136,7 +136,7 @@ def test_atomic_folder_keeps_the_old_run_if_the_new_cannot_replace_it(
         return rename(self, target)
 
     monkeypatch.setattr(Path, "rename", failing)
-    with pytest.raises(OSError, match="No space"), h5io.atomic_folder(out) as folder:
+    with pytest.raises(OSError, match="No space"), hdf5.atomic_folder(out) as folder:
         (folder / "summary.json").write_text("the new run")
     assert (out / "summary.json").read_text() == "the previous run"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
@@ -144,12 +144,12 @@ def test_atomic_folder_keeps_the_old_run_if_the_new_cannot_replace_it(
 
 def test_create_output_refuses_an_input_and_keeps_it(tmp_path: Path) -> None:
     source = tmp_path / "in.h5"
-    with h5io.create_output(source) as file:
-        h5io.create_table(file, "t", {"x": np.arange(3)}, {"x": ""})
+    with hdf5.create_output(source) as file:
+        hdf5.create_table(file, "t", {"x": np.arange(3)}, {"x": ""})
     before = source.read_bytes()
 
     def reopen(**options: Any) -> None:
-        with h5io.create_output(source, **options):
+        with hdf5.create_output(source, **options):
             pass
 
     with pytest.raises(OutputExistsError, match="would overwrite the input"):
@@ -173,6 +173,6 @@ def test_temporaries_of_a_killed_run(tmp_path: Path) -> None:
     stale = tmp_path / f".out.h5.{gone}.k3j2.part"
     stale.write_bytes(b"")
     (tmp_path / ".other.h5.1.x.part").write_bytes(b"")  # another output's
-    assert h5io.temporaries_of(tmp_path / "out.h5") == [stale]
-    h5io.check_output(tmp_path / "out.h5", force=True)
+    assert hdf5.temporaries_of(tmp_path / "out.h5") == [stale]
+    hdf5.check_output(tmp_path / "out.h5", force=True)
     assert not stale.exists()

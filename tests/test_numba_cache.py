@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from rfpmt import numba_config
+from rfpmt.core import numba_config
 
 
 def _tree(root: Path) -> None:
@@ -91,7 +91,7 @@ def test_vector_width_follows_the_features_numba_compiles_for(
     features: str, has: bool, strip: int
 ) -> None:
     code = (
-        "from rfpmt.numba_config import target_has\n"
+        "from rfpmt.core.numba_config import target_has\n"
         "from rfpmt.dsp.first_order import STRIP\n"
         "print(target_has('avx512f'), target_has('avx512'), STRIP)"
     )

@@ -13,19 +13,19 @@ from hepunits import MeV
 
 from rfpmt.calib.particles import mass
 from rfpmt.calib.planning import pair_jacobian
-from rfpmt.calib.studies import PAIR_RADIATOR
-from rfpmt.h5io import open_input, read_table
-from rfpmt.pipeline import estimate_pair_stage, photoelectrons, simulate_particles
+from rfpmt.chain.config import RunConfig
+from rfpmt.chain.pipeline import estimate_pair_stage, photoelectrons, simulate_particles
+from rfpmt.io.hdf5 import open_input, read_table
 from rfpmt.readout.phototube import Phototube
 from rfpmt.readout.radiator import photon_yield, radiator_delay
-from rfpmt.run_config import RunConfig
+from rfpmt.studies.calibration import PAIR_RADIATOR
 
 SMALL = RunConfig(particles=150, flat_field=1200)
 
 
 @pytest.fixture(scope="module")
 def chain(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
-    from rfpmt.pipeline import run_pipeline
+    from rfpmt.chain.pipeline import run_pipeline
 
     out = tmp_path_factory.mktemp("chain")
     return out, run_pipeline(SMALL, out, progress=False)

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from rfpmt.pipeline import run_pipeline
-from rfpmt.run_config import RunConfig
+from rfpmt.chain.config import RunConfig
+from rfpmt.chain.pipeline import run_pipeline
 
 
 @pytest.mark.parametrize("seed", [21, 22, 23, 24])

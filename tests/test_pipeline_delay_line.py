@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from hepunits import ns
 
-from rfpmt.errors import ConfigError
-from rfpmt.h5io import open_input, read_table
-from rfpmt.pipeline import TIME_SUM_TOLERANCE, circular_residual, delay_line_phases
+from rfpmt.chain.config import RunConfig, check_record, from_mapping
+from rfpmt.chain.pipeline import TIME_SUM_TOLERANCE, circular_residual, delay_line_phases
+from rfpmt.core.errors import ConfigError
+from rfpmt.io.hdf5 import open_input, read_table
 from rfpmt.readout.delay_line import DelayLineRing
-from rfpmt.run_config import RunConfig, check_record, from_mapping
 
 
 def test_end_times_give_the_angle_and_the_time_sum_check() -> None:
@@ -43,7 +43,7 @@ def test_the_record_must_hold_the_far_pulse() -> None:
 
 @pytest.fixture(scope="module")
 def chain(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
-    from rfpmt.pipeline import run_pipeline
+    from rfpmt.chain.pipeline import run_pipeline
 
     out = tmp_path_factory.mktemp("delay_line")
     config = from_mapping({"run": {"readout": "delay-line", "particles": 150, "seed": 4}})

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from hepunits import mm, ns, ps
 
+from rfpmt.chain.config import from_mapping
+from rfpmt.chain.pipeline import circular_residual
+from rfpmt.chain.pixel import PixelClusters, particle_clouds, particle_of_clusters
 from rfpmt.firmware_models.tpx3 import decode_records
-from rfpmt.h5io import open_input, read_table
-from rfpmt.pipeline import circular_residual
-from rfpmt.pixel_chain import PixelClusters, particle_clouds, particle_of_clusters
+from rfpmt.io.hdf5 import open_input, read_table
 from rfpmt.readout.mcp import MCPChevron
 from rfpmt.readout.pixel_clustering import CLUSTER_DTYPE
-from rfpmt.run_config import from_mapping
 
 NAMES = ("triplet_eplus", "triplet_p", "triplet_d", "pair_e", "pair_pi")
 
@@ -61,7 +61,7 @@ def test_a_broken_cluster_keeps_its_brightest_part() -> None:
 
 @pytest.fixture(scope="module", params=[4, 5])
 def chain(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Any:
-    from rfpmt.pipeline import run_pipeline
+    from rfpmt.chain.pipeline import run_pipeline
 
     out = tmp_path_factory.mktemp(f"pixel_{request.param}")
     config = from_mapping(

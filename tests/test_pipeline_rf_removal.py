@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rfpmt.dsp import process_file
-from rfpmt.h5io import open_input, read_table
-from rfpmt.pipeline import DSP_CHAIN, pulse_charges, simulate_species
-from rfpmt.run_config import RunConfig
+from rfpmt.chain.config import RunConfig
+from rfpmt.chain.pipeline import DSP_CHAIN, pulse_charges, simulate_species
+from rfpmt.chain.process_file import process_file
+from rfpmt.io.hdf5 import open_input, read_table
 
 
 @pytest.fixture(scope="module")

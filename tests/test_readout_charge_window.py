@@ -8,7 +8,7 @@ from hepunits import ns
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rfpmt.errors import ConfigError
+from rfpmt.core.errors import ConfigError
 from rfpmt.readout.charge_window import contact_pulses, window_fraction_bias
 from rfpmt.readout.frontend import Shaper
 from rfpmt.readout.resistive_anode import ResistiveRing

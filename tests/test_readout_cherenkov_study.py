@@ -9,9 +9,9 @@ import pytest
 from hepunits import MeV, c_light, mm, nanometer, ps
 
 from rfpmt.calib.particles import mass
-from rfpmt.readout.cherenkov_study import fwhm, study_species
 from rfpmt.readout.errors import ReadoutValueError
 from rfpmt.readout.phototube import Phototube, QuantumEfficiency
+from rfpmt.studies.cherenkov import fwhm, study_species
 
 P = 133.0 * MeV
 

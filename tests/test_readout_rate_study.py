@@ -18,7 +18,7 @@ from rfpmt.readout.rate_models import (
     simulate_delay_line,
     simulate_resistive,
 )
-from rfpmt.readout.rate_study import (
+from rfpmt.studies.rates import (
     RateStudy,
     rate_study,
     readout_config,

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 from hepunits import MeV, MHz, cm, ns, ps, us
 
-from rfpmt.errors import ConfigError
-from rfpmt.run_config import RunConfig, from_mapping, load
+from rfpmt.chain.config import RunConfig, from_mapping, load
+from rfpmt.core.errors import ConfigError
 
 
 def test_defaults_are_the_spekc_case() -> None:

@@ -13,10 +13,10 @@ import can
 import pytest
 from hepunits import hertz, microampere, ms, s, volt
 
-from rfpmt.firmware_models.can_bus import open_bus
-from rfpmt.firmware_models.can_nodes import SimulatedCrate, sdo_channel_cob_ids
 from rfpmt.readout.errors import DeviceRefusedError, SlowControlProtocolError
-from rfpmt.readout.slow_control import SlowControl
+from rfpmt.slow_control.bus import open_bus
+from rfpmt.slow_control.master import SlowControl
+from rfpmt.slow_control.nodes import SimulatedCrate, sdo_channel_cob_ids
 
 CLIENTS = 12
 ABORT_TOO_HIGH = 0x06090031

@@ -23,18 +23,18 @@ from hypothesis import HealthCheck, given, settings, target
 from hypothesis import strategies as st
 
 from rfpmt.cli import main
-from rfpmt.firmware_models import can_devices
-from rfpmt.firmware_models.can_bus import open_bus
-from rfpmt.firmware_models.can_devices import HV_VOLTAGE, SimulatedClock
-from rfpmt.firmware_models.can_nodes import SimulatedCrate, simulated_crate
 from rfpmt.readout.errors import DeviceRefusedError, SafetyLimitError
-from rfpmt.readout.slow_control import (
+from rfpmt.slow_control import devices as can_devices
+from rfpmt.slow_control.bus import open_bus
+from rfpmt.slow_control.devices import HV_VOLTAGE, SimulatedClock
+from rfpmt.slow_control.master import (
     GAP_TOLERANCE,
     ChannelPath,
     SafetyLimits,
     SlowControl,
     gap_range,
 )
+from rfpmt.slow_control.nodes import SimulatedCrate, simulated_crate
 
 MCP_IN, MCP_OUT = 2, 3  # HV sub-indices
 LIMITS = SafetyLimits()
@@ -156,7 +156,7 @@ def test_ramp_of_mcp_in_follows_a_slow_mcp_out(
         assert main(["sc", "set", setting, value, *options]) == 0
     crate.advance(1 * s)  # MCP-out at 20 V
     command = ["sc", "ramp", "MCP-in", "800 V", "--rate", "100 V/s", "--no-wait", *options]
-    with caplog.at_level(logging.WARNING, logger="rfpmt.readout.slow_control"):
+    with caplog.at_level(logging.WARNING, logger="rfpmt.slow_control.master"):
         assert main(command) == 0
     assert "MCP-in ramps at 20.5 V/s instead of 100 V/s" in caplog.text
     # the fastest safe rate: MCP-in arrives at 800 V as MCP-out passes it (to the bisection's

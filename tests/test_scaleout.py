@@ -8,11 +8,11 @@ import h5py
 import numpy as np
 import pytest
 
-from rfpmt.dsp import process_file
-from rfpmt.errors import ConfigError
-from rfpmt.h5io import open_input, read_table
+from rfpmt.chain.process_file import process_file
+from rfpmt.chain.scaleout import map_files
+from rfpmt.core.errors import ConfigError
+from rfpmt.io.hdf5 import open_input, read_table
 from rfpmt.readout.waveform_sim import WaveformSimConfig, simulate_run
-from rfpmt.scaleout import map_files
 
 
 @pytest.fixture(scope="module")

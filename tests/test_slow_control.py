@@ -13,10 +13,7 @@ import numpy as np
 import pytest
 from hepunits import degree, hertz, kelvin, kilovolt, microampere, millibar, ms, s, volt
 
-from rfpmt import h5io
-from rfpmt.firmware_models.can_bus import open_bus
-from rfpmt.firmware_models.can_devices import CELSIUS_ZERO
-from rfpmt.firmware_models.can_nodes import SimulatedCrate
+from rfpmt.io import hdf5
 from rfpmt.readout.errors import (
     DeviceRefusedError,
     NodeTimeoutError,
@@ -24,13 +21,16 @@ from rfpmt.readout.errors import (
     SlowControlError,
     SlowControlValueError,
 )
-from rfpmt.readout.slow_control import (
+from rfpmt.slow_control.bus import open_bus
+from rfpmt.slow_control.devices import CELSIUS_ZERO
+from rfpmt.slow_control.master import (
     HV_CHANNELS,
     SafetyLimits,
     SlowControl,
     SlowControlRecorder,
     TrafficLog,
 )
+from rfpmt.slow_control.nodes import SimulatedCrate
 
 pytestmark = pytest.mark.usefixtures("quiet_canopen")
 
@@ -238,9 +238,9 @@ def test_recorder_writes_an_lh5_table_atomically(
         for t in range(5):
             recorder.record(client.snapshot(), t=t * 1_000_000_000)
             crate.advance(1 * s)
-    with h5io.open_input(path) as file:
-        table = h5io.read_table(file, "slow_control")
-        units = h5io.table_units(file, "slow_control")
+    with hdf5.open_input(path) as file:
+        table = hdf5.read_table(file, "slow_control")
+        units = hdf5.table_units(file, "slow_control")
         assert file.attrs["config_json"] == '{"run": 7}'
     assert units["hv_voltage"] == "V"
     assert units["time"] == "ns"

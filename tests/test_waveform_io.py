@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from rfpmt.errors import DataFileError
-from rfpmt.waveform_io import (
+from rfpmt.core.errors import DataFileError
+from rfpmt.io.waveform_files import (
     DigitizerCalibration,
     iter_waveforms,
     read_attributes,

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from rfpmt.validation import LARGEST_INTEGER, integer, path, quantity
+from rfpmt.core.validation import LARGEST_INTEGER, integer, path, quantity
 
 __all__ = ["quantity"]  # re-exported: the command modules' quantity type is the validator
 
@@ -24,7 +24,7 @@ def species_name(text: str) -> str:
     """Argparse type: a species name or alias ("e", "pi", "p", "deuteron", ...)."""
     from rfpmt.calib.errors import UnknownParticleError
     from rfpmt.calib.particles import canonical
-    from rfpmt.validation import OptionError, utf8_text
+    from rfpmt.core.validation import OptionError, utf8_text
 
     try:
         canonical(utf8_text(text))
@@ -35,7 +35,7 @@ def species_name(text: str) -> str:
 
 def species_or_mass(text: str) -> str | float:
     """Argparse type: a species name, or a custom mass with its unit ("938.3 MeV", > 0)."""
-    from rfpmt.validation import OptionError, utf8_text
+    from rfpmt.core.validation import OptionError, utf8_text
 
     text = utf8_text(text)
     if text[:1].isdigit() or text[:1] in ".+-":
@@ -56,7 +56,7 @@ _MASS = quantity("energy", 0.0, 1e6, low_open=True, unit="MeV")
 def distinct_species(species: Sequence[str | float], option: str = "--species") -> None:
     """Refuse species of equal mass (their flight times cannot be told apart)."""
     from rfpmt.calib.particles import mass
-    from rfpmt.errors import ConfigError
+    from rfpmt.core.errors import ConfigError
 
     masses = [mass(name) for name in species]
     if len(set(masses)) != len(masses):
@@ -94,8 +94,8 @@ def add_force_flag(parser: argparse.ArgumentParser) -> None:
 
 
 def check_inputs(paths: Sequence[str | Path], what: str = "input file") -> None:
-    """Raise :class:`~rfpmt.errors.DataFileError` unless every path is an existing file."""
-    from rfpmt.errors import DataFileError
+    """Raise :class:`~rfpmt.core.errors.DataFileError` unless every path is an existing file."""
+    from rfpmt.core.errors import DataFileError
 
     for source in paths:
         if not Path(source).is_file():
@@ -105,8 +105,8 @@ def check_inputs(paths: Sequence[str | Path], what: str = "input file") -> None:
 
 
 def check_text_files(paths: Sequence[str | Path], what: str) -> None:
-    """Raise :class:`~rfpmt.errors.ConfigError` unless every (existing) file is UTF-8 text."""
-    from rfpmt.errors import ConfigError
+    """Raise :class:`~rfpmt.core.errors.ConfigError` unless every (existing) file is UTF-8 text."""
+    from rfpmt.core.errors import ConfigError
 
     check_inputs(paths, what)
     for source in paths:

@@ -8,11 +8,11 @@ from typing import TYPE_CHECKING
 from hepunits import GeV, GHz, km, ns
 
 from rfpmt.commands._common import SEED, distinct_species, quantity
-from rfpmt.validation import integer
+from rfpmt.core.validation import integer
 
 if TYPE_CHECKING:
-    from rfpmt.calib.studies import Setting
     from rfpmt.readout.radiator import Radiator
+    from rfpmt.studies.calibration import Setting
 
 # defaults of the reference paper's SpekC setup (strings, parsed like user input)
 DEFAULT_LENGTH = "853 cm"
@@ -42,7 +42,7 @@ RADIATORS = ("pbf2", "rutile", "none")
 
 def radiator_choice(name: str) -> Radiator | None:
     """The radiator of a ``--radiator`` choice (see :data:`RADIATORS`)."""
-    from rfpmt.calib.studies import PAIR_RADIATOR, TRIPLET_RADIATOR
+    from rfpmt.studies.calibration import PAIR_RADIATOR, TRIPLET_RADIATOR
 
     return {"pbf2": PAIR_RADIATOR, "rutile": TRIPLET_RADIATOR, "none": None}[name]
 
@@ -123,7 +123,7 @@ def add_method_argument(parser: argparse.ArgumentParser, note: str = "") -> None
 def check_setting(args: argparse.Namespace, species: tuple[str, ...]) -> None:
     """Refuse, before simulating, species of equal mass and a run that exceeds the memory
     (the momenta of a pair are simulated one after the other)."""
-    from rfpmt import resources
+    from rfpmt.core import resources
 
     distinct_species(species)
     resources.require(
@@ -133,7 +133,7 @@ def check_setting(args: argparse.Namespace, species: tuple[str, ...]) -> None:
 
 def setting_from_args(args: argparse.Namespace, species: tuple[str, ...]) -> Setting:
     """The study setting given by the options of :func:`add_setting_arguments`."""
-    from rfpmt.calib.studies import Setting
+    from rfpmt.studies.calibration import Setting
 
     return Setting(
         species=species,

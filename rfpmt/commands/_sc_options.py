@@ -6,10 +6,10 @@ import argparse
 from typing import TYPE_CHECKING
 
 from rfpmt.commands._common import quantity
-from rfpmt.validation import integer
+from rfpmt.core.validation import integer
 
 if TYPE_CHECKING:
-    from rfpmt.readout.slow_control import SlowControl
+    from rfpmt.slow_control.master import SlowControl
 
 INTERFACES = ("virtual", "socketcand", "socketcan")
 #: a time option that must be > 0 (an SDO timeout, a poll period)
@@ -63,7 +63,7 @@ def connect(args: argparse.Namespace) -> SlowControl:
     """Connect a master to the crate, wait for its heartbeats and start the nodes."""
     from hepunits import ms
 
-    from rfpmt.readout.slow_control import SlowControl
+    from rfpmt.slow_control.master import SlowControl
 
     heartbeat_timeout = max(args.timeout, 500 * ms)
     client = SlowControl.connect(

@@ -5,14 +5,14 @@ photoelectrons per particle (the paper's Cherenkov study): Cherenkov angle, radi
 the FWHM of the 20-photoelectron mean time. Stage 1, a triplet e+/p/d at 800 MeV/c, measures the flight path L; stage 2, a pair e/pi at
 133 MeV/c, gives the absolute momentum with that L, its uncertainty propagated into p. The
 table is printed and ``summary.json`` (the keys of
-:meth:`rfpmt.calib.studies.SpekcCalibration.to_dict`) is written to ``--out``.
+:meth:`rfpmt.studies.calibration.SpekcCalibration.to_dict`) is written to ``--out``.
 
-Then the same plan through the full detector chain (:func:`rfpmt.pipeline.run_pipeline`:
+Then the same plan through the full detector chain (:func:`rfpmt.chain.pipeline.run_pipeline`:
 radiator, phototube, deflector, MCP, resistive anode, front end, digitizer, DSP, charge
 division, phase, cycles, triplet and pair) at ``--particles`` per species; its results are the
 ``chain_*`` keys of ``summary.json``, its HDF5 files and PNG figures are written beside it.
 ``--readout`` selects the delay-line or pixel readout instead of the resistive anode (with
-their own defaults, :mod:`rfpmt.run_config`).
+their own defaults, :mod:`rfpmt.chain.config`).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ HELP = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt demo``."""
-    from rfpmt.run_config import READOUTS, RunConfig
+    from rfpmt.chain.config import READOUTS, RunConfig
 
     defaults = RunConfig()
     add_chain_arguments(parser)
@@ -70,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def check(args: argparse.Namespace) -> None:
     """Refuse an output folder that exists and a study that exceeds the memory."""
-    from rfpmt.calib.studies import PAIR_SPECIES, TRIPLET_SPECIES
+    from rfpmt.studies.calibration import PAIR_SPECIES, TRIPLET_SPECIES
 
     for species in (TRIPLET_SPECIES, PAIR_SPECIES):  # the stages run one after the other
         check_setting(args, species)
@@ -82,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
     """Run both stages, print the table (or JSON) and write summary.json."""
     from hepunits import cm, ps
 
-    from rfpmt.calib.studies import spekc_calibration
-    from rfpmt.run_config import from_mapping
+    from rfpmt.chain.config import from_mapping
+    from rfpmt.studies.calibration import spekc_calibration
 
     detector = _detector_stage(args.seed)
     result = spekc_calibration(
@@ -197,7 +197,7 @@ def _detector_stage(seed: int) -> dict[str, dict[str, Any]]:
     """The paper's Cherenkov detector study for e and pi at 133 MeV/c (stage 0)."""
     from hepunits import MeV
 
-    from rfpmt.readout.cherenkov_study import study_species
+    from rfpmt.studies.cherenkov import study_species
 
     return {
         name: study_species(name, 133.0 * MeV, n_pe=20, n_events=20_000, rng=seed).to_dict()

@@ -14,7 +14,7 @@ from rfpmt.commands._common import (
     print_json,
     print_table,
 )
-from rfpmt.validation import integer, number, path, quantity
+from rfpmt.core.validation import integer, number, path, quantity
 
 if TYPE_CHECKING:
     from rfpmt.firmware_models.trigger import TriggerConfig
@@ -133,7 +133,7 @@ def _trigger_config(args: argparse.Namespace) -> TriggerConfig:
 
 def check(args: argparse.Namespace) -> None:
     """Refuse an empty amplitude range and a trigger the firmware model refuses, up front."""
-    from rfpmt.errors import ConfigError
+    from rfpmt.core.errors import ConfigError
 
     low, high = args.amplitude
     if low > high:
@@ -142,9 +142,9 @@ def check(args: argparse.Namespace) -> None:
     _trigger_config(args)
     plot = _plot_path(args)
     if plot is not None:
-        from rfpmt import h5io
+        from rfpmt.io import hdf5
 
-        h5io.check_output(plot, force=args.force, option="--plot" if args.plot else "--out")
+        hdf5.check_output(plot, force=args.force, option="--plot" if args.plot else "--out")
 
 
 def _plot_path(args: argparse.Namespace) -> Path | None:
@@ -159,10 +159,10 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from hepunits import ps
 
-    from rfpmt.figures import save_png
+    from rfpmt.chain.figures import save_png
     from rfpmt.firmware_models.cfd_word_width import narrowest_width, width_study
     from rfpmt.firmware_models.synthetic_pulses import pulse_train
-    from rfpmt.study_figures import cfd_width_figure
+    from rfpmt.studies.figures import cfd_width_figure
 
     low, high = args.amplitude
     rng = np.random.default_rng(args.seed)

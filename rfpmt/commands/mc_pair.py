@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from hepunits import cm, ps
 
-    from rfpmt.calib.studies import pair_study
+    from rfpmt.studies.calibration import pair_study
 
     species = (args.species[0], args.species[1])
     rng = np.random.default_rng(args.seed)

@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     """Simulate and estimate; print a table or JSON."""
     from hepunits import cm, ps
 
-    from rfpmt.calib.studies import triplet_study
+    from rfpmt.studies.calibration import triplet_study
 
     species = (args.species[0], args.species[1], args.species[2])
     setting = setting_from_args(args, species)

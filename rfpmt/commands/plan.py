@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 from hepunits import GeV, km, ns
 
 from rfpmt.commands._common import add_json_flag, print_json, print_table, species_or_mass
-from rfpmt.validation import number, quantity
+from rfpmt.core.validation import number, quantity
 
 if TYPE_CHECKING:
     from rfpmt.calib.planning import PairJacobian, TripletJacobian

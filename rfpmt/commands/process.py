@@ -24,7 +24,7 @@ from rfpmt.commands._common import (
     print_table,
     progress_hidden,
 )
-from rfpmt.validation import integer, path, text
+from rfpmt.core.validation import integer, path, text
 
 BUFFER_BYTES_PER_SAMPLE = 14
 """Peak memory per sample of a chunk: two int16 read buffers and the chain's float32 work."""
@@ -81,9 +81,10 @@ def check(args: argparse.Namespace) -> None:
     """Inputs exist; outputs may be written; the chunks fit the memory (before any work)."""
     import h5py
 
-    from rfpmt import h5io, resources
+    from rfpmt.core import resources
+    from rfpmt.core.errors import ConfigError
     from rfpmt.dsp.errors import WaveformFileError
-    from rfpmt.errors import ConfigError
+    from rfpmt.io import hdf5
 
     check_inputs(args.inputs, "input file")
     sources = [*args.inputs, *([args.config] if args.config is not None else [])]
@@ -96,7 +97,7 @@ def check(args: argparse.Namespace) -> None:
                 "(one <stem>.hits.h5 each), not a file"
             )
             raise ConfigError(msg)
-        h5io.check_output(folder, force=True, folder=True, option="-o")  # files checked below
+        hdf5.check_output(folder, force=True, folder=True, option="-o")  # files checked below
         by_output: dict[Path, list[str]] = {}
         for source, output in zip(args.inputs, outputs(args), strict=True):
             by_output.setdefault(output, []).append(str(source))
@@ -105,7 +106,7 @@ def check(args: argparse.Namespace) -> None:
             msg = f"inputs {clashes[0]} would all write {folder}/<stem>.hits.h5: rename or split"
             raise ConfigError(msg)
     for output in outputs(args):
-        h5io.check_output(output, inputs=sources, force=args.force, option="-o")
+        hdf5.check_output(output, inputs=sources, force=args.force, option="-o")
     widest = 0
     for source in args.inputs:
         try:
@@ -138,7 +139,7 @@ def _single(args: argparse.Namespace) -> int:
     import h5py
     from tqdm import tqdm
 
-    from rfpmt.dsp import process_file
+    from rfpmt.chain.process_file import process_file
 
     source_path = args.inputs[0]
     with h5py.File(source_path, "r") as source:  # check() read it
@@ -179,8 +180,8 @@ def _batch(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from rfpmt.dsp import process_file
-    from rfpmt.scaleout import map_files
+    from rfpmt.chain.process_file import process_file
+    from rfpmt.chain.scaleout import map_files
 
     files = outputs(args)
     folder = files[0].parent

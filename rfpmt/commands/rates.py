@@ -15,7 +15,7 @@ from rfpmt.commands._common import (
     print_table,
     progress_hidden,
 )
-from rfpmt.validation import integer, path, quantity, utf8_text
+from rfpmt.core.validation import integer, path, quantity, utf8_text
 
 COMMAND = ("rates",)
 HELP = "readout rate limits: efficiency, merged/misplaced hits and resolution vs input rate"
@@ -107,9 +107,9 @@ def _png(args: argparse.Namespace) -> Path:
 
 def check(args: argparse.Namespace) -> None:
     """Refuse a PNG plot that exists (unless ``--force``) before the study runs."""
-    from rfpmt import h5io
+    from rfpmt.io import hdf5
 
-    h5io.check_output(_png(args), force=args.force, option="--out")
+    hdf5.check_output(_png(args), force=args.force, option="--out")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -118,15 +118,15 @@ def run(args: argparse.Namespace) -> int:
     from hepunits import hertz
     from tqdm import tqdm
 
-    from rfpmt.figures import save_png
+    from rfpmt.chain.figures import save_png
     from rfpmt.firmware_models.event_builder import EventBuilderConfig
-    from rfpmt.readout.rate_study import (
+    from rfpmt.studies.figures import rates_figure
+    from rfpmt.studies.rates import (
         rate_study,
         study_headers,
         study_payload,
         study_rows,
     )
-    from rfpmt.study_figures import rates_figure
 
     low, high = args.rates
     rates = np.geomspace(low, high, args.points)

@@ -1,6 +1,6 @@
 """``rfpmt run CONFIG.toml``: a simulated calibration run through the full detector chain.
 
-The configuration (:mod:`rfpmt.run_config`) selects species, momenta, statistics and detector;
+The configuration (:mod:`rfpmt.chain.config`) selects species, momenta, statistics and detector;
 every stage's HDF5 file, ``summary.json`` and the PNG figures go to ``--out`` (default a new
 ``rfpmt-run-YYYYmmdd-HHMMSS`` folder here). The folder is written under a temporary name and
 appears only when the run has finished: a run that fails leaves no folder that looks done. An
@@ -30,10 +30,10 @@ from rfpmt.commands._common import (
     print_table,
     progress_hidden,
 )
-from rfpmt.validation import integer, path, text
+from rfpmt.core.validation import integer, path, text
 
 if TYPE_CHECKING:
-    from rfpmt.run_config import RunConfig
+    from rfpmt.chain.config import RunConfig
 
 COMMAND = ("run",)
 HELP = "simulate a calibration run through the full chain (triplet -> L, pair -> p) from TOML"
@@ -91,10 +91,10 @@ def default_out() -> Path:
 def check_out(out: Path, inputs: list[Path], *, force: bool) -> None:
     """Refuse an output folder that exists (unless ``force`` and it is a finished run or
     empty) or that holds one of the inputs."""
-    from rfpmt import h5io
-    from rfpmt.validation import OutputExistsError
+    from rfpmt.core.validation import OutputExistsError
+    from rfpmt.io import hdf5
 
-    h5io.check_output(out, inputs=inputs, force=force, folder=True, option="--out")
+    hdf5.check_output(out, inputs=inputs, force=force, folder=True, option="--out")
     if out.is_dir() and any(out.iterdir()) and not (out / "summary.json").is_file():
         msg = (
             f"--out {str(out)!r} is a folder that is not a finished rfpmt run (no "
@@ -106,8 +106,8 @@ def check_out(out: Path, inputs: list[Path], *, force: bool) -> None:
 def check(args: argparse.Namespace) -> None:
     """Refuse output folders that exist and configurations of the same name (and read and
     validate a single configuration) before any run starts."""
-    from rfpmt.errors import ConfigError
-    from rfpmt.run_config import load
+    from rfpmt.chain.config import load
+    from rfpmt.core.errors import ConfigError
 
     configs = [Path(name) for name in args.configs]
     if len(configs) == 1:  # several: one that fails is reported and the others still run
@@ -159,7 +159,7 @@ def chain_rows(summary: dict[str, Any]) -> list[list[str]]:
 def write_summary(out: Path, summary: dict[str, Any]) -> Path:
     """Write ``summary.json`` atomically."""
     from rfpmt.commands._common import _jsonable
-    from rfpmt.h5io import atomic_output
+    from rfpmt.io.hdf5 import atomic_output
 
     path = out / "summary.json"
     with atomic_output(path) as temporary:
@@ -179,8 +179,8 @@ def run_chain(
 ) -> dict[str, Any]:
     """The full chain into a temporary folder that becomes ``out`` with its ``summary.json``
     (``before`` first, then the chain's keys) only when everything is written."""
-    from rfpmt.h5io import atomic_folder
-    from rfpmt.pipeline import run_pipeline
+    from rfpmt.chain.pipeline import run_pipeline
+    from rfpmt.io.hdf5 import atomic_folder
 
     with atomic_folder(out) as folder:
         chain = run_pipeline(
@@ -196,7 +196,7 @@ def run_chain(
 
 
 def _run_one(args: argparse.Namespace, config_path: Path, out: Path) -> dict[str, Any]:
-    from rfpmt.run_config import load
+    from rfpmt.chain.config import load
 
     return run_chain(args, load(config_path), out)
 
@@ -213,7 +213,7 @@ def _single(args: argparse.Namespace, config_path: Path) -> int:
 
 
 def _many(args: argparse.Namespace) -> int:
-    from rfpmt.errors import RfpmtError
+    from rfpmt.core.errors import RfpmtError
 
     parent = Path(args.out) if args.out is not None else default_out()
     results: list[dict[str, Any]] = []

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
 
     from hepunits import microampere, volt
 
-    from rfpmt.readout.slow_control import SlowControlRecorder, TrafficLog, iter_samples
+    from rfpmt.slow_control.master import SlowControlRecorder, TrafficLog, iter_samples
 
     duration = math.inf if args.duration is None else args.duration
     with contextlib.ExitStack() as stack:

@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING
 from rfpmt.commands._common import progress_hidden, quantity
 from rfpmt.commands._sc_options import POSITIVE_TIME, add_master_arguments, connect
 from rfpmt.commands.sc_set import parse_rate
-from rfpmt.errors import ConfigError
+from rfpmt.core.errors import ConfigError
 
 if TYPE_CHECKING:
-    from rfpmt.readout.slow_control import HvChannelStatus
+    from rfpmt.slow_control.master import HvChannelStatus
 
 COMMAND = ("sc", "ramp")
 HELP = "ramp an HV channel (or MCP-in and MCP-out together: MCP) at a rate and wait"

@@ -7,8 +7,8 @@ import re
 
 from rfpmt.commands._common import quantity
 from rfpmt.commands._sc_options import add_master_arguments, connect
-from rfpmt.errors import ConfigError
-from rfpmt.validation import OptionError
+from rfpmt.core.errors import ConfigError
+from rfpmt.core.validation import OptionError
 
 COMMAND = ("sc", "set")
 HELP = "set one value, e.g. 'hv.MCP-out.voltage 2000 V', 'rf.divider 4', 'hv.MCP-in.on 1'"
@@ -97,7 +97,7 @@ def parse_divider(text: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Validate the setting, connect and send it."""
-    from rfpmt.units import parse_quantity
+    from rfpmt.core.units import parse_quantity
 
     parts = args.setting.split(".")
     device = parts[0]

@@ -44,9 +44,9 @@ def run(args: argparse.Namespace) -> int:
 
     from hepunits import s
 
-    from rfpmt.firmware_models.can_broker import SocketcandBroker
-    from rfpmt.firmware_models.can_nodes import simulated_crate
-    from rfpmt.readout.slow_control import quiet_socketcand_parser
+    from rfpmt.slow_control.broker import SocketcandBroker
+    from rfpmt.slow_control.master import quiet_socketcand_parser
+    from rfpmt.slow_control.nodes import simulated_crate
 
     quiet_socketcand_parser()
 

@@ -22,7 +22,7 @@ from rfpmt.commands._common import (
     print_table,
     species_or_mass,
 )
-from rfpmt.validation import integer, number, path, quantity, text, utf8_text
+from rfpmt.core.validation import integer, number, path, quantity, text, utf8_text
 
 if TYPE_CHECKING:
     from rfpmt.readout.radiator import Material, Radiator
@@ -134,12 +134,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def check(args: argparse.Namespace) -> None:
     """Refuse an unknown material, an impossible user material or a PNG that exists, before
     simulating."""
-    from rfpmt import h5io
+    from rfpmt.io import hdf5
 
     _material(args)
     if args.out is not None:
         for species in args.species:
-            h5io.check_output(_png(args.out, species), force=args.force, option="--out")
+            hdf5.check_output(_png(args.out, species), force=args.force, option="--out")
 
 
 def _png(folder: Path, species: str | float) -> Path:
@@ -169,12 +169,12 @@ def run(args: argparse.Namespace) -> int:
     """Run the study for each species and print (or write) the results."""
     from hepunits import ps
 
-    from rfpmt.figures import save_png
-    from rfpmt.readout.cherenkov_study import study_species
+    from rfpmt.chain.figures import save_png
     from rfpmt.readout.errors import BelowThresholdError, TrappedLightError
     from rfpmt.readout.phototube import Phototube, QuantumEfficiency
     from rfpmt.readout.radiator import SAPPHIRE_INDEX, Radiator
-    from rfpmt.study_figures import cherenkov_figure
+    from rfpmt.studies.cherenkov import study_species
+    from rfpmt.studies.figures import cherenkov_figure
 
     radiator = Radiator(
         material=_material(args),

@@ -15,7 +15,7 @@ from rfpmt.commands._common import (
     print_table,
     progress_hidden,
 )
-from rfpmt.validation import integer, positive, quantity
+from rfpmt.core.validation import integer, positive, quantity
 
 if TYPE_CHECKING:
     from rfpmt.readout.waveform_sim import WaveformSimConfig
@@ -37,7 +37,7 @@ BLOCK_EVENTS = 500
 """Events simulated per block (the default of :func:`~rfpmt.readout.waveform_sim.simulate_run`)."""
 
 WAVEFORM_CHUNK, TRUTH_CHUNK = 1024, 65536
-"""Rows per HDF5 chunk of the two tables (:mod:`rfpmt.waveform_io`): whole chunks are stored."""
+"""Rows per HDF5 chunk of the two tables (:mod:`rfpmt.io.waveform_files`): whole chunks are stored."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -115,7 +115,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _config(args: argparse.Namespace) -> WaveformSimConfig:
     """The simulation configuration of the options (a value it refuses is a ConfigError)."""
-    from rfpmt.errors import ConfigError
+    from rfpmt.core.errors import ConfigError
     from rfpmt.readout.delay_line import DelayLineRing
     from rfpmt.readout.frontend import Digitizer, Shaper
     from rfpmt.readout.mcp import MCPChevron
@@ -158,10 +158,11 @@ def check(args: argparse.Namespace) -> None:
     simulating."""
     from pathlib import Path
 
-    from rfpmt import h5io, resources
+    from rfpmt.core import resources
+    from rfpmt.io import hdf5
 
     config = _config(args)
-    h5io.check_output(args.output, force=args.force)
+    hdf5.check_output(args.output, force=args.force)
     block = min(args.events, BLOCK_EVENTS) * config.anode.n_channels * config.n_samples
     resources.require(
         f"sim waveforms --events {args.events} --samples {args.samples}",

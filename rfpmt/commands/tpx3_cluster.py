@@ -16,7 +16,7 @@ from rfpmt.commands._common import (
     print_table,
     progress_hidden,
 )
-from rfpmt.validation import integer, path, quantity
+from rfpmt.core.validation import integer, path, quantity
 
 COMMAND = ("tpx3", "cluster")
 HELP = "cluster Timepix3 hits (from 'tpx3 decode' HDF5 or a .tpx3 file) into centroids"
@@ -50,13 +50,13 @@ def _read_hits(path: Path) -> Any:
     """Hits of a .tpx3 file or of the ``hits`` table of an HDF5 file, as a structured array."""
     import numpy as np
 
-    from rfpmt import h5io
     from rfpmt.firmware_models import tpx3
+    from rfpmt.io import hdf5
 
     if path.suffix.lower() == ".tpx3":
         return tpx3.decode_file(path)
-    with h5io.open_input(path) as file:
-        columns = h5io.read_table(file, "hits")
+    with hdf5.open_input(path) as file:
+        columns = hdf5.read_table(file, "hits")
     hits = np.zeros(len(next(iter(columns.values()), [])), dtype=tpx3.HIT_DTYPE)
     for name in tpx3.HIT_DTYPE.names or ():
         if name in columns:
@@ -66,10 +66,10 @@ def _read_hits(path: Path) -> Any:
 
 def check(args: argparse.Namespace) -> None:
     """The input exists and the output may be written, before any work."""
-    from rfpmt import h5io
+    from rfpmt.io import hdf5
 
     check_inputs([args.input])
-    h5io.check_output(args.output, inputs=[args.input], force=args.force)
+    hdf5.check_output(args.output, inputs=[args.input], force=args.force)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from rfpmt import h5io
+    from rfpmt.io import hdf5
     from rfpmt.readout import pixel_clustering as pc
     from rfpmt.readout.errors import ReadoutValueError
 
@@ -106,13 +106,13 @@ def run(args: argparse.Namespace) -> int:
             "walk_correction": calibration is not None,
         }
         units = {"x": "mm", "y": "mm", "time": "ns"}
-        with h5io.create_output(args.output, inputs=[source]) as file:
-            h5io.write_provenance(file, config, seed=None)
+        with hdf5.create_output(args.output, inputs=[source]) as file:
+            hdf5.write_provenance(file, config, seed=None)
             columns = {name: clusters[name] for name in clusters.dtype.names or ()}
-            h5io.create_table(file, "clusters", columns, {k: units.get(k, "") for k in columns})
+            hdf5.create_table(file, "clusters", columns, {k: units.get(k, "") for k in columns})
             if calibration is not None:
                 walk = {"tot": np.arange(len(calibration.by_tot)), "delay": calibration.by_tot}
-                h5io.create_table(file, "time_walk", walk, {"tot": "", "delay": "ns"})
+                hdf5.create_table(file, "time_walk", walk, {"tot": "", "delay": "ns"})
         bar.update()
     sizes = clusters["n_hits"]
     payload: dict[str, Any] = {

@@ -14,7 +14,7 @@ from rfpmt.commands._common import (
     print_table,
     progress_hidden,
 )
-from rfpmt.validation import integer, path
+from rfpmt.core.validation import integer, path
 
 MEMORY_PER_BLOCK_BYTE = 1.1
 """Peak memory per byte of ``--block-mib``: the raw block and its decoded records (reused)."""
@@ -56,16 +56,16 @@ def decode_to_hdf5(
 ) -> dict[str, int]:
     """Decode ``in_path`` block by block into tables of ``out_path``; return row counts."""
 
-    from rfpmt import h5io
     from rfpmt.firmware_models import tpx3
+    from rfpmt.io import hdf5
 
     kinds = ("hits", "tdc", "gtime", "control")
     counts = dict.fromkeys(kinds, 0)
     config = {"input": str(in_path), "block_bytes": block_bytes, "framed": framed, "chip": chip}
-    with h5io.create_output(out_path, inputs=[in_path]) as file:
-        h5io.write_provenance(file, config, seed=None)
+    with hdf5.create_output(out_path, inputs=[in_path]) as file:
+        hdf5.write_provenance(file, config, seed=None)
         file.attrs["source_file"] = in_path.name
-        appenders: dict[str, h5io.TableAppender] = {}
+        appenders: dict[str, hdf5.TableAppender] = {}
         # each block is written before the next is decoded, so the output buffers can be reused
         blocks = tpx3.iter_decode(
             in_path, block_bytes=block_bytes, framed=framed, chip=chip, reuse_buffers=True
@@ -76,7 +76,7 @@ def decode_to_hdf5(
                 columns = {name: records[name] for name in records.dtype.names or ()}
                 if kind not in appenders:
                     units = {name: UNITS.get(name, "") for name in columns}
-                    appenders[kind] = h5io.TableAppender(file, kind, columns, units)
+                    appenders[kind] = hdf5.TableAppender(file, kind, columns, units)
                 else:
                     appenders[kind].append(columns)
                 counts[kind] += len(records)
@@ -87,10 +87,11 @@ def decode_to_hdf5(
 def check(args: argparse.Namespace) -> None:
     """The input exists, the output may be written, the blocks fit the memory and the
     decoded tables the disk."""
-    from rfpmt import h5io, resources
+    from rfpmt.core import resources
+    from rfpmt.io import hdf5
 
     check_inputs([args.input])
-    h5io.check_output(args.output, inputs=[args.input], force=args.force)
+    hdf5.check_output(args.output, inputs=[args.input], force=args.force)
     block = min(args.block_mib << 20, Path(args.input).stat().st_size)
     resources.require(
         f"tpx3 decode --block-mib {args.block_mib}",

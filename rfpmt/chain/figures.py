@@ -31,15 +31,15 @@ from hepunits import mm, ns, ps
 from rfpmt.calib.cycles import unwrap
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import solve_pair
-from rfpmt.errors import ConfigError
-from rfpmt.h5io import atomic_output
+from rfpmt.core.errors import ConfigError
+from rfpmt.io.hdf5 import atomic_output
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from rfpmt.pipeline import FloatArray, SpeciesRun, StageResult
-    from rfpmt.run_config import RunConfig
+    from rfpmt.chain.config import RunConfig
+    from rfpmt.chain.pipeline import FloatArray, SpeciesRun, StageResult
 
 RUN_FIGURES = ("hitmap", "phases", "tof", "dt_p", "residuals")
 """Names of the figures of :func:`run_figures`, in order (each saved as ``<name>.png``)."""
@@ -61,7 +61,7 @@ def save_png(figure: Figure, path: Path, dpi: int = 100) -> Path:
     """Render a figure with the Agg canvas and write it as PNG atomically.
 
     The PNG goes to a temporary name in the folder of ``path`` and is renamed over ``path``
-    only when complete (:func:`rfpmt.h5io.atomic_output`), so a failure leaves no partial file.
+    only when complete (:func:`rfpmt.io.hdf5.atomic_output`), so a failure leaves no partial file.
 
     Parameters
     ----------
@@ -124,7 +124,7 @@ def hitmap_figure(runs: Mapping[str, SpeciesRun], config: RunConfig) -> Figure:
     Each species has hollow markers of its own shape, and the narrower a species' spread the
     higher it is drawn, so a narrow cluster (the e+ inside the deuterons) stays visible.
     """
-    from rfpmt.pipeline import anode_for  # noqa: PLC0415 - imports this module
+    from rfpmt.chain.pipeline import anode_for  # noqa: PLC0415 - imports this module
 
     radius = anode_for(config).radius
     stages = _by_stage(runs)
@@ -260,7 +260,7 @@ def residuals_figure(
 ) -> Figure:
     """Phase residuals against the truth (ps) per species, one panel per stage, and the pull
     of each stage's estimate."""
-    from rfpmt.pipeline import circular_residual  # noqa: PLC0415 - imports this module
+    from rfpmt.chain.pipeline import circular_residual  # noqa: PLC0415 - imports this module
 
     period = 1.0 / config.setup.rf_frequency
     residuals = {

@@ -13,7 +13,7 @@ import resource
 import shutil
 from pathlib import Path
 
-from rfpmt.errors import RfpmtError
+from rfpmt.core.errors import RfpmtError
 
 log = logging.getLogger(__name__)
 

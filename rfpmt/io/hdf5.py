@@ -40,8 +40,8 @@ import numpy as np
 import numpy.typing as npt
 
 import rfpmt
-from rfpmt.errors import DataFileError, RfpmtError
-from rfpmt.validation import OutputExistsError
+from rfpmt.core.errors import DataFileError, RfpmtError
+from rfpmt.core.validation import OutputExistsError
 
 PathLike = str | os.PathLike[str]
 

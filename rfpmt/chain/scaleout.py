@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rfpmt.errors import ConfigError
+from rfpmt.core.errors import ConfigError
 
 PathLike = str | os.PathLike[str]
 FileTask = Callable[[PathLike, PathLike, Any], Any]

@@ -1,6 +1,6 @@
 """Stream an HDF5 waveform run through the chain into a hit table: :func:`process_file`.
 
-Input layout (written by :mod:`rfpmt.waveform_io`): a table ``/waveforms`` with columns
+Input layout (written by :mod:`rfpmt.io.waveform_files`): a table ``/waveforms`` with columns
 ``event`` (int64), ``channel`` (int16), ``t0`` (float64 ns, absolute time of the first sample),
 ``dt`` (float64 ns) and ``values`` (int16 ADC codes, ``(n_rows, n_samples)``, chunked along
 rows); group attributes ``adc_offset``, ``adc_lsb_mV``, ``polarity`` and ``adc_bits``.
@@ -9,7 +9,7 @@ Output: a table ``/hits`` (``event``, ``channel``, ``wf`` = input row, ``time`` 
 ``amplitude`` and ``charge`` in ADC units, ``flags``) and a table ``/waveform_status`` (one row
 per input row), with provenance at the root. The run is read ``chunk_rows`` rows at a time, so
 memory stays bounded for any file size, and written through
-:func:`rfpmt.h5io.create_output`: a damaged or truncated input, or digitizer attributes out
+:func:`rfpmt.io.hdf5.create_output`: a damaged or truncated input, or digitizer attributes out
 of range (``polarity`` not +1 or -1, ``adc_bits`` not 1 to 32, ...), raise
 :class:`~rfpmt.dsp.errors.WaveformFileError` naming the file and the attribute and leave no
 output file; the output is never the input.
@@ -31,13 +31,13 @@ import h5py
 import numpy as np
 import numpy.typing as npt
 
+from rfpmt.core.errors import DataFileError
 from rfpmt.dsp.chain import Chain, load_chain
 from rfpmt.dsp.errors import DspValueError, WaveformFileError
 from rfpmt.dsp.flags import count_flags
 from rfpmt.dsp.pulses import PULSE_DTYPE, STATUS_DTYPE, ChainLike, run_chain, warn_silent
-from rfpmt.errors import DataFileError
-from rfpmt.h5io import TableAppender, create_output, open_input, write_provenance
-from rfpmt.waveform_io import check_waveform_attributes
+from rfpmt.io.hdf5 import TableAppender, create_output, open_input, write_provenance
+from rfpmt.io.waveform_files import check_waveform_attributes
 
 PathLike = str | os.PathLike[str]
 

@@ -1,7 +1,7 @@
 """Host side of the slow control: a CANopen master for the HV supply, RF driver and environment.
 
 :class:`SlowControl` connects to the three nodes of a crate (real hardware on SocketCAN, or the
-simulation of :mod:`rfpmt.firmware_models.can_nodes`) using their EDS files, and offers typed
+simulation of :mod:`rfpmt.slow_control.nodes`) using their EDS files, and offers typed
 methods per device: :class:`HvSupplyClient` (``set_voltage``, ``ramp``, ``status``, ...),
 :class:`RfDriverClient` (``set_divider``, ``lock_status``, ...), :class:`EnvironmentClient`
 (``temperatures``, ``pressure``, ``interlock``, ...). Arguments and results are in hepunits
@@ -59,16 +59,7 @@ from canopen.sdo.client import SdoClient
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 from hepunits import degree, hertz, kelvin, kilovolt, microampere, millibar, ms, s, volt
 
-from rfpmt import h5io
-from rfpmt.firmware_models import can_devices as dev
-from rfpmt.firmware_models.can_bus import DEFAULT_CHANNEL, DEFAULT_HOST, DEFAULT_PORT, open_bus
-from rfpmt.firmware_models.can_nodes import (
-    DEVICE_NODE_IDS,
-    NOTIFIER_CYCLE,
-    SDO_CHANNELS,
-    load_object_dictionary,
-    sdo_channel_cob_ids,
-)
+from rfpmt.io import hdf5
 from rfpmt.readout.errors import (
     DeviceRefusedError,
     NodeTimeoutError,
@@ -76,6 +67,15 @@ from rfpmt.readout.errors import (
     SlowControlError,
     SlowControlProtocolError,
     SlowControlValueError,
+)
+from rfpmt.slow_control import devices as dev
+from rfpmt.slow_control.bus import DEFAULT_CHANNEL, DEFAULT_HOST, DEFAULT_PORT, open_bus
+from rfpmt.slow_control.nodes import (
+    DEVICE_NODE_IDS,
+    NOTIFIER_CYCLE,
+    SDO_CHANNELS,
+    load_object_dictionary,
+    sdo_channel_cob_ids,
 )
 
 logger = logging.getLogger(__name__)
@@ -1042,7 +1042,7 @@ class SlowControl:
         Node ID per device (default 10, 11, 12).
     sdo_channel : int
         SDO server channel of every node that this client uses: 0 is the default channel
-        (0x600/0x580 + node ID), 1 to :data:`~rfpmt.firmware_models.can_nodes.SDO_CHANNELS`
+        (0x600/0x580 + node ID), 1 to :data:`~rfpmt.slow_control.nodes.SDO_CHANNELS`
         the additional server SDOs 0x1201 ff. Clients that run at the same time on one bus
         must each have a channel of their own (see ``docs/slow-control-bus.md``).
 
@@ -1095,7 +1095,7 @@ class SlowControl:
         timeout: float = 500 * ms,
         **options: Any,
     ) -> SlowControl:
-        """Open a bus (see :func:`~rfpmt.firmware_models.can_bus.open_bus`) and a client on it.
+        """Open a bus (see :func:`~rfpmt.slow_control.bus.open_bus`) and a client on it.
 
         With ``socketcand``, the broker's handshake must complete within ``timeout`` (ns, the
         SDO timeout too), and every later send on the connection is bounded by it as well.
@@ -1313,7 +1313,7 @@ class TrafficLog(_AtomicRecording, can.Listener):
     log.
 
     The log is written under a temporary name beside ``path`` and renamed to ``path`` only by
-    a :meth:`close` that succeeds (through :func:`rfpmt.h5io.atomic_output`): a run that fails
+    a :meth:`close` that succeeds (through :func:`rfpmt.io.hdf5.atomic_output`): a run that fails
     (an exception in the ``with`` block, :meth:`abort`, or a frame that could not be written)
     leaves no file under ``path`` and removes the temporary, so no partial log ever remains.
     Use it as a context manager.
@@ -1369,7 +1369,7 @@ class TrafficLog(_AtomicRecording, can.Listener):
         self._error: Exception | None = None
         self._writer: can.io.generic.MessageWriter
         with contextlib.ExitStack() as stack:
-            temporary = stack.enter_context(h5io.atomic_output(self.path))
+            temporary = stack.enter_context(hdf5.atomic_output(self.path))
             if compressed:  # python-can picks compression by the name; the temporary has none
                 text = cast("type[can.io.generic.TextIOMessageWriter]", writer)  # checked above
                 with contextlib.ExitStack() as opened:  # closed here if the writer fails
@@ -1512,10 +1512,10 @@ class SlowControlRecorder(_AtomicRecording):
         self, path: str | Path, config: Mapping[str, Any] | None = None, flush_rows: int = 64
     ) -> None:
         self._stack = contextlib.ExitStack()
-        temporary = self._stack.enter_context(h5io.atomic_output(path))
+        temporary = self._stack.enter_context(hdf5.atomic_output(path))
         self._file = self._stack.enter_context(h5py.File(temporary, "w"))
-        h5io.write_provenance(self._file, config, None)
-        self._appender: h5io.TableAppender | None = None
+        hdf5.write_provenance(self._file, config, None)
+        self._appender: hdf5.TableAppender | None = None
         self._rows: list[dict[str, np.ndarray]] = []
         self.flush_rows = flush_rows
         self.rows = 0
@@ -1534,7 +1534,7 @@ class SlowControlRecorder(_AtomicRecording):
         block = {key: np.concatenate([row[key] for row in self._rows]) for key in _COLUMNS}
         self._rows = []
         if self._appender is None:
-            self._appender = h5io.TableAppender(self._file, "slow_control", block, _COLUMNS)
+            self._appender = hdf5.TableAppender(self._file, "slow_control", block, _COLUMNS)
         else:
             self._appender.append(block)
 

@@ -2,8 +2,8 @@
 
 A TOML file with the sections below; every key is optional and defaults to the paper's SpekC
 case at MAMI. Quantities carry units as strings (``length = "853 cm"``) and are parsed with
-:func:`rfpmt.units.parse_quantity`; an unknown section or key, a wrong type or a unit of the
-wrong dimension raises :class:`rfpmt.errors.ConfigError` naming the key.
+:func:`rfpmt.core.units.parse_quantity`; an unknown section or key, a wrong type or a unit of the
+wrong dimension raises :class:`rfpmt.core.errors.ConfigError` naming the key.
 
 ``[run]``
     ``seed`` (int), ``particles`` (particles simulated per species, int >= 20),
@@ -12,7 +12,7 @@ wrong dimension raises :class:`rfpmt.errors.ConfigError` naming the key.
     (``"resistive"``: charge division on the resistive ring; ``"delay-line"``: time
     difference of the two ends of a delay line around the ring, with the time-sum check;
     ``"pixel"``: a Timepix3 quad, the phase from the cluster centroid on the fitted ellipse,
-    see :mod:`rfpmt.pixel_chain`), ``radiator_correction`` (bool), ``charge_division``
+    see :mod:`rfpmt.chain.pixel`), ``radiator_correction`` (bool), ``charge_division``
     (``"linear"``, the default: theta = 2 pi Q1/(Q0+Q1), or ``"flat-field"``: the quantile
     calibration from the uniform-illumination run).
 ``[setup]``
@@ -51,8 +51,8 @@ from hepunits import MeV, MHz, cm, mm, ns, ps
 
 from rfpmt.calib.cycles import DEFAULT_BUNCH_SPACING, DEFAULT_RF_FREQUENCY
 from rfpmt.calib.particles import mass as particle_mass
-from rfpmt.errors import ConfigError
-from rfpmt.units import parse_quantity
+from rfpmt.core.errors import ConfigError
+from rfpmt.core.units import parse_quantity
 
 READOUTS = ("resistive", "delay-line", "pixel")
 CHARGE_DIVISION = ("linear", "flat-field")
@@ -122,7 +122,7 @@ class Detector:
 
 @dataclass(frozen=True)
 class Systematics:
-    """Inputs of the systematic uncertainties (see :mod:`rfpmt.pipeline`)."""
+    """Inputs of the systematic uncertainties (see :mod:`rfpmt.chain.pipeline`)."""
 
     radiator_model: float = 0.1
     phase_drift: float = 0.5 * ps

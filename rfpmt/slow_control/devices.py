@@ -1,6 +1,6 @@
 """Dynamics of the simulated slow-control devices: HV supply, RF driver, environment monitor.
 
-The models know nothing about CAN: :mod:`rfpmt.firmware_models.can_nodes` puts each one behind a
+The models know nothing about CAN: :mod:`rfpmt.slow_control.nodes` puts each one behind a
 CANopen node. They live in *simulated time*: absolute times are float64 ns (hepunits) handed in
 by the caller, from a :class:`SimulatedClock` that tests advance by hand, or from a
 :class:`WallClock` when a crate runs for people (``rfpmt sc simulate``).

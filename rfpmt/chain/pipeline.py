@@ -16,7 +16,7 @@ provenance):
    photoelectrons of one particle arrive within a few ps at nearly one spot, so they add to one
    anode pulse whose charge-division position is the charge-weighted mean of their positions.
 5. DSP (:func:`rfpmt.dsp.process_file` with :data:`DSP_CHAIN`, spread over files by
-   :mod:`rfpmt.scaleout`).
+   :mod:`rfpmt.chain.scaleout`).
 6. :func:`record_phases`: charge division (:func:`~rfpmt.readout.resistive_anode.reconstruct`,
    linear or with a :class:`~rfpmt.readout.resistive_anode.FractionCalibration` from a uniform
    illumination run, :func:`flat_field_calibration`) and the phase on the circle; or, with the
@@ -28,7 +28,7 @@ provenance):
 With ``run.readout = "pixel"`` stages 4-6 are a Timepix3 quad instead of an anode and its
 waveforms: one charge cloud per particle, raw ``.tpx3`` stream, clusters, and the phase of the
 cluster centroid on the ellipse fitted to a uniform-illumination run
-(:mod:`rfpmt.pixel_chain`, with its ``ellipse_fit`` and ``centroid`` systematics).
+(:mod:`rfpmt.chain.pixel`, with its ``ellipse_fit`` and ``centroid`` systematics).
 
 Systematic uncertainties and how each is estimated:
 
@@ -86,9 +86,10 @@ from rfpmt.calib.circle import SweepEllipse
 from rfpmt.calib.cycles import circular_mean
 from rfpmt.calib.estimators import PairEstimate, TripletEstimate, estimate_pair, estimate_triplet
 from rfpmt.calib.particles import mass as particle_mass
-from rfpmt.calib.studies import PAIR_RADIATOR, TRIPLET_RADIATOR
 from rfpmt.calib.tof import flight_time
-from rfpmt.h5io import create_output, create_table, open_input, read_table, write_provenance
+from rfpmt.chain.config import RunConfig, Stage, check_record
+from rfpmt.io.hdf5 import create_output, create_table, open_input, read_table, write_provenance
+from rfpmt.io.waveform_files import DigitizerCalibration, write_waveform_run
 from rfpmt.readout.charge_window import sampled_noise, window_fraction_bias
 from rfpmt.readout.deflector import Deflector, deflect
 from rfpmt.readout.delay_line import DelayLineRing, reconstruct_angle, time_sum, time_sum_ok
@@ -103,8 +104,7 @@ from rfpmt.readout.waveform_sim import (
     WaveformSimulator,
     _Hits,
 )
-from rfpmt.run_config import RunConfig, Stage, check_record
-from rfpmt.waveform_io import DigitizerCalibration, write_waveform_run
+from rfpmt.studies.calibration import PAIR_RADIATOR, TRIPLET_RADIATOR
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -920,9 +920,9 @@ def _waveform_runs(
     """
     from tqdm import tqdm  # noqa: PLC0415 - heavy or optional, imported when used
 
-    from rfpmt.dsp import process_file  # noqa: PLC0415 - heavy or optional, imported when used
-    from rfpmt.errors import DataFileError  # noqa: PLC0415 - heavy or optional, imported when used
-    from rfpmt.scaleout import map_files  # noqa: PLC0415 - heavy or optional, imported when used
+    from rfpmt.chain.process_file import process_file  # noqa: PLC0415 - heavy or optional, imported when used
+    from rfpmt.chain.scaleout import map_files  # noqa: PLC0415 - heavy or optional, imported when used
+    from rfpmt.core.errors import DataFileError  # noqa: PLC0415 - heavy or optional, imported when used
 
     jobs = [("triplet", s) for s in config.triplet.species] + [
         ("pair", s) for s in config.pair.species
@@ -1057,7 +1057,7 @@ def run_pipeline(
 ) -> dict[str, Any]:
     """The whole chain: both stages, every species, files in ``out``; returns the summary.
 
-    With ``config.readout == "pixel"`` stages 4-6 are those of :mod:`rfpmt.pixel_chain`
+    With ``config.readout == "pixel"`` stages 4-6 are those of :mod:`rfpmt.chain.pixel`
     (serial: ``workers`` and ``scheduler`` are for the DSP of waveform files).
 
     Raises
@@ -1073,7 +1073,7 @@ def run_pipeline(
     summary: dict[str, Any] = {"config": config.to_dict()}
     log.info("%s readout, %d particles per species, into %s", config.readout, config.particles, out)
     if config.readout == "pixel":
-        from rfpmt.pixel_chain import pixel_runs  # noqa: PLC0415 - imports this module
+        from rfpmt.chain.pixel import pixel_runs  # noqa: PLC0415 - imports this module
 
         runs, alternative, summary["pixel"] = pixel_runs(config, out, progress=progress)
     else:
@@ -1097,7 +1097,7 @@ def run_pipeline(
         "chain_triplet": triplet.to_dict(),
         "chain_pair": pair.to_dict(),
     }
-    from rfpmt.figures import run_figures, save_figures  # noqa: PLC0415 - imports this module
+    from rfpmt.chain.figures import run_figures, save_figures  # noqa: PLC0415 - imports this module
 
     log.info("L = %.1f mm, p = %.4f MeV/c; writing figures", triplet.value, pair.value)
     figures = run_figures(runs, triplet, pair, config)

@@ -43,8 +43,8 @@ from collections.abc import Iterator
 from types import TracebackType
 from typing import Final, Self
 
-from rfpmt.firmware_models.can_bus import DEFAULT_HOST, check_loopback
 from rfpmt.firmware_models.errors import FirmwareValueError
+from rfpmt.slow_control.bus import DEFAULT_HOST, check_loopback
 
 logger = logging.getLogger(__name__)
 

@@ -12,7 +12,7 @@ must refuse.
 >>> quantity("frequency", low=0.0, low_open=True, unit="MHz")("0 MHz")
 Traceback (most recent call last):
 ...
-rfpmt.validation.OptionError: '0 MHz' is out of range: allowed > 0 MHz
+rfpmt.core.validation.OptionError: '0 MHz' is out of range: allowed > 0 MHz
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from rfpmt.errors import ConfigError
-from rfpmt.units import parse_quantity
+from rfpmt.core.errors import ConfigError
+from rfpmt.core.units import parse_quantity
 
 Kind = Literal["integer", "number", "quantity", "text", "path", "choice"]
 

@@ -4,7 +4,7 @@ The deflected photoelectrons land on a 2 x 2 quad of Timepix3-like chips
 (:mod:`rfpmt.readout.pixel_asic`, 55 um pixels, 28 mm square around the 10 mm circle)
 instead of a resistive or delay-line anode.
 
-Stages per species (the particles, photoelectrons and circle of :mod:`rfpmt.pipeline`):
+Stages per species (the particles, photoelectrons and circle of :mod:`rfpmt.chain.pipeline`):
 
 1. :func:`particle_clouds`: the ~20 photoelectrons of a particle leave the photocathode within
    a few ps (10 ps transit-time spread) and land at nearly one spot: their MCP charges
@@ -31,7 +31,7 @@ Stages per species (the particles, photoelectrons and circle of :mod:`rfpmt.pipe
    with the truth is in the summary).
 
 Systematic uncertainties of the pixel readout (the radiator model and phase drift are those
-of :mod:`rfpmt.pipeline`; there is no DSP, so no ``rf_removal``):
+of :mod:`rfpmt.chain.pipeline`; there is no DSP, so no ``rf_removal``):
 
 ``ellipse_fit``
     The ellipse is measured with finite statistics: the phases are computed with ellipses
@@ -62,8 +62,8 @@ import numpy.typing as npt
 from hepunits import MeV, mm, ns
 
 from rfpmt.calib.circle import SweepEllipse, fit_ellipse, phase_from_xy
-from rfpmt.firmware_models.tpx3 import decode_records
-from rfpmt.pipeline import (
+from rfpmt.chain.config import RunConfig
+from rfpmt.chain.pipeline import (
     SpeciesRun,
     deflect_photoelectrons,
     deflector_for,
@@ -73,6 +73,7 @@ from rfpmt.pipeline import (
     stage_radiator,
     write_table,
 )
+from rfpmt.firmware_models.tpx3 import decode_records
 from rfpmt.readout.mcp import MCPChevron
 from rfpmt.readout.phototube import Phototube, QuantumEfficiency
 from rfpmt.readout.pixel_asic import AsicOutput, PixelAsicConfig, simulate, write_tpx3
@@ -84,7 +85,6 @@ from rfpmt.readout.pixel_clustering import (
     match_tdc,
     sort_by_time,
 )
-from rfpmt.run_config import RunConfig
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -107,10 +107,10 @@ def particle_clouds(
     Parameters
     ----------
     pes : dict of ndarray
-        Photoelectrons (:func:`rfpmt.pipeline.photoelectrons`): ``particle``, ``time`` (ns),
+        Photoelectrons (:func:`rfpmt.chain.pipeline.photoelectrons`): ``particle``, ``time`` (ns),
         ``n_pe``.
     on_circle : dict of ndarray
-        Their positions ``x``, ``y`` (mm, :func:`rfpmt.pipeline.deflect_photoelectrons`).
+        Their positions ``x``, ``y`` (mm, :func:`rfpmt.chain.pipeline.deflect_photoelectrons`).
     mcp : MCPChevron
         The MCP (gain spectrum).
     rng : numpy.random.Generator

@@ -12,7 +12,7 @@ from typing import Final
 
 import hepunits as u
 
-from rfpmt.errors import UnitError
+from rfpmt.core.errors import UnitError
 
 # unit symbol -> (value in hepunits base units, dimension)
 _UNITS: Final[dict[str, tuple[float, str]]] = {

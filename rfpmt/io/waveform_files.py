@@ -3,7 +3,7 @@
 Layout
 ------
 Root attributes
-    provenance (:func:`rfpmt.h5io.write_provenance`).
+    provenance (:func:`rfpmt.io.hdf5.write_provenance`).
 ``/waveforms`` (table)
     ``event`` (int64), ``channel`` (int16), ``t0`` (float64 ns, absolute time of the first
     sample), ``dt`` (float64 ns, sample spacing), ``values`` (int16 ADC, shape
@@ -32,8 +32,8 @@ import h5py
 import numpy as np
 import numpy.typing as npt
 
-from rfpmt.errors import DataFileError
-from rfpmt.h5io import (
+from rfpmt.core.errors import DataFileError
+from rfpmt.io.hdf5 import (
     PathLike,
     TableAppender,
     create_output,

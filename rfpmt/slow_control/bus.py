@@ -7,7 +7,7 @@ Three back-ends are supported:
     sees the frames of the others. This is what the tests use.
 ``socketcand``
     a TCP connection speaking the socketcand raw-mode protocol, to the project's loopback broker
-    (:class:`rfpmt.firmware_models.can_broker.SocketcandBroker`, ``rfpmt sc simulate
+    (:class:`rfpmt.slow_control.broker.SocketcandBroker`, ``rfpmt sc simulate
     --interface socketcand``) so that several processes share one bus. Only loopback addresses
     are accepted: the toolkit never opens a network port to the outside.
 ``socketcan``
@@ -23,7 +23,7 @@ from typing import Final
 
 import can
 
-from rfpmt.errors import ConfigError
+from rfpmt.core.errors import ConfigError
 from rfpmt.firmware_models.errors import BusUnavailableError
 
 INTERFACES: Final[tuple[str, ...]] = ("virtual", "socketcand", "socketcan")

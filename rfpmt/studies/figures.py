@@ -1,6 +1,6 @@
 """Figures of the detector studies: readout rate limits, Cherenkov timing, CFD word widths.
 
-Like :mod:`rfpmt.figures` (whose :func:`~rfpmt.figures.save_png` writes them), each builder
+Like :mod:`rfpmt.chain.figures` (whose :func:`~rfpmt.chain.figures.save_png` writes them), each builder
 returns a :class:`matplotlib.figure.Figure` made without pyplot and leaves the backend alone.
 """
 
@@ -12,14 +12,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from hepunits import hertz, mm, ps
 
-from rfpmt.figures import LEGEND, new_figure
+from rfpmt.chain.figures import LEGEND, new_figure
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from rfpmt.firmware_models.cfd_word_width import WidthResult
-    from rfpmt.readout.cherenkov_study import SpeciesStudy
-    from rfpmt.readout.rate_study import RateStudy
+    from rfpmt.studies.cherenkov import SpeciesStudy
+    from rfpmt.studies.rates import RateStudy
 
 _OUTSIDE = {"loc": "center left", "bbox_to_anchor": (1.02, 0.5)}
 """Legend to the right of its axes: the curves cross the whole panel, so it would cover them."""

@@ -77,8 +77,9 @@ from canopen.sdo.exceptions import SdoAbortedError
 from canopen.sdo.server import SdoServer
 from hepunits import ms, s
 
-from rfpmt.firmware_models.can_bus import DEFAULT_CHANNEL, DEFAULT_HOST, DEFAULT_PORT, open_bus
-from rfpmt.firmware_models.can_devices import (
+from rfpmt.firmware_models.errors import DeviceStateError, FirmwareValueError
+from rfpmt.slow_control.bus import DEFAULT_CHANNEL, DEFAULT_HOST, DEFAULT_PORT, open_bus
+from rfpmt.slow_control.devices import (
     EMCY_RESET,
     ERROR_GENERIC,
     Clock,
@@ -92,7 +93,6 @@ from rfpmt.firmware_models.can_devices import (
     SimulatedClock,
     WallClock,
 )
-from rfpmt.firmware_models.errors import DeviceStateError, FirmwareValueError
 
 logger = logging.getLogger(__name__)
 
@@ -186,7 +186,7 @@ def eds_path(device: str) -> Path:
     if device not in DEVICE_NODE_IDS:
         msg = f"device={device!r} is not known; use one of {sorted(DEVICE_NODE_IDS)}"
         raise FirmwareValueError(msg)
-    resource = importlib.resources.files("rfpmt.firmware_models").joinpath(f"eds/{device}.eds")
+    resource = importlib.resources.files("rfpmt.slow_control").joinpath(f"eds/{device}.eds")
     return Path(str(resource))
 
 
@@ -812,7 +812,7 @@ def simulated_crate(
     channel : str
         Bus channel (virtual bus name, socketcand bus, or SocketCAN interface).
     interface : {"virtual", "socketcand", "socketcan"}
-        python-can back-end (see :func:`rfpmt.firmware_models.can_bus.open_bus`).
+        python-can back-end (see :func:`rfpmt.slow_control.bus.open_bus`).
     clock : Clock, optional
         :class:`SimulatedClock` for tests (advance with :meth:`SimulatedCrate.advance`);
         default a :class:`WallClock` with a thread updating the models every ``tick``.

@@ -1,0 +1,1 @@
+"""The chain: photon stages, anode back ends, DSP on files, estimation, orchestration."""

@@ -1,0 +1,3 @@
+"""Ground room: errors, units, validation, numba settings, typing aliases, machine resources.
+
+Imports nothing of the project outside this package."""

@@ -1,0 +1,1 @@
+"""Slow control over CAN: bus and broker, device models, the master, recording."""

@@ -1,0 +1,1 @@
+"""Studies: Cherenkov light yield, readout rate limits, calibration Monte Carlo."""

@@ -1,0 +1,154 @@
+"""The project's import structure: rooms in layers, imports pointing down only, no circles.
+
+Every import counts, also one inside a function (a lazy import for start-up time is still a
+dependency). The rooms and their layers are those of ``docs/architecture.md``.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+import rfpmt
+
+#: Layer of each room; a room may import rooms of its own layer or below, never above.
+LAYERS = {
+    "rfpmt.core": 0,
+    "rfpmt.calib": 1,
+    "rfpmt.readout": 2,
+    "rfpmt.dsp": 2,
+    "rfpmt.firmware_models": 2,
+    "rfpmt.io": 3,
+    "rfpmt.chain": 4,
+    "rfpmt.studies": 4,
+    "rfpmt.slow_control": 4,
+    "rfpmt.commands": 5,
+    "rfpmt (cli)": 6,
+}
+#: The root package's ``__init__`` (``__version__``) is ground: everything may import it.
+ROOT = "rfpmt"
+
+
+def _modules() -> dict[str, Path]:
+    root = Path(rfpmt.__file__).resolve().parent
+    found: dict[str, Path] = {}
+    for folder, _, names in os.walk(root, followlinks=True):  # the subpackages are symlinks
+        for path in (Path(folder) / n for n in names if n.endswith(".py")):
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            found[".".join(["rfpmt", *parts])] = path
+    return found
+
+
+def _imports(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    targets: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            candidates = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                module = ".".join(base + ([node.module] if node.module else []))
+            else:
+                module = node.module or ""
+            candidates = [module] + [f"{module}.{alias.name}" for alias in node.names]
+        else:
+            continue
+        for candidate in candidates:
+            found = candidate
+            while found and found not in modules:
+                found = found.rpartition(".")[0]
+            if found and found != name:
+                targets.add(found)
+    return targets
+
+
+def _room(module: str) -> str:
+    if module == ROOT:
+        return "rfpmt.core"
+    prefix = ".".join(module.split(".")[:2])
+    return prefix if prefix in LAYERS else "rfpmt (cli)"
+
+
+MODULES = _modules()
+GRAPH = {name: _imports(name, path, MODULES) for name, path in MODULES.items()}
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of ``graph`` as a list of nodes, or None."""
+    state: dict[str, int] = defaultdict(int)  # 0 new, 1 on the stack, 2 done
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state[nxt] == 1:
+                return [*stack[stack.index(nxt) :], nxt]
+            if state[nxt] == 0 and (found := visit(nxt)) is not None:
+                return found
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if state[node] == 0 and (found := visit(node)) is not None:
+            return found
+    return None
+
+
+def test_every_module_is_in_a_room() -> None:
+    assert len(MODULES) > 100  # every subpackage was found
+    assert all(_room(name) in LAYERS for name in MODULES)
+
+
+def test_imports_point_down() -> None:
+    upward = sorted(
+        f"{name} -> {target}"
+        for name, targets in GRAPH.items()
+        for target in targets
+        if LAYERS[_room(target)] > LAYERS[_room(name)]
+    )
+    assert upward == []
+
+
+def test_no_module_import_circle() -> None:
+    assert _cycle(GRAPH) is None
+
+
+def test_no_room_import_circle() -> None:
+    rooms: dict[str, set[str]] = defaultdict(set)
+    for name, targets in GRAPH.items():
+        rooms[_room(name)].update(_room(t) for t in targets if _room(t) != _room(name))
+    assert _cycle(rooms) is None
+
+
+def test_ground_imports_nothing_of_ours() -> None:
+    outside = sorted(
+        f"{name} -> {target}"
+        for name, targets in GRAPH.items()
+        if _room(name) == "rfpmt.core"
+        for target in targets
+        if _room(target) != "rfpmt.core"
+    )
+    assert outside == []
+
+
+def test_root_package_imports_nothing_of_ours() -> None:
+    assert GRAPH[ROOT] == set()
+
+
+def test_the_checks_see_a_circle() -> None:
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": set()}) is None
+
+
+@pytest.mark.parametrize("name", ["rfpmt.core.units", "rfpmt.chain.pipeline"])
+def test_the_graph_sees_imports(name: str) -> None:
+    assert GRAPH[name], f"{name} imports nothing of ours: the parser missed its imports"
