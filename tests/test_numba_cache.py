@@ -22,17 +22,35 @@ def _tree(root: Path) -> None:
 
 def test_digest_follows_every_source_and_nothing_else(tmp_path: Path) -> None:
     _tree(tmp_path)
-    first = numba_config.source_digest(tmp_path)
+    first = numba_config.source_digest(tmp_path, rooms=None)
     assert len(first) == 16
-    assert numba_config.source_digest(tmp_path) == first
+    assert numba_config.source_digest(tmp_path, rooms=None) == first
     (tmp_path / "__pycache__" / "c.py").write_text("ignored\n")
     (tmp_path / "notes.txt").write_text("not a source\n")
-    assert numba_config.source_digest(tmp_path) == first
+    assert numba_config.source_digest(tmp_path, rooms=None) == first
     (tmp_path / "sub" / "b.py").write_text("y = 3\n")  # a callee in another module changed
-    changed = numba_config.source_digest(tmp_path)
+    changed = numba_config.source_digest(tmp_path, rooms=None)
     assert changed != first
     (tmp_path / "sub" / "b.py").rename(tmp_path / "b.py")  # same content, other place
-    assert numba_config.source_digest(tmp_path) not in {first, changed}
+    assert numba_config.source_digest(tmp_path, rooms=None) not in {first, changed}
+
+
+def test_digest_covers_the_kernel_rooms_only(tmp_path: Path) -> None:
+    for room in ("dsp", "chain"):
+        (tmp_path / room).mkdir()
+        (tmp_path / room / "m.py").write_text("x = 1\n")
+    first = numba_config.source_digest(tmp_path)
+    (tmp_path / "chain" / "m.py").write_text("x = 2\n")  # above the kernels: same cache
+    assert numba_config.source_digest(tmp_path) == first
+    (tmp_path / "dsp" / "m.py").write_text("x = 2\n")
+    assert numba_config.source_digest(tmp_path) != first
+
+
+def test_package_digest_covers_the_package_rooms() -> None:
+    import rfpmt
+
+    assert Path(rfpmt.__file__).resolve().parent == numba_config.PACKAGE
+    assert all((numba_config.PACKAGE / room).is_dir() for room in numba_config.KERNEL_ROOMS)
 
 
 def test_cache_folder_prunes_only_long_unused_siblings(tmp_path: Path) -> None:

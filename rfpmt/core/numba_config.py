@@ -7,9 +7,10 @@ an on-disk cache). Set ``RFPMT_NUMBA_CACHE=0`` to switch the cache off; ``NUMBA_
 numba's cache notices a change of a kernel's own source file, not of the kernels it calls in
 other modules: after an edit of :mod:`rfpmt.dsp.rf_removal`, say, a cached
 :mod:`rfpmt.dsp.fused` kernel would still run the old code. So the kernels of this package are
-cached in a folder named after a digest of all its sources (:func:`cache_folder`, under
-``NUMBA_CACHE_DIR`` or ``~/.cache/rfpmt/numba``): any change of the package compiles afresh, an
-unchanged install keeps its cache. Folders unused for :data:`CACHE_KEEP_DAYS` are removed.
+cached in a folder named after a digest of the sources of the rooms that can hold kernels or
+what they call (:data:`KERNEL_ROOMS`; the rooms above them cannot be imported by them, which
+``tests/test_layers.py`` checks), under ``NUMBA_CACHE_DIR`` or ``~/.cache/rfpmt/numba``
+(:func:`cache_folder`): any change there compiles afresh, an unchanged install keeps its cache. Folders unused for :data:`CACHE_KEEP_DAYS` are removed.
 """
 
 from __future__ import annotations
@@ -32,17 +33,36 @@ CACHE: bool = os.environ.get("RFPMT_NUMBA_CACHE", "1") not in {"0", "false", "no
 CACHE_KEEP_DAYS: Final = 30
 """Cache folders of other source digests unused for this many days are removed."""
 
-PACKAGE: Final = Path(__file__).resolve().parent
+PACKAGE: Final = Path(__file__).resolve().parent.parent
+"""The ``rfpmt`` package folder."""
+
+KERNEL_ROOMS: Final = ("core", "calib", "readout", "dsp", "firmware_models")
+"""The subpackages whose sources can change a compiled kernel: those of the layers up to the
+detector models (kernels live there, and import nothing above)."""
 
 
-def source_digest(root: Path = PACKAGE) -> str:
-    """Digest of the names and contents of every ``.py`` file under ``root`` (16 hex digits).
+def source_digest(root: Path = PACKAGE, rooms: tuple[str, ...] | None = KERNEL_ROOMS) -> str:
+    """Digest of the names and contents of the ``.py`` files of ``rooms`` under ``root``.
 
-    The package's subpackages may be symbolic links (a development checkout): they are
-    followed.
+    Parameters
+    ----------
+    root : Path
+        The package folder.
+    rooms : tuple of str or None
+        Subfolders of ``root`` to digest; None digests all of ``root``. Missing ones are
+        skipped.
+
+    Returns
+    -------
+    str
+        16 hex digits. Subfolders may be symbolic links (a development checkout): they are
+        followed.
     """
     digest = hashlib.blake2b(digest_size=8)
-    for folder, subfolders, files in os.walk(root, followlinks=True):
+    tops = [root] if rooms is None else [root / room for room in rooms if (root / room).is_dir()]
+    for folder, subfolders, files in (
+        entry for top in tops for entry in os.walk(top, followlinks=True)
+    ):
         subfolders[:] = sorted(name for name in subfolders if name != "__pycache__")
         for name in sorted(files):
             if name.endswith(".py"):
