@@ -12,6 +12,7 @@ from hepunits import ns
 
 from rfpmt.cli import main
 from rfpmt.dsp import synthetic
+from rfpmt.io.waveform_files import write_waveform_file
 
 
 @pytest.fixture
@@ -29,7 +30,7 @@ def run_file(tmp_path: Path) -> Path:
         rng=rng,
     )
     path = tmp_path / "run.h5"
-    synthetic.write_waveform_file(path, synthetic.quantise(x), 0.2 * ns)
+    write_waveform_file(path, synthetic.quantise(x), 0.2 * ns)
     return path
 
 

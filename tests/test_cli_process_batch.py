@@ -12,6 +12,7 @@ from hepunits import ns
 from rfpmt.cli import main
 from rfpmt.dsp import synthetic
 from rfpmt.io import hdf5
+from rfpmt.io.waveform_files import write_waveform_file
 
 
 def _write_run(path: Path, seed: int) -> None:
@@ -27,7 +28,7 @@ def _write_run(path: Path, seed: int) -> None:
         baseline=2048,
         rng=rng,
     )
-    synthetic.write_waveform_file(path, synthetic.quantise(x), 0.2 * ns)
+    write_waveform_file(path, synthetic.quantise(x), 0.2 * ns)
 
 
 @pytest.fixture

@@ -20,8 +20,8 @@ from hepunits import ns
 
 from rfpmt.cli import _status, main
 from rfpmt.core.validation import OutputExistsError
-from rfpmt.dsp import synthetic
 from rfpmt.io import hdf5
+from rfpmt.io.waveform_files import write_waveform_file
 
 
 def _digest(path: Path) -> str:
@@ -43,7 +43,7 @@ def _one_line(capsys: pytest.CaptureFixture[str]) -> str:
 
 def small_run(path: Path, rows: int = 40, n_samples: int = 512) -> Path:
     """A small waveform run: ``rows`` records of ``n_samples`` samples on a flat baseline."""
-    synthetic.write_waveform_file(path, np.full((rows, n_samples), 100, np.int16), 0.2 * ns)
+    write_waveform_file(path, np.full((rows, n_samples), 100, np.int16), 0.2 * ns)
     return path
 
 

@@ -13,6 +13,7 @@ from rfpmt.chain.process_file import process_file
 from rfpmt.dsp import find_pulses, synthetic
 from rfpmt.dsp.errors import ChainConfigError, WaveformFileError
 from rfpmt.io.hdf5 import read_table
+from rfpmt.io.waveform_files import write_waveform_file
 
 DT = 0.2 * ns
 
@@ -37,7 +38,7 @@ def run_file(tmp_path: Path) -> tuple[Path, np.ndarray, np.ndarray]:
     values[::50] = 2048 + np.round(rng.normal(0, 2, (6, 640))).astype(np.int16)  # no pulse
     t0 = 1e6 * ns + np.arange(n) * 5000.0 * ns
     path = tmp_path / "run.h5"
-    synthetic.write_waveform_file(path, values, DT, t0, chunk_rows=64)
+    write_waveform_file(path, values, DT, t0, chunk_rows=64)
     return path, values, t0
 
 

@@ -23,6 +23,7 @@ from rfpmt.dsp.chain import load_chain, quantisation_floor, resolve, stage_sos
 from rfpmt.dsp.errors import ChainConfigError, DspWarning
 from rfpmt.dsp.flags import NO_PULSE, NOISE_ZERO
 from rfpmt.dsp.shaping import notch_sos
+from rfpmt.io.waveform_files import write_waveform_file
 
 DT = 0.2 * ns
 N_SAMPLES = 512
@@ -92,7 +93,7 @@ def test_bad_noise_floor_is_refused(value: object) -> None:
 def test_a_noiseless_run_without_floor_warns_once_at_the_caller(tmp_path: Path) -> None:
     raw, _ = _noiseless(12)
     path = tmp_path / "run.h5"
-    synthetic.write_waveform_file(path, raw, DT)
+    write_waveform_file(path, raw, DT)
     config = {"rf": {"method": "none"}, "hits": {"noise_floor": 0.0}}  # "auto" would floor
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

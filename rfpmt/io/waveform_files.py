@@ -31,6 +31,7 @@ from typing import Any
 import h5py
 import numpy as np
 import numpy.typing as npt
+from hepunits import ns
 
 from rfpmt.core.errors import DataFileError
 from rfpmt.io.hdf5 import (
@@ -382,3 +383,68 @@ def read_truth(
     """Read rows ``start:stop`` of the ``/truth`` table."""
     with open_input(path) as file:
         return read_table(file, "truth", start=start, stop=stop)
+
+
+def write_waveform_file(
+    path: PathLike,
+    values: npt.NDArray[np.int16],
+    dt: float,
+    t0: npt.ArrayLike | None = None,
+    *,
+    adc_bits: int = 12,
+    polarity: int = -1,
+    chunk_rows: int = 256,
+) -> None:
+    """Write waveforms as a one-channel run file (tests, benchmarks).
+
+    A thin front of :func:`write_waveform_run`, so the chain can be exercised on synthetic
+    records (:mod:`rfpmt.dsp.synthetic`) without the detector simulation.
+
+    Parameters
+    ----------
+    path : path
+        File to write (replaced atomically).
+    values : ndarray of int16, shape (n, n_samples)
+        ADC codes.
+    dt : float
+        Sample spacing (ns).
+    t0 : array_like, shape (n,), optional
+        Absolute time of the first sample of each record (ns); default ``1000 ns * row``. Also
+        written as the records' trigger times.
+    adc_bits, polarity : int
+        Digitizer resolution and pulse polarity, recorded in the calibration attributes
+        (offset ``2^(adc_bits - 1)``, 0.25 mV per code).
+    chunk_rows : int
+        Rows per HDF5 chunk.
+    """
+    n, n_samples = values.shape
+    starts = np.arange(n) * 1000.0 * ns if t0 is None else np.asarray(t0, dtype=np.float64)
+    calibration = DigitizerCalibration(
+        adc_bits=adc_bits,
+        adc_offset=float(2 ** (adc_bits - 1)),
+        adc_lsb_mV=0.25,
+        polarity=polarity,
+        sampling_rate_GHz=1.0 / dt,
+    )
+    top = 2**adc_bits - 1
+    with write_waveform_run(
+        path,
+        anode="resistive",
+        n_channels=1,
+        n_samples=n_samples,
+        calibration=calibration,
+        config={"synthetic": True},
+        seed=None,
+        chunk_rows=chunk_rows,
+    ) as writer:
+        writer.append_waveforms(
+            {
+                "event": np.arange(n, dtype=np.int64),
+                "channel": np.zeros(n, dtype=np.int16),
+                "t0": starts,
+                "dt": np.full(n, dt),
+                "values": values,
+                "saturated": ((values <= 0) | (values >= top)).any(axis=1),
+                "trigger_time": starts,
+            }
+        )
