@@ -4,12 +4,12 @@ Each species' events give phases :math:`\Phi^i \in [0, 1)`; with the cycle numbe
 the absolute times are :math:`t^i = N T_0 + \Phi^i T_0`, the phases unwrapped around their
 circular mean (:mod:`rfpmt.calib.cycles`). :math:`N` comes from a coarse time per species
 (averaged over its events) or from the nominal kinematics of the setting. Known
-species-dependent delays are subtracted before solving: the mean time each species spends in
-the Cherenkov radiator (:func:`rfpmt.readout.radiator.radiator_delay`, evaluated at the solved
-momentum; on by default through ``radiator``, off with ``radiator=None``) and any further
-``time_offsets`` (e.g. cable or tube delays that differ between species' hit regions).
-Ignoring the radiator delay biases the momentum: between e and pi at 133 MeV/c in 2 mm PbF2
-the delays differ by 1.9 ps, a bias of about 12 keV/c over 853 cm.
+species-dependent delays are subtracted before solving: a momentum-dependent delay per
+species given as ``species_delay`` (e.g. the mean time in the Cherenkov radiator,
+:func:`rfpmt.readout.radiator.species_delay`, evaluated at the solved momentum) and any
+further constant ``time_offsets`` (e.g. cable or tube delays that differ between species' hit
+regions). Ignoring the radiator delay biases the momentum: between e and pi at 133 MeV/c in
+2 mm PbF2 the delays differ by 1.9 ps, a bias of about 12 keV/c over 853 cm.
 
 Two methods:
 
@@ -35,7 +35,7 @@ import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Literal, TypeVar
+from typing import Literal, TypeAlias, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -44,15 +44,18 @@ from rfpmt.calib.cycles import DEFAULT_PERIOD, circular_mean, resolve_cycles, un
 from rfpmt.calib.errors import IllConditionedWarning, PhysicsValueError
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time, solve_pair, solve_triplet
-from rfpmt.readout.radiator import DEFAULT_RADIATOR, RUTILE_RADIATOR, Radiator, radiator_delay
 
 FloatArray = npt.NDArray[np.float64]
 Method = Literal["average", "event"]
 METHODS: tuple[Method, ...] = ("average", "event")
 
-RADIATOR_ITERATIONS: int = 2
-"""Re-solves with the radiator delay evaluated at the latest momentum (the delay changes by
-~0.01 ps per MeV/c, so one iteration already converges far below the statistical error)."""
+SpeciesDelay: TypeAlias = Callable[[str, float], float]
+"""A species' mean delay contained in its measured times, ns, as a function of (species name,
+momentum in MeV); the estimators evaluate it at the solved momentum."""
+
+DELAY_ITERATIONS: int = 2
+"""Re-solves with the species delays evaluated at the latest momentum (a radiator delay changes
+by ~0.01 ps per MeV/c, so one iteration already converges far below the statistical error)."""
 
 _STEP: float = 1e-6
 """Relative step of the central numeric derivatives (truncation ~1e-12, rounding ~1e-10)."""
@@ -115,7 +118,7 @@ class PairEstimate:
     mean_times : mapping of str to MeanTime
         The mean measured time of each species (before offset correction).
     time_offsets : mapping of str to float
-        The delays subtracted per species (radiator delay plus ``time_offsets``), ns.
+        The delays subtracted per species (``species_delay`` plus ``time_offsets``), ns.
     """
 
     method: str
@@ -161,7 +164,7 @@ class TripletEstimate:
     mean_times : mapping of str to MeanTime
         The mean measured time of each species (before offset correction).
     time_offsets : mapping of str to float
-        The delays subtracted per species (radiator delay plus ``time_offsets``), ns.
+        The delays subtracted per species (``species_delay`` plus ``time_offsets``), ns.
     """
 
     method: str
@@ -332,19 +335,18 @@ def _std_error(values: FloatArray) -> float:
 EstimateT = TypeVar("EstimateT", PairEstimate, TripletEstimate)
 
 
-def _with_radiator(
+def _with_delays(
     estimate: Callable[[dict[str, float]], EstimateT],
     species: Sequence[str],
     time_offsets: Mapping[str, float] | None,
-    radiator: Radiator,
+    species_delay: SpeciesDelay,
 ) -> EstimateT:
-    """Solve, then re-solve with the radiator delays at the latest momentum."""
+    """Solve, then re-solve with the species delays at the latest momentum."""
     extra = _offsets(species, time_offsets)
     result = estimate(extra)
-    for _ in range(RADIATOR_ITERATIONS):
+    for _ in range(DELAY_ITERATIONS):
         offsets = {
-            name: float(radiator_delay(name, result.p, radiator)) + extra.get(name, 0.0)
-            for name in species
+            name: float(species_delay(name, result.p)) + extra.get(name, 0.0) for name in species
         }
         result = estimate(offsets)
     return result
@@ -361,7 +363,7 @@ def estimate_pair(
     time_offsets: Mapping[str, float] | None = None,
     length_error: float = 0.0,
     method: Method = "average",
-    radiator: Radiator | None = DEFAULT_RADIATOR,
+    species_delay: SpeciesDelay | None = None,
 ) -> PairEstimate:
     """Momentum from the phases of a light and a heavy species over a known path.
 
@@ -381,17 +383,17 @@ def estimate_pair(
     coarse_times : mapping of str to float or array_like, optional
         Coarse measured time(s) per species, ns (averaged per species).
     time_offsets : mapping of str to float, optional
-        Species-dependent delays contained in the measured times (e.g. radiator delay), ns;
+        Constant species-dependent delays contained in the measured times (e.g. cables), ns;
         subtracted before solving.
     length_error : float
         Uncertainty of ``length``, mm, propagated into ``p_error_length``.
     method : {"average", "event"}
         Average-then-solve (default) or event-by-event.
-    radiator : Radiator or None
-        Radiator whose species-dependent mean delay
-        (:func:`~rfpmt.readout.radiator.radiator_delay`, at the solved momentum) is
-        subtracted in addition to ``time_offsets``; default the paper's 2 mm PbF2 detector.
-        ``None`` switches the correction off.
+    species_delay : callable (str, float) -> float, optional
+        Mean delay (ns) of a species at a momentum (MeV) contained in the measured times,
+        evaluated at the solved momentum and subtracted in addition to ``time_offsets``
+        (e.g. :func:`rfpmt.readout.radiator.species_delay` of the detector's radiator; its
+        errors propagate). ``None`` (default) subtracts no such delay.
 
     Returns
     -------
@@ -399,14 +401,12 @@ def estimate_pair(
 
     Raises
     ------
-    BelowThresholdError, TrappedLightError
-        If a species gives no light that leaves the ``radiator`` at the solved momentum.
     PhysicsValueError
         For missing species, both or neither cycle source, or measured times that admit no
         solution (e.g. the heavy species not later than the light one).
     """
-    if radiator is not None:
-        return _with_radiator(
+    if species_delay is not None:
+        return _with_delays(
             lambda offsets: estimate_pair(
                 phases,
                 species,
@@ -417,11 +417,10 @@ def estimate_pair(
                 time_offsets=offsets,
                 length_error=length_error,
                 method=method,
-                radiator=None,
             ),
             species,
             time_offsets,
-            radiator,
+            species_delay,
         )
     kind = _method(method)
     _phase_arrays(phases, species)
@@ -489,7 +488,7 @@ def estimate_triplet(
     coarse_times: Mapping[str, npt.ArrayLike] | None = None,
     time_offsets: Mapping[str, float] | None = None,
     method: Method = "average",
-    radiator: Radiator | None = RUTILE_RADIATOR,
+    species_delay: SpeciesDelay | None = None,
 ) -> TripletEstimate:
     """Reference time, path and momentum from the phases of three species.
 
@@ -510,12 +509,11 @@ def estimate_triplet(
         Species-dependent delays in the measured times, ns; subtracted before solving.
     method : {"average", "event"}
         Average-then-solve (default) or event-by-event (biased, see the module notes).
-    radiator : Radiator or None
-        Radiator whose species-dependent mean delay
-        (:func:`~rfpmt.readout.radiator.radiator_delay`, at the solved momentum) is
-        subtracted in addition to ``time_offsets``; default the paper's triplet radiator,
-        index-matched rutile (:data:`~rfpmt.readout.radiator.RUTILE_RADIATOR`: 800 MeV/c
-        deuterons give no light in PbF2). ``None`` switches the correction off.
+    species_delay : callable (str, float) -> float, optional
+        Mean delay (ns) of a species at a momentum (MeV) contained in the measured times,
+        evaluated at the solved momentum and subtracted in addition to ``time_offsets``
+        (e.g. :func:`rfpmt.readout.radiator.species_delay` of the triplet's rutile
+        radiator; its errors propagate). ``None`` (default) subtracts no such delay.
 
     Returns
     -------
@@ -523,8 +521,6 @@ def estimate_triplet(
 
     Raises
     ------
-    BelowThresholdError, TrappedLightError
-        If a species gives no light that leaves the ``radiator`` at the solved momentum.
     PhysicsValueError
         For missing species, both or neither cycle source, or times with no solution (for
         ``"event"``: a single event tuple without one, i.e. per-event spreads too large).
@@ -534,8 +530,8 @@ def estimate_triplet(
     IllConditionedWarning
         If the solve at the mean differences is ill-conditioned.
     """
-    if radiator is not None:
-        return _with_radiator(
+    if species_delay is not None:
+        return _with_delays(
             lambda offsets: estimate_triplet(
                 phases,
                 species,
@@ -545,11 +541,10 @@ def estimate_triplet(
                 coarse_times=coarse_times,
                 time_offsets=offsets,
                 method=method,
-                radiator=None,
             ),
             species,
             time_offsets,
-            radiator,
+            species_delay,
         )
     kind = _method(method)
     _phase_arrays(phases, species)

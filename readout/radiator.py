@@ -75,6 +75,7 @@ import numpy.typing as npt
 from hepunits import c_light, mm, nanometer
 from scipy import special
 
+from rfpmt.calib.estimators import SpeciesDelay
 from rfpmt.calib.particles import mass
 from rfpmt.core.numba_config import kernel
 from rfpmt.readout.errors import (
@@ -604,6 +605,37 @@ def radiator_delay(
     b = np.asarray(beta(species, p), dtype=np.float64)
     out = np.array([_escape_moments(float(v), radiator)[1] for v in b.flat]).reshape(b.shape)
     return float(out) if out.ndim == 0 else out
+
+
+def species_delay(radiator: Radiator) -> SpeciesDelay:
+    """The :func:`radiator_delay` of ``radiator`` as the estimators' ``species_delay``.
+
+    Parameters
+    ----------
+    radiator : Radiator
+        The radiator the measured particles crossed.
+
+    Returns
+    -------
+    callable (str, float) -> float
+        ``delay(species, p)``: :func:`radiator_delay` of ``species`` at momentum ``p`` (MeV)
+        in ``radiator``, ns; raises as :func:`radiator_delay` does.
+
+    Examples
+    --------
+    At normal incidence with one index the delay is :math:`d(1/\\beta + n n_v\\beta)/2c`:
+    2 mm rutile (n = n_v = 2.6) and a 133 MeV/c electron (beta = 1) give
+    2 mm * (1 + 6.76) / (2 * 299.79 mm/ns) = 25.88 ps.
+
+    >>> delay = species_delay(RUTILE_RADIATOR)
+    >>> round(delay("e", 133.0) * 1e3, 2)
+    25.88
+    """
+
+    def delay(species: str, p: float) -> float:
+        return float(radiator_delay(species, p, radiator))
+
+    return delay
 
 
 def photon_time_window(

@@ -56,9 +56,7 @@ def test_time_offsets_are_subtracted() -> None:
     run = simulate_run(
         ["e", "pi"], 133 * MeV, 853 * cm, events=20_000, time_offsets=offsets, rng=5, **SPEKC
     )
-    ignored = estimators.estimate_pair(
-        run.phases(), ("e", "pi"), 853 * cm, p_nominal=133 * MeV, radiator=None
-    )
+    ignored = estimators.estimate_pair(run.phases(), ("e", "pi"), 853 * cm, p_nominal=133 * MeV)
     # an uncorrected 0.7 ns shifts p by ~4 MeV/c, thousands of standard errors
     assert abs(ignored.p - 133.0) > 1000 * ignored.p_error
 
@@ -69,12 +67,8 @@ def test_coarse_times_give_the_nominal_cycles() -> None:
     coarse = {
         n: s.measured_time + rng.normal(0, 1 * ns, s.phase.size) for n, s in run.samples.items()
     }
-    by_coarse = estimators.estimate_pair(
-        run.phases(), ("e", "pi"), 853 * cm, coarse_times=coarse, radiator=None
-    )
-    by_nominal = estimators.estimate_pair(
-        run.phases(), ("e", "pi"), 853 * cm, p_nominal=133 * MeV, radiator=None
-    )
+    by_coarse = estimators.estimate_pair(run.phases(), ("e", "pi"), 853 * cm, coarse_times=coarse)
+    by_nominal = estimators.estimate_pair(run.phases(), ("e", "pi"), 853 * cm, p_nominal=133 * MeV)
     assert by_coarse.p == by_nominal.p
 
 
@@ -123,7 +117,7 @@ def test_triplet_with_offsets_and_coarse_times() -> None:
     )
     coarse = {n: s.measured_time.mean() + 0.3 * ns for n, s in run.samples.items()}
     result = estimators.estimate_triplet(
-        run.phases(), ("e+", "p", "d"), coarse_times=coarse, time_offsets=offsets, radiator=None
+        run.phases(), ("e+", "p", "d"), coarse_times=coarse, time_offsets=offsets
     )
     assert abs(result.length - 853 * cm) < 4 * result.length_error
     assert abs(result.p - 800 * MeV) < 4 * result.p_error

@@ -1,4 +1,5 @@
-"""The radiator-delay correction of the estimators: on by default, and the bias without it."""
+"""The radiator-delay correction of the estimators (on by default in the studies) and the bias
+without it."""
 
 from __future__ import annotations
 
@@ -10,21 +11,25 @@ from rfpmt.calib import estimators, planning
 from rfpmt.calib.montecarlo import simulate_run
 from rfpmt.calib.particles import mass
 from rfpmt.readout.errors import BelowThresholdError
-from rfpmt.readout.radiator import radiator_delay
+from rfpmt.readout.radiator import radiator_delay, species_delay
 from rfpmt.studies.calibration import PAIR_RADIATOR, TRIPLET_RADIATOR, pair_study, triplet_study
 
 SPEKC = {"sigma_p": 0.1 * MeV, "sigma_length": 1 * cm, "sigma_t": 10 * ps}
 
 
-def test_default_correction_removes_the_radiator_bias() -> None:
+def test_correction_removes_the_radiator_bias() -> None:
     delays = {name: float(radiator_delay(name, 133 * MeV, PAIR_RADIATOR)) for name in ("e", "pi")}
     run = simulate_run(
         ["e", "pi"], 133 * MeV, 853 * cm, events=100_000, time_offsets=delays, rng=21, **SPEKC
     )
-    corrected = estimators.estimate_pair(run.phases(), ("e", "pi"), 853 * cm, p_nominal=133 * MeV)
-    ignored = estimators.estimate_pair(
-        run.phases(), ("e", "pi"), 853 * cm, p_nominal=133 * MeV, radiator=None
+    corrected = estimators.estimate_pair(
+        run.phases(),
+        ("e", "pi"),
+        853 * cm,
+        p_nominal=133 * MeV,
+        species_delay=species_delay(PAIR_RADIATOR),
     )
+    ignored = estimators.estimate_pair(run.phases(), ("e", "pi"), 853 * cm, p_nominal=133 * MeV)
     assert abs(corrected.p - 133 * MeV) < 4 * corrected.p_error
     assert corrected.time_offsets == pytest.approx(delays, abs=1e-6 * ps)
     # the bias of ignoring it: dp/d(dt) times the delay difference (pi is faster in PbF2)
@@ -67,17 +72,21 @@ def test_deuterons_give_no_light_in_pbf2() -> None:
             ("e+", "p", "d"),
             p_nominal=800 * MeV,
             length_nominal=853 * cm,
-            radiator=PAIR_RADIATOR,
+            species_delay=species_delay(PAIR_RADIATOR),
         )
 
 
-def test_triplet_default_radiator_is_the_rutile_one() -> None:
+def test_triplet_rutile_delays_converge() -> None:
     delays = {n: float(radiator_delay(n, 800 * MeV, TRIPLET_RADIATOR)) for n in ("e+", "p", "d")}
     run = simulate_run(
         ["e+", "p", "d"], 800 * MeV, 853 * cm, events=50_000, time_offsets=delays, rng=24, **SPEKC
     )
     estimate = estimators.estimate_triplet(
-        run.phases(), ("e+", "p", "d"), p_nominal=800 * MeV, length_nominal=853 * cm
+        run.phases(),
+        ("e+", "p", "d"),
+        p_nominal=800 * MeV,
+        length_nominal=853 * cm,
+        species_delay=species_delay(TRIPLET_RADIATOR),
     )
     assert abs(estimate.length - 853 * cm) < 4 * estimate.length_error
     at_solution = {

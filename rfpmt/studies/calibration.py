@@ -24,6 +24,7 @@ from rfpmt.calib.cycles import DEFAULT_PERIOD
 from rfpmt.calib.estimators import (
     Method,
     PairEstimate,
+    SpeciesDelay,
     TripletEstimate,
     estimate_pair,
     estimate_triplet,
@@ -31,7 +32,13 @@ from rfpmt.calib.estimators import (
 from rfpmt.calib.montecarlo import simulate_run
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time
-from rfpmt.readout.radiator import DEFAULT_RADIATOR, RUTILE_RADIATOR, Radiator, radiator_delay
+from rfpmt.readout.radiator import (
+    DEFAULT_RADIATOR,
+    RUTILE_RADIATOR,
+    Radiator,
+    radiator_delay,
+    species_delay,
+)
 
 SPEKC_LENGTH: Final = 853.0 * cm
 """Flight path target to Cherenkov detector in SpekC, mm."""
@@ -219,6 +226,11 @@ def _simulated_offsets(
     return offsets
 
 
+def _correction(radiator: Radiator | None, correct: bool) -> SpeciesDelay | None:
+    """The estimators' ``species_delay``: the radiator's delay if it is to be corrected."""
+    return species_delay(radiator) if correct and radiator is not None else None
+
+
 def pair_study(
     p: float,
     *,
@@ -289,7 +301,7 @@ def pair_study(
         time_offsets=time_offsets,
         length_error=length_error,
         method=method,
-        radiator=radiator if radiator_correction else None,
+        species_delay=_correction(radiator, radiator_correction),
     )
     dt_true = run.nominal_time(species[1]) - run.nominal_time(species[0])
     return PairStudy(p_true=p, length_true=length, dt_true=dt_true, estimate=estimate)
@@ -337,7 +349,7 @@ def triplet_study(
         length_nominal=length,
         time_offsets=time_offsets,
         method=method,
-        radiator=radiator if radiator_correction else None,
+        species_delay=_correction(radiator, radiator_correction),
     )
     return TripletStudy(
         p_true=p,
