@@ -7,8 +7,8 @@ import math
 import pytest
 from hepunits import GHz, MeV, MHz, mm, ns, ps
 
-from rfpmt.core.errors import ConfigError
-from rfpmt.core.units import DIMENSIONS, UnitError, parse_quantity, units_of
+from rfpmt.core.errors import ConfigError, UnitError
+from rfpmt.core.units import DIMENSIONS, parse_quantity, units_of
 
 
 @pytest.mark.parametrize(

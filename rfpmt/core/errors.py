@@ -6,6 +6,8 @@ either. Each package area has its own ``errors`` module with the specific classe
 are warnings deriving from :class:`RfpmtWarning`.
 """
 
+__all__ = ["ConfigError", "DataFileError", "RfpmtError", "RfpmtWarning", "UnitError"]
+
 
 class RfpmtError(Exception):
     """Base class of every rfpmt exception."""

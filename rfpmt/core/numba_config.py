@@ -26,7 +26,18 @@ from typing import Any, Final, TypeVar, cast
 import numba
 from numba.core import codegen
 
-F = TypeVar("F", bound=Callable[..., Any])
+__all__ = [
+    "CACHE",
+    "CACHE_KEEP_DAYS",
+    "KERNEL_ROOMS",
+    "PACKAGE",
+    "cache_folder",
+    "kernel",
+    "source_digest",
+    "target_has",
+]
+
+_F = TypeVar("_F", bound=Callable[..., Any])
 
 CACHE: bool = os.environ.get("RFPMT_NUMBA_CACHE", "1") not in {"0", "false", "no", "off"}
 
@@ -129,7 +140,7 @@ def target_has(feature: str) -> bool:
     return f"+{feature}" in str(features).split(",")
 
 
-def kernel(*signatures: Any, **options: Any) -> Callable[[F], F]:
+def kernel(*signatures: Any, **options: Any) -> Callable[[_F], _F]:
     """Decorate a function as a numba kernel: ``njit(nogil=True, cache=CACHE)``.
 
     Parameters
@@ -148,7 +159,7 @@ def kernel(*signatures: Any, **options: Any) -> Callable[[F], F]:
     settings: dict[str, Any] = {"nogil": True, "cache": CACHE}
     settings.update(options)
 
-    def decorate(func: F) -> F:
+    def decorate(func: _F) -> _F:
         if numba.config.DISABLE_JIT:  # type: ignore[attr-defined]
             # numba then hands back the plain function: give it the ``py_func`` of a
             # dispatcher, so that code and tests comparing the two forms still run
@@ -161,7 +172,7 @@ def kernel(*signatures: Any, **options: Any) -> Callable[[F], F]:
         previous = numba.config.CACHE_DIR  # type: ignore[attr-defined]
         numba.config.CACHE_DIR = _FOLDER  # type: ignore[attr-defined]
         try:
-            return cast(F, jit(func))
+            return cast(_F, jit(func))
         finally:
             numba.config.CACHE_DIR = previous  # type: ignore[attr-defined]
 

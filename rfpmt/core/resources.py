@@ -14,6 +14,15 @@ import shutil
 from pathlib import Path
 
 from rfpmt.core.errors import RfpmtError
+from rfpmt.core.typing import PathLike
+
+__all__ = [
+    "InsufficientResourcesError",
+    "available_memory",
+    "format_bytes",
+    "free_space",
+    "require",
+]
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +40,7 @@ def format_bytes(count: float) -> str:
     raise AssertionError  # pragma: no cover - the loop returns
 
 
-def free_space(folder: str | os.PathLike[str]) -> int:
+def free_space(folder: PathLike) -> int:
     """Bytes that one file in ``folder`` may still grow to: the free disk space of its file
     system, or this process's file-size limit (``RLIMIT_FSIZE``) if that is smaller.
 
@@ -62,7 +71,7 @@ def require(
     what: str,
     *,
     disk: float = 0.0,
-    folder: str | os.PathLike[str] = ".",
+    folder: PathLike = ".",
     memory: float = 0.0,
 ) -> None:
     """Refuse a run that needs more disk (in ``folder``) or memory than is free.

@@ -14,6 +14,8 @@ import hepunits as u
 
 from rfpmt.core.errors import UnitError
 
+__all__ = ["DIMENSIONS", "parse_quantity", "units_of"]
+
 # unit symbol -> (value in hepunits base units, dimension)
 _UNITS: Final[dict[str, tuple[float, str]]] = {
     "day": (u.day, "time"),
@@ -100,6 +102,17 @@ def parse_quantity(text: str, dimension: str, *, name: str = "value") -> float:
     ------
     UnitError
         If the string has no number, an unknown unit, or a unit of another dimension.
+
+    Examples
+    --------
+    >>> parse_quantity("853 cm", "length")  # mm
+    8530.0
+    >>> parse_quantity("612.25 MHz", "frequency")  # 1/ns
+    0.61225
+    >>> parse_quantity("3 ns", "length", name="gap")
+    Traceback (most recent call last):
+    ...
+    rfpmt.core.errors.UnitError: gap='3 ns': unit 'ns' is a time, expected a length (km, m, cm, mm, um, µm, nm)
     """
     if dimension not in DIMENSIONS:
         msg = f"dimension={dimension!r} is not known; use one of {sorted(DIMENSIONS)}"
@@ -125,5 +138,11 @@ def parse_quantity(text: str, dimension: str, *, name: str = "value") -> float:
 
 
 def units_of(dimension: str) -> list[str]:
-    """Return the unit symbols known for one dimension."""
+    """Return the unit symbols known for one dimension (in the order of the table).
+
+    Examples
+    --------
+    >>> units_of("frequency")
+    ['Hz', 'kHz', 'MHz', 'GHz', 'GS/s', 'MS/s']
+    """
     return [sym for sym, (_, dim) in _UNITS.items() if dim == dimension]

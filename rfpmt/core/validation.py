@@ -1,11 +1,13 @@
-"""Validators of option values: type, unit, range and finiteness, checked before any work.
+"""Validators of values: type, unit, range and finiteness, checked before any work.
 
-Each factory returns a :class:`Validator`, a callable that turns the text of a command-line
-option (or a configuration value) into a number or string and raises :class:`OptionError`
-naming what is allowed. It is an ``argparse`` ``type``: argparse puts the option's name in
-front of the message. The validator also carries its range (:attr:`Validator.low`,
-:attr:`Validator.high`) so that a test can derive from the parser which values each option
-must refuse.
+Each factory (:func:`number`, :func:`integer`, :func:`positive`, :func:`quantity`,
+:func:`choice`, :func:`text`, :func:`path`) returns a :class:`Validator`. Called on the text of
+a command-line option (or a configuration value) it returns the number or string and raises
+:class:`OptionError` naming what is allowed; it is an ``argparse`` ``type``, and argparse puts
+the option's name in front of the message. Library code checks values that are already
+numbers with :func:`check` (value, name, rule and the room's own exception). The validator
+also carries its range (:attr:`Validator.low`, :attr:`Validator.high`) so that a test can
+derive from the parser which values each option must refuse.
 
 >>> integer(low=1)("12")
 12
@@ -26,6 +28,24 @@ from typing import Any, Literal
 
 from rfpmt.core.errors import ConfigError
 from rfpmt.core.units import parse_quantity
+
+__all__ = [
+    "LARGEST_INTEGER",
+    "Kind",
+    "OptionError",
+    "OutputExistsError",
+    "Validator",
+    "check",
+    "checked",
+    "choice",
+    "integer",
+    "number",
+    "path",
+    "positive",
+    "quantity",
+    "text",
+    "utf8_text",
+]
 
 Kind = Literal["integer", "number", "quantity", "text", "path", "choice"]
 
@@ -192,7 +212,17 @@ def _integer(text: str) -> int:
 
 
 def integer(low: int | None = None, high: int | None = LARGEST_INTEGER) -> Validator:
-    """An integer option in ``low..high`` (both included); accepts ``"1e6"`` and ``"1_000"``."""
+    """An integer option in ``low..high`` (both included); accepts ``"1e6"`` and ``"1_000"``.
+
+    Examples
+    --------
+    >>> integer(1, 32)("1e1")
+    10
+    >>> integer(1, 32)("2.5")
+    Traceback (most recent call last):
+    ...
+    rfpmt.core.validation.OptionError: '2.5' is not an integer: allowed integers 1 to 32
+    """
     return Validator("integer", low=low, high=high)
 
 
@@ -226,6 +256,19 @@ def quantity(
 
     ``unit`` is the symbol the bounds are shown in (default: the base unit); with
     ``bare_unit`` a bare number is read in that unit.
+
+    Examples
+    --------
+    >>> from hepunits import ns
+    >>> window = quantity("time", low=0.0, low_open=True, unit="ns")
+    >>> window("2.5 ns") / ns
+    2.5
+    >>> window("5")
+    Traceback (most recent call last):
+    ...
+    rfpmt.core.validation.OptionError: '5' needs a unit of time (e.g. '5 ns')
+    >>> quantity("momentum", bare_unit="MeV/c")("120")
+    120.0
     """
     return Validator(
         "quantity",
@@ -251,22 +294,102 @@ def path() -> Validator:
 
 
 def choice(words: Sequence[str]) -> Validator:
-    """One of ``words`` (for values that argparse's ``choices`` cannot check, e.g. lists)."""
+    """One of ``words`` (for values that argparse's ``choices`` cannot check, e.g. lists).
+
+    Examples
+    --------
+    >>> choice(["pair", "triplet"])("pair")
+    'pair'
+    >>> check("quad", "setup", choice(["pair", "triplet"]))
+    Traceback (most recent call last):
+    ...
+    rfpmt.core.validation.OptionError: setup='quad' is not one of pair, triplet
+    """
     return Validator("choice", choices=tuple(words))
 
 
-def check(value: float, name: str, validator: Validator) -> float:
-    """Check a number that did not come as text (a default, a configuration value).
+def check(
+    value: Any, name: str, validator: Validator, *, error: type[Exception] = OptionError
+) -> Any:
+    """Check a value that did not come as text: a library argument, a default, a setting.
+
+    The library's counterpart of calling ``validator`` on a string: one rule, one wording.
+
+    Parameters
+    ----------
+    value : float, int or str
+        The value, in internal (hepunits) units.
+    name : str
+        The argument's name, shown in the message.
+    validator : Validator
+        The rule (:func:`number`, :func:`integer`, :func:`positive`, :func:`quantity`,
+        :func:`choice`, ...).
+    error : type of Exception
+        The exception to raise (a room's own, e.g. a ``ValueError`` subclass); it is called
+        with the message.
+
+    Returns
+    -------
+    float, int or str
+        ``value`` unchanged (a quantity or number as given, an integer as ``int``).
 
     Raises
     ------
-    OptionError
-        If ``value`` is not finite or out of ``validator``'s range; the message names ``name``.
+    OptionError (or ``error``)
+        Naming ``name``, the value (in ``validator.unit``, if it has one) and what is allowed.
+
+    Examples
+    --------
+    >>> check(2.5, "gap", positive())
+    2.5
+    >>> check(0.0, "gap", positive(), error=ValueError)
+    Traceback (most recent call last):
+    ...
+    ValueError: gap=0.0 is out of range: allowed > 0
+    >>> from hepunits import ns
+    >>> check(-1.0 * ns, "tau", quantity("time", low=0.0, unit="ns"))
+    Traceback (most recent call last):
+    ...
+    rfpmt.core.validation.OptionError: tau=-1 ns is out of range: allowed >= 0 ns
     """
-    if not (math.isfinite(value) and validator.contains(value)):
-        msg = f"{name}={value!r} is out of range: allowed {validator.range_text()}"
-        raise OptionError(msg)
-    return value
+    if validator.kind == "choice":
+        if value not in validator.choices:
+            msg = f"{name}={value!r} is not one of {', '.join(validator.choices)}"
+            raise error(msg)
+        return value
+    if validator.kind in ("text", "path"):
+        if not str(value).strip():
+            msg = f"{name}={value!r}: an empty {validator.kind} is not allowed"
+            raise error(msg)
+        return value
+    shown = _shown(value, validator)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        noun = "an integer" if validator.kind == "integer" else "a number"
+        msg = f"{name}={shown} is not {noun}: allowed {validator.range_text()}"
+        raise error(msg) from None
+    if not math.isfinite(number):
+        msg = f"{name}={shown} is not a finite number: allowed {validator.range_text()}"
+        raise error(msg)
+    if validator.kind == "integer" and (isinstance(value, bool) or number != math.floor(number)):
+        msg = f"{name}={shown} is not an integer: allowed {validator.range_text()}"
+        raise error(msg)
+    if not validator.contains(number):
+        msg = f"{name}={shown} is out of range: allowed {validator.range_text()}"
+        raise error(msg)
+    return int(number) if validator.kind == "integer" else value
+
+
+def _shown(value: Any, validator: Validator) -> str:
+    """``value`` as a message shows it: in the validator's unit, if it has one."""
+    if validator.dimension is None or not validator.unit:
+        return repr(value)
+    try:
+        scale = parse_quantity(f"1 {validator.unit}", validator.dimension)
+        return f"{float(value) / scale:g} {validator.unit}"
+    except (TypeError, ValueError):
+        return repr(value)
 
 
 def checked(parse: Callable[[str], Any], name: str) -> Callable[[str], Any]:
