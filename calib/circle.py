@@ -43,11 +43,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
 
-from rfpmt.calib.cycles import circular_mean, circular_spread
+from rfpmt.calib.cycles import circular_mean, circular_spread, wrap
 from rfpmt.calib.errors import CircleFitError, PhysicsValueError
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
+from rfpmt.core.typing import FloatArray, IntArray
 
 PARAMETERS: Final = ("x0", "y0", "ax", "ay", "delta")
 """Order of the fit parameters in :attr:`EllipseFit.covariance`."""
@@ -135,11 +133,6 @@ def _coordinates(x: npt.ArrayLike, y: npt.ArrayLike) -> tuple[FloatArray, FloatA
     return xs, ys
 
 
-def _wrap(phase: FloatArray) -> FloatArray:
-    frac = phase - np.floor(phase)
-    return np.where(frac >= 1.0, 0.0, frac)
-
-
 def xy_from_phase(
     phase: npt.ArrayLike, ellipse: SweepEllipse, phase_ref: float = 0.0
 ) -> tuple[FloatArray, FloatArray]:
@@ -184,12 +177,35 @@ def phase_from_xy(
     -------
     ndarray
         Phases in [0, 1), shape of ``x``.
+
+    Raises
+    ------
+    PhysicsValueError
+        For ``x`` and ``y`` of different shapes or non-finite positions.
+
+    Examples
+    --------
+    On an ellipse of amplitudes 10 and 5 mm about (1, -2) mm, the top point is a quarter
+    period, and the point at 45 degrees of the sweep angle is 1/8 of a period (its polar
+    angle about the centre, atan(5/10) = 0.074 periods, is not):
+
+    >>> import numpy as np
+    >>> ellipse = SweepEllipse(x0=1.0, y0=-2.0, ax=10.0, ay=5.0, delta=0.0)
+    >>> phase_from_xy([1.0, 1.0 + 10 / np.sqrt(2)], [3.0, -2.0 + 5 / np.sqrt(2)], ellipse)
+    array([0.25 , 0.125])
+
+    It inverts :func:`xy_from_phase`, also with a phase error and a phase reference:
+
+    >>> tilted = SweepEllipse(x0=0.0, y0=0.0, ax=10.0, ay=8.0, delta=0.3)
+    >>> x, y = xy_from_phase([0.1, 0.6], tilted, phase_ref=0.2)
+    >>> phase_from_xy(x, y, tilted, phase_ref=0.2)
+    array([0.1, 0.6])
     """
     xs, ys = _coordinates(x, y)
     u = (xs - ellipse.x0) / ellipse.ax
     v = (ys - ellipse.y0) / ellipse.ay
     psi = np.arctan2((v - u * math.sin(ellipse.delta)) / math.cos(ellipse.delta), u)
-    return _wrap(psi / (2.0 * np.pi) - phase_ref)
+    return wrap(psi / (2.0 * np.pi) - phase_ref)
 
 
 def _algebraic_fit(x: FloatArray, y: FloatArray) -> SweepEllipse:
@@ -372,7 +388,7 @@ def phase_reference(
         peak is ``expected_phase``.
     """
     mean = circular_mean(phases_of_reference_peak)
-    return float(_wrap(np.asarray(current_ref + mean - expected_phase)))
+    return float(wrap(current_ref + mean - expected_phase))
 
 
 @dataclass(frozen=True)
@@ -488,4 +504,4 @@ def correct_drift(times: npt.ArrayLike, phases: npt.ArrayLike, drift: PhaseDrift
     if t.shape != phi.shape:
         msg = f"times {t.shape} and phases {phi.shape} must have the same shape"
         raise PhysicsValueError(msg)
-    return _wrap(phi - np.interp(t, drift.times, drift.drift))
+    return wrap(phi - np.interp(t, drift.times, drift.drift))

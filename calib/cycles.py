@@ -33,9 +33,7 @@ from hepunits import megahertz
 
 from rfpmt.calib.errors import CycleAmbiguityWarning, PhysicsValueError
 from rfpmt.calib.tof import flight_time
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
+from rfpmt.core.typing import FloatArray, IntArray
 
 DEFAULT_RF_FREQUENCY: Final = 612.25 * megahertz
 """RFPMT drive frequency at MAMI: 2449 MHz / 4 (in 1/ns)."""
@@ -75,9 +73,27 @@ def _period(period: float) -> float:
     return value
 
 
-def _wrap(x: FloatArray) -> FloatArray:
-    """Fractional part in [0, 1) (``x - floor(x)`` can round to 1.0 for tiny negative x)."""
-    frac = x - np.floor(x)
+def wrap(phase: npt.ArrayLike) -> FloatArray:
+    """Fold phases into [0, 1) of the period.
+
+    Parameters
+    ----------
+    phase : array_like
+        Phases in periods, any real values.
+
+    Returns
+    -------
+    ndarray
+        The fractional part ``phase - floor(phase)``, shape of ``phase``; the 1.0 that this
+        rounds to for tiny negative phases is folded to 0.
+
+    Examples
+    --------
+    >>> wrap([-0.25, 1.5, -1e-20])
+    array([0.75, 0.5 , 0.  ])
+    """
+    values = np.asarray(phase, dtype=np.float64)
+    frac = values - np.floor(values)
     return np.where(frac >= 1.0, 0.0, frac)
 
 
@@ -105,6 +121,13 @@ def circular_mean(phase: npt.ArrayLike) -> float:
     PhysicsValueError
         For an empty input, a phase outside [0, 1), or phases with no preferred direction
         (mean resultant length zero, e.g. uniformly spread).
+
+    Examples
+    --------
+    Across the 0/1 wrap (the naive mean of 0.9 and 0.2 is 0.55):
+
+    >>> round(circular_mean([0.9, 0.2]), 12)
+    0.05
     """
     values = _phases(phase).reshape(-1)
     _nonempty(values, "phase")
@@ -114,7 +137,7 @@ def circular_mean(phase: npt.ArrayLike) -> float:
     if math.hypot(s, c) < _NO_DIRECTION:
         msg = "phase has no circular mean: the phases are spread uniformly (resultant 0)"
         raise PhysicsValueError(msg)
-    return float(_wrap(np.asarray(math.atan2(s, c) / (2.0 * np.pi))))
+    return float(wrap(math.atan2(s, c) / (2.0 * np.pi)))
 
 
 def circular_spread(phase: npt.ArrayLike) -> float:
@@ -165,12 +188,17 @@ def unwrap(phase: npt.ArrayLike, center: float) -> FloatArray:
     ------
     PhysicsValueError
         For a phase outside [0, 1) or a non-finite centre.
+
+    Examples
+    --------
+    >>> unwrap([0.9, 0.2], center=0.05)
+    array([-0.1,  0.2])
     """
     values = _phases(phase)
     if not math.isfinite(center):
         msg = f"center={center!r} must be a finite phase"
         raise PhysicsValueError(msg)
-    result: FloatArray = center - 0.5 + _wrap(values - center + 0.5)
+    result: FloatArray = center - 0.5 + wrap(values - center + 0.5)
     return result
 
 
@@ -195,6 +223,13 @@ def split_time(time: npt.ArrayLike, period: float) -> tuple[IntArray, FloatArray
     ------
     PhysicsValueError
         For a non-finite time or a non-positive period.
+
+    Examples
+    --------
+    At 612.25 MHz, 10 ns are 6.1225 periods and 25 ns 15.30625:
+
+    >>> split_time([10.0, 25.0], DEFAULT_PERIOD)
+    (array([ 6, 15]), array([0.1225 , 0.30625]))
     """
     t0 = _period(period)
     values = np.asarray(time, dtype=np.float64)
@@ -242,6 +277,16 @@ def resolve_cycles(
     ------
     PhysicsValueError
         For a phase outside [0, 1), a non-positive period or a non-finite coarse time.
+
+    Examples
+    --------
+    A coarse time of 41.2 ns is 25.22 periods at 612.25 MHz: the phase 0.25 belongs to cycle
+    25 (25.25 periods), the phase 0.75 to cycle 24 (24.75).
+
+    >>> resolve_cycles(0.25, DEFAULT_PERIOD, 41.2)
+    25
+    >>> resolve_cycles([0.25, 0.75], DEFAULT_PERIOD, 41.2)
+    array([25, 24])
     """
     t0 = _period(period)
     phases = _phases(phase)

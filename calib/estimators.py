@@ -44,8 +44,8 @@ from rfpmt.calib.cycles import DEFAULT_PERIOD, circular_mean, resolve_cycles, un
 from rfpmt.calib.errors import IllConditionedWarning, PhysicsValueError
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time, solve_pair, solve_triplet
+from rfpmt.core.typing import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 Method = Literal["average", "event"]
 METHODS: tuple[Method, ...] = ("average", "event")
 
@@ -332,15 +332,15 @@ def _std_error(values: FloatArray) -> float:
     return float(np.std(values, ddof=1)) / math.sqrt(values.size)
 
 
-EstimateT = TypeVar("EstimateT", PairEstimate, TripletEstimate)
+_EstimateT = TypeVar("_EstimateT", PairEstimate, TripletEstimate)
 
 
 def _with_delays(
-    estimate: Callable[[dict[str, float]], EstimateT],
+    estimate: Callable[[dict[str, float]], _EstimateT],
     species: Sequence[str],
     time_offsets: Mapping[str, float] | None,
     species_delay: SpeciesDelay,
-) -> EstimateT:
+) -> _EstimateT:
     """Solve, then re-solve with the species delays at the latest momentum."""
     extra = _offsets(species, time_offsets)
     result = estimate(extra)
@@ -404,6 +404,33 @@ def estimate_pair(
     PhysicsValueError
         For missing species, both or neither cycle source, or measured times that admit no
         solution (e.g. the heavy species not later than the light one).
+
+    Examples
+    --------
+    2000 simulated events per species with 10 ps timing: the difference of the mean times
+    has the error sqrt(2) x 10 ps / sqrt(2000) = 0.32 ps, which ``|dp/d dt|`` = 1/162.5
+    MeV/c per ps (:func:`~rfpmt.calib.planning.pair_jacobian`) makes about 0.002 MeV/c.
+
+    >>> from hepunits import MeV, cm, ns, ps
+    >>> from rfpmt.calib.montecarlo import simulate_run
+    >>> run = simulate_run(["e", "pi"], 133 * MeV, 853 * cm, sigma_t=10 * ps, events=2000, rng=1)
+    >>> estimate = estimate_pair(run.phases(), ("e", "pi"), 853 * cm, p_nominal=133 * MeV)
+    >>> print(f"{estimate.p:.4f} +- {estimate.p_error:.4f} MeV/c")
+    133.0008 +- 0.0019 MeV/c
+
+    A delay of the pions' times (here a constant 0.1 ns; a radiator's is
+    :func:`rfpmt.readout.radiator.species_delay`) is subtracted at the solved momentum:
+
+    >>> delayed = simulate_run(
+    ...     ["e", "pi"], 133 * MeV, 853 * cm, sigma_t=10 * ps, events=2000,
+    ...     time_offsets={"pi": 0.1 * ns}, rng=1,
+    ... )
+    >>> estimate = estimate_pair(
+    ...     delayed.phases(), ("e", "pi"), 853 * cm, p_nominal=133 * MeV,
+    ...     species_delay=lambda name, p: 0.1 * ns if name == "pi" else 0.0,
+    ... )
+    >>> print(f"{estimate.p:.4f} +- {estimate.p_error:.4f} MeV/c")
+    133.0008 +- 0.0019 MeV/c
     """
     if species_delay is not None:
         return _with_delays(
@@ -529,6 +556,23 @@ def estimate_triplet(
     -----
     IllConditionedWarning
         If the solve at the mean differences is ill-conditioned.
+
+    Examples
+    --------
+    e+, p and d at 800 MeV/c over 853 cm, 2000 events each with 10 ps timing: the path and
+    the momentum come back within their errors (1.2 and 1.4 standard errors off here).
+
+    >>> from hepunits import MeV, cm, ps
+    >>> from rfpmt.calib.montecarlo import simulate_run
+    >>> species = ("e+", "p", "d")
+    >>> run = simulate_run(species, 800 * MeV, 853 * cm, sigma_t=10 * ps, events=2000, rng=2)
+    >>> estimate = estimate_triplet(
+    ...     run.phases(), species, p_nominal=800 * MeV, length_nominal=853 * cm
+    ... )
+    >>> print(f"L = {estimate.length / cm:.2f} +- {estimate.length_error / cm:.2f} cm")
+    L = 853.10 +- 0.08 cm
+    >>> print(f"p = {estimate.p / MeV:.2f} +- {estimate.p_error / MeV:.2f} MeV/c")
+    p = 800.08 +- 0.06 MeV/c
     """
     if species_delay is not None:
         return _with_delays(

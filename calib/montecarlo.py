@@ -15,15 +15,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from rfpmt.calib.cycles import DEFAULT_PERIOD, split_time
 from rfpmt.calib.errors import PhysicsValueError
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
+from rfpmt.core.typing import FloatArray, IntArray
 
 
 @dataclass(frozen=True)

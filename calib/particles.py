@@ -98,6 +98,15 @@ def mass(name: str | float) -> float:
         For an unknown name; the message lists the known ones.
     PhysicsValueError
         For a custom mass that is negative or not finite.
+
+    Examples
+    --------
+    >>> mass("pi")
+    139.57039
+    >>> mass("e+") == mass("e")
+    True
+    >>> mass(105.0)  # a custom mass, MeV
+    105.0
     """
     if isinstance(name, str):
         return MASSES[canonical(name)]

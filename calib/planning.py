@@ -92,13 +92,12 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 import numpy as np
-import numpy.typing as npt
 from hepunits import c_light, keV, mm
 
 from rfpmt.calib import particles, tof
 from rfpmt.calib.errors import PhysicsValueError, PlanningError
+from rfpmt.core.typing import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 Allocation = Literal["equal", "optimal"]
 
 
@@ -651,6 +650,31 @@ def events_needed(
         For no target or both targets, ``target_length`` on a pair, a non-positive target, a
         target below the systematic floor, an unknown ``allocation``, or any input error of
         :func:`error_budget`.
+
+    Examples
+    --------
+    e/pi at 133 MeV/c over 853 cm with the paper's spreads, for dp/p = 1e-5: the per-event
+    spreads are 34.8 and 52.0 ps and ``|dp/d dt|`` is 6.153 keV/c per ps, so
+    N = (34.8² + 52.0²) ps² x (6.153 keV/c/ps)² / (1.33 keV/c)² = 83,790 per species
+    (83,787 from the unrounded numbers).
+
+    >>> from hepunits import MeV, cm, ps
+    >>> spreads = {"sigma_t": 10 * ps, "sigma_length": 1 * cm, "sigma_p": 0.1 * MeV}
+    >>> budget = events_needed(("e", "pi"), 133 * MeV, 853 * cm, **spreads, target_dp_over_p=1e-5)
+    >>> n_e, n_pi = budget
+    >>> n_e, n_pi
+    (83787, 83787)
+    >>> [round(spread / ps, 1) for spread in budget.time_spreads]
+    [34.8, 52.0]
+
+    Counts in proportion to the spreads reach the same error with fewer events in all:
+
+    >>> optimal = events_needed(
+    ...     ("e", "pi"), 133 * MeV, 853 * cm, **spreads, target_dp_over_p=1e-5,
+    ...     allocation="optimal",
+    ... )
+    >>> optimal.events, optimal.total_events
+    ((64698, 96576), 161274)
     """
     if (target_dp_over_p is None) == (target_length is None):
         msg = (

@@ -61,9 +61,7 @@ from numba.extending import overload
 
 from rfpmt.calib.errors import IllConditionedWarning, PhysicsValueError
 from rfpmt.core.numba_config import kernel
-
-ArrayLike = npt.ArrayLike
-FloatArray = npt.NDArray[np.float64]
+from rfpmt.core.typing import FloatArray
 
 CONDITION_LIMIT: Final = 100.0
 """Relative condition number of a triplet solve above which a warning is issued.
@@ -340,7 +338,7 @@ def _fail(what: str) -> NoReturn:
 # public API
 
 
-def flight_time(mass: ArrayLike, p: ArrayLike, length: ArrayLike) -> FloatArray | float:
+def flight_time(mass: npt.ArrayLike, p: npt.ArrayLike, length: npt.ArrayLike) -> FloatArray | float:
     """Flight time of a particle over a path.
 
     Parameters
@@ -361,6 +359,20 @@ def flight_time(mass: ArrayLike, p: ArrayLike, length: ArrayLike) -> FloatArray 
     ------
     PhysicsValueError
         For non-finite input, negative mass, or non-positive momentum or length.
+
+    Examples
+    --------
+    e and pi at 133 MeV/c over 853 cm: ``L/c`` = 28.453 ns, times ``sqrt(1 + m^2/p^2)`` =
+    1.0000074 and 1.44957, a difference of 12.79 ns.
+
+    >>> from hepunits import MeV, cm, ps
+    >>> from rfpmt.calib.particles import mass
+    >>> t_e = flight_time(mass("e"), 133 * MeV, 853 * cm)
+    >>> t_pi = flight_time(mass("pi"), 133 * MeV, 853 * cm)
+    >>> round((t_pi - t_e) / ps, 1)
+    12791.3
+    >>> flight_time(mass("pi"), [133 * MeV, 200 * MeV], 853 * cm)  # broadcasts, ns
+    array([41.24454388, 34.6963208 ])
     """
     m = np.asarray(mass, dtype=np.float64)
     mom = np.asarray(p, dtype=np.float64)
@@ -381,7 +393,9 @@ def flight_time(mass: ArrayLike, p: ArrayLike, length: ArrayLike) -> FloatArray 
     return _out(out, shape)
 
 
-def solve_pair(dt: ArrayLike, length: ArrayLike, m_light: float, m_heavy: float) -> PairSolution:
+def solve_pair(
+    dt: npt.ArrayLike, length: npt.ArrayLike, m_light: float, m_heavy: float
+) -> PairSolution:
     """Momentum and flight times from the TOF difference of two species over a known path.
 
     Parameters
@@ -402,6 +416,19 @@ def solve_pair(dt: ArrayLike, length: ArrayLike, m_light: float, m_heavy: float)
     ------
     PhysicsValueError
         For equal or misordered masses, ``dt <= 0``, ``length <= 0`` or non-finite input.
+
+    Examples
+    --------
+    The inverse of :func:`flight_time`: the e/pi difference at 133 MeV/c over 853 cm gives
+    the momentum back.
+
+    >>> from hepunits import MeV, cm
+    >>> from rfpmt.calib.particles import mass
+    >>> m_e, m_pi = mass("e"), mass("pi")
+    >>> dt = flight_time(m_pi, 133 * MeV, 853 * cm) - flight_time(m_e, 133 * MeV, 853 * cm)
+    >>> solution = solve_pair(dt, 853 * cm, m_e, m_pi)
+    >>> round(solution.p / MeV, 6), round(solution.t_light, 4), round(solution.t_heavy, 4)
+    (133.0, 28.4532, 41.2445)
     """
     light, heavy = _masses(m_light, m_heavy)
     delta = np.asarray(dt, dtype=np.float64)
@@ -425,7 +452,7 @@ def solve_pair(dt: ArrayLike, length: ArrayLike, m_light: float, m_heavy: float)
 
 
 def solve_times(
-    t_light: ArrayLike, t_heavy: ArrayLike, m_light: float, m_heavy: float
+    t_light: npt.ArrayLike, t_heavy: npt.ArrayLike, m_light: float, m_heavy: float
 ) -> TimesSolution:
     """Path and momentum from the absolute flight times of two species (paper Eq. 5-6).
 
@@ -470,7 +497,7 @@ def solve_times(
 
 
 def solve_triplet(
-    dt1: ArrayLike, dt2: ArrayLike, m_ref: float, m1: float, m2: float
+    dt1: npt.ArrayLike, dt2: npt.ArrayLike, m_ref: float, m1: float, m2: float
 ) -> TripletSolution:
     """Path, momentum and reference flight time from a triplet of species (Eq. 18 generalised).
 
@@ -497,6 +524,21 @@ def solve_triplet(
     IllConditionedWarning
         If the relative condition number exceeds :data:`CONDITION_LIMIT` (all three species
         near beta = 1).
+
+    Examples
+    --------
+    The differences of e+, p and d at 800 MeV/c over 853 cm give path, momentum and the
+    positron's flight time (``L/c`` = 28.453 ns) back:
+
+    >>> from hepunits import MeV, cm
+    >>> from rfpmt.calib.particles import mass
+    >>> m_e, m_p, m_d = mass("e+"), mass("p"), mass("d")
+    >>> t_e, t_p, t_d = (flight_time(m, 800 * MeV, 853 * cm) for m in (m_e, m_p, m_d))
+    >>> solution = solve_triplet(t_p - t_e, t_d - t_e, m_e, m_p, m_d)
+    >>> round(solution.length / cm, 6), round(solution.p / MeV, 6), round(solution.t_ref, 4)
+    (853.0, 800.0, 28.453)
+    >>> round(solution.condition, 2)
+    8.41
     """
     masses = [float(m_ref), float(m1), float(m2)]
     names = ["m_ref", "m1", "m2"]

@@ -78,14 +78,13 @@ from scipy import special
 from rfpmt.calib.estimators import SpeciesDelay
 from rfpmt.calib.particles import mass
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import FloatArray
 from rfpmt.readout.errors import (
     BelowThresholdError,
     ReadoutValueError,
     TrappedLightError,
     TrappedLightWarning,
 )
-
-FloatArray = npt.NDArray[np.float64]
 
 Velocity = Literal["group", "phase"]
 """Which light velocity sets the photons' flight time in the radiator."""

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 from hepunits import MeV, ps
 
+from rfpmt.core.typing import FloatArray
 from rfpmt.readout.errors import ReadoutValueError, TrappedLightError
 from rfpmt.readout.phototube import Phototube, detect, photoelectron_counts
 from rfpmt.readout.radiator import (
@@ -32,8 +33,6 @@ from rfpmt.readout.radiator import (
     simulate_photons,
     threshold_momentum,
 )
-
-FloatArray = npt.NDArray[np.float64]
 
 KEEP_SAMPLES = 200_000
 """At most this many single-photon and single-photoelectron times are kept for histograms."""

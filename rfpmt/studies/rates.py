@@ -58,6 +58,7 @@ import numpy as np
 import numpy.typing as npt
 from hepunits import MHz, hertz, kHz, mm, ns, ps, us
 
+from rfpmt.core.typing import FloatArray, IntArray
 from rfpmt.firmware_models.event_builder import (
     ACCEPTED,
     EventBuilderConfig,
@@ -81,9 +82,6 @@ from rfpmt.readout.rate_models import (
     simulate_pixel,
     simulate_resistive,
 )
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 ReadoutConfig = ResistiveRateConfig | DelayLineRateConfig | PixelRateConfig
 
