@@ -19,13 +19,5 @@ class CorruptPacketError(DataFileError, FirmwareModelError):
     """A raw data stream is truncated or corrupt; the message gives the byte offset."""
 
 
-class BusUnavailableError(FirmwareModelError, ConnectionError):
-    """A CAN bus cannot be reached (no socketcand broker listening at the address)."""
-
-
 class FirmwareWarning(RfpmtWarning):
     """A soft firmware-model problem (e.g. a FIFO overflow that drops data by design)."""
-
-
-class DeviceStateError(FirmwareModelError, ValueError):
-    """A device model refuses a request in its present state (e.g. HV on while interlocked)."""

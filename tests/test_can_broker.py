@@ -21,11 +21,14 @@ from hepunits import kilovolt, ms, s, volt
 
 from rfpmt.cli import main
 from rfpmt.core.errors import ConfigError
-from rfpmt.firmware_models.errors import BusUnavailableError, FirmwareValueError
-from rfpmt.readout.errors import SlowControlProtocolError
 from rfpmt.slow_control.broker import HANDSHAKE_HOLD_OFF, SocketcandBroker
-from rfpmt.slow_control.bus import check_loopback, open_bus
-from rfpmt.slow_control.master import SlowControl, quiet_socketcand_parser
+from rfpmt.slow_control.bus import check_loopback, open_bus, quiet_socketcand_parser
+from rfpmt.slow_control.errors import (
+    BusUnavailableError,
+    DeviceValueError,
+    SlowControlProtocolError,
+)
+from rfpmt.slow_control.master import SlowControl
 
 pytestmark = pytest.mark.usefixtures("quiet_canopen")
 
@@ -324,9 +327,9 @@ def _open_raw_v6(port: int) -> socket.socket:
 
 
 def test_broker_limits_are_checked() -> None:
-    with pytest.raises(FirmwareValueError, match="max_clients=0 must be an integer >= 1"):
+    with pytest.raises(DeviceValueError, match="max_clients=0 must be an integer >= 1"):
         SocketcandBroker(max_clients=0)
-    with pytest.raises(FirmwareValueError, match=r"send_timeout=0 s must be > 0"):
+    with pytest.raises(DeviceValueError, match=r"send_timeout=0 s must be > 0"):
         SocketcandBroker(send_timeout=0)
 
 

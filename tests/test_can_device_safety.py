@@ -17,9 +17,9 @@ from hepunits import ms, ohm, s, volt
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rfpmt.firmware_models.errors import DeviceStateError
 from rfpmt.slow_control import devices as dev
 from rfpmt.slow_control.devices import SimulatedClock
+from rfpmt.slow_control.errors import DeviceStateError, SetValueLimitError
 from rfpmt.slow_control.nodes import (
     DEVICE_NODE_IDS,
     SimulatedCrate,
@@ -138,7 +138,7 @@ def test_set_values_beyond_the_ratings_are_refused(
 ) -> None:
     hv = _hv()
     before = hv.read(index, channel)
-    with pytest.raises(dev.SetValueLimitError, match=match) as error:
+    with pytest.raises(SetValueLimitError, match=match) as error:
         _write(hv, 0.0, index, channel, value)
     assert error.value.too_high
     assert hv.read(index, channel) == before
@@ -148,7 +148,7 @@ def test_set_values_beyond_the_ratings_are_refused(
 def test_rf_amplitude_beyond_its_rating_is_refused_and_a_lower_limit_clamps() -> None:
     rf = dev.RfDriver(device_defaults(load_object_dictionary("rf")))
     rf.write_at(0.0, dev.RF_AMPLITUDE_SET, 0, 30.0)
-    with pytest.raises(dev.SetValueLimitError, match="40 V is above the limit 30 V"):
+    with pytest.raises(SetValueLimitError, match="40 V is above the limit 30 V"):
         rf.write_at(0.0, dev.RF_AMPLITUDE_SET, 0, 40.0)
     rf.write_at(0.0, dev.RF_AMPLITUDE_LIMIT, 0, 20.0)
     assert rf.read(dev.RF_AMPLITUDE_SET, 0) == 20.0
@@ -158,7 +158,7 @@ def test_lowering_a_rating_clamps_and_never_cuts_under_a_live_channel() -> None:
     hv = _hv()
     _switch_on(hv, 0.0, 1, 1000.0, 100.0)
     hv.advance_to(11 * s)
-    with pytest.raises(dev.SetValueLimitError, match="voltage limit 900 V is below the present"):
+    with pytest.raises(SetValueLimitError, match="voltage limit 900 V is below the present"):
         _write(hv, 11 * s, dev.HV_VOLTAGE_LIMIT, 1, 900.0)
     _write(hv, 11 * s, dev.HV_RAMP_LIMIT, 1, 50.0)
     assert hv.read(dev.HV_RAMP_RATE, 1) == 50.0
@@ -253,7 +253,7 @@ def test_mcp_out_waits_at_the_differential() -> None:
     hv.advance_to(45 * s)
     assert hv.read(dev.HV_VOLTAGE, OUT) == pytest.approx(3000.0)
     assert max(trace.gaps()) <= 2000.0 * (1 + ROUNDING)
-    with pytest.raises(dev.SetValueLimitError, match="differential limit 1000 V is below"):
+    with pytest.raises(SetValueLimitError, match="differential limit 1000 V is below"):
         _write(hv, 45 * s, dev.HV_MCP_DIFFERENTIAL, 0, 1000.0)
 
 
@@ -337,7 +337,7 @@ def _apply(hv: dev.HvSupply, t: float, command: Command) -> None:
             hv.reset()
         else:  # a lower differential makes the group's limit bite at low voltages
             _write(hv, t, dev.HV_MCP_DIFFERENTIAL, 0, 5.0 + 2000.0 * x)
-    except (dev.SetValueLimitError, DeviceStateError):
+    except (SetValueLimitError, DeviceStateError):
         pass
 
 

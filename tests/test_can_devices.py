@@ -7,8 +7,8 @@ import math
 import pytest
 from hepunits import kelvin, microampere, millibar, ms, ohm, s, volt
 
-from rfpmt.firmware_models.errors import DeviceStateError, FirmwareValueError
 from rfpmt.slow_control import devices as dev
+from rfpmt.slow_control.errors import DeviceStateError, DeviceValueError
 from rfpmt.slow_control.nodes import device_defaults, load_object_dictionary
 
 STEP = dev.HvSupply.step
@@ -113,7 +113,7 @@ def test_refused_input_sets_input_error_until_next_good_write() -> None:
 def test_unknown_channel_is_an_error() -> None:
     hv = _model("hv")
     assert isinstance(hv, dev.HvSupply)
-    with pytest.raises(FirmwareValueError, match="channel='MCP' is not an HV channel"):
+    with pytest.raises(DeviceValueError, match="channel='MCP' is not an HV channel"):
         hv.channel_number("MCP")
 
 
@@ -208,5 +208,5 @@ def test_rf_divider_relock_and_reference_loss() -> None:
 def test_simulated_clock_refuses_to_go_back() -> None:
     clock = dev.SimulatedClock()
     assert clock.advance(5 * ms) == 5 * ms
-    with pytest.raises(FirmwareValueError, match="must be >= 0"):
+    with pytest.raises(DeviceValueError, match="must be >= 0"):
         clock.advance(-1 * ms)

@@ -10,8 +10,8 @@ import canopen
 import pytest
 from canopen.objectdictionary import datatypes
 
-from rfpmt.firmware_models.errors import FirmwareValueError
 from rfpmt.slow_control.devices import HV_VOLTAGE_LIMIT, HvSupply
+from rfpmt.slow_control.errors import DeviceValueError
 from rfpmt.slow_control.nodes import (
     COB_ID_EXTENDED,
     DEVICE_NODE_IDS,
@@ -111,7 +111,7 @@ def test_rf_default_is_master_over_four() -> None:
 
 
 def test_eds_path_of_unknown_device() -> None:
-    with pytest.raises(FirmwareValueError, match="device='psu' is not known"):
+    with pytest.raises(DeviceValueError, match="device='psu' is not known"):
         eds_path("psu")
 
 

@@ -14,10 +14,10 @@ import pytest
 from canopen.sdo.client import BlockUploadStream
 from canopen.sdo.exceptions import SdoAbortedError
 
-from rfpmt.firmware_models.errors import FirmwareValueError
 from rfpmt.slow_control.broker import SocketcandBroker
 from rfpmt.slow_control.bus import open_bus
 from rfpmt.slow_control.devices import SimulatedClock
+from rfpmt.slow_control.errors import DeviceValueError
 from rfpmt.slow_control.nodes import (
     SDO_CHANNELS,
     eds_path,
@@ -55,7 +55,7 @@ def test_additional_channels_are_29_bit_and_all_distinct() -> None:
     ],
 )
 def test_exceptions(node_id: int, channel: int, match: str) -> None:
-    with pytest.raises(FirmwareValueError, match=match):
+    with pytest.raises(DeviceValueError, match=match):
         sdo_channel_cob_ids(node_id, channel)
 
 

@@ -15,7 +15,7 @@ from hepunits import ms, ohm
 
 from rfpmt.cli import main
 from rfpmt.io import hdf5
-from rfpmt.slow_control import master as slow_control
+from rfpmt.slow_control import recording
 from rfpmt.slow_control.nodes import SimulatedCrate, simulated_crate
 
 pytestmark = pytest.mark.usefixtures("quiet_canopen")
@@ -148,7 +148,7 @@ def test_failed_monitor_leaves_no_files(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     options, crate = bus_options
-    iter_samples = slow_control.iter_samples
+    iter_samples = recording.iter_samples
 
     def samples_then_silence(*args: Any) -> Iterator[dict[str, Any]]:
         for number, sample in enumerate(iter_samples(*args)):
@@ -156,7 +156,7 @@ def test_failed_monitor_leaves_no_files(
             if number == 1:  # two samples recorded, then the HV supply falls silent
                 crate.disconnect("hv")
 
-    monkeypatch.setattr(slow_control, "iter_samples", samples_then_silence)
+    monkeypatch.setattr(recording, "iter_samples", samples_then_silence)
     output, traffic = tmp_path / "sc.h5", tmp_path / "sc.asc"
     command = ["sc", "monitor", "--period", "20 ms", "--duration", "3 s"]
     files = ["--output", str(output), "--traffic", str(traffic)]

@@ -13,8 +13,8 @@ import can
 import pytest
 from hepunits import hertz, microampere, ms, s, volt
 
-from rfpmt.readout.errors import DeviceRefusedError, SlowControlProtocolError
 from rfpmt.slow_control.bus import open_bus
+from rfpmt.slow_control.errors import DeviceRefusedError, SlowControlProtocolError
 from rfpmt.slow_control.master import SlowControl
 from rfpmt.slow_control.nodes import SimulatedCrate, sdo_channel_cob_ids
 

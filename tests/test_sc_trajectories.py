@@ -23,17 +23,12 @@ from hypothesis import HealthCheck, given, settings, target
 from hypothesis import strategies as st
 
 from rfpmt.cli import main
-from rfpmt.readout.errors import DeviceRefusedError, SafetyLimitError
 from rfpmt.slow_control import devices as can_devices
 from rfpmt.slow_control.bus import open_bus
 from rfpmt.slow_control.devices import HV_VOLTAGE, SimulatedClock
-from rfpmt.slow_control.master import (
-    GAP_TOLERANCE,
-    ChannelPath,
-    SafetyLimits,
-    SlowControl,
-    gap_range,
-)
+from rfpmt.slow_control.errors import DeviceRefusedError, SafetyLimitError
+from rfpmt.slow_control.limits import GAP_TOLERANCE, ChannelPath, SafetyLimits, gap_range
+from rfpmt.slow_control.master import SlowControl
 from rfpmt.slow_control.nodes import SimulatedCrate, simulated_crate
 
 MCP_IN, MCP_OUT = 2, 3  # HV sub-indices

@@ -14,23 +14,19 @@ import pytest
 from hepunits import degree, hertz, kelvin, kilovolt, microampere, millibar, ms, s, volt
 
 from rfpmt.io import hdf5
-from rfpmt.readout.errors import (
+from rfpmt.slow_control.bus import open_bus
+from rfpmt.slow_control.devices import CELSIUS_ZERO, HV_CHANNELS
+from rfpmt.slow_control.errors import (
     DeviceRefusedError,
     NodeTimeoutError,
     SafetyLimitError,
     SlowControlError,
     SlowControlValueError,
 )
-from rfpmt.slow_control.bus import open_bus
-from rfpmt.slow_control.devices import CELSIUS_ZERO
-from rfpmt.slow_control.master import (
-    HV_CHANNELS,
-    SafetyLimits,
-    SlowControl,
-    SlowControlRecorder,
-    TrafficLog,
-)
+from rfpmt.slow_control.limits import SafetyLimits
+from rfpmt.slow_control.master import SlowControl
 from rfpmt.slow_control.nodes import SimulatedCrate
+from rfpmt.slow_control.recording import SlowControlRecorder, TrafficLog
 
 pytestmark = pytest.mark.usefixtures("quiet_canopen")
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
+from hepunits import ms
+
 from rfpmt.commands._common import quantity
 from rfpmt.core.validation import integer
 
@@ -61,9 +63,7 @@ def add_master_arguments(parser: argparse.ArgumentParser) -> None:
 
 def connect(args: argparse.Namespace) -> SlowControl:
     """Connect a master to the crate, wait for its heartbeats and start the nodes."""
-    from hepunits import ms
-
-    from rfpmt.slow_control.master import SlowControl
+    from rfpmt.slow_control.master import SlowControl  # lazy: start-up time
 
     heartbeat_timeout = max(args.timeout, 500 * ms)
     client = SlowControl.connect(

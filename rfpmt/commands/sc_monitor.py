@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 from pathlib import Path
+
+from hepunits import microampere, volt
 
 from rfpmt.commands._common import quantity
 from rfpmt.commands._sc_options import POSITIVE_TIME, add_master_arguments, connect
@@ -38,11 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Poll until the duration is over (or Ctrl-C), recording as asked."""
-    import contextlib
-
-    from hepunits import microampere, volt
-
-    from rfpmt.slow_control.master import SlowControlRecorder, TrafficLog, iter_samples
+    from rfpmt.slow_control.recording import (  # lazy: start-up time
+        SlowControlRecorder,
+        TrafficLog,
+        iter_samples,
+    )
 
     duration = math.inf if args.duration is None else args.duration
     with contextlib.ExitStack() as stack:

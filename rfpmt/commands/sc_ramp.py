@@ -6,13 +6,15 @@ import argparse
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
+from hepunits import s, volt
+
 from rfpmt.commands._common import progress_hidden, quantity
 from rfpmt.commands._sc_options import POSITIVE_TIME, add_master_arguments, connect
 from rfpmt.commands.sc_set import parse_rate
 from rfpmt.core.errors import ConfigError
 
 if TYPE_CHECKING:
-    from rfpmt.slow_control.master import HvChannelStatus
+    from rfpmt.slow_control.status import HvChannelStatus
 
 COMMAND = ("sc", "ramp")
 HELP = "ramp an HV channel (or MCP-in and MCP-out together: MCP) at a rate and wait"
@@ -67,8 +69,7 @@ def run(args: argparse.Namespace) -> int:
     arrives. When the ramp fails it is closed and cleared before the error propagates, so the
     one-line error (which says where the voltage stopped) is all that remains, printed once.
     """
-    from hepunits import s, volt
-    from tqdm import tqdm
+    from tqdm import tqdm  # lazy: start-up time
 
     targets = _targets(args)
     wait, timeout = not args.no_wait, args.wait_timeout

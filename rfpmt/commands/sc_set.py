@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import re
 
+from hepunits import degree, s
+
 from rfpmt.commands._common import quantity
 from rfpmt.commands._sc_options import add_master_arguments, connect
 from rfpmt.core.errors import ConfigError
+from rfpmt.core.units import parse_quantity
 from rfpmt.core.validation import OptionError
 
 COMMAND = ("sc", "set")
@@ -59,8 +62,6 @@ def parse_rate(text: str) -> float:
     OptionError
         Not a voltage per second, or not > 0 (also an argparse type error).
     """
-    from hepunits import s
-
     if not text.strip().endswith("/s"):
         msg = f"ramp rate {text!r} must be a voltage per second, e.g. '50 V/s'"
         raise OptionError(msg)
@@ -73,8 +74,6 @@ def parse_rate(text: str) -> float:
 
 def parse_angle(text: str) -> float:
     """``'10 deg'`` or ``'10'`` (degrees) -> hepunits angle."""
-    from hepunits import degree
-
     match = re.fullmatch(r"\s*([-+]?[0-9.eE+-]+)\s*(deg)?\s*", text)
     if match is None:
         msg = f"phase {text!r} must be a number of degrees, e.g. '10 deg'"
@@ -97,8 +96,6 @@ def parse_divider(text: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Validate the setting, connect and send it."""
-    from rfpmt.core.units import parse_quantity
-
     parts = args.setting.split(".")
     device = parts[0]
     with connect(args) as client:

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import math
+import threading
 
-from hepunits import ms
+from hepunits import ms, s
 
 from rfpmt.commands._common import quantity
 from rfpmt.commands._sc_options import add_bus_arguments
@@ -38,15 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Start the broker (socketcand) and the crate; run until the duration or Ctrl-C."""
-    import contextlib
-    import math
-    import threading
-
-    from hepunits import s
-
-    from rfpmt.slow_control.broker import SocketcandBroker
-    from rfpmt.slow_control.master import quiet_socketcand_parser
-    from rfpmt.slow_control.nodes import simulated_crate
+    from rfpmt.slow_control.broker import SocketcandBroker  # lazy: start-up time
+    from rfpmt.slow_control.bus import quiet_socketcand_parser  # lazy: start-up time
+    from rfpmt.slow_control.nodes import simulated_crate  # lazy: start-up time
 
     quiet_socketcand_parser()
 

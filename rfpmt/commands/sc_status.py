@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from hepunits import degree, hertz, kelvin, microampere, millibar, ms, s, volt
+
 from rfpmt.commands._common import add_json_flag, print_json, print_table
 from rfpmt.commands._sc_options import add_master_arguments, connect
 
@@ -20,8 +22,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def status_payload(snapshot: dict[str, Any]) -> dict[str, Any]:
     """A :meth:`SlowControl.snapshot` in engineering units, for JSON and tables."""
-    from hepunits import degree, hertz, kelvin, microampere, millibar, ms, s, volt
-
     rf = snapshot["rf"]
     return {
         "hv": {

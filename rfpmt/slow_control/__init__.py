@@ -1,1 +1,164 @@
-"""Slow control over CAN: bus and broker, device models, the master, recording."""
+"""Slow control over CAN: bus and broker, device models, the master, recording.
+
+The layout follows python-can's own: :mod:`~rfpmt.slow_control.bus` opens a bus (virtual,
+loopback socketcand, SocketCAN) and :mod:`~rfpmt.slow_control.broker` serves the socketcand
+protocol on loopback; :mod:`~rfpmt.slow_control.devices` (dynamics) and
+:mod:`~rfpmt.slow_control.nodes` (CANopen nodes, EDS files) are the firmware models of the
+devices; :mod:`~rfpmt.slow_control.master` with its clients (:mod:`~rfpmt.slow_control.clients`,
+:mod:`~rfpmt.slow_control.hv_client`), limits and status records is the host side;
+:mod:`~rfpmt.slow_control.recording` writes the traffic log and the HDF5 table;
+:mod:`~rfpmt.slow_control.errors` holds the exceptions.
+
+
+Importing the package is cheap (the CLI imports its errors at start-up): a name is imported
+from its module when it is first used.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rfpmt.slow_control.broker import SocketcandBroker
+    from rfpmt.slow_control.bus import (
+        DEFAULT_CHANNEL,
+        DEFAULT_HOST,
+        DEFAULT_PORT,
+        INTERFACES,
+        check_loopback,
+        open_bus,
+        quiet_socketcand_parser,
+    )
+    from rfpmt.slow_control.clients import EnvironmentClient, NodeClient, RfDriverClient
+    from rfpmt.slow_control.devices import (
+        ENV_SENSORS,
+        HV_CHANNELS,
+        HV_STATUS_BITS,
+        DeviceModel,
+        Environment,
+        HvLoad,
+        HvSupply,
+        RfDriver,
+        SimulatedClock,
+        WallClock,
+    )
+    from rfpmt.slow_control.errors import (
+        BusUnavailableError,
+        DeviceRefusedError,
+        DeviceStateError,
+        DeviceValueError,
+        NodeTimeoutError,
+        SafetyLimitError,
+        SetValueLimitError,
+        SlowControlError,
+        SlowControlProtocolError,
+        SlowControlValueError,
+    )
+    from rfpmt.slow_control.hv_client import HvSupplyClient
+    from rfpmt.slow_control.limits import (
+        GAP_TOLERANCE,
+        MCP_CHANNELS,
+        ChannelPath,
+        SafetyLimits,
+        gap_range,
+    )
+    from rfpmt.slow_control.master import SlowControl
+    from rfpmt.slow_control.nodes import (
+        DEVICE_NODE_IDS,
+        SDO_CHANNELS,
+        DeviceNode,
+        SimulatedCrate,
+        eds_path,
+        load_object_dictionary,
+        sdo_channel_cob_ids,
+        simulated_crate,
+    )
+    from rfpmt.slow_control.recording import SlowControlRecorder, TrafficLog, iter_samples
+    from rfpmt.slow_control.status import HvChannelStatus, InterlockStatus, LockStatus
+
+__all__ = [
+    "DEFAULT_CHANNEL",
+    "DEFAULT_HOST",
+    "DEFAULT_PORT",
+    "DEVICE_NODE_IDS",
+    "ENV_SENSORS",
+    "GAP_TOLERANCE",
+    "HV_CHANNELS",
+    "HV_STATUS_BITS",
+    "INTERFACES",
+    "MCP_CHANNELS",
+    "SDO_CHANNELS",
+    "BusUnavailableError",
+    "ChannelPath",
+    "DeviceModel",
+    "DeviceNode",
+    "DeviceRefusedError",
+    "DeviceStateError",
+    "DeviceValueError",
+    "Environment",
+    "EnvironmentClient",
+    "HvChannelStatus",
+    "HvLoad",
+    "HvSupply",
+    "HvSupplyClient",
+    "InterlockStatus",
+    "LockStatus",
+    "NodeClient",
+    "NodeTimeoutError",
+    "RfDriver",
+    "RfDriverClient",
+    "SafetyLimitError",
+    "SafetyLimits",
+    "SetValueLimitError",
+    "SimulatedClock",
+    "SimulatedCrate",
+    "SlowControl",
+    "SlowControlError",
+    "SlowControlProtocolError",
+    "SlowControlRecorder",
+    "SlowControlValueError",
+    "SocketcandBroker",
+    "TrafficLog",
+    "WallClock",
+    "check_loopback",
+    "eds_path",
+    "gap_range",
+    "iter_samples",
+    "load_object_dictionary",
+    "open_bus",
+    "quiet_socketcand_parser",
+    "sdo_channel_cob_ids",
+    "simulated_crate",
+]
+
+#: The modules that define the names of ``__all__``, searched in this order.
+_MODULES = (
+    "errors",
+    "bus",
+    "broker",
+    "devices",
+    "nodes",
+    "limits",
+    "status",
+    "clients",
+    "hv_client",
+    "master",
+    "recording",
+)
+
+
+def __getattr__(name: str) -> Any:  # lazy: start-up time
+    if name in __all__:
+        for module in _MODULES:
+            found = importlib.import_module(f"{__name__}.{module}")
+            if hasattr(found, name):
+                value = getattr(found, name)
+                globals()[name] = value
+                return value
+    msg = f"module {__name__!r} has no attribute {name!r}"
+    raise AttributeError(msg)
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -43,8 +43,8 @@ from collections.abc import Iterator
 from types import TracebackType
 from typing import Final, Self
 
-from rfpmt.firmware_models.errors import FirmwareValueError
 from rfpmt.slow_control.bus import DEFAULT_HOST, check_loopback
+from rfpmt.slow_control.errors import DeviceValueError
 
 logger = logging.getLogger(__name__)
 
@@ -119,7 +119,7 @@ class SocketcandBroker:
     ------
     ConfigError
         If ``host`` is not a loopback address.
-    FirmwareValueError
+    DeviceValueError
         For a limit outside its range.
     """
 
@@ -141,10 +141,10 @@ class SocketcandBroker:
         ):
             if value < low:
                 msg = f"{name}={value!r} must be an integer >= {low}"
-                raise FirmwareValueError(msg)
+                raise DeviceValueError(msg)
         if not send_timeout > 0:
             msg = f"send_timeout={send_timeout!r} s must be > 0"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         self.max_clients = max_clients
         self.queue_size = queue_size
         self.send_timeout = send_timeout

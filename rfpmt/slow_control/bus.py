@@ -18,13 +18,24 @@ Three back-ends are supported:
 from __future__ import annotations
 
 import ipaddress
+import logging
 import socket
 from typing import Final
 
 import can
 
 from rfpmt.core.errors import ConfigError
-from rfpmt.firmware_models.errors import BusUnavailableError
+from rfpmt.slow_control.errors import BusUnavailableError
+
+__all__ = [
+    "DEFAULT_CHANNEL",
+    "DEFAULT_HOST",
+    "DEFAULT_PORT",
+    "INTERFACES",
+    "check_loopback",
+    "open_bus",
+    "quiet_socketcand_parser",
+]
 
 INTERFACES: Final[tuple[str, ...]] = ("virtual", "socketcand", "socketcan")
 DEFAULT_HOST: Final[str] = "127.0.0.1"
@@ -39,6 +50,15 @@ def check_loopback(host: str) -> str:
     ------
     ConfigError
         If ``host`` is not a loopback address.
+
+    Examples
+    --------
+    >>> check_loopback("::1")
+    '::1'
+    >>> check_loopback("192.0.2.7")
+    Traceback (most recent call last):
+    ...
+    rfpmt.core.errors.ConfigError: host='192.0.2.7' is not a loopback address; ...
     """
     if host == "localhost":
         return host
@@ -105,3 +125,26 @@ def open_bus(
         return can.Bus(interface="socketcan", channel=channel)
     msg = f"interface={interface!r} is not supported; use one of {INTERFACES}"
     raise ConfigError(msg)
+
+
+class _DemoteToDebug(logging.Filter):
+    """Turns python-can's "Got incomplete message" warnings into debug records.
+
+    A frame split between two TCP reads is normal on a busy connection; python-can's
+    socketcand bus logs each one as a warning while it waits for the rest.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not record.getMessage().startswith("Got incomplete message"):
+            return True
+        record.levelno, record.levelname = logging.DEBUG, "DEBUG"
+        return _SOCKETCAND_LOGGER.isEnabledFor(logging.DEBUG)  # as if logged at debug
+
+
+_SOCKETCAND_LOGGER: Final = logging.getLogger("can.interfaces.socketcand.socketcand")
+
+
+def quiet_socketcand_parser() -> None:
+    """Log python-can's socketcand "incomplete message" warnings at debug level (idempotent)."""
+    if not any(isinstance(f, _DemoteToDebug) for f in _SOCKETCAND_LOGGER.filters):
+        _SOCKETCAND_LOGGER.addFilter(_DemoteToDebug())

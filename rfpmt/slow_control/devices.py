@@ -28,7 +28,7 @@ from typing import Final, Protocol
 
 from hepunits import degree, hertz, kelvin, microampere, millibar, ms, ohm, s, volt
 
-from rfpmt.firmware_models.errors import DeviceStateError, FirmwareValueError
+from rfpmt.slow_control.errors import DeviceStateError, DeviceValueError, SetValueLimitError
 
 ObjectKey = tuple[int, int]
 EmcyListener = Callable[[int, bytes], None]
@@ -47,23 +47,6 @@ ERROR_CURRENT: Final[int] = 0x02
 ERROR_VOLTAGE: Final[int] = 0x04
 ERROR_TEMPERATURE: Final[int] = 0x08
 ERROR_MANUFACTURER: Final[int] = 0x80
-
-
-class SetValueLimitError(FirmwareValueError):
-    """A value beyond a limit that the device holds (a detector rating), not the EDS range.
-
-    Parameters
-    ----------
-    message : str
-        What was refused, the value and the limit.
-    too_high : bool
-        True if the value is above its limit (CiA 301 abort 0x06090031), False if below
-        (0x06090032).
-    """
-
-    def __init__(self, message: str, *, too_high: bool) -> None:
-        super().__init__(message)
-        self.too_high = too_high
 
 
 class Clock(Protocol):
@@ -96,7 +79,7 @@ class SimulatedClock:
         """Move the clock forward by ``duration`` (ns, >= 0) and return the new time."""
         if not duration >= 0:
             msg = f"duration={duration / ms} ms must be >= 0"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         with self._lock:
             self._time += duration
             return self._time
@@ -458,6 +441,17 @@ class HvSupply(DeviceModel):
         Power-on values ``{(index, subindex): value}`` in EDS units.
     loads : sequence of HvLoad
         Load of each channel.
+
+    Examples
+    --------
+    The ratings of a supply powered on with the EDS defaults (V; V(MCP-out) - V(MCP-in)):
+
+    >>> from rfpmt.slow_control.nodes import device_defaults, load_object_dictionary
+    >>> hv = HvSupply(device_defaults(load_object_dictionary("hv")))
+    >>> [round(hv.read(HV_VOLTAGE_LIMIT, n)) for n in range(1, 5)]
+    [3000, 1500, 3500, 500]
+    >>> round(hv.read(HV_MCP_DIFFERENTIAL, 0))
+    2000
     """
 
     indices = frozenset(
@@ -487,7 +481,7 @@ class HvSupply(DeviceModel):
     ) -> None:
         if len(loads) != len(HV_CHANNELS):
             msg = f"loads must have {len(HV_CHANNELS)} entries (one per channel); got {len(loads)}"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         self._loads = loads
         super().__init__(defaults)
 
@@ -510,12 +504,12 @@ class HvSupply(DeviceModel):
         if channel in HV_CHANNELS:
             return HV_CHANNELS.index(str(channel)) + 1
         msg = f"channel={channel!r} is not an HV channel; use 1-4 or one of {HV_CHANNELS}"
-        raise FirmwareValueError(msg)
+        raise DeviceValueError(msg)
 
     def _channel(self, subindex: int) -> _HvChannel:
         if not 1 <= subindex <= len(self.channels):
             msg = f"HV channel sub-index {subindex} is not in 1..{len(self.channels)}"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         return self.channels[subindex - 1]
 
     @property
@@ -583,7 +577,7 @@ class HvSupply(DeviceModel):
             self._write_rating(ch, index, float(value))
         else:
             msg = f"HV object 0x{index:04X} is not writable"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         if index in HV_SET_POINTS:
             ch.input_error = False
         self._update_status()
@@ -775,7 +769,7 @@ class HvSupply(DeviceModel):
         """Put a fault resistance (hepunits; ``math.inf`` removes it) in parallel with a load."""
         if not resistance > 0:
             msg = f"resistance={resistance / ohm} ohm must be > 0"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         with self.lock:
             self.advance_to(t)
             self.channels[self.channel_number(channel) - 1].leakage = resistance
@@ -913,7 +907,7 @@ class RfDriver(DeviceModel):
             self.on = bool(value)
         else:
             msg = f"RF object 0x{index:04X} is not writable"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
 
     def check(self, index: int, subindex: int, value: Number) -> None:
         del subindex
@@ -1070,7 +1064,7 @@ class Environment(DeviceModel):
         if index == ENV_TEMPERATURE:
             if not 1 <= subindex <= len(ENV_SENSORS):
                 msg = f"temperature sensor sub-index {subindex} is not in 1..{len(ENV_SENSORS)}"
-                raise FirmwareValueError(msg)
+                raise DeviceValueError(msg)
             return (self.temperatures[subindex - 1] - CELSIUS_ZERO) / kelvin
         values: dict[int, Callable[[], Number]] = {
             ENV_PRESSURE: lambda: self.pressure / millibar,
@@ -1094,7 +1088,7 @@ class Environment(DeviceModel):
             return
         else:
             msg = f"environment object 0x{index:04X} is not writable"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         self._check_chain()
 
     def _close_chain(self) -> None:
@@ -1154,7 +1148,7 @@ class Environment(DeviceModel):
         """Let the pressure relax towards ``pressure`` (hepunits) from time ``t`` (ns) on."""
         if not pressure > 0:
             msg = f"pressure={pressure / millibar} mbar must be > 0"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         with self.lock:
             self.advance_to(t)
             self.pressure_target = pressure
@@ -1166,7 +1160,7 @@ class Environment(DeviceModel):
             number = ENV_SENSORS.index(sensor) + 1
         if number is None or not 1 <= number <= len(ENV_SENSORS):
             msg = f"sensor={sensor!r} is not a temperature sensor; use 1-4 or one of {ENV_SENSORS}"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         with self.lock:
             self.advance_to(t)
             self.temperature_targets[number - 1] = temperature

@@ -77,7 +77,6 @@ from canopen.sdo.exceptions import SdoAbortedError
 from canopen.sdo.server import SdoServer
 from hepunits import ms, s
 
-from rfpmt.firmware_models.errors import DeviceStateError, FirmwareValueError
 from rfpmt.slow_control.bus import DEFAULT_CHANNEL, DEFAULT_HOST, DEFAULT_PORT, open_bus
 from rfpmt.slow_control.devices import (
     EMCY_RESET,
@@ -89,10 +88,10 @@ from rfpmt.slow_control.devices import (
     Number,
     ObjectKey,
     RfDriver,
-    SetValueLimitError,
     SimulatedClock,
     WallClock,
 )
+from rfpmt.slow_control.errors import DeviceStateError, DeviceValueError, SetValueLimitError
 
 logger = logging.getLogger(__name__)
 
@@ -162,15 +161,22 @@ def sdo_channel_cob_ids(node_id: int, channel: int) -> tuple[int, int]:
 
     Raises
     ------
-    FirmwareValueError
+    DeviceValueError
         For a node ID outside 1-127 or a channel outside 0 to :data:`SDO_CHANNELS`.
+
+    Examples
+    --------
+    >>> [hex(cob_id) for cob_id in sdo_channel_cob_ids(10, 0)]
+    ['0x60a', '0x58a']
+    >>> [hex(cob_id) for cob_id in sdo_channel_cob_ids(10, 3)]
+    ['0x3060a', '0x3058a']
     """
     if not 1 <= node_id <= 127:
         msg = f"node_id={node_id!r} is not a CANopen node ID; use 1-127"
-        raise FirmwareValueError(msg)
+        raise DeviceValueError(msg)
     if not 0 <= channel <= SDO_CHANNELS:
         msg = f"channel={channel!r} is not an SDO channel; use 0-{SDO_CHANNELS}"
-        raise FirmwareValueError(msg)
+        raise DeviceValueError(msg)
     base = channel << SDO_CHANNEL_SHIFT
     return base | (0x600 + node_id), base | (0x580 + node_id)
 
@@ -180,12 +186,17 @@ def eds_path(device: str) -> Path:
 
     Raises
     ------
-    FirmwareValueError
+    DeviceValueError
         For an unknown device.
+
+    Examples
+    --------
+    >>> eds_path("hv").name
+    'hv.eds'
     """
     if device not in DEVICE_NODE_IDS:
         msg = f"device={device!r} is not known; use one of {sorted(DEVICE_NODE_IDS)}"
-        raise FirmwareValueError(msg)
+        raise DeviceValueError(msg)
     resource = importlib.resources.files("rfpmt.slow_control").joinpath(f"eds/{device}.eds")
     return Path(str(resource))
 
@@ -210,11 +221,11 @@ def eds_limits(device: str) -> dict[ObjectKey, tuple[Number | None, Number | Non
         if low is None and high is None:
             continue
         key = (int(match.group(1), 16), int(match.group(2) or "0", 16))
-        limits[key] = (_number(low), _number(high))
+        limits[key] = (_eds_number(low), _eds_number(high))
     return limits
 
 
-def _number(text: str | None) -> Number | None:
+def _eds_number(text: str | None) -> Number | None:
     if text is None:
         return None
     try:
@@ -311,7 +322,7 @@ def _record(od: canopen.ObjectDictionary, index: int) -> ODRecord | ODArray:
     entry = od[index]
     if not isinstance(entry, ODRecord | ODArray):
         msg = f"object 0x{index:04X} of the EDS is not a record"
-        raise FirmwareValueError(msg)
+        raise DeviceValueError(msg)
     return entry
 
 
@@ -776,12 +787,12 @@ class SimulatedCrate:
 
         Raises
         ------
-        FirmwareValueError
+        DeviceValueError
             If the crate runs on the wall clock.
         """
         if not isinstance(self.clock, SimulatedClock):
             msg = "advance() needs a crate on a SimulatedClock; this one runs on the wall clock"
-            raise FirmwareValueError(msg)
+            raise DeviceValueError(msg)
         self.clock.advance(duration)
         self.update()
 
