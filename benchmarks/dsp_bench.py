@@ -34,22 +34,21 @@ import numba
 import numpy as np
 from hepunits import ns
 
-from rfpmt.dsp import fused, process_waveforms, synthetic
+from rfpmt.dsp import _fused as fused
+from rfpmt.dsp import process_waveforms, synthetic
+from rfpmt.dsp._first_order import shape_strips
+from rfpmt.dsp._views import column, row
 from rfpmt.dsp.analysis import (
     AnalysisParams,
     ChargeSource,
     HitSlots,
     allocate,
     analyse_waveform,
-    basis_prefix,
     borrowed_slots,
     noise_sigma,
 )
 from rfpmt.dsp.chain import load_chain, resolve, stage_sos
-from rfpmt.dsp.first_order import shape_strips
-from rfpmt.dsp.hitfinding import active_words, tile_words
-from rfpmt.dsp.rf_removal import MASK_TILE
-from rfpmt.dsp.views import column, row
+from rfpmt.dsp.hitfinding import active_words
 
 DT = 0.2 * ns
 N_SAMPLES = 1024
@@ -178,16 +177,16 @@ def _analysis_stage(
 
 
 def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
-    """CPU time per sample (s) of each stage of :func:`rfpmt.dsp.fused.fused_chain` over all blocks.
+    """CPU time per sample (s) of each stage of :func:`rfpmt.dsp._fused.fused_chain` over all blocks.
 
-    The default chain in float32 blocks of its ``block`` waveforms (:func:`rfpmt.dsp.fused.block_lanes`); the stages get the inputs they
+    The default chain in float32 blocks of its ``block`` waveforms (:func:`rfpmt.dsp._fused.block_lanes`); the stages get the inputs they
     get inside the kernel (baseline from the pre-trigger stats, RF coefficients zero, which
     costs the same as fitted ones; the tile sums, the shaping and the hit analysis of every
     block run on the transposed and shaped samples of the last block). The RF fit from the
     tile sums (masks, left-out tiles, solves, the second fit) is the whole chain with the fit
     minus the whole chain without it, less the tile sums.
     """
-    work = np.float32
+    precision = np.float32
     chain = load_chain({})
     n, n_samples = raw.shape
     r = resolve(chain, DT, n_samples, (0.0, 4095.0))
@@ -195,31 +194,22 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
     lanes = fused.block_lanes(cascade, chain.block)
     n = n - n % lanes
     q = fused.block_params(r)
-    sos = r.shaping_sos.astype(work)
-    rf_sos = r.rf_sos.astype(work)
-    n_tiles = -(-n_samples // fused.TILE)
-    n_fit_tiles = -(-n_samples // MASK_TILE)
-    cos_w, sin_w = r.cos_t.astype(work), r.sin_t.astype(work)
-    # with a value beyond the record, as fused_chain passes them to the strips
-    cos_ahead, sin_ahead = np.append(cos_w, work(0)), np.append(sin_w, work(0))
+    sos = r.shaping_sos.astype(precision)
+    rf_sos = r.rf_sos.astype(precision)
+    # the work arrays of fused_chain, as it gets them (cos_w and sin_w with a value beyond
+    # the record, read ahead by the strips)
+    work = fused.block_work(raw, lanes, r.cos_t, r.sin_t, rf_sos, sos)
+    cos_w, sin_w = work.cos_w[:n_samples], work.sin_w[:n_samples]
     stats = np.zeros((n, 2))
-    xt = np.zeros((n_samples, lanes), work)
-    yt = np.zeros_like(xt)
+    xt, yt, tile_max = work.xt, work.yt, work.tile_max
     vectors = fused.lanes_of(lanes)
-    tile_sums = np.zeros((4, n_fit_tiles, vectors), work)
-    record_sums = np.zeros((3, vectors))
-    zero = np.zeros(lanes, work)
-    z1 = np.zeros((sos.shape[0], lanes), work)
-    z2 = np.zeros_like(z1)
-    z_rf = np.zeros((0, lanes), work)
-    noise_sums = np.zeros((2, lanes))
+    zero = np.zeros(lanes, precision)
+    noise_sums = work.noise_sums
     s1, s2 = noise_sums
-    tile_max = np.zeros((n_tiles, lanes), work)
     slots, _ = allocate(lanes, r.max_hits)
     n_pre = q.pre_stop - q.pre_start
-    sample_major, padded = fused.transpose_buffers(raw, lanes)
-    extremes = np.zeros((2, lanes))
-    moments = np.zeros((2, lanes))
+    sample_major, padded = work.sample_major, work.padded
+    extremes, moments = work.extremes, work.moments
 
     pre = (q.pre_start, q.pre_stop)
 
@@ -227,14 +217,14 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
         _transpose_stage(raw[:n], lanes, pre, padded, sample_major, extremes, moments, stats)
 
     transpose()  # the pre-trigger stats of every block, and the last block for the other stages
-    level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(work) for w0 in range(0, n, lanes)]
+    level = [(q.sign * stats[w0 : w0 + lanes, 0]).astype(precision) for w0 in range(0, n, lanes)]
     pickup = [np.stack([row, zero, zero]) for row in level]
     bases = [np.pad(row, (0, vectors - lanes))[None, :] for row in level]  # whole lane vectors
 
     def sums() -> None:
         for k in range(len(level)):
             fused.tile_stats(
-                sample_major, lanes, q.sign, bases[k], cos_w, sin_w, tile_sums, record_sums
+                sample_major, lanes, q.sign, bases[k], cos_w, sin_w, work.stats, work.fit.totals
             )
 
     def shaping() -> None:
@@ -246,8 +236,8 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
                     lanes,
                     q.sign,
                     pickup[k],
-                    cos_ahead,
-                    sin_ahead,
+                    work.cos_w,
+                    work.sin_w,
                     cascade,
                     fused.TILE,
                     q.pre_start,
@@ -256,33 +246,12 @@ def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
                     tile_max,
                 )
                 continue
-            fused.shape_block(
-                sample_major,
-                xt,
-                yt,
-                lanes,
-                q.sign,
-                pickup[k],
-                cos_w,
-                sin_w,
-                rf_sos,
-                z_rf,
-                z_rf,
-                sos,
-                z1,
-                z2,
-                q.pre_start,
-                q.pre_stop,
-                s1,
-                s2,
-                tile_max,
-            )
+            fused.shape_block(work._replace(pickup=pickup[k]), lanes, q, rf_sos, sos)
 
     shaping()
     rms = np.sqrt(np.maximum(s2 - s1 * s1 / n_pre, 0.0) / (n_pre - 1))
     arm = np.zeros(lanes)
-    prefix = basis_prefix(r.cos_t, r.sin_t)
-    active = np.zeros((tile_words(n_tiles), lanes), np.uint64)
+    prefix, active = work.prefix, work.active
 
     def hits() -> None:
         for w0 in range(0, n, lanes):

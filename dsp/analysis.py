@@ -17,6 +17,8 @@ from numba.core import types
 from numba.extending import overload
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.dsp._views import row as view_row
+from rfpmt.dsp._views import whole
 from rfpmt.dsp.flags import (
     NO_PULSE,
     NOISE_ZERO,
@@ -27,8 +29,6 @@ from rfpmt.dsp.flags import (
 )
 from rfpmt.dsp.hitfinding import find_hits
 from rfpmt.dsp.timing import cfd_at_peak, peak_value, threshold_crossing, walk_correct
-from rfpmt.dsp.views import row as view_row
-from rfpmt.dsp.views import whole
 
 
 class AnalysisParams(NamedTuple):
@@ -122,7 +122,7 @@ class WaveformStatus(NamedTuple):
 
 @kernel(inline="always")
 def borrowed_slots(slots: HitSlots) -> HitSlots:
-    """``slots`` with borrowed views of its arrays (:func:`rfpmt.dsp.views.whole`), for the
+    """``slots`` with borrowed views of its arrays (:func:`rfpmt.dsp._views.whole`), for the
     loops that pass them to :func:`analyse_waveform` for every waveform."""
     return HitSlots(
         whole(slots.start),

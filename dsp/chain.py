@@ -29,12 +29,12 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.core.errors import UnitError
+from rfpmt.core.typing import FloatArray
 from rfpmt.core.units import parse_quantity
 from rfpmt.dsp.analysis import AnalysisParams
 from rfpmt.dsp.errors import ChainConfigError
 from rfpmt.dsp.rf_removal import rf_basis
 from rfpmt.dsp.shaping import (
-    FloatArray,
     crrc_sos,
     crrc_stages,
     moving_average,
@@ -171,7 +171,7 @@ def default_chain_text() -> str:
 
 @functools.cache
 def _default_tables() -> dict[str, Any]:
-    """The built-in chain parsed, once per process (parsing it took 0.5 ms, most of a
+    """The built-in chain parsed, once per process (parsing costs more than a
     :func:`find_pulses <rfpmt.dsp.pulses.find_pulses>` call on one waveform); callers get
     deep copies (:func:`load_chain`)."""
     return tomllib.loads(default_chain_text())

@@ -1,6 +1,6 @@
 """Waveforms in memory to pulses: :func:`find_pulses` and :func:`process_waveforms`.
 
-The chain runs either fused (:mod:`rfpmt.dsp.fused`, the default for recursive shaping) or
+The chain runs either fused (:mod:`rfpmt.dsp._fused`, the default for recursive shaping) or
 kernel by kernel (the composable tier below: every stage a 2-D kernel in float64, needed for
 the FIR shapers ``moving_average`` and ``trapezoid``). Both fill the same hit slots and give the
 same table.
@@ -19,13 +19,15 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.core.numba_config import kernel
-from rfpmt.dsp import baseline, rf_removal, shaping
+from rfpmt.core.typing import FloatArray
+from rfpmt.dsp._fused import default_threads, run_fused
 from rfpmt.dsp.analysis import HitSlots, WaveformStatus, allocate, analyse_rows
+from rfpmt.dsp.baseline import mean_rms, median_mad
 from rfpmt.dsp.chain import Chain, Resolved, load_chain, resolve, shape_rows
 from rfpmt.dsp.errors import DspTypeError, DspValueError, DspWarning
 from rfpmt.dsp.flags import RF_FIT_FAILED
-from rfpmt.dsp.fused import default_threads, run_fused
-from rfpmt.dsp.shaping import FloatArray
+from rfpmt.dsp.rf_removal import fit_pickup, rf_subtract
+from rfpmt.dsp.shaping import sosfilt
 
 PULSE_DTYPE = np.dtype(
     [
@@ -58,10 +60,9 @@ pickup amplitude (input units), number of hits, status flags."""
 ChainLike = Chain | Mapping[str, Any] | str | os.PathLike[str] | None
 
 FUSED_CHUNK = 8192
-"""Waveforms per pass of the fused kernel in :func:`run_chain`. The hit slots (``max_hits``
-per waveform, 352 bytes at 8) and status arrays of one pass are reused by the next, and only
-the hits found are kept: fresh slots for a batch of 1e5 waveforms were 35 MB of new pages,
-whose faults cost 0.1 to 0.3 ns per sample of system time on a VM (the chain: ~2)."""
+"""Waveforms per pass of the fused kernel in :func:`run_chain`: the hit slots and status
+arrays of one pass are reused by the next, and only the hits found are kept (fresh slots for
+a large batch cost page faults)."""
 
 
 def _saturation_default(dtype: np.dtype[Any]) -> tuple[float, float]:
@@ -100,7 +101,7 @@ def _check_waveforms(waveforms: Any, dt: float) -> npt.NDArray[Any]:
     return np.ascontiguousarray(array)
 
 
-def run_composable(
+def _run_composable(
     raw: npt.NDArray[Any], chain: Chain, resolved: Resolved
 ) -> tuple[HitSlots, WaveformStatus]:
     """Run the chain stage by stage with the composable 2-D kernels (float64).
@@ -115,25 +116,25 @@ def run_composable(
     Returns
     -------
     slots, status
-        As :func:`rfpmt.dsp.fused.run_fused`.
+        As :func:`rfpmt.dsp._fused.run_fused`.
     """
     r = resolved
     x = raw.astype(np.float64) * r.sign
     slots, status = allocate(raw.shape[0], r.max_hits)
-    estimate = baseline.median_mad if r.robust else baseline.mean_rms
+    estimate = median_mad if r.robust else mean_rms
     base, rms = estimate(x, r.pre_start, r.pre_stop)
     coefficients = np.zeros((raw.shape[0], 3))
     if r.rf_fit:
-        coefficients, ok = rf_removal.fit_pickup(
+        coefficients, ok = fit_pickup(
             x, base, rms, r.rf_threshold, r.guard_before, r.guard_after, r.cos_t, r.sin_t
         )
         status.flags[~ok] |= RF_FIT_FAILED
         status.rf_amplitude[:] = np.hypot(coefficients[:, 0], coefficients[:, 1])
-    corrected: FloatArray = rf_removal.rf_subtract(x, base, coefficients, r.cos_t, r.sin_t)
+    corrected: FloatArray = rf_subtract(x, base, coefficients, r.cos_t, r.sin_t)
     if r.rf_sos.shape[0]:
-        corrected = shaping.sosfilt(r.rf_sos, corrected)
+        corrected = sosfilt(r.rf_sos, corrected)
     y = shape_rows(chain, r.dt, corrected)
-    _, rms_shaped = baseline.mean_rms(y, r.pre_start, r.pre_stop)
+    _, rms_shaped = mean_rms(y, r.pre_start, r.pre_stop)
     status.baseline[:] = r.sign * (base + coefficients[:, 2])
     status.rms[:] = rms
     status.rms_shaped[:] = rms_shaped
@@ -202,8 +203,8 @@ def run_chain(
         workers = threads if threads is not None else chain.threads or default_threads()
         pulses, table = _run_fused_chunks(raw, chain, resolved, workers, float(dt))
     else:
-        slots, status = run_composable(raw, chain, resolved)
-        pulses, table = pulse_table(slots, status, float(dt)), status_table(status)
+        slots, status = _run_composable(raw, chain, resolved)
+        pulses, table = _pulse_table(slots, status, float(dt)), _status_table(status)
     silent = 0
     if resolved.analysis.noise_floor == 0.0:
         silent = int(np.count_nonzero(~(table["rms_shaped"] > 0.0)))
@@ -225,8 +226,8 @@ def _run_fused_chunks(
             chunk = WaveformStatus._make(field[: last - first] for field in status)
             out = (slots, chunk)
             run_fused(raw[first:last], resolved, chain.precision, chain.block, workers, out, pool)
-            pulses.append(pulse_table(slots, chunk, dt, first))
-            status_table(chunk, table[first:last], first)
+            pulses.append(_pulse_table(slots, chunk, dt, first))
+            _status_table(chunk, table[first:last], first)
     if not pulses:  # no waveforms, no pass
         return np.empty(0, dtype=PULSE_DTYPE), table
     return (pulses[0] if len(pulses) == 1 else np.concatenate(pulses)), table
@@ -246,24 +247,23 @@ def warn_silent(silent: int, total: int, stacklevel: int) -> None:
         warnings.warn(msg, DspWarning, stacklevel=stacklevel + 1)
 
 
-def pulse_table(
+def _pulse_table(
     slots: HitSlots, status: WaveformStatus, dt: float, first: int = 0
 ) -> npt.NDArray[np.void]:
     """Compact hit slots into a :data:`PULSE_DTYPE` table (times and charges times ``dt``);
     ``first`` is the waveform index of row 0 of ``status``."""
     table = np.empty(int(status.n_hits.sum()), dtype=PULSE_DTYPE)
-    gather_hits(slots, status, dt, first, table)
+    _gather_hits(slots, status, dt, first, table)
     return table
 
 
 @kernel()
-def gather_hits(
+def _gather_hits(
     slots: HitSlots, status: WaveformStatus, dt: float, first: int, table: npt.NDArray[np.void]
 ) -> None:
     """Fill ``table`` (:data:`PULSE_DTYPE`, one row per used slot) from the hit slots, in
-    waveform then slot order, the waveform indices counted from ``first``; compiled, one pass
-    (numpy's masks and fancy indexing of the slot arrays took ~3 % of the whole chain's
-    time)."""
+    waveform then slot order, the waveform indices counted from ``first`` (times and charges
+    times ``dt``); one compiled pass, cheaper than numpy's masks."""
     k = 0
     for i in range(status.n_hits.shape[0]):
         for h in range(status.n_hits[i]):
@@ -275,7 +275,7 @@ def gather_hits(
             k += 1
 
 
-def status_table(
+def _status_table(
     status: WaveformStatus, table: npt.NDArray[np.void] | None = None, first: int = 0
 ) -> npt.NDArray[np.void]:
     """Per-waveform :data:`STATUS_DTYPE` table of ``status``, whose row 0 is waveform

@@ -9,7 +9,7 @@ exponentials), so a CR-RC^n stage on samples 0.2 ns apart has the poles of the a
 A cascade of first-order stages (a CR-RC^n shaper, a pole-zero correction) is also kept as
 its stages, rows ``[b0, b1, a1]`` (:func:`crrc_stages`; :func:`pair_stages` gives its
 sections), which the fused tier runs in strips with its states in registers
-(:mod:`rfpmt.dsp.first_order`).
+(:mod:`rfpmt.dsp._first_order`).
 
 Two memory orders share the same recursion: :func:`sosfilt` runs along each row of a
 ``(n_waveforms, n_samples)`` array (the composable tier); :func:`sosfilt_row` advances a
@@ -21,21 +21,20 @@ fused tier).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.validation import check, integer, positive, quantity
 from rfpmt.dsp.errors import DspValueError
 
-FloatArray = npt.NDArray[np.floating[Any]]
+Floats = TypeVar("Floats", npt.NDArray[np.float32], npt.NDArray[np.float64])
+"""A float32 or float64 array; a kernel's output has the dtype of its input."""
 
-
-def _positive(value: float, name: str) -> None:
-    if not (math.isfinite(value) and value > 0):
-        msg = f"{name}={value!r} must be a positive finite time (ns)"
-        raise DspValueError(msg)
+_TIME = quantity("time", low=0.0, low_open=True, unit="ns")
+"""A time constant or sample spacing: finite and > 0 (ns)."""
 
 
 def crrc_stages(tau_diff: float, tau_int: float, order: int, dt: float) -> npt.NDArray[np.float64]:
@@ -62,14 +61,11 @@ def crrc_stages(tau_diff: float, tau_int: float, order: int, dt: float) -> npt.N
     ndarray, shape (n_stages, 3)
         Rows ``[b0, b1, a1]`` of ``y[k] = b0 x[k] + b1 x[k-1] - a1 y[k-1]``, the CR stage first.
     """
-    _positive(dt, "dt")
-    _positive(tau_int, "tau_int")
-    if not (tau_diff == math.inf or (math.isfinite(tau_diff) and tau_diff > 0)):
-        msg = f"tau_diff={tau_diff!r} must be a positive time (ns) or inf"
-        raise DspValueError(msg)
-    if not 0 <= order <= 8:
-        msg = f"order={order!r} must be an integer from 0 to 8"
-        raise DspValueError(msg)
+    check(dt, "dt", _TIME, error=DspValueError)
+    check(tau_int, "tau_int", _TIME, error=DspValueError)
+    if tau_diff != math.inf:
+        check(tau_diff, "tau_diff", _TIME, error=DspValueError)
+    check(order, "order", integer(0, 8), error=DspValueError)
     stages: list[tuple[float, float, float]] = []
     if tau_diff != math.inf:
         p = math.exp(-dt / tau_diff)
@@ -108,8 +104,8 @@ def pole_zero_sos(tau: float, dt: float) -> npt.NDArray[np.float64]:
     -------
     ndarray, shape (1, 6)
     """
-    _positive(dt, "dt")
-    _positive(tau, "tau")
+    check(dt, "dt", _TIME, error=DspValueError)
+    check(tau, "tau", _TIME, error=DspValueError)
     p = math.exp(-dt / tau)
     return np.array([[1.0, -p, 0.0, 1.0, 0.0, 0.0]])
 
@@ -137,14 +133,12 @@ def notch_sos(frequency: float, quality: float, dt: float) -> npt.NDArray[np.flo
     -------
     ndarray, shape (1, 6)
     """
-    _positive(dt, "dt")
+    check(dt, "dt", _TIME, error=DspValueError)
     nyquist = 0.5 / dt
     if not 0 < frequency < nyquist:
         msg = f"frequency={frequency!r} must lie in (0, {nyquist!r}) (Nyquist, 1/ns)"
         raise DspValueError(msg)
-    if not (math.isfinite(quality) and quality > 0):
-        msg = f"quality={quality!r} must be a positive finite number"
-        raise DspValueError(msg)
+    check(quality, "quality", positive(), error=DspValueError)
     w0 = 2.0 * math.pi * frequency * dt
     gain = 1.0 / (1.0 + math.tan(0.5 * w0 / quality))
     c = math.cos(w0)
@@ -176,7 +170,7 @@ def pair_stages(stages: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
 
 
 @kernel()
-def sosfilt(sos: npt.NDArray[np.float64], x: FloatArray) -> FloatArray:
+def sosfilt(sos: npt.NDArray[np.float64], x: Floats) -> Floats:
     """Filter every row of ``x`` with second-order sections (direct form II transposed).
 
     Parameters
@@ -207,9 +201,7 @@ def sosfilt(sos: npt.NDArray[np.float64], x: FloatArray) -> FloatArray:
 
 
 @kernel(inline="always")  # inlined into the row loop of the fused kernel
-def sosfilt_row(
-    sos: FloatArray, xt: FloatArray, t: int, width: int, z1: FloatArray, z2: FloatArray
-) -> None:
+def sosfilt_row(sos: Floats, xt: Floats, t: int, width: int, z1: Floats, z2: Floats) -> None:
     """Filter row ``t`` of a sample-major block in place: one step of every section.
 
     Called for ``t = 0, 1, ...`` from zero states, it equals :func:`sosfilt` along every
@@ -265,7 +257,7 @@ def sosfilt_row(
 
 
 @kernel()
-def moving_average(x: FloatArray, length: int) -> FloatArray:
+def moving_average(x: Floats, length: int) -> Floats:
     """Causal moving average of ``length`` samples along every row (running sum).
 
     Parameters
@@ -291,7 +283,7 @@ def moving_average(x: FloatArray, length: int) -> FloatArray:
 
 
 @kernel()
-def trapezoid(x: FloatArray, rise: int, flat: int) -> FloatArray:
+def trapezoid(x: Floats, rise: int, flat: int) -> Floats:
     """Trapezoidal filter: mean of the last ``rise`` samples minus the mean of the ``rise``
     samples that end ``flat`` samples earlier, along every row.
 

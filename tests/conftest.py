@@ -1,15 +1,18 @@
-"""Shared fixtures: hypothesis profile, the shared data folder, temporary run folders, and the
-slow-control ones (a quiet canopen logger, a virtual bus of the test's own, the simulated crate)."""
+"""Shared fixtures: hypothesis profile, the shared data folder, temporary run folders, a
+compiled-versus-Python comparison of numba kernels, and the slow-control ones (a quiet canopen
+logger, a virtual bus of the test's own, the simulated crate)."""
 
 from __future__ import annotations
 
+import copy
 import logging
 import os
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
@@ -36,6 +39,53 @@ def tpx3_dir() -> Path:
     if not TPX3_DIR.is_dir():
         pytest.skip(f"real Timepix3 data folder {TPX3_DIR} is absent (set RFPMT_SHARED)")
     return TPX3_DIR
+
+
+def _assert_same(compiled: Any, python: Any, rtol: float, atol: float, where: str) -> None:
+    """Assert that two results (arrays, numbers, tuples of them) are equal or within tolerance."""
+    if isinstance(compiled, tuple):
+        assert isinstance(python, tuple), f"{where}: {type(python).__name__}, not a tuple"
+        assert len(compiled) == len(python), f"{where}: {len(python)} items, not {len(compiled)}"
+        for index, (a, b) in enumerate(zip(compiled, python, strict=True)):
+            _assert_same(a, b, rtol, atol, f"{where}[{index}]")
+    elif compiled is None or isinstance(compiled, str):
+        assert compiled == python, where
+    elif rtol == 0.0 and atol == 0.0:
+        np.testing.assert_array_equal(compiled, python, err_msg=where)
+    else:
+        np.testing.assert_allclose(
+            compiled, python, rtol=rtol, atol=atol, equal_nan=True, err_msg=where
+        )
+
+
+Comparison = Callable[..., tuple[Any, tuple[Any, ...]]]
+
+
+@pytest.fixture(scope="session")
+def compiled_vs_python() -> Comparison:
+    """Run a numba kernel and its pure-Python form (``.py_func``) on the same inputs.
+
+    ``compiled_vs_python(kernel, *args, rtol=0.0, atol=0.0)`` calls ``kernel`` and
+    ``kernel.py_func`` each on its own deep copy of ``args``, asserts that the results and the
+    arguments after the calls (the outputs a kernel writes in place) are equal (NaNs equal
+    NaNs), or within ``rtol`` / ``atol`` where given (the compiled form may contract
+    multiply-adds or reorder sums), and returns the compiled result and the compiled run's
+    arguments, for the test's own assertions.
+    """
+
+    def compare(
+        kernel: Any, *args: Any, rtol: float = 0.0, atol: float = 0.0
+    ) -> tuple[Any, tuple[Any, ...]]:
+        compiled_args = copy.deepcopy(args)
+        python_args = copy.deepcopy(args)
+        compiled = kernel(*compiled_args)
+        python = kernel.py_func(*python_args)
+        name = getattr(kernel, "__name__", repr(kernel))
+        _assert_same(compiled, python, rtol, atol, f"{name}: result")
+        _assert_same(compiled_args, python_args, rtol, atol, f"{name}: arguments after the call")
+        return compiled, compiled_args
+
+    return compare
 
 
 @pytest.fixture

@@ -15,9 +15,9 @@ from hepunits import MHz, ns
 
 from rfpmt.dsp import find_pulses, flags, synthetic
 from rfpmt.dsp import pulses as pulses_module
+from rfpmt.dsp._fused import run_fused
 from rfpmt.dsp.chain import default_chain_text, load_chain, resolve
 from rfpmt.dsp.errors import ChainConfigError, DspTypeError, DspValueError
-from rfpmt.dsp.fused import run_fused
 from rfpmt.dsp.pulses import process_waveforms
 
 DT = 0.2 * ns

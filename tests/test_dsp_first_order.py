@@ -1,4 +1,4 @@
-"""Cascades of first-order stages in strips (:mod:`rfpmt.dsp.first_order`) against scipy."""
+"""Cascades of first-order stages in strips (:mod:`rfpmt.dsp._first_order`) against scipy."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from rfpmt.dsp import first_order, fused, shaping
+from rfpmt.dsp import _first_order as first_order
+from rfpmt.dsp import _fused as fused
+from rfpmt.dsp import shaping
 from rfpmt.dsp.chain import first_order_stages, load_chain, resolve
 from rfpmt.dsp.errors import DspValueError
 
@@ -214,9 +216,10 @@ def test_fused_kernel_refuses_strips_with_a_notch() -> None:
     resolved = resolve(load_chain({"rf": {"method": "notch"}}), DT, 256, (0.0, 4095.0))
     raw = np.full((3, 256), 2000, np.int16)
     slots, status = allocate(3, resolved.max_hits)
-    args = (raw, fused.block_params(resolved), resolved.cos_t, resolved.sin_t)
     sections = (resolved.rf_sos.astype(np.float32), resolved.shaping_sos.astype(np.float32))
+    work = fused.block_work(raw, 8, resolved.cos_t, resolved.sin_t, *sections)
+    q = fused.block_params(resolved)
     with pytest.raises(DspValueError, match="no notch"):
         fused.fused_chain(
-            *args, *sections, resolved.shaping_stages, resolved.analysis, 8, slots, status, 0, 3
+            raw, q, *sections, resolved.shaping_stages, resolved.analysis, work, slots, status, 0, 3
         )

@@ -3,26 +3,22 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numba
 import numpy as np
 import pytest
 from scipy import signal
 
-from rfpmt.dsp import (
-    analysis,
-    baseline,
-    fused,
-    hitfinding,
-    rf_removal,
-    shaping,
-    simd,
-    timing,
-)
+from rfpmt.dsp import _fused as fused
+from rfpmt.dsp import _rf_tiles as rf_tiles
+from rfpmt.dsp import _simd as simd
+from rfpmt.dsp import analysis, baseline, hitfinding, rf_removal, shaping, timing
+from rfpmt.dsp._lanes import LANES
 from rfpmt.dsp.chain import load_chain, resolve
 from rfpmt.dsp.errors import DspValueError
 from rfpmt.dsp.flags import NO_PULSE, SATURATED
-from rfpmt.dsp.lanes import LANES
 
 RNG_SEED = 20261213
 FLOATS = [np.float32, np.float64]
@@ -40,29 +36,31 @@ def _close(a: object, b: object, dtype: type = np.float64) -> None:
 
 class TestBaseline:
     @pytest.mark.parametrize("dtype", [np.int16, *FLOATS])
-    def test_mean_rms_compiled_python_numpy(self, rng: np.random.Generator, dtype: type) -> None:
+    def test_mean_rms_compiled_python_numpy(
+        self, rng: np.random.Generator, dtype: type, compiled_vs_python: Callable[..., Any]
+    ) -> None:
         x = (rng.normal(2000, 5, (6, 300))).astype(dtype)
-        mean, rms = baseline.mean_rms(x, 10, 210)
-        py_mean, py_rms = baseline.mean_rms.py_func(x, 10, 210)
-        _close(mean, py_mean)
-        _close(rms, py_rms)
+        (mean, rms), _ = compiled_vs_python(baseline.mean_rms, x, 10, 210, rtol=1e-12, atol=1e-12)
         _close(mean, x[:, 10:210].astype(float).mean(axis=1))
         _close(rms, x[:, 10:210].astype(float).std(axis=1, ddof=1))
 
-    def test_median_mad_ignores_a_spike(self, rng: np.random.Generator) -> None:
+    def test_median_mad_ignores_a_spike(
+        self, rng: np.random.Generator, compiled_vs_python: Callable[..., Any]
+    ) -> None:
         x = rng.normal(100, 2, (4, 401))
         x[:, 50:60] += 500  # a pulse in the pre-trigger region
-        median, sigma = baseline.median_mad(x, 0, 401)
-        py = baseline.median_mad.py_func(x, 0, 401)
-        _close(median, py[0])
-        _close(sigma, py[1])
+        (median, sigma), _ = compiled_vs_python(
+            baseline.median_mad, x, 0, 401, rtol=1e-12, atol=1e-12
+        )
         np.testing.assert_allclose(median, np.median(x, axis=1))
         # 401 samples: the MAD sigma has ~5 % relative spread; 4 sigma is 20 %
         assert np.all(np.abs(sigma / 2 - 1) < 0.2)
         assert np.all(np.abs(median - 100) < 4 * 2 * 1.25 / math.sqrt(401) + 2 * 10 / 401)
 
     @pytest.mark.parametrize("dtype", [np.float32, np.int16, np.uint16, np.int8])
-    def test_fused_pre_trigger_stats(self, rng: np.random.Generator, dtype: type) -> None:
+    def test_fused_pre_trigger_stats(
+        self, rng: np.random.Generator, dtype: type, compiled_vs_python: Callable[..., Any]
+    ) -> None:
         if dtype is np.float32:
             row = rng.normal(1500, 3, 500).astype(np.float32)
         else:  # ADC codes over the whole range: deviations up to 2^16 - 1, exact integer sums
@@ -71,11 +69,9 @@ class TestBaseline:
             row[0], row[1] = info.min, info.max
         assert fused.narrow_integers(row) == (dtype is not np.float32)
         for start, stop in ((0, 400), (37, 500)):  # from the first sample, and to the last
-            got = fused.pre_trigger_stats(row, start, stop)
-            py = fused.pre_trigger_stats.py_func(row, start, stop)
-            ref = baseline.mean_rms(row[None, :], start, stop)
             # fastmath reorders the float64 sums: agreement to rounding of ~1e-12 per term
-            np.testing.assert_allclose(got, py, rtol=1e-8)
+            got, _ = compiled_vs_python(fused.pre_trigger_stats, row, start, stop, rtol=1e-8)
+            ref = baseline.mean_rms(row[None, :], start, stop)
             np.testing.assert_allclose(got, [ref[0][0], ref[1][0]], rtol=1e-8)
 
 
@@ -116,13 +112,15 @@ class TestShaping:
         np.testing.assert_allclose(np.abs(h) ** 2, [1.0, 0.0, 1.0, 0.5, 0.5], atol=1e-12)
 
     @pytest.mark.parametrize("dtype", FLOATS)
-    def test_sosfilt_against_scipy_and_python(self, rng: np.random.Generator, dtype: type) -> None:
+    def test_sosfilt_against_scipy_and_python(
+        self, rng: np.random.Generator, dtype: type, compiled_vs_python: Callable[..., Any]
+    ) -> None:
         sos = np.concatenate(
             [shaping.crrc_sos(20.0, 0.4, 3, 0.2), shaping.notch_sos(0.61225, 10.0, 0.2)]
         )
         x = rng.normal(0, 1, (3, 400)).astype(dtype)
-        y = shaping.sosfilt(sos, x)
-        _close(y, shaping.sosfilt.py_func(sos, x), dtype)
+        tolerance = 2e-5 if dtype == np.float32 else 1e-12
+        y, _ = compiled_vs_python(shaping.sosfilt, sos, x, rtol=tolerance, atol=tolerance)
         _close(y, signal.sosfilt(sos, x.astype(float), axis=1), dtype)
         b, a = signal.sos2tf(sos)
         _close(y, signal.lfilter(b, a, x.astype(float), axis=1), dtype)
@@ -166,15 +164,15 @@ class TestShaping:
         assert y[0] == 1.0
         np.testing.assert_allclose(y[1:], 0.0, atol=1e-14)
 
-    def test_moving_average_and_trapezoid(self, rng: np.random.Generator) -> None:
+    def test_moving_average_and_trapezoid(
+        self, rng: np.random.Generator, compiled_vs_python: Callable[..., Any]
+    ) -> None:
         x = rng.normal(0, 1, (2, 200))
-        ma = shaping.moving_average(x, 7)
-        _close(ma, shaping.moving_average.py_func(x, 7))
+        ma, _ = compiled_vs_python(shaping.moving_average, x, 7, rtol=1e-12, atol=1e-12)
         _close(ma, np.array([np.convolve(r, np.ones(7) / 7)[:200] for r in x]))
         rise, flat = 5, 3
         kernel = np.concatenate([np.ones(rise), np.zeros(flat), -np.ones(rise)]) / rise
-        tr = shaping.trapezoid(x, rise, flat)
-        _close(tr, shaping.trapezoid.py_func(x, rise, flat))
+        tr, _ = compiled_vs_python(shaping.trapezoid, x, rise, flat, rtol=1e-12, atol=1e-12)
         _close(tr, np.array([np.convolve(r, kernel)[:200] for r in x]))
 
     def test_trapezoid_of_a_step_is_flat_topped(self) -> None:
@@ -194,28 +192,28 @@ class TestShaping:
 
 
 class TestRfRemoval:
-    def test_fit_recovers_pickup_next_to_a_pulse(self, rng: np.random.Generator) -> None:
+    def test_fit_recovers_pickup_next_to_a_pulse(
+        self, rng: np.random.Generator, compiled_vs_python: Callable[..., Any]
+    ) -> None:
         n, m, dt, f = 4, 1024, 0.2, 0.61225
         cos_t, sin_t = rf_removal.rf_basis(m, dt, f)
         a, b, offset = 12.0, -7.0, 3.0
         x = 100.0 + offset + a * cos_t + b * sin_t + rng.normal(0, 1, (n, m))
         x[:, 400:430] += 400.0  # a pulse: must be masked out
         base = np.full(n, 100.0)
-        good = rf_removal.pulse_free_mask(x, base, np.full(n, 40.0), 10, 75)
-        np.testing.assert_array_equal(
-            good, rf_removal.pulse_free_mask.py_func(x, base, np.full(n, 40.0), 10, 75)
-        )
+        good, _ = compiled_vs_python(rf_removal.pulse_free_mask, x, base, np.full(n, 40.0), 10, 75)
         assert not good[:, 384:512].any()
         assert good[:, :384].all()
         assert good[:, 512:].all()
-        coefficients, ok = rf_removal.rf_fit(x, base, good, cos_t, sin_t)
-        py = rf_removal.rf_fit.py_func(x, base, good, cos_t, sin_t)
-        _close(coefficients, py[0])
+        (coefficients, ok), _ = compiled_vs_python(
+            rf_removal.rf_fit, x, base, good, cos_t, sin_t, rtol=1e-12, atol=1e-12
+        )
         assert ok.all()
         # ~900 samples of unit noise: coefficient errors ~ sqrt(2/900) = 0.05; 4 sigma 0.2
         np.testing.assert_allclose(coefficients, [[a, b, offset]] * n, atol=0.2)
-        y = rf_removal.rf_subtract(x, base, coefficients, cos_t, sin_t)
-        _close(y, rf_removal.rf_subtract.py_func(x, base, coefficients, cos_t, sin_t))
+        y, _ = compiled_vs_python(
+            rf_removal.rf_subtract, x, base, coefficients, cos_t, sin_t, rtol=1e-12, atol=1e-12
+        )
         assert abs(y[:, good[0]].std() - 1.0) < 0.05
 
     def test_solve_and_failure(self) -> None:
@@ -226,10 +224,10 @@ class TestRfRemoval:
         tile_abs = np.array([[0, 0, 5.0, 0, 0, 0], [0, 0, 5.0, 0, 0, 0]]).T
         threshold = np.array([1.0, 6.0])
         expected = np.array([[True, False, False, False, False, True], [True] * 6]).T
-        for function in (rf_removal.good_tiles, rf_removal.good_tiles.py_func):
+        for function in (rf_tiles.good_tiles, rf_tiles.good_tiles.py_func):
             good = np.zeros((1, 2), dtype=np.uint64)  # one word of tile bits per lane
             function(np.ascontiguousarray(tile_abs), threshold, 1, 2, good)
-            np.testing.assert_array_equal(rf_removal.unpack_tiles(good, 6), expected)
+            np.testing.assert_array_equal(rf_tiles.unpack_tiles(good, 6), expected)
             assert good[0, 0] == 0b100001
 
     def test_basis_rejects_frequency_above_nyquist(self) -> None:
@@ -415,7 +413,7 @@ class TestAnalysisAndFused:
     def test_fused_chain_compiled_python_and_composable(
         self, rng: np.random.Generator, precision: str
     ) -> None:
-        from rfpmt.dsp.pulses import run_composable
+        from rfpmt.dsp.pulses import _run_composable as run_composable
 
         raw = self._inputs(rng)
         config = {
@@ -428,18 +426,19 @@ class TestAnalysisAndFused:
         q = fused.block_params(resolved)
         work = np.dtype(precision)
         results = []
+        rf_sos = resolved.rf_sos.astype(work)
+        sos = resolved.shaping_sos.astype(work)
         for function in (fused.fused_chain, fused.fused_chain.py_func):
             slots, status = analysis.allocate(raw.shape[0], resolved.max_hits)
+            arrays = fused.block_work(raw, 4, resolved.cos_t, resolved.sin_t, rf_sos, sos)
             function(
                 raw,
                 q,
-                resolved.cos_t,
-                resolved.sin_t,
-                resolved.rf_sos.astype(work),
-                resolved.shaping_sos.astype(work),
+                rf_sos,
+                sos,
                 fused.strips_of(resolved, precision),
                 resolved.analysis,
-                4,
+                arrays,
                 slots,
                 status,
                 0,
@@ -634,7 +633,6 @@ class TestAnalysisAndFused:
         lanes, width = 16, 11  # a whole 8-lane group, a ragged one, unused lanes
         block = rng.integers(1900, 2200, (width, m)).astype(np.int16)
         cos_t, sin_t = np.cos(np.arange(m) * 0.5), np.sin(np.arange(m) * 0.5)
-        cos_w, sin_w = cos_t.astype(np.float32), sin_t.astype(np.float32)
         pickup = np.zeros((3, lanes), np.float32)  # level, cosine and sine amplitudes
         pickup[0, :width] = rng.uniform(-2100, -2000, width)
         pickup[1:, :width] = rng.normal(0, 3, (2, width))
@@ -643,37 +641,19 @@ class TestAnalysisAndFused:
         sos = shaping.crrc_sos(20.0, 0.4, 2, 0.2)
         n_tiles = -(-m // 16)
         outs = []
-        sample_major = np.zeros((m, lanes), block.dtype)
-        sample_major[:, :width] = block.T
+        rf_w, sos_w = rf_sos.astype(np.float32), sos.astype(np.float32)
+        q = fused.BlockParams(-1.0, 4, 36, False, False, 5.0, 0, 0)
         for function in (fused.shape_block, fused.shape_block.py_func):
-            xt = np.full((m, lanes), np.nan, np.float32)
-            yt = np.full((m, lanes), np.nan, np.float32)
-            z_rf = np.full((rf_sos.shape[0], lanes), np.nan, np.float32)
-            z = np.full((sos.shape[0], lanes), np.nan, np.float32)
-            s1 = np.full(lanes, np.nan)
-            s2 = np.full(lanes, np.nan)
-            tiles = np.full((n_tiles, lanes), np.nan, np.float32)
-            function(
-                sample_major,
-                xt,
-                yt,
-                width,
-                -1.0,
-                pickup,
-                cos_w,
-                sin_w,
-                rf_sos.astype(np.float32),
-                z_rf,
-                z_rf.copy(),
-                sos.astype(np.float32),
-                z,
-                z.copy(),
-                4,
-                36,
-                s1,
-                s2,
-                tiles,
-            )
+            work = fused.block_work(block, lanes, cos_t, sin_t, rf_w, sos_w)
+            # rows in xt also without a notch, to see that they are left alone
+            work = work._replace(xt=np.zeros((m, lanes), np.float32))
+            work.sample_major[:m, :width] = block.T
+            work.pickup[:, :lanes] = pickup
+            for name in ("xt", "yt", "z_rf1", "z_rf2", "z1", "z2", "noise_sums", "tile_max"):
+                getattr(work, name).fill(np.nan)  # outputs and states: all written or reset
+            function(work, width, q, rf_w, sos_w)
+            xt, yt, tiles = work.xt, work.yt, work.tile_max
+            s1, s2 = work.noise_sums
             outs.append((xt[:, :width], yt[:, :width], s1[:width], s2[:width], tiles[:, :width]))
         # the compiled form contracts multiply-adds (one rounding less): float32 values that
         # cancel a raw level of ~2048 (an ulp of 2.4e-4) then differ by a few of its ulps
@@ -703,7 +683,9 @@ class TestAnalysisAndFused:
 
 def test_pulse_table_equals_masked_slots(rng: np.random.Generator) -> None:
     # compiled and pure-Python gathering against numpy's masks over the used slots
-    from rfpmt.dsp.pulses import PULSE_DTYPE, gather_hits, pulse_table
+    from rfpmt.dsp.pulses import PULSE_DTYPE
+    from rfpmt.dsp.pulses import _gather_hits as gather_hits
+    from rfpmt.dsp.pulses import _pulse_table as pulse_table
 
     n, max_hits, dt = 50, 4, 0.2
     slots, status = analysis.allocate(n, max_hits)

@@ -1,4 +1,4 @@
-"""The lane vectors of :mod:`rfpmt.dsp.lanes`: compiled against pure Python and numpy."""
+"""The lane vectors of :mod:`rfpmt.dsp._lanes`: compiled against pure Python and numpy."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numba.core.errors import TypingError
 
-from rfpmt.dsp.lanes import LANES, absolute, convert, load, maximum, splat, store
+from rfpmt.dsp._lanes import LANES, absolute, convert, load, maximum, splat, store
 
 SOURCES = [np.int16, np.uint16, np.int32, np.float32, np.float64]
 KINDS = [np.float32, np.float64]
@@ -86,7 +86,7 @@ def test_arithmetic_compiled_equals_numpy(kind: type) -> None:
 
 def test_recursion_in_registers_equals_a_loop() -> None:
     # a one-pole filter along the rows of a sample-major block, states in a vector: the use
-    # the module is for (:func:`rfpmt.dsp.fused.tile_stats`)
+    # the module is for (:func:`rfpmt.dsp._fused.tile_stats`)
     @numba.njit
     def smooth(block: np.ndarray, out: np.ndarray, pole: float) -> None:
         for w0 in range(0, block.shape[1], LANES):

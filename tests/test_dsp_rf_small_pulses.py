@@ -13,7 +13,8 @@ must not.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import numpy as np
 import pytest
@@ -21,7 +22,10 @@ from hepunits import ns
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rfpmt.dsp import baseline, find_pulses, fused, hitfinding, rf_removal, synthetic
+from rfpmt.dsp import _fused as fused
+from rfpmt.dsp import _rf_tiles as rf_tiles
+from rfpmt.dsp import baseline, find_pulses, hitfinding, rf_removal, synthetic
+from rfpmt.dsp import pulses as pulses_module
 from rfpmt.readout.resistive_anode import rc_line_current
 
 DT = 0.2 * ns
@@ -169,14 +173,16 @@ def test_default_chain_keeps_the_far_charge(
         assert abs(m) < 4 * e
         assert abs(m) + 4 * e < 0.015
     # the former one-pass fit in the same chain loses several per cent, > 4 sigma from both
-    monkeypatch.setattr(rf_removal, "fit_pickup", _first_fit_only)
+    monkeypatch.setattr(pulses_module, "fit_pickup", _first_fit_only)  # as the chain calls it
     old, old_error = _chain_charge_error(records, "composable")
     assert old < -4 * old_error
     assert old < mean - 4 * math.hypot(error, old_error)
 
 
 class TestKernels:
-    def test_quiet_tiles_singles_pairs_and_guards(self) -> None:
+    def test_quiet_tiles_singles_pairs_and_guards(
+        self, compiled_vs_python: Callable[..., Any]
+    ) -> None:
         counts = np.full(12, 16.0)
         good = np.ones(12, dtype=bool)
         good[0] = False
@@ -186,8 +192,7 @@ class TestKernels:
         residual = np.array([0, 4, -4, 4, 4, -4, 30.0, -4, 4, 15.0, 15.0, -4])
         noise = math.sqrt(math.pi / 2) * 23.0 / 11
         threshold = 5.0 / noise  # limit of a single tile: |r| / 4 > 5
-        norm = rf_removal.tile_norms(counts)
-        np.testing.assert_array_equal(norm, rf_removal.tile_norms.py_func(counts))
+        norm, _ = compiled_vs_python(rf_tiles.tile_norms, counts)
         np.testing.assert_allclose(norm[0], 0.25, rtol=1e-15)
         np.testing.assert_allclose(norm[1], [1 / math.sqrt(32)] * 11 + [0], rtol=1e-15)
         # tile 6 (30 / 4 = 7.5 > 5) and the pair 9 + 10 (30 / sqrt(32) = 5.3 > 5, singles
@@ -206,13 +211,13 @@ class TestKernels:
         lanes_residual = np.stack([residual, residual, calm, spike], axis=1)
         lanes_good = np.stack([good, few, good, four], axis=1)
         good_words = np.zeros((1, 4), dtype=np.uint64)
-        rf_removal.pack_tiles(lanes_good, good_words)
-        for function in (rf_removal.quiet_tiles, rf_removal.quiet_tiles.py_func):
+        rf_tiles.pack_tiles(lanes_good, good_words)
+        for function in (rf_tiles.quiet_tiles, rf_tiles.quiet_tiles.py_func):
             quiet = np.zeros((1, 4), dtype=np.uint64)
             narrowed = np.zeros(4, dtype=bool)
             function(lanes_residual, norm, good_words, threshold, 1, 0, quiet, narrowed)
             np.testing.assert_array_equal(
-                rf_removal.unpack_tiles(quiet, 12), np.stack([expected, few, good, four], axis=1)
+                rf_tiles.unpack_tiles(quiet, 12), np.stack([expected, few, good, four], axis=1)
             )
             np.testing.assert_array_equal(narrowed, [True, False, False, False])
 
@@ -262,7 +267,7 @@ class TestKernels:
         base = (-block[:, :200].astype(np.float64).mean(axis=1)).astype(dtype)
         cos_t, sin_t = rf_removal.rf_basis(N_SAMPLES, DT, FREQUENCY)
         cos_w, sin_w = cos_t.astype(dtype), sin_t.astype(dtype)
-        basis = fused.tile_basis_sums(cos_t, sin_t, rf_removal.MASK_TILE)
+        basis = fused.tile_basis_sums(cos_t, sin_t, rf_tiles.MASK_TILE)
         n_tiles = basis.shape[1]
         vectors = fused.lanes_of(lanes)  # the columns tile_stats writes
         stats = np.zeros((4, n_tiles, vectors), dtype)
@@ -284,7 +289,7 @@ class TestKernels:
         masks = {}
         for name, mask in (("every", every), ("good", good), ("quiet", quiet)):
             masks[name] = np.zeros((hitfinding.tile_words(n_tiles), lanes), dtype=np.uint64)
-            rf_removal.pack_tiles(mask, masks[name])
+            rf_tiles.pack_tiles(mask, masks[name])
         for function in (fused.drop_tiles, fused.drop_tiles.py_func):
             totals = np.zeros((9, lanes))
             fused.record_sums(basis, record, lanes, totals)
@@ -297,7 +302,7 @@ class TestKernels:
             function(stats, basis, masks["every"], masks["quiet"], lanes, direct)
             np.testing.assert_allclose(sums, direct, rtol=1e-9, atol=1e-6)
             for fits, keep in ((first, good), (second, quiet)):
-                samples = np.repeat(keep.T, rf_removal.MASK_TILE, axis=1)
+                samples = np.repeat(keep.T, rf_tiles.MASK_TILE, axis=1)
                 reference, ok = rf_removal.rf_fit(x, base.astype(np.float64), samples, cos_t, sin_t)
                 assert ok.all()
                 for w, fit in enumerate(fits):
@@ -342,7 +347,7 @@ def _quiet_tiles_reference(
         if good[j]:
             total += z[j]
             used += 1
-    if used < rf_removal.MIN_NOISE_TILES or total == 0.0:
+    if used < rf_tiles.MIN_NOISE_TILES or total == 0.0:
         return quiet, False
     cut = 3.0 * math.sqrt(0.5 * math.pi) * total / used
     total, used = 0.0, 0
@@ -350,7 +355,7 @@ def _quiet_tiles_reference(
         if good[j] and z[j] < cut:
             total += z[j]
             used += 1
-    if used < rf_removal.MIN_NOISE_TILES or total == 0.0:
+    if used < rf_tiles.MIN_NOISE_TILES or total == 0.0:
         return quiet, False
     limit = threshold * math.sqrt(0.5 * math.pi) * total / used
     narrowed = False
@@ -409,22 +414,22 @@ def test_good_tiles_lanes_equal_the_one_waveform_rule(
         axis=1,
     )
     words = hitfinding.tile_words(n_tiles)
-    for function in (rf_removal.good_tiles, rf_removal.good_tiles.py_func):
+    for function in (rf_tiles.good_tiles, rf_tiles.good_tiles.py_func):
         good = np.full((words, lanes), 12345, dtype=np.uint64)  # overwritten
         function(tile_abs, threshold, before, after, good)
-        np.testing.assert_array_equal(rf_removal.unpack_tiles(good, n_tiles), expected)
+        np.testing.assert_array_equal(rf_tiles.unpack_tiles(good, n_tiles), expected)
         # no bits past the last tile
-        assert not (rf_removal.unpack_tiles(good, 64 * words)[n_tiles:]).any()
+        assert not (rf_tiles.unpack_tiles(good, 64 * words)[n_tiles:]).any()
     # the guard step alone, on the packed excursions; packing round trips
     flags = np.zeros((words, lanes), dtype=np.uint64)
-    rf_removal.pack_tiles(tile_abs > threshold, flags)
+    rf_tiles.pack_tiles(tile_abs > threshold, flags)
     np.testing.assert_array_equal(
-        rf_removal.unpack_tiles.py_func(flags, n_tiles), tile_abs > threshold
+        rf_tiles.unpack_tiles.py_func(flags, n_tiles), tile_abs > threshold
     )
-    for function in (rf_removal.guard_words, rf_removal.guard_words.py_func):
+    for function in (rf_tiles.guard_words, rf_tiles.guard_words.py_func):
         clear = np.zeros((words, lanes), dtype=np.uint64)
         function(flags, n_tiles, before, after, clear)
-        np.testing.assert_array_equal(rf_removal.unpack_tiles(clear, n_tiles), expected)
+        np.testing.assert_array_equal(rf_tiles.unpack_tiles(clear, n_tiles), expected)
 
 
 @given(tile_shapes, st.floats(0.5, 8.0), st.integers(1, 16))
@@ -435,7 +440,7 @@ def test_quiet_tiles_lanes_equal_the_one_waveform_rule(
     rng = np.random.default_rng(seed)
     counts = np.full(n_tiles, 16.0)
     counts[-1] = last_count  # a ragged last tile
-    norm = rf_removal.tile_norms(counts)
+    norm = rf_tiles.tile_norms(counts)
     # limits from ~threshold noise RMS of the normalised sums: tile sums of 4 sigma
     residual = 4.0 * _planted_tiles(rng, n_tiles, lanes, 4.0 * threshold)
     # lanes without residual noise: all zero, or zero but for the planted pulses
@@ -452,10 +457,10 @@ def test_quiet_tiles_lanes_equal_the_one_waveform_rule(
     expected = np.stack([quiet for quiet, _ in references], axis=1)
     expected_narrowed = np.array([narrowed for _, narrowed in references])
     good_words = np.zeros((hitfinding.tile_words(n_tiles), lanes), dtype=np.uint64)
-    rf_removal.pack_tiles(good, good_words)
-    for function in (rf_removal.quiet_tiles, rf_removal.quiet_tiles.py_func):
+    rf_tiles.pack_tiles(good, good_words)
+    for function in (rf_tiles.quiet_tiles, rf_tiles.quiet_tiles.py_func):
         quiet = np.zeros_like(good_words)
         narrowed = np.zeros(lanes, dtype=bool)
         function(residual, norm, good_words, threshold, before, after, quiet, narrowed)
-        np.testing.assert_array_equal(rf_removal.unpack_tiles(quiet, n_tiles), expected)
+        np.testing.assert_array_equal(rf_tiles.unpack_tiles(quiet, n_tiles), expected)
         np.testing.assert_array_equal(narrowed, expected_narrowed)

@@ -6,7 +6,7 @@ import numba
 import numpy as np
 import pytest
 
-from rfpmt.dsp import views
+from rfpmt.dsp import _views as views
 
 
 @numba.njit

@@ -3,17 +3,16 @@
 A sample-major block (``(n_samples, lanes)``, one waveform per column) holds the same sample
 of neighbouring waveforms side by side. A :class:`LaneVector` is :data:`LANES` of them (one
 row, ``LANES`` columns; or ``width`` of them, see below) in one LLVM vector value, which LLVM
-keeps in vector registers, so
-sums that run down many rows for a few lanes need no load and store per row: numba's loops
-over the lanes keep such running sums in memory unless their rows are unrolled
-(:func:`rfpmt.dsp.fused.tile_stats`: 0.43 -> 0.34 ns per sample). ``LANES = 16`` float32
+keeps in vector registers, so sums that run down many rows for a few lanes need no load and
+store per row (numba's loops over the lanes keep such running sums in memory;
+:func:`rfpmt.dsp._fused.tile_stats`). ``LANES = 16`` float32
 values are one 64-byte cache line, and two 256-bit registers (AVX2) or one 512-bit register
 (AVX-512).
 
-Recursions that keep many vectors in registers at once (:mod:`rfpmt.dsp.first_order`) take
+Recursions that keep many vectors in registers at once (:mod:`rfpmt.dsp._first_order`) take
 vectors of one register: ``load`` and ``splat`` take an optional ``width`` (a compile-time
 constant), 8 float32 lanes with AVX2, so that all the states of a cascade fit in its 16
-registers (16 lanes spill them: 0.68 against 0.58 ns per sample), 16 with AVX-512.
+registers (16 lanes would spill them), 16 with AVX-512.
 
 The operations: :func:`load` (with conversion from the array's dtype: integers and floats),
 :func:`store`, :func:`splat`, the operators ``+``, ``-``, ``*`` (vector with vector, or with
@@ -164,7 +163,7 @@ def _is_matrix(array: Any, numeric: type | tuple[type, ...]) -> bool:
 # Compiled, every function and operator is typed by a template and lowered straight to LLVM
 # instructions (numba's own builtins are made so): no wrapper function to compile per
 # signature, none to inline in numba's IR at every use (overloads inlined "always" made the
-# cascades of :mod:`rfpmt.dsp.first_order` take twice as long to compile).
+# cascades of :mod:`rfpmt.dsp._first_order` take twice as long to compile).
 
 
 _ANY_ARGUMENTS = types.VarArg(types.Any)  # type: ignore[no-untyped-call]

@@ -6,8 +6,7 @@ decrements it when the view dies, and inside a loop with calls and branches its 
 pruning keeps many of these pairs. Each is an atomic (``lock``-prefixed) instruction, which on
 x86 also waits for the store buffer to drain. :func:`column` and :func:`row` make the same
 views without a reference (a null memory-info pointer, which numba's reference counting
-skips): in the hit analysis of a block, nine views per waveform cost ~120 ns of ~690 ns.
-:func:`whole` does the same for a whole array.
+skips). :func:`whole` does the same for a whole array.
 
 A borrowed view must not outlive its parent: pass it down to callees, never return or store
 it. In pure Python (``NUMBA_DISABLE_JIT=1``, or ``.py_func`` of a caller) both are plain
@@ -40,11 +39,10 @@ def row(parent: npt.NDArray[Any], position: int) -> npt.NDArray[Any]:
 def whole(parent: npt.NDArray[Any]) -> npt.NDArray[Any]:
     """``parent`` itself (compiled: a borrowed view of the whole array, of its type, see the
     module docstring). For the arrays that a block loop passes on to the analysis of every
-    waveform: numba counts a reference to each where it enters the inlined analysis and
-    leaves it again (for the six hit-slot arrays and the basis prefix sums, 97 of 118 ns per
-    waveform with no pulse; the slots borrowed, the whole chain 2.47 -> 2.38 ns per sample).
-    Borrow arguments of the caller, not its local arrays: numba frees a local array after its
-    last use as an owner, the view's uses not counted."""
+    waveform, where numba would count a reference to each as it enters the inlined analysis
+    and leaves it again. Borrow arguments of the caller (or arrays they hold), not its local
+    arrays: numba frees a local array after its last use as an owner, the view's uses not
+    counted."""
     return parent
 
 
@@ -109,10 +107,9 @@ _row_view = _borrowed(0)
 _column_view = _borrowed(1)
 
 
-# not ``inline="always"``: inlined at numba-IR level into the inlined per-waveform analysis of
-# fused_chain, its hits came out with zero times, amplitudes and charges (numba 0.68.1; not a
-# clash of variable names; cause not found; test_fused_chain_compiled_python_and_composable
-# catches it); as a call, LLVM inlines it all the same
+# not ``inline="always"``: inlined at numba-IR level into fused_chain's inlined analysis, its
+# hits came out zero (numba 0.68.1; test_fused_chain_compiled_python_and_composable catches
+# it); as a call, LLVM inlines it all the same
 @overload(column)
 def _column_compiled(parent: Any, position: Any) -> Any:  # noqa: ARG001
     def view(parent: Any, position: Any) -> Any:

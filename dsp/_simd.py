@@ -171,7 +171,7 @@ def _prefetch_row(typingctx: Any, array: Any, i: Any) -> Any:  # noqa: ARG001
 
 
 # not ``inline="always"``: numba-IR inlining into fused_chain's inlined analysis loop zeroed
-# its hits (the trouble of rfpmt.dsp.views.column); as a call, LLVM inlines it all the same
+# its hits (the trouble of rfpmt.dsp._views.column); as a call, LLVM inlines it all the same
 @overload(prefetch_row)
 def _prefetch_row_compiled(array: Any, i: Any) -> Any:  # noqa: ARG001
     def compiled(array: Any, i: Any) -> None:

@@ -8,7 +8,7 @@ of float32, :data:`STRIP`) at a time down all the rows, in direct form I:
 
 * the input of stage ``k`` is the output of stage ``k - 1``, so its one-sample history is that
   stage's state: ``m`` stages keep ``m + 1`` vectors from one sample to the next, all in
-  registers (the row-by-row sections of :func:`rfpmt.dsp.fused.shape_block` load and store
+  registers (the row-by-row sections of :func:`rfpmt.dsp._fused.shape_block` load and store
   every state at every row, and the stores bound them);
 * the gains are folded into the first stage: with ``g = prod(b0)``, ``c = b1 / b0`` and
   ``d = -a1``, stage 0 computes ``u_0[t] = g x[t] + g c_0 x[t-1] + d_0 u_0[t-1]`` and stage
@@ -20,26 +20,14 @@ of float32, :data:`STRIP`) at a time down all the rows, in direct form I:
   computed while the stages run on sample ``t``: it does not depend on them, and it shortens
   the chain of dependent operations of one sample enough for the out-of-order core to overlap
   consecutive samples. The block and the basis therefore hold one row beyond the record
-  (:func:`rfpmt.dsp.fused.transpose_buffers`), read and not used.
+  (:func:`rfpmt.dsp._fused.transpose_buffers`), read and not used.
 
 The same pass takes the maximum of every lane over each tile of rows (for the hit finder's
 skipping of quiet tiles) and the sums of the output and its square over the pre-trigger rows
 (the shaped noise RMS).
 
-Measured on a 2-core Zen-1 VM (AVX2, strips of 8; default chain CR-RC^2 in float32, ns per
-sample): 0.74 for subtraction, shaping, tile maxima and sums against 0.86 for the sections row
-by row (:func:`~rfpmt.dsp.fused.shape_block`); the whole chain 2.60 -> 2.47 (blocks of 64
-waveforms, which the strips allow: 2.53 in blocks of 256). On a Zen-4 VM (AVX-512) strips of
-16 lanes: the shaping alone 0.64 -> 0.34, the whole chain 2.30 -> 2.07. Tried on Zen 1,
-timings of the shaping alone: 16 lanes per strip (the states spill out of the 16 registers:
-0.68 against 0.58);
-the two sections of ``shape_block`` in registers, their kinds (which coefficients are zero)
-tested in the loop (0.87) or fixed at compile time (0.58, but a compiled loop per pair of
-kinds: 11 s of compiling for 9 pairs); every stage a general biquad (0.85); one pass per
-section (0.88); without the input computed one sample ahead (0.74); the recursion term
-last, ``(x + c x1) + d u`` (the chain from input to output twice as long: whole chain
-2.49 -> 2.70); the gain folded into the raw samples, one multiply-add less per sample (2.49,
-but it rounds them: see :func:`_cascade`).
+Faster than the sections row by row (:func:`rfpmt.dsp._fused.shape_block`); the measurements,
+and the variants tried and not kept, are in ``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -50,19 +38,15 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.core.numba_config import kernel, target_has
+from rfpmt.dsp._lanes import convert, load, maximum, splat, store
 from rfpmt.dsp.errors import DspValueError
-from rfpmt.dsp.lanes import convert, load, maximum, splat, store
 
 STRIP = 16 if target_has("avx512f") else 8
 """Lanes per strip of :func:`shape_strips`: one register of float32, 512 bits where numba
 compiles for AVX-512 (32 registers), else 256 bits (AVX2's 16 registers, which 16 lanes would
 overflow). Chosen at import from the CPU features numba compiles for
 (:func:`rfpmt.core.numba_config.target_has`), by which numba's cache also keys the compiled code;
-a compile-time constant of the kernels (the pure-Python forms read it when they run).
-
-Measured, shaping alone of the default CR-RC^2 (ns per sample): on Zen 1 (AVX2), 0.58 with 8
-lanes against 0.68 with 16; on Zen 4 (AVX-512), 0.34 with 16 against 0.64 with 8 (32 lanes:
-0.33, two registers per state)."""
+a compile-time constant of the kernels (the pure-Python forms read it when they run)."""
 
 MAX_STAGES = 4
 """Most stages of a cascade :func:`shape_strips` runs (one compiled loop per count)."""

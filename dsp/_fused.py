@@ -11,25 +11,26 @@ leading-edge time -> amplitude, charge and flags. Per block of ``lanes`` wavefor
 2. for the RF fit, for all lanes of the block at once (:func:`tile_stats`,
    :func:`fit_block`): per-tile sums of the baseline-subtracted samples, of their products
    with the RF basis, and their largest magnitudes, in vectors of 16 lanes held in
-   registers over a tile (:mod:`rfpmt.dsp.lanes`); the tile masks; the sums over the kept
+   registers over a tile (:mod:`rfpmt.dsp._lanes`); the tile masks; the sums over the kept
    tiles (:func:`drop_tiles`); the samples are not read again;
 3. sample-major: corrected and shaped in the working precision (float32 or float64), the
    recursions that are sequential in time side by side for neighbouring waveforms, in SIMD
    code: a cascade of first-order stages (every CR-RC^n shaper, pole-zero corrections) in
    strips of one register of lanes (8 or 16) down all the rows, its states in registers
-   (:func:`rfpmt.dsp.first_order.shape_strips`); other sections, and every chain with a
+   (:func:`rfpmt.dsp._first_order.shape_strips`); other sections, and every chain with a
    notch, row by row with the waveforms inside (:func:`shape_block`);
 4. per waveform: the hit analysis (:func:`rfpmt.dsp.analysis.analyse_waveform`) on the
-   columns of the block (borrowed views, :mod:`rfpmt.dsp.views`), skipping the tiles whose
+   columns of the block (borrowed views, :mod:`rfpmt.dsp._views`), skipping the tiles whose
    maximum is below the arm threshold (their bit masks for all lanes at once,
    :func:`rfpmt.dsp.hitfinding.active_words`); the charges from the raw samples corrected
    in the sums (:class:`rfpmt.dsp.analysis.ChargeSource`), or with a notch from its output.
-   Meanwhile the next block's raw rows are asked into L2 (:func:`rfpmt.dsp.simd.prefetch_row`,
-   one row per waveform analysed), so that its copy in step 1 reads the cache instead of
-   waiting for memory (Zen 4 VM, A/B on 1e5 waveforms: 2.19 -> 1.91 ns per sample).
+   Meanwhile the next block's raw rows are asked into L2 (:func:`rfpmt.dsp._simd.prefetch_row`,
+   one row per waveform analysed), so that its copy in step 1 reads the cache.
 
-The kernel releases the GIL; :func:`run_fused` spreads blocks over threads. Results equal the
-composable chain of :mod:`rfpmt.dsp.pulses` to rounding.
+The work arrays of a block are one :class:`BlockWork` (:func:`block_work`). The kernel
+releases the GIL; :func:`run_fused` spreads blocks over threads. Results equal the composable
+chain of :mod:`rfpmt.dsp.pulses` to rounding. This is the private fast tier; the measurements
+behind its design are in ``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ import math
 import os
 from concurrent.futures import Executor, ThreadPoolExecutor
 from contextlib import nullcontext
-from typing import TYPE_CHECKING, Any, NamedTuple
+from queue import SimpleQueue
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -46,6 +48,11 @@ from numba.core import types
 from numba.extending import overload
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.dsp._first_order import runs_in_strips, shape_strips
+from rfpmt.dsp._lanes import LANES, absolute, convert, load, maximum, splat, store
+from rfpmt.dsp._rf_tiles import MASK_TILE, good_tiles, pack_tiles, quiet_tiles, tile_norms
+from rfpmt.dsp._simd import TILE8, prefetch_row, transpose_tile8
+from rfpmt.dsp._views import column, row, whole
 from rfpmt.dsp.analysis import (
     FROM_X,
     AnalysisParams,
@@ -59,30 +66,16 @@ from rfpmt.dsp.analysis import (
     noise_sigma,
 )
 from rfpmt.dsp.baseline import median_mad
+from rfpmt.dsp.chain import Resolved
 from rfpmt.dsp.errors import DspValueError
-from rfpmt.dsp.first_order import runs_in_strips, shape_strips
 from rfpmt.dsp.flags import RF_FIT_FAILED
 from rfpmt.dsp.hitfinding import WORD, active_words, lowest_bit, tile_words
-from rfpmt.dsp.lanes import LANES, absolute, convert, load, maximum, splat, store
-from rfpmt.dsp.rf_removal import (
-    MASK_TILE,
-    good_tiles,
-    pack_tiles,
-    quiet_tiles,
-    solve_rf,
-    tile_norms,
-)
+from rfpmt.dsp.rf_removal import solve_rf
 from rfpmt.dsp.shaping import sosfilt_row
-from rfpmt.dsp.simd import TILE8, prefetch_row, transpose_tile8
-from rfpmt.dsp.views import column, row
-
-if TYPE_CHECKING:
-    from rfpmt.dsp.chain import Resolved
-
 
 TILE = 16
 """Rows per tile of the per-lane maxima that let the hit finder skip quiet stretches (the RF
-fit's tiles are :data:`~rfpmt.dsp.rf_removal.MASK_TILE` rows)."""
+fit's tiles are :data:`~rfpmt.dsp._rf_tiles.MASK_TILE` rows)."""
 
 
 class BlockParams(NamedTuple):
@@ -132,11 +125,20 @@ def pre_trigger_stats(row: npt.NDArray[Any], start: int, stop: int) -> tuple[flo
     Sums run relative to the first sample of the window (no cancellation for large offsets).
     For integers of up to 16 bits (ADC codes) they are exact int64 sums of the int32
     differences and of their 64-bit products (``|d| < 2^16``: 2^31 squares fit). Else float64
-    sums that ``fastmath`` lets LLVM reorder into SIMD partial sums. Results equal
-    :func:`rfpmt.dsp.baseline.mean_rms` to rounding. The loops index with unsigned integers:
-    with signed ones, LLVM did not vectorise them (a test for a negative index at every
-    sample). Zen 4, 200 int16 samples of a row in L1: 207 ns signed, 84 ns unsigned (float64
-    sums: 91 ns); the whole chain, interleaved runs, 1.59 -> 1.44 ns per sample.
+    sums that ``fastmath`` lets LLVM reorder into SIMD partial sums. The loops index with
+    unsigned integers, which LLVM vectorises (signed ones it did not).
+
+    Parameters
+    ----------
+    row : ndarray, shape (n_samples,)
+        Samples (integers or floats), input units.
+    start, stop : int
+        The window, ``0 <= start``, ``stop - start >= 2``, ``stop <= n_samples`` (not checked).
+
+    Returns
+    -------
+    mean, rms : float
+        Input units; equal to :func:`rfpmt.dsp.baseline.mean_rms` to rounding.
     """
     count = stop - start
     # unsigned indices: no tests for negative ones, which kept LLVM from vectorising
@@ -192,7 +194,7 @@ def tile_basis_sums(
 
 @kernel(inline="always")
 def lanes_of(width: int) -> int:
-    """``width`` rounded up to whole vectors of :data:`~rfpmt.dsp.lanes.LANES` lanes: the
+    """``width`` rounded up to whole vectors of :data:`~rfpmt.dsp._lanes.LANES` lanes: the
     columns of the lane-parallel work arrays (:func:`tile_stats`, :func:`transpose_buffers`)."""
     return -(-width // LANES) * LANES
 
@@ -217,7 +219,7 @@ def tile_stats(
     float64 (the record totals of :func:`record_sums`). The fit over any set of tiles then
     needs only these sums (:func:`drop_tiles`), never the samples again.
 
-    The lanes run in vectors of :data:`~rfpmt.dsp.lanes.LANES` (:mod:`rfpmt.dsp.lanes`):
+    The lanes run in vectors of :data:`~rfpmt.dsp._lanes.LANES` (:mod:`rfpmt.dsp._lanes`):
     the four sums of a vector stay in registers over the rows of a tile, each lane's sums in
     row order (so the results equal a loop over the lanes; ``v cos`` and ``v sin`` are
     multiply-adds). Vectors cover :func:`lanes_of` ``(width)`` lanes, so every array needs
@@ -325,7 +327,7 @@ def drop_tiles(
     few tiles (the pulses and their guards), so starting from the record totals
     (:func:`record_sums`) and taking those out costs less than summing the kept ones; the
     second fit takes out only the tiles that the first one kept. The masks are 64-bit words
-    (:func:`rfpmt.dsp.rf_removal.pack_tiles`): each lane visits only the set bits of
+    (:func:`rfpmt.dsp._rf_tiles.pack_tiles`): each lane visits only the set bits of
     ``kept & ~keep`` (:func:`rfpmt.dsp.hitfinding.lowest_bit`).
 
     Parameters
@@ -380,7 +382,7 @@ def transpose_buffers(
         Transposed block, zeros at first; ``lanes`` rounded up to whole vectors of
         :func:`tile_stats` (a multiple of 8: whole 8 x 8 tiles of the transpose), and one
         row beyond the record, which stays zero (read ahead by
-        :func:`rfpmt.dsp.first_order.shape_strips`).
+        :func:`rfpmt.dsp._first_order.shape_strips`).
     padded : ndarray, shape (lanes, n_samples + one cache line), dtype of ``raw``
         For :func:`copy_rows`: rows of a power-of-two length (1024 int16 = 2 KB) map the same
         sample of every waveform to two L1 sets, so a transpose reading a few samples of all
@@ -429,7 +431,7 @@ def copy_rows(
 def transpose_block(block: npt.NDArray[Any], sample_major: npt.NDArray[Any], width: int) -> None:
     """Transpose the raw ``block`` into ``sample_major[:, :width]``, in tiles of 8 x 8.
 
-    The tiles (:func:`rfpmt.dsp.simd.transpose_tile8`: vector shuffles for 16-bit samples)
+    The tiles (:func:`rfpmt.dsp._simd.transpose_tile8`: vector shuffles for 16-bit samples)
     run over the lanes for every 8 samples; the lanes beyond the last whole 8 and the samples
     beyond the last whole 8 are copied one by one.
 
@@ -455,85 +457,62 @@ def transpose_block(block: npt.NDArray[Any], sample_major: npt.NDArray[Any], wid
 
 @kernel(fastmath={"contract"})
 def shape_block(
-    sample_major: npt.NDArray[Any],
-    xt: npt.NDArray[np.floating[Any]],
-    yt: npt.NDArray[np.floating[Any]],
+    work: BlockWork,
     width: int,
-    sign: float,
-    pickup: npt.NDArray[np.floating[Any]],
-    cos_w: npt.NDArray[np.floating[Any]],
-    sin_w: npt.NDArray[np.floating[Any]],
+    q: BlockParams,
     rf_sos: npt.NDArray[np.floating[Any]],
-    zr1: npt.NDArray[np.floating[Any]],
-    zr2: npt.NDArray[np.floating[Any]],
     sos: npt.NDArray[np.floating[Any]],
-    z1: npt.NDArray[np.floating[Any]],
-    z2: npt.NDArray[np.floating[Any]],
-    pre_start: int,
-    pre_stop: int,
-    s1: npt.NDArray[np.float64],
-    s2: npt.NDArray[np.float64],
-    tile_max: npt.NDArray[np.floating[Any]],
 ) -> None:
-    """Run the sample-major stages on a transposed raw block, row by row.
+    """Run the sample-major stages on the transposed raw block of ``work``, row by row.
 
-    The corrected samples ``sign * sample_major - (level + ca cos + cb sin)``
-    (:func:`subtract_row`) go to ``yt``; with a notch (none with the RF fit) they go to
-    ``xt`` instead, the notch sections ``rf_sos`` run in place on ``xt``, which is then
-    copied to ``yt`` (``xt``, the notched unshaped samples, then gives the charges; without a
-    notch the charges come from the raw samples and ``xt`` is not written). Then the shaping
-    sections ``sos`` run in place on ``yt``.
-    In the same pass, at the end of every tile of :data:`TILE` rows (:func:`tile_end`), takes
-    the maximum of every lane over it into ``tile_max`` (shape
-    ``(ceil(n_samples / TILE), lanes)``), which lets the hit finder skip quiet tiles, and adds
-    the tile's pre-trigger rows of ``yt`` and ``yt^2`` to ``s1``, ``s2``.
+    The corrected samples ``q.sign * work.sample_major - (level + ca cos + cb sin)``
+    (:func:`subtract_row`, ``work.pickup``) go to ``work.yt``; with a notch they go to
+    ``work.xt``, the notch sections ``rf_sos`` run in place there, and the result is copied
+    to ``yt`` (``xt``, the notched unshaped samples, then gives the charges; without a notch
+    ``xt`` has no rows and is not written). Then the shaping sections ``sos`` run in place on
+    ``yt``. In the same pass, at the end of every tile of :data:`TILE` rows
+    (:func:`tile_end`), the maximum of every lane over the tile goes to ``work.tile_max`` and
+    the tile's pre-trigger rows (``q.pre_start:q.pre_stop``) of ``yt`` and ``yt^2`` are added
+    to ``work.noise_sums``.
 
     Parameters
     ----------
-    sample_major : ndarray, shape (>= n_samples, >= width)
-        Raw samples, one waveform per column (:func:`transpose_block`).
-    xt, yt : ndarray, shape (n_samples, lanes)
-        Output blocks: notched unshaped samples (with a notch only) and shaped samples
-        (lanes ``>= width``).
+    work : BlockWork
+        Work arrays (:func:`block_work`): reads ``sample_major``, ``pickup``, ``cos_w`` and
+        ``sin_w``; writes ``xt`` (with a notch), ``yt``, ``noise_sums`` and ``tile_max`` in
+        lanes ``:width``; resets the filter states ``z_rf1``, ``z_rf2``, ``z1``, ``z2``.
     width : int
-        Lanes in use.
-    sign : float
-        Polarity factor.
-    pickup : ndarray, shape (3, lanes)
-        ``level, ca, cb``: baseline plus fitted offset, and the fitted cosine and sine
-        amplitudes (one array: fewer run-time alias checks for the vectoriser).
-    cos_w, sin_w : ndarray, shape (n_samples,)
-        RF basis in the working precision.
-    rf_sos, sos : ndarray, shape (n_sections, 6)
-        Notch sections (may be empty) and shaping sections.
-    zr1, zr2, z1, z2 : ndarray, shape (n_sections, lanes)
-        Filter states (reset here).
-    pre_start, pre_stop : int
-        Pre-trigger rows of the shaped noise sums.
-    s1, s2 : ndarray of float64, shape (lanes,)
-        Output sums.
-    tile_max : ndarray, shape (n_tiles, lanes)
-        Output tile maxima of ``yt``.
+        Lanes in use (``<= work.lanes``).
+    q : BlockParams
+        Polarity and pre-trigger rows.
+    rf_sos, sos : ndarray, shape (n_sections, 6), dtype of ``work.yt``
+        Notch sections (may be empty) and shaping sections; the states of ``work`` have as
+        many rows.
     """
+    xt, yt = work.xt, work.yt
+    zr1, zr2, z1, z2 = work.z_rf1, work.z_rf2, work.z1, work.z2
+    s1, s2 = work.noise_sums[0], work.noise_sums[1]
     zr1[:] = 0.0
     zr2[:] = 0.0
     z1[:] = 0.0
     z2[:] = 0.0
     s1[:] = 0.0
     s2[:] = 0.0
-    sign_w = yt.dtype.type(sign)
+    sign_w = yt.dtype.type(q.sign)
     notch = rf_sos.shape[0] > 0
     for t in range(yt.shape[0]):
+        c = work.cos_w[t]
+        sn = work.sin_w[t]
         if notch:  # xt, the notched samples, gives the charges
-            subtract_row(sample_major, xt, t, width, sign_w, pickup, cos_w[t], sin_w[t])
+            subtract_row(work.sample_major, xt, t, width, sign_w, work.pickup, c, sn)
             sosfilt_row(rf_sos, xt, t, width, zr1, zr2)
             for w in range(width):
                 yt[t, w] = xt[t, w]
         else:  # the charges come from the raw samples: no xt
-            subtract_row(sample_major, yt, t, width, sign_w, pickup, cos_w[t], sin_w[t])
+            subtract_row(work.sample_major, yt, t, width, sign_w, work.pickup, c, sn)
         sosfilt_row(sos, yt, t, width, z1, z2)
         if t % TILE == TILE - 1 or t == yt.shape[0] - 1:  # a tile (or a ragged last one) ends
-            tile_end(yt, t, width, pre_start, pre_stop, s1, s2, tile_max)
+            tile_end(yt, t, width, q.pre_start, q.pre_stop, s1, s2, work.tile_max)
 
 
 @kernel(inline="always")
@@ -683,8 +662,8 @@ def fit_block(
     the tiles away from every excursion, then again without the tiles where the residual's
     tile sums show a small pulse (the rule of :func:`rfpmt.dsp.rf_removal.fit_pickup`).
 
-    The masks (:func:`rfpmt.dsp.rf_removal.good_tiles`,
-    :func:`rfpmt.dsp.rf_removal.quiet_tiles`), the record totals (:func:`record_sums`) and the
+    The masks (:func:`rfpmt.dsp._rf_tiles.good_tiles`,
+    :func:`rfpmt.dsp._rf_tiles.quiet_tiles`), the record totals (:func:`record_sums`) and the
     residual are computed for all lanes at once; the left-out tiles are taken off the totals
     lane by lane (:func:`drop_tiles`), then the 3x3 solves.
 
@@ -700,7 +679,7 @@ def fit_block(
     basis : ndarray of float64, shape (6, n_tiles)
         Basis sums per tile (:func:`tile_basis_sums`).
     norm : ndarray of float64, shape (2, n_tiles)
-        Normalisations of the tile sums (:func:`rfpmt.dsp.rf_removal.tile_norms`).
+        Normalisations of the tile sums (:func:`rfpmt.dsp._rf_tiles.tile_norms`).
     f : FitScratch
         Work arrays; ``f.coefficients`` and ``f.ok`` are the result for lanes ``:width``.
     """
@@ -737,45 +716,179 @@ def fit_block(
             f.coefficients[2, w] = c
 
 
+class BlockWork(NamedTuple):
+    """The work arrays of :func:`fused_chain` for blocks of up to ``lanes`` waveforms.
+
+    Built once by :func:`block_work` and reused block after block; one per thread. Lanes
+    ``lanes_of(lanes)`` wide where the lane vectors or strips run, ``lanes`` else; ``work``
+    below is the working precision (the dtype of the shaping sections).
+    """
+
+    lanes: int
+    """Waveforms per block."""
+    sample_major: npt.NDArray[Any]
+    """``(n_samples + 1, lanes_of(lanes))``, dtype of the raw samples: the transposed block
+    (:func:`transpose_buffers`)."""
+    padded: npt.NDArray[Any]
+    """``(lanes, n_samples + one cache line)``, dtype of the raw samples (:func:`copy_rows`)."""
+    xt: npt.NDArray[np.floating[Any]]
+    """``(n_samples, lanes_of(lanes))`` with a notch, else no rows, ``work``: notched
+    unshaped samples."""
+    yt: npt.NDArray[np.floating[Any]]
+    """``(n_samples, lanes_of(lanes))``, ``work``: shaped samples."""
+    z_rf1: npt.NDArray[np.floating[Any]]
+    """``(n_rf_sections, lanes)``, ``work``: notch states."""
+    z_rf2: npt.NDArray[np.floating[Any]]
+    """``(n_rf_sections, lanes)``, ``work``: notch states."""
+    z1: npt.NDArray[np.floating[Any]]
+    """``(n_sections, lanes)``, ``work``: shaping states."""
+    z2: npt.NDArray[np.floating[Any]]
+    """``(n_sections, lanes)``, ``work``: shaping states."""
+    moments: npt.NDArray[np.float64]
+    """``(2, lanes)``: pre-trigger mean (or median) and RMS (input units)."""
+    base: npt.NDArray[np.floating[Any]]
+    """``(1, lanes_of(lanes))``, ``work``: baseline after the sign flip."""
+    model: npt.NDArray[np.float64]
+    """``(3, lanes)``: level, cosine and sine amplitudes of the correction (input units)."""
+    pickup: npt.NDArray[np.floating[Any]]
+    """``(3, lanes_of(lanes))``, ``work``: ``model`` in the working precision."""
+    noise_sums: npt.NDArray[np.float64]
+    """``(2, lanes_of(lanes))``: sums of the shaped pre-trigger samples and their squares."""
+    tile_max: npt.NDArray[np.floating[Any]]
+    """``(ceil(n_samples / TILE), lanes_of(lanes))``, ``work``: shaped maximum per tile."""
+    arm: npt.NDArray[np.float64]
+    """``(lanes,)``: arm thresholds (input units)."""
+    active: npt.NDArray[np.uint64]
+    """``(tile_words(n_tiles), lanes)``: tiles with a maximum above the arm threshold."""
+    shaped: npt.NDArray[np.float64]
+    """``(lanes,)``: shaped noise RMS."""
+    extremes: npt.NDArray[np.float64]
+    """``(2, lanes)``: smallest and largest raw sample of each waveform."""
+    cos_w: npt.NDArray[np.floating[Any]]
+    """``(n_samples + 1,)``, ``work``: RF basis, and one zero beyond the record (read ahead
+    by the strips)."""
+    sin_w: npt.NDArray[np.floating[Any]]
+    """``(n_samples + 1,)``, ``work``: RF basis, and one zero beyond the record."""
+    stats: npt.NDArray[np.floating[Any]]
+    """``(4, n_fit_tiles, lanes_of(lanes))``, dtype of ``sign * raw - base``: tile sums of
+    the RF fit (:func:`tile_stats`)."""
+    basis: npt.NDArray[np.float64]
+    """``(6, n_fit_tiles)``: basis sums per fit tile (:func:`tile_basis_sums`)."""
+    norm: npt.NDArray[np.float64]
+    """``(2, n_fit_tiles)``: normalisations of the tile sums
+    (:func:`~rfpmt.dsp._rf_tiles.tile_norms`)."""
+    prefix: npt.NDArray[np.float64]
+    """Prefix sums of the basis (:func:`~rfpmt.dsp.analysis.basis_prefix`)."""
+    fit: FitScratch
+    """Work arrays of the RF fit (:func:`fit_block`)."""
+
+
 @kernel()
-def fused_chain(
+def block_work(
     raw: npt.NDArray[Any],
-    q: BlockParams,
+    lanes: int,
     cos_t: npt.NDArray[np.float64],
     sin_t: npt.NDArray[np.float64],
     rf_sos: npt.NDArray[np.floating[Any]],
     sos: npt.NDArray[np.floating[Any]],
+) -> BlockWork:
+    """Allocate the :class:`BlockWork` of :func:`fused_chain` for blocks of ``raw``.
+
+    Parameters
+    ----------
+    raw : ndarray, shape (n_waveforms, n_samples)
+        Raw waveforms (their dtype and record length; the samples are not read).
+    lanes : int
+        Waveforms per block (>= 1).
+    cos_t, sin_t : ndarray of float64, shape (n_samples,)
+        RF basis (zeros without an RF fit).
+    rf_sos, sos : ndarray of float32 or float64, shape (n_sections, 6)
+        Notch sections (may be empty) and shaping sections; their dtype is the working
+        precision.
+
+    Returns
+    -------
+    BlockWork
+    """
+    n_samples = raw.shape[1]
+    notch = rf_sos.shape[0] > 0
+    wide = lanes_of(lanes)
+    dtype = sos.dtype
+    n_tiles = -(-n_samples // TILE)  # of the hit finder
+    n_fit_tiles = -(-n_samples // MASK_TILE)  # of the RF fit
+    basis = tile_basis_sums(cos_t, sin_t, MASK_TILE)
+    cos_w = np.zeros(n_samples + 1, dtype=dtype)
+    sin_w = np.zeros(n_samples + 1, dtype=dtype)
+    cos_w[:n_samples] = cos_t
+    sin_w[:n_samples] = sin_t
+    sample_major, padded = transpose_buffers(raw, lanes)
+    return BlockWork(
+        lanes,
+        sample_major,
+        padded,
+        np.empty((n_samples if notch else 0, wide), dtype=dtype),
+        np.empty((n_samples, wide), dtype=dtype),
+        np.zeros((rf_sos.shape[0], lanes), dtype=dtype),
+        np.zeros((rf_sos.shape[0], lanes), dtype=dtype),
+        np.zeros((sos.shape[0], lanes), dtype=dtype),
+        np.zeros((sos.shape[0], lanes), dtype=dtype),
+        np.zeros((2, lanes)),
+        np.zeros((1, wide), dtype=dtype),
+        np.zeros((3, lanes)),
+        np.zeros((3, wide), dtype=dtype),
+        np.zeros((2, wide)),
+        np.zeros((n_tiles, wide), dtype=dtype),
+        np.zeros(lanes),
+        np.zeros((tile_words(n_tiles), lanes), dtype=np.uint64),
+        np.zeros(lanes),
+        np.zeros((2, lanes)),
+        cos_w,
+        sin_w,
+        # the dtype of sign * raw - base (float64 for samples wider than 16 bits)
+        np.zeros((4, n_fit_tiles, wide), dtype=(sample_major[0, :1] * cos_w[:1]).dtype),
+        basis,
+        tile_norms(basis[5]),
+        basis_prefix(cos_t, sin_t),
+        fit_scratch(n_fit_tiles, lanes),
+    )
+
+
+@kernel()
+def fused_chain(
+    raw: npt.NDArray[Any],
+    q: BlockParams,
+    rf_sos: npt.NDArray[np.floating[Any]],
+    sos: npt.NDArray[np.floating[Any]],
     stages: npt.NDArray[np.float64],
     p: AnalysisParams,
-    lanes: int,
+    work: BlockWork,
     slots: HitSlots,
     status: WaveformStatus,
     first: int,
     last: int,
 ) -> None:
-    """Run the standard chain on waveforms ``first:last`` of ``raw``.
+    """Run the standard chain on waveforms ``first:last`` of ``raw``, ``work.lanes`` at a time.
 
     Parameters
     ----------
     raw : ndarray, shape (n_waveforms, n_samples)
         Raw waveforms (int16, float32, float64, ...), input units.
     q : BlockParams
-    cos_t, sin_t : ndarray of float64, shape (n_samples,)
-        RF basis (unused unless ``q.rf_fit``).
     rf_sos, sos : ndarray of float32 or float64, shape (n_sections, 6)
         Notch sections (may be empty) and shaping sections; their dtype is the working
         precision.
     stages : ndarray of float64, shape (n_stages, 3)
         The shaping as first-order stages, run in strips
-        (:func:`rfpmt.dsp.first_order.shape_strips`; without a notch only, see
+        (:func:`rfpmt.dsp._first_order.shape_strips`; without a notch only, see
         :func:`strips_of`); no rows: the sections ``sos``, row by row (:func:`shape_block`).
     p : AnalysisParams
-    lanes : int
-        Waveforms per block (>= 1).
+    work : BlockWork
+        Work arrays (:func:`block_work` of ``raw``, the RF basis and these sections);
+        overwritten.
     slots : HitSlots
         Output rows ``first:last`` (times in samples, charges in input units times samples).
     status : WaveformStatus
-        Output rows ``first:last``.
+        Output rows ``first:last``; the flags are or-ed in.
     first, last : int
         Waveform range.
 
@@ -785,57 +898,30 @@ def fused_chain(
         Both notch sections and stages.
     """
     n_samples = raw.shape[1]
+    lanes = work.lanes
     notch = rf_sos.shape[0] > 0  # the notched samples xt give the charges; else the raw ones
     strips = stages.shape[0] > 0
     if notch and strips:
         msg = "fused_chain: the strips have no notch; with one, give no stages (strips_of)"
         raise DspValueError(msg)
-    # the work blocks in the working precision, whole lane vectors wide (the strips)
-    yt = np.empty((n_samples, lanes_of(lanes)), dtype=sos.dtype)
-    xt = np.empty((n_samples if notch else 0, lanes_of(lanes)), dtype=sos.dtype)
-    work = yt.dtype.type
-    z_rf1 = np.zeros((rf_sos.shape[0], lanes), dtype=yt.dtype)
-    z_rf2 = np.zeros((rf_sos.shape[0], lanes), dtype=yt.dtype)
-    z1 = np.zeros((sos.shape[0], lanes), dtype=yt.dtype)
-    z2 = np.zeros((sos.shape[0], lanes), dtype=yt.dtype)
-    n_tiles = -(-n_samples // TILE)  # of the hit finder
-    n_fit_tiles = -(-n_samples // MASK_TILE)  # of the RF fit
-    basis = tile_basis_sums(cos_t, sin_t, MASK_TILE)
-    norm = tile_norms(basis[5])
-    scratch = fit_scratch(n_fit_tiles, lanes)
-    moments = np.zeros((2, lanes))  # mean (or median) and RMS of the pre-trigger samples
+    wt = work.yt.dtype.type
+    sample_major, padded = work.sample_major, work.padded
+    xt, yt = work.xt, work.yt
+    moments, base, model, pickup = work.moments, work.base, work.model, work.pickup
     centre = moments[0]
     spread = moments[1]
+    s1 = work.noise_sums[0]
+    s2 = work.noise_sums[1]
+    arm, active, shaped, extremes = work.arm, work.active, work.shaped, work.extremes
+    stats, scratch = work.stats, work.fit
+    cos_w, sin_w = work.cos_w, work.sin_w
     pre = (q.pre_start, q.pre_stop)
-    base = np.zeros((1, lanes_of(lanes)), dtype=yt.dtype)
-    model = np.zeros((3, lanes))  # level, cosine and sine amplitudes (the RF fit's)
-    # the same in the working precision
-    pickup = np.zeros((3, lanes_of(lanes)), dtype=yt.dtype)
-    noise_sums = np.zeros((2, lanes_of(lanes)))  # of the shaped pre-trigger rows and squares
-    s1 = noise_sums[0]
-    s2 = noise_sums[1]
-    tile_max = np.zeros((n_tiles, lanes_of(lanes)), dtype=yt.dtype)
-    arm = np.zeros(lanes)
-    active = np.zeros((tile_words(n_tiles), lanes), dtype=np.uint64)
-    shaped = np.zeros(lanes)
-    extremes = np.zeros((2, lanes))  # smallest and largest raw sample of each waveform
-    # the basis in the working precision, and one zero beyond the record (read ahead by
-    # the strips)
-    cos_w = np.zeros(n_samples + 1, dtype=yt.dtype)
-    sin_w = np.zeros(n_samples + 1, dtype=yt.dtype)
-    cos_w[:n_samples] = cos_t
-    sin_w[:n_samples] = sin_t
-    sample_major, padded = transpose_buffers(raw, lanes)
-    # the tile sums in the dtype of sign * raw - base (float64 for samples wider than 16 bits)
-    stats = np.zeros(
-        (4, n_fit_tiles, lanes_of(lanes)), dtype=(sample_major[0, :1] * cos_w[:1]).dtype
-    )
     n_pre = q.pre_stop - q.pre_start
-    prefix = basis_prefix(cos_t, sin_t)
     # the output arrays that every waveform's analysis takes, as borrowed views: no reference
     # counts where each enters and leaves the inlined analysis (the arguments outlive the
-    # views; a local array such as ``prefix`` would be freed after its last use as an owner)
+    # views)
     hit_slots = borrowed_slots(slots)
+    prefix = whole(work.prefix)
     for w0 in range(first, last, lanes):
         width = min(lanes, last - w0)
         block = raw[w0 : w0 + width]
@@ -846,7 +932,7 @@ def fused_chain(
             centre[:width] = median
             spread[:width] = sigma
         for w in range(width):
-            base[0, w] = work(q.sign * centre[w])  # the baseline as the block stores it
+            base[0, w] = wt(q.sign * centre[w])  # the baseline as the block stores it
         transpose_block(padded[:width, :n_samples], sample_major, width)
         if q.rf_fit:
             tile_stats(
@@ -859,7 +945,7 @@ def fused_chain(
                 stats,
                 scratch.totals,
             )
-            fit_block(stats, width, q, spread, basis, norm, scratch)
+            fit_block(stats, width, q, spread, work.basis, work.norm, scratch)
         for w in range(width):
             i = w0 + w
             offset = 0.0
@@ -895,36 +981,16 @@ def fused_chain(
                 TILE,
                 q.pre_start,
                 q.pre_stop,
-                noise_sums,
-                tile_max,
+                work.noise_sums,
+                work.tile_max,
             )
         else:
-            shape_block(
-                sample_major,
-                xt,
-                yt,
-                width,
-                q.sign,
-                pickup,
-                cos_w[:n_samples],
-                sin_w[:n_samples],
-                rf_sos,
-                z_rf1,
-                z_rf2,
-                sos,
-                z1,
-                z2,
-                q.pre_start,
-                q.pre_stop,
-                s1,
-                s2,
-                tile_max,
-            )
+            shape_block(work, width, q, rf_sos, sos)
         for w in range(width):
             mean = s1[w] / n_pre
             shaped[w] = math.sqrt(max(s2[w] - s1[w] * mean, 0.0) / (n_pre - 1))
             arm[w] = p.arm * noise_sigma(shaped[w], p)  # the threshold of analyse_waveform
-        active_words(tile_max, arm, width, active)
+        active_words(work.tile_max, arm, width, active)
         for w in range(width):
             i = w0 + w
             if i + lanes < last:  # the next block's row, from memory while this one is analysed
@@ -967,10 +1033,9 @@ def block_params(resolved: Resolved) -> BlockParams:
 def strips_of(resolved: Resolved, precision: str) -> npt.NDArray[np.float64]:
     """The first-order stages that :func:`fused_chain` runs in strips for a resolved chain.
 
-    Its shaping stages where :func:`rfpmt.dsp.first_order.runs_in_strips`, in float32, and
+    Its shaping stages where :func:`rfpmt.dsp._first_order.runs_in_strips`, in float32, and
     without a notch (whose unshaped output gives the charges); else none (the sections row by
-    row, :func:`shape_block`). In float64 a strip's states take two registers each and spill:
-    4.03 against 3.95 ns per sample for the whole chain row by row.
+    row, :func:`shape_block`). In float64 a strip's states take two registers each and spill.
 
     Parameters
     ----------
@@ -989,21 +1054,15 @@ def strips_of(resolved: Resolved, precision: str) -> npt.NDArray[np.float64]:
 
 
 STRIP_BLOCK = 64
-"""Waveforms per block for ``block = 0`` where the shaping runs in strips (whole chain 2.46
-ns per sample against 2.48 for 128 and 2.53 for 256 waveforms)."""
+"""Waveforms per block for ``block = 0`` where the shaping runs in strips."""
 
 ROW_BLOCK = 256
-"""Waveforms per block for ``block = 0`` where the sections run row by row: fewer lanes pay
-the per-row loop overhead of :func:`shape_block` more often (2.60 ns per sample against 2.66
-for 128 and 2.83 for 64 waveforms)."""
+"""Waveforms per block for ``block = 0`` where the sections run row by row (fewer lanes pay
+the per-row loop overhead of :func:`shape_block` more often)."""
 
 PIECES = 4
 """Pieces of a batch per thread in :func:`run_fused`: a thread that finishes early takes the
-next piece, so a core slowed by another process does not hold the others back at the end of
-the batch, as equal halves would (two single-thread processes side by side on the 2-vCPU VM:
-1.32 and 1.71 ns/sample). Each piece is a call with its own set-up (~50 us). 2 threads, 1e5
-waveforms, in one process, 20 interleaved rounds: 1, 2 and 4 pieces per thread gave medians of
-1.43, 1.48 and 1.44 ns/sample, the same within the VM's noise."""
+next piece, so that a core slowed by another process does not hold the others back."""
 
 
 def block_lanes(stages: npt.NDArray[np.float64], block: int) -> int:
@@ -1033,6 +1092,9 @@ def run_fused(
 ) -> tuple[HitSlots, WaveformStatus]:
     """Run :func:`fused_chain` on every waveform, blocks spread over ``threads`` threads.
 
+    The work arrays are built once for the call, one :class:`BlockWork` per thread, and
+    passed from piece to piece.
+
     Parameters
     ----------
     raw : ndarray, shape (n_waveforms, n_samples)
@@ -1057,7 +1119,7 @@ def run_fused(
     slots, status
         Hit slots (times in samples) and per-waveform status.
     """
-    work = np.dtype(precision)
+    dtype = np.dtype(precision)
     n_waveforms = raw.shape[0]
     if out is None:
         slots, status = allocate(n_waveforms, resolved.max_hits)
@@ -1067,8 +1129,8 @@ def run_fused(
     if n_waveforms == 0:
         return slots, status
     q = block_params(resolved)
-    rf_sos = resolved.rf_sos.astype(work)
-    sos = resolved.shaping_sos.astype(work)
+    rf_sos = resolved.rf_sos.astype(dtype)
+    sos = resolved.shaping_sos.astype(dtype)
     stages = strips_of(resolved, precision)
     lanes = block_lanes(stages, lanes)
     n_blocks = -(-n_waveforms // lanes)
@@ -1076,24 +1138,20 @@ def run_fused(
     # whole blocks; with threads, PIECES per thread, each taken by the next free thread
     pieces = 1 if threads == 1 else min(n_blocks, threads * PIECES)
     per_piece = -(-n_blocks // pieces) * lanes
+    # one set of work arrays per thread, taken by a piece and given back when it is done
+    free: SimpleQueue[BlockWork] = SimpleQueue()
+    for _ in range(threads):
+        free.put(block_work(raw, lanes, resolved.cos_t, resolved.sin_t, rf_sos, sos))
 
     def task(first: int) -> None:
         last = min(first + per_piece, n_waveforms)
-        fused_chain(
-            raw,
-            q,
-            resolved.cos_t,
-            resolved.sin_t,
-            rf_sos,
-            sos,
-            stages,
-            resolved.analysis,
-            lanes,
-            slots,
-            status,
-            first,
-            last,
-        )
+        work = free.get()
+        try:
+            fused_chain(
+                raw, q, rf_sos, sos, stages, resolved.analysis, work, slots, status, first, last
+            )
+        finally:
+            free.put(work)
 
     starts = range(0, n_waveforms, per_piece)
     if threads == 1:
