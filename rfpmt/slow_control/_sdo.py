@@ -22,6 +22,8 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 from rfpmt.slow_control.errors import SlowControlProtocolError
 from rfpmt.slow_control.nodes import sdo_channel_cob_ids
 
+__all__ = ["StrictRemoteNode", "StrictSdoClient", "TappedNetwork"]
+
 logger = logging.getLogger(__name__)
 
 

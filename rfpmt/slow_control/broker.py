@@ -46,6 +46,8 @@ from typing import Final, Self
 from rfpmt.slow_control.bus import DEFAULT_HOST, check_loopback
 from rfpmt.slow_control.errors import DeviceValueError
 
+__all__ = ["HANDSHAKE_HOLD_OFF", "SocketcandBroker"]
+
 logger = logging.getLogger(__name__)
 
 _SEND = re.compile(r"^< send ([0-9A-Fa-f]{1,8}) ([0-9A-Fa-f]) ((?:[0-9A-Fa-f]{1,2} )*) ?>$")
@@ -121,6 +123,22 @@ class SocketcandBroker:
         If ``host`` is not a loopback address.
     DeviceValueError
         For a limit outside its range.
+
+    Examples
+    --------
+    Two python-can clients on one bus of a broker at a free loopback port:
+
+    >>> import can
+    >>> from rfpmt.slow_control.bus import open_bus
+    >>> with SocketcandBroker() as broker:
+    ...     sender = open_bus("socketcand", "can0", port=broker.port)
+    ...     receiver = open_bus("socketcand", "can0", port=broker.port)
+    ...     sender.send(can.Message(arbitration_id=0x123, data=b"hi", is_extended_id=False))
+    ...     frame = receiver.recv(timeout=2.0)
+    ...     sender.shutdown()
+    ...     receiver.shutdown()
+    >>> hex(frame.arbitration_id), bytes(frame.data)
+    ('0x123', b'hi')
     """
 
     def __init__(

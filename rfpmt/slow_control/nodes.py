@@ -93,6 +93,43 @@ from rfpmt.slow_control.devices import (
 )
 from rfpmt.slow_control.errors import DeviceStateError, DeviceValueError, SetValueLimitError
 
+__all__ = [
+    "ABORT_BLOCK_SIZE",
+    "ABORT_COMMAND",
+    "ABORT_LENGTH",
+    "ABORT_NO_DATA",
+    "ABORT_RANGE",
+    "ABORT_READ_ONLY",
+    "ABORT_SEQUENCE",
+    "ABORT_STATE",
+    "ABORT_SUBINDEX",
+    "ABORT_TOO_HIGH",
+    "ABORT_TOO_LOW",
+    "COB_ID_EXTENDED",
+    "DEVICE_NODE_IDS",
+    "EMCY_PARAMETER",
+    "EMCY_PDO_LENGTH",
+    "ERROR_COMMUNICATION",
+    "ERROR_HISTORY",
+    "MANUFACTURER_RANGE",
+    "NOTIFIER_CYCLE",
+    "SDO_CHANNELS",
+    "SDO_CHANNEL_SHIFT",
+    "SEGMENT",
+    "SYNC_COB_ID",
+    "DeviceNode",
+    "PdoMapping",
+    "SimulatedCrate",
+    "device_defaults",
+    "eds_limits",
+    "eds_path",
+    "iter_variables",
+    "load_object_dictionary",
+    "pdo_mappings",
+    "sdo_channel_cob_ids",
+    "simulated_crate",
+]
+
 logger = logging.getLogger(__name__)
 
 DEVICE_NODE_IDS: Final[dict[str, int]] = {"hv": 10, "rf": 11, "env": 12}
