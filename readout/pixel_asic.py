@@ -42,9 +42,7 @@ Units: hepunits (mm, ns); charges in electrons.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Final
 
 import numpy as np
@@ -53,7 +51,6 @@ from hepunits import cm, micrometer, mm, ns, ps
 
 from rfpmt.core.numba_config import kernel
 from rfpmt.firmware_models import tpx3
-from rfpmt.io.hdf5 import atomic_output
 from rfpmt.readout.errors import ReadoutValueError
 
 FloatArray = npt.NDArray[np.float64]
@@ -637,10 +634,3 @@ def to_stream(output: AsicOutput, slice_time: float = 10_000 * ns) -> bytes:
     key = np.floor(times / slice_time).astype(np.int64) * 256 + chips
     order = np.lexsort((times, key))
     return tpx3.frame_runs(words[order], chips[order])
-
-
-def write_tpx3(path: str | os.PathLike[str], output: AsicOutput) -> Path:
-    """Write simulated data as a ``.tpx3`` file (see :func:`to_stream`), atomically."""
-    with atomic_output(path) as temporary:
-        temporary.write_bytes(to_stream(output))
-    return Path(path)

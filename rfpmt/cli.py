@@ -45,7 +45,7 @@ import rfpmt
 import rfpmt.commands
 from rfpmt.calib.errors import PlanningError, UnknownParticleError
 from rfpmt.core.errors import ConfigError, RfpmtError
-from rfpmt.readout.errors import SafetyLimitError, SlowControlValueError
+from rfpmt.slow_control.errors import SafetyLimitError, SlowControlValueError
 
 GROUP_HELP = {
     "mc": "calibration Monte Carlo of a spectrometer (pair or triplet)",
@@ -213,12 +213,13 @@ def _quiet_third_parties(record: logging.LogRecord) -> bool:
 
 
 def _raise(interrupt: BaseException, frame: FrameType | None) -> None:
-    """Raise a signal's exception, unless HDF5 is writing an output (then it is kept there
-    and raised when HDF5 has returned: :func:`rfpmt.io.hdf5.keep_interrupt`)."""
+    """Note a signal's exception and raise it, unless HDF5 is writing an output (then the
+    writer raises it when HDF5 has returned: :func:`rfpmt.io.hdf5.inside_output_write`)."""
     h5io = sys.modules.get("rfpmt.io.hdf5")  # not imported: no output is open
-    if h5io is not None:
-        h5io.note_signal(interrupt)  # nothing is committed after it, whatever catches it
-    if h5io is None or not h5io.keep_interrupt(frame, interrupt):
+    if h5io is None:
+        raise interrupt
+    h5io.note_signal(interrupt)  # nothing is committed after it, whatever catches it
+    if not h5io.inside_output_write(frame):
         raise interrupt
 
 

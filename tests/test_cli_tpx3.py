@@ -12,6 +12,7 @@ import pytest
 from rfpmt.cli import main
 from rfpmt.firmware_models import tpx3
 from rfpmt.io import hdf5
+from rfpmt.io.tpx3_files import write_tpx3
 from rfpmt.readout import pixel_asic as pa
 
 
@@ -47,7 +48,7 @@ def test_cluster_simulated_file(tmp_path: Path, capsys: pytest.CaptureFixture[st
     angle = rng.uniform(0, 2 * np.pi, n)
     t = np.sort(rng.uniform(1e3, 1e6, n))
     out = pa.simulate(10 * np.cos(angle), 10 * np.sin(angle), t, np.full(n, 1e5), rng=4)
-    raw = pa.write_tpx3(tmp_path / "sim.tpx3", out)
+    raw = write_tpx3(tmp_path / "sim.tpx3", out)
     result = tmp_path / "clusters.h5"
     code = main(["tpx3", "cluster", str(raw), "-o", str(result), "--window", "300 ns", "--json"])
     assert code == 0

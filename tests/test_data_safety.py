@@ -301,10 +301,10 @@ class TestOutputs:
 def test_exit_status_of_each_error(error: str, stage: str, status: int) -> None:
     from rfpmt.calib import errors as calib_errors
     from rfpmt.core import errors
-    from rfpmt.readout import errors as readout_errors
+    from rfpmt.slow_control import errors as slow_control_errors
 
     cls = next(
-        getattr(m, error) for m in (errors, calib_errors, readout_errors) if hasattr(m, error)
+        getattr(m, error) for m in (errors, calib_errors, slow_control_errors) if hasattr(m, error)
     )
     assert _status(cls("a message\nover two lines"), stage) == (status, "a message; over two lines")
 

@@ -10,6 +10,7 @@ import pytest
 from hepunits import mm, ns
 
 from rfpmt.firmware_models import tpx3
+from rfpmt.io.tpx3_files import write_tpx3
 from rfpmt.readout import pixel_asic as pa
 from rfpmt.readout.errors import ReadoutValueError
 
@@ -145,7 +146,7 @@ def test_stream_round_trip_and_tdc(tmp_path: Path) -> None:
     t = np.sort(rng.uniform(1e3, 2e6, n))
     angle = rng.uniform(0, 2 * np.pi, n)
     out = pa.simulate(10 * np.cos(angle), 10 * np.sin(angle), t, np.full(n, 1e5), rng=7)
-    path = pa.write_tpx3(tmp_path / "sim.tpx3", out)
+    path = write_tpx3(tmp_path / "sim.tpx3", out)
     data = tpx3.decode_records(path)
     keys = ("chip", "col", "row", "toa", "tot", "ftoa", "spidr")
     decoded = np.sort(np.rec.fromarrays([data.hits[k].astype(np.int64) for k in keys]))

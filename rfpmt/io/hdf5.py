@@ -15,6 +15,11 @@ target only when complete, so an interrupted run (an exception, Ctrl-C, SIGTERM)
 partial file; a temporary that a killed run left is found by :func:`temporaries_of`. A failed
 write (disk full) ends in a :class:`WriteError` and leaves nothing. :func:`check_output` refuses
 an output that is one of the inputs, or that exists unless it may be replaced.
+
+Signals: the command line notes a signal that asks it to stop with :func:`note_signal` (one
+store for the process); from then on no output is committed. While HDF5 calls an output file
+(:func:`inside_output_write`), the signal's exception is not raised into HDF5 but at the next
+:func:`check_written`.
 """
 
 from __future__ import annotations
@@ -41,15 +46,44 @@ import numpy.typing as npt
 
 import rfpmt
 from rfpmt.core.errors import DataFileError, RfpmtError
+from rfpmt.core.typing import PathLike
 from rfpmt.core.validation import OutputExistsError
 
-PathLike = str | os.PathLike[str]
+__all__ = [
+    "TableAppender",
+    "WriteError",
+    "atomic_folder",
+    "atomic_output",
+    "check_output",
+    "check_written",
+    "config_hash",
+    "create_output",
+    "create_table",
+    "inside_output_write",
+    "note_signal",
+    "open_input",
+    "provenance",
+    "raise_if_signalled",
+    "read_table",
+    "table_length",
+    "table_units",
+    "temporaries_of",
+    "write_provenance",
+]
 
 log = logging.getLogger(__name__)
 
 
 def config_hash(config: Mapping[str, Any] | None) -> str:
-    """SHA-256 (hex, first 16 characters) of a configuration's canonical JSON form."""
+    """SHA-256 (hex, first 16 characters) of a configuration's canonical JSON form.
+
+    Examples
+    --------
+    >>> config_hash({"b": 1, "a": 2}) == config_hash({"a": 2, "b": 1})
+    True
+    >>> len(config_hash(None))
+    16
+    """
     text = json.dumps(config or {}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -82,7 +116,7 @@ def provenance(config: Mapping[str, Any] | None = None, seed: int | None = None)
     }
 
 
-TEMPORARY_SUFFIX = ".part"
+_TEMPORARY_SUFFIX = ".part"
 """Temporaries are ``.<output name>.<pid>.<random>.part`` beside the output."""
 
 
@@ -99,7 +133,9 @@ def temporaries_of(path: PathLike) -> list[Path]:
     if not target.parent.is_dir():
         return []
     stale = []
-    for candidate in sorted(target.parent.glob(f".{glob.escape(target.name)}.*{TEMPORARY_SUFFIX}")):
+    for candidate in sorted(
+        target.parent.glob(f".{glob.escape(target.name)}.*{_TEMPORARY_SUFFIX}")
+    ):
         pid = candidate.name[len(target.name) + 2 :].split(".", 1)[0]
         if not (pid.isdigit() and _running(int(pid))):
             stale.append(candidate)
@@ -116,7 +152,7 @@ def _running(pid: int) -> bool:
     return True
 
 
-def same_path(a: PathLike, b: PathLike) -> bool:
+def _same_path(a: PathLike, b: PathLike) -> bool:
     """Whether two paths name the same file (after links), whether or not they exist."""
     first, second = Path(a), Path(b)
     try:
@@ -182,7 +218,7 @@ def _refuse(
     """The refusals of :func:`check_output` (see there)."""
     for source in inputs:
         inside = folder and Path(source).resolve().is_relative_to(target.resolve())
-        if same_path(target, source) or inside:
+        if _same_path(target, source) or inside:
             msg = (
                 f"{option} {str(target)!r} would overwrite the input {str(source)!r}: "
                 "refused (even with --force); choose another output"
@@ -254,7 +290,7 @@ def atomic_output(
     _refuse(target, inputs, force=overwrite, folder=False, option="output")
     target.parent.mkdir(parents=True, exist_ok=True)
     handle, name = tempfile.mkstemp(
-        prefix=f".{target.name}.{os.getpid()}.", suffix=TEMPORARY_SUFFIX, dir=target.parent
+        prefix=f".{target.name}.{os.getpid()}.", suffix=_TEMPORARY_SUFFIX, dir=target.parent
     )
     temporary = Path(name)
     try:
@@ -283,8 +319,8 @@ def atomic_folder(path: PathLike) -> Iterator[Path]:
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    temporary = target.parent / f".{target.name}.{os.getpid()}{TEMPORARY_SUFFIX}"
-    old = target.parent / f".{target.name}.{os.getpid()}.old{TEMPORARY_SUFFIX}"
+    temporary = target.parent / f".{target.name}.{os.getpid()}{_TEMPORARY_SUFFIX}"
+    old = target.parent / f".{target.name}.{os.getpid()}.old{_TEMPORARY_SUFFIX}"
     temporary.mkdir()
     replaced = False
     try:
@@ -304,19 +340,17 @@ def atomic_folder(path: PathLike) -> Iterator[Path]:
 
 
 class _GuardedFile(io.FileIO):
-    """A file for h5py's ``fileobj`` driver that keeps the first write error instead of
+    """A file for h5py's ``fileobj`` driver that keeps the first failure of a write instead of
     passing it to HDF5.
 
     HDF5 2.0 crashes (SIGSEGV) when it closes a file after a failed write (disk full, a
-    file-size limit): this file accepts and drops every write after the first failure, so
-    that HDF5 closes cleanly, and :func:`create_output` then raises the kept error. The
-    exception of a signal (Ctrl-C, SIGTERM) that arrives while HDF5 calls this file would
-    be a failed write too: it is kept (here, or by the signal handler through
-    :func:`keep_interrupt`) and raised at the next :func:`check_written`.
+    file-size limit): this file accepts and drops every write after the first failure (an
+    ``OSError``, or any other exception raised while HDF5 called it), so that HDF5 closes
+    cleanly, and :func:`check_written` (or :func:`create_output` at its end) raises it: a
+    :class:`WriteError` for an ``OSError``, the exception itself otherwise.
     """
 
-    error: OSError | None = None
-    interrupt: BaseException | None = None
+    failure: BaseException | None = None
     target: Path | None = None
     """The output that the temporary becomes, for messages."""
 
@@ -325,14 +359,11 @@ class _GuardedFile(io.FileIO):
 
     def _guarded(self, call: Any, *args: Any) -> Any:
         """``call(*args)`` unless a write failed; True if it was not made or it failed."""
-        try:
-            if self.error is None:
-                try:
-                    return call(*args)
-                except OSError as error:
-                    self.error = error
-        except BaseException as interrupt:  # noqa: BLE001 - HDF5 must not see it; re-raised
-            self.interrupt = interrupt
+        if self.failure is None:
+            try:
+                return call(*args)
+            except BaseException as failure:  # noqa: BLE001 - HDF5 must not see it; re-raised
+                self.failure = failure
         return True
 
     def write(self, data: Any) -> int:
@@ -360,65 +391,52 @@ _GUARDED_CODE = frozenset(
 )
 
 
-def keep_interrupt(frame: FrameType | None, interrupt: BaseException) -> bool:
-    """Keep a signal's exception in the output file that HDF5 is writing, if it is.
+def inside_output_write(frame: FrameType | None) -> bool:
+    """Whether ``frame`` (or a caller of it) is a method of an output file that HDF5 calls.
 
     A signal handler that raises (Ctrl-C, SIGTERM) runs at the next Python instruction, which
-    may be the first one of a method of an output file of :func:`create_output` that HDF5
-    calls: raised there, the exception would reach HDF5 as a failed write. A handler calls
-    this with its ``frame`` first and raises only if it returns False.
+    may be the first one of a method of an output file of :func:`create_output`: raised
+    there, the exception would reach HDF5 as a failed write. The handler notes the signal
+    (:func:`note_signal`) and raises only if this returns False; the writer then stops at its
+    next :func:`check_written` (or when the output closes).
 
     Parameters
     ----------
     frame : types.FrameType or None
         The frame in which the handler runs (its second argument).
-    interrupt : BaseException
-        The exception the handler would raise.
-
-    Returns
-    -------
-    bool
-        True if ``frame`` (or a caller of it) is a method of an output file of
-        :func:`create_output`: ``interrupt`` is kept and raised at its next
-        :func:`check_written` (or when the output closes).
     """
     while frame is not None:
-        guard = frame.f_locals.get("self") if frame.f_code in _GUARDED_CODE else None
-        if isinstance(guard, _GuardedFile):
-            if guard.interrupt is None:
-                guard.interrupt = interrupt
+        if frame.f_code in _GUARDED_CODE and isinstance(frame.f_locals.get("self"), _GuardedFile):
             return True
         frame = frame.f_back
     return False
 
 
 def check_written(file: h5py.File | h5py.Group) -> None:
-    """Raise :class:`WriteError` if a write to an output of :func:`create_output` failed, or
-    the exception of a signal noted by :func:`note_signal` (one whose own exception was lost
-    stops the writer at its next block)."""
+    """Raise the exception of a signal noted by :func:`note_signal`, or a :class:`WriteError`
+    (or other exception) of a failed write to an output of :func:`create_output`.
+
+    A writer calls it between blocks (:class:`TableAppender` does): a signal whose own
+    exception was lost stops the writer at its next block.
+    """
     raise_if_signalled()
     guard = _OPEN_OUTPUTS.get(file.file.filename)
     if guard is not None:
-        _raise_kept(guard)
+        _raise_failure(guard)
 
 
-def _raise_kept(guard: _GuardedFile) -> None:
-    """Raise the signal's exception or the write error that ``guard`` kept, if any."""
-    if guard.interrupt is not None:
-        interrupt, guard.interrupt = guard.interrupt, None
-        raise interrupt
-    if guard.error is not None:
-        raise _write_error(guard)
-
-
-def _write_error(guard: _GuardedFile) -> WriteError:
-    error = guard.error
-    assert error is not None
-    reason = os.strerror(error.errno) if error.errno else str(error)
+def _raise_failure(guard: _GuardedFile) -> None:
+    """Raise the failure that ``guard`` kept, if any (an ``OSError`` as a WriteError)."""
+    failure = guard.failure
+    if failure is None:
+        return
+    if not isinstance(failure, OSError):
+        raise failure
+    reason = os.strerror(failure.errno) if failure.errno else str(failure)
     msg = (
         f"cannot write {guard.target or guard.name}: {reason} (is the disk full?); nothing was left"
     )
-    return WriteError(msg)
+    raise WriteError(msg)
 
 
 @contextlib.contextmanager
@@ -446,7 +464,7 @@ def create_output(
             with guard, h5py.File(guard, "w") as file:
                 yield file
                 check_written(file)
-            _raise_kept(guard)
+            _raise_failure(guard)
         finally:
             del _OPEN_OUTPUTS[str(temporary)]
 

@@ -34,8 +34,8 @@ import numpy.typing as npt
 from hepunits import ns
 
 from rfpmt.core.errors import DataFileError
+from rfpmt.core.typing import PathLike
 from rfpmt.io.hdf5 import (
-    PathLike,
     TableAppender,
     create_output,
     open_input,
@@ -44,8 +44,25 @@ from rfpmt.io.hdf5 import (
     write_provenance,
 )
 
+__all__ = [
+    "ANODES",
+    "WAVEFORM_COLUMNS",
+    "DigitizerCalibration",
+    "WaveformBlock",
+    "WaveformWriter",
+    "check_waveform_attributes",
+    "iter_waveforms",
+    "read_attributes",
+    "read_calibration",
+    "read_truth",
+    "read_waveforms",
+    "waveform_rows",
+    "write_waveform_file",
+    "write_waveform_run",
+]
+
 WAVEFORM_COLUMNS = ("event", "channel", "t0", "dt", "values", "saturated", "trigger_time")
-WAVEFORM_UNITS = {
+_UNITS = {
     "event": "",
     "channel": "",
     "t0": "ns",
@@ -54,7 +71,7 @@ WAVEFORM_UNITS = {
     "saturated": "",
     "trigger_time": "ns",
 }
-WAVEFORM_DTYPES: dict[str, Any] = {
+_DTYPES: dict[str, Any] = {
     "event": np.int64,
     "channel": np.int16,
     "t0": np.float64,
@@ -63,7 +80,9 @@ WAVEFORM_DTYPES: dict[str, Any] = {
     "saturated": np.bool_,
     "trigger_time": np.float64,
 }
+"""The columns of ``/waveforms``, in the order a writer appends them."""
 ANODES = ("resistive", "delay-line")
+"""The anodes a run file can come from (``/waveforms`` attribute ``anode``)."""
 
 
 @dataclass(frozen=True)
@@ -149,16 +168,14 @@ class WaveformWriter:
         if set(block) != set(WAVEFORM_COLUMNS):
             msg = f"waveform block columns {sorted(block)} differ from {sorted(WAVEFORM_COLUMNS)}"
             raise ValueError(msg)
-        arrays = {
-            key: np.asarray(block[key], dtype=WAVEFORM_DTYPES[key]) for key in WAVEFORM_COLUMNS
-        }
+        arrays = {key: np.asarray(block[key], dtype=_DTYPES[key]) for key in WAVEFORM_COLUMNS}
         values = arrays["values"]
         if values.ndim != 2 or values.shape[1] != self.n_samples:
             msg = f"values must have shape (n_rows, {self.n_samples}); got {values.shape}"
             raise ValueError(msg)
         if self._waveforms is None:
             self._waveforms = TableAppender(
-                self.file, "waveforms", arrays, WAVEFORM_UNITS, chunk_rows=self.chunk_rows
+                self.file, "waveforms", arrays, _UNITS, chunk_rows=self.chunk_rows
             )
             group = self._waveforms.group
             group.attrs["anode"] = self.anode
@@ -350,12 +367,37 @@ def _block(file: h5py.File, start: int, stop: int) -> WaveformBlock:
 def read_waveforms(path: PathLike, start: int = 0, stop: int | None = None) -> WaveformBlock:
     """Read rows ``start:stop`` of ``/waveforms``.
 
+    Parameters
+    ----------
+    path : path-like
+        A run file (layout: this module's notes).
+    start, stop : int
+        Rows to read (``stop=None``: to the end).
+
+    Returns
+    -------
+    WaveformBlock
+        The rows, ``values`` as int16 ADC codes of shape (rows, n_samples).
+
     Raises
     ------
     DataFileError
         If the file is missing, not HDF5, or has no waveform table.
     ValueError
         If ``start`` or ``stop`` is negative.
+
+    Examples
+    --------
+    >>> import tempfile, numpy as np
+    >>> folder = tempfile.TemporaryDirectory()
+    >>> path = f"{folder.name}/run.h5"
+    >>> write_waveform_file(path, np.full((3, 8), 2048, dtype=np.int16), dt=0.5)
+    >>> block = read_waveforms(path, 1)
+    >>> block.start, block.values.shape, block.t0.tolist()
+    (1, (2, 8), [1000.0, 2000.0])
+    >>> read_calibration(path).sampling_rate_GHz
+    2.0
+    >>> folder.cleanup()
     """
     if start < 0 or (stop is not None and stop < 0):
         msg = f"start={start} and stop={stop} must be >= 0"
@@ -366,7 +408,27 @@ def read_waveforms(path: PathLike, start: int = 0, stop: int | None = None) -> W
 
 
 def iter_waveforms(path: PathLike, block_rows: int = 4096) -> Iterator[WaveformBlock]:
-    """Yield ``/waveforms`` in blocks of ``block_rows`` rows (the last may be shorter)."""
+    """Yield ``/waveforms`` in blocks of ``block_rows`` rows (the last may be shorter).
+
+    The file stays open while the blocks are read; a run never sits in memory at once.
+
+    Raises
+    ------
+    DataFileError
+        As :func:`read_waveforms`.
+    ValueError
+        If ``block_rows`` < 1.
+
+    Examples
+    --------
+    >>> import tempfile, numpy as np
+    >>> folder = tempfile.TemporaryDirectory()
+    >>> path = f"{folder.name}/run.h5"
+    >>> write_waveform_file(path, np.zeros((5, 4), dtype=np.int16), dt=1.0)
+    >>> [(block.start, len(block.event)) for block in iter_waveforms(path, block_rows=2)]
+    [(0, 2), (2, 2), (4, 1)]
+    >>> folder.cleanup()
+    """
     if block_rows < 1:
         msg = f"block_rows={block_rows} must be >= 1"
         raise ValueError(msg)
