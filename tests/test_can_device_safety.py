@@ -20,13 +20,12 @@ from hypothesis import strategies as st
 from rfpmt.slow_control import devices as dev
 from rfpmt.slow_control.devices import SimulatedClock
 from rfpmt.slow_control.errors import DeviceStateError, SetValueLimitError
-from rfpmt.slow_control.nodes import (
+from rfpmt.slow_control.nodes import SimulatedCrate, simulated_crate
+from rfpmt.slow_control.object_dictionary import (
     DEVICE_NODE_IDS,
-    SimulatedCrate,
     device_defaults,
     eds_path,
     load_object_dictionary,
-    simulated_crate,
 )
 
 IN, OUT = dev.MCP_IN, dev.MCP_OUT

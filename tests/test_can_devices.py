@@ -9,7 +9,7 @@ from hepunits import kelvin, microampere, millibar, ms, ohm, s, volt
 
 from rfpmt.slow_control import devices as dev
 from rfpmt.slow_control.errors import DeviceStateError, DeviceValueError
-from rfpmt.slow_control.nodes import device_defaults, load_object_dictionary
+from rfpmt.slow_control.object_dictionary import device_defaults, load_object_dictionary
 
 STEP = dev.HvSupply.step
 

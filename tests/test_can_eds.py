@@ -12,7 +12,7 @@ from canopen.objectdictionary import datatypes
 
 from rfpmt.slow_control.devices import HV_VOLTAGE_LIMIT, HvSupply
 from rfpmt.slow_control.errors import DeviceValueError
-from rfpmt.slow_control.nodes import (
+from rfpmt.slow_control.object_dictionary import (
     COB_ID_EXTENDED,
     DEVICE_NODE_IDS,
     SDO_CHANNELS,

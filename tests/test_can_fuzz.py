@@ -14,14 +14,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rfpmt.slow_control.devices import SimulatedClock
-from rfpmt.slow_control.nodes import (
+from rfpmt.slow_control.nodes import SimulatedCrate, simulated_crate
+from rfpmt.slow_control.object_dictionary import (
     DEVICE_NODE_IDS,
     SDO_CHANNELS,
-    SimulatedCrate,
     eds_limits,
     iter_variables,
     sdo_channel_cob_ids,
-    simulated_crate,
 )
 
 

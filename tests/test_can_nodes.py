@@ -16,13 +16,12 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 from hepunits import ms, s
 
 from rfpmt.slow_control.devices import SimulatedClock
-from rfpmt.slow_control.nodes import (
+from rfpmt.slow_control.nodes import SimulatedCrate, simulated_crate
+from rfpmt.slow_control.object_dictionary import (
     DEVICE_NODE_IDS,
-    SimulatedCrate,
     eds_path,
     iter_variables,
     load_object_dictionary,
-    simulated_crate,
 )
 
 # s; every wait for a frame that must come is bounded, with room for the stalls of a VM

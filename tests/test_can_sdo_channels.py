@@ -18,12 +18,8 @@ from rfpmt.slow_control.broker import SocketcandBroker
 from rfpmt.slow_control.bus import open_bus
 from rfpmt.slow_control.devices import SimulatedClock
 from rfpmt.slow_control.errors import DeviceValueError
-from rfpmt.slow_control.nodes import (
-    SDO_CHANNELS,
-    eds_path,
-    sdo_channel_cob_ids,
-    simulated_crate,
-)
+from rfpmt.slow_control.nodes import simulated_crate
+from rfpmt.slow_control.object_dictionary import SDO_CHANNELS, eds_path, sdo_channel_cob_ids
 
 
 def test_channel_zero_is_the_default_sdo() -> None:

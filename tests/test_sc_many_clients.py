@@ -16,7 +16,8 @@ from hepunits import hertz, microampere, ms, s, volt
 from rfpmt.slow_control.bus import open_bus
 from rfpmt.slow_control.errors import DeviceRefusedError, SlowControlProtocolError
 from rfpmt.slow_control.master import SlowControl
-from rfpmt.slow_control.nodes import SimulatedCrate, sdo_channel_cob_ids
+from rfpmt.slow_control.nodes import SimulatedCrate
+from rfpmt.slow_control.object_dictionary import sdo_channel_cob_ids
 
 CLIENTS = 12
 ABORT_TOO_HIGH = 0x06090031

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
         DEFAULT_HOST,
         DEFAULT_PORT,
         INTERFACES,
+        NOTIFIER_CYCLE,
         check_loopback,
         open_bus,
         quiet_socketcand_parser,
@@ -64,15 +65,13 @@ if TYPE_CHECKING:
         gap_range,
     )
     from rfpmt.slow_control.master import SlowControl
-    from rfpmt.slow_control.nodes import (
+    from rfpmt.slow_control.nodes import DeviceNode, SimulatedCrate, simulated_crate
+    from rfpmt.slow_control.object_dictionary import (
         DEVICE_NODE_IDS,
         SDO_CHANNELS,
-        DeviceNode,
-        SimulatedCrate,
         eds_path,
         load_object_dictionary,
         sdo_channel_cob_ids,
-        simulated_crate,
     )
     from rfpmt.slow_control.recording import SlowControlRecorder, TrafficLog, iter_samples
     from rfpmt.slow_control.status import HvChannelStatus, InterlockStatus, LockStatus
@@ -88,6 +87,7 @@ __all__ = [
     "HV_STATUS_BITS",
     "INTERFACES",
     "MCP_CHANNELS",
+    "NOTIFIER_CYCLE",
     "SDO_CHANNELS",
     "BusUnavailableError",
     "ChannelPath",
@@ -138,6 +138,7 @@ _MODULES = (
     "bus",
     "broker",
     "devices",
+    "object_dictionary",
     "nodes",
     "limits",
     "status",

@@ -20,7 +20,7 @@ from canopen.sdo.client import SdoClient
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from rfpmt.slow_control.errors import SlowControlProtocolError
-from rfpmt.slow_control.nodes import sdo_channel_cob_ids
+from rfpmt.slow_control.object_dictionary import sdo_channel_cob_ids
 
 __all__ = ["StrictRemoteNode", "StrictSdoClient", "TappedNetwork"]
 

@@ -32,6 +32,7 @@ __all__ = [
     "DEFAULT_HOST",
     "DEFAULT_PORT",
     "INTERFACES",
+    "NOTIFIER_CYCLE",
     "check_loopback",
     "open_bus",
     "quiet_socketcand_parser",
@@ -41,6 +42,8 @@ INTERFACES: Final[tuple[str, ...]] = ("virtual", "socketcand", "socketcan")
 DEFAULT_HOST: Final[str] = "127.0.0.1"
 DEFAULT_PORT: Final[int] = 29536
 DEFAULT_CHANNEL: Final[str] = "can0"
+#: receive-loop period (s) of the python-can notifiers: bounds how long a shutdown waits
+NOTIFIER_CYCLE: Final[float] = 0.05
 
 
 def check_loopback(host: str) -> str:

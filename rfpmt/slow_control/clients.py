@@ -1,4 +1,4 @@
-"""Typed clients of one remote node each: the base (SDO transfers, errors, heartbeat), RF, environment.
+"""Typed clients of one node each: the base (SDO transfers, errors, heartbeat), RF, environment.
 
 The HV supply's client, with its ramps and path checks, is in :mod:`rfpmt.slow_control.hv_client`.
 """
@@ -25,7 +25,7 @@ from rfpmt.slow_control.errors import (
     SlowControlProtocolError,
 )
 from rfpmt.slow_control.limits import SafetyLimits
-from rfpmt.slow_control.nodes import load_object_dictionary
+from rfpmt.slow_control.object_dictionary import load_object_dictionary
 from rfpmt.slow_control.status import INTERLOCK_INPUTS, InterlockStatus, LockStatus
 
 __all__ = ["EnvironmentClient", "GuardedClient", "NodeClient", "RfDriverClient"]

@@ -1,4 +1,4 @@
-"""The CANopen master of a slow-control crate: one client for the HV supply, RF driver and environment.
+"""The CANopen master of a slow-control crate: HV supply, RF driver and environment in one client.
 
 :class:`SlowControl` connects to the three nodes of a crate (real hardware on SocketCAN, or the
 simulation of :mod:`rfpmt.slow_control.nodes`) using their EDS files, and offers typed
@@ -39,6 +39,7 @@ from rfpmt.slow_control.bus import (
     DEFAULT_CHANNEL,
     DEFAULT_HOST,
     DEFAULT_PORT,
+    NOTIFIER_CYCLE,
     open_bus,
     quiet_socketcand_parser,
 )
@@ -51,7 +52,7 @@ from rfpmt.slow_control.errors import (
 )
 from rfpmt.slow_control.hv_client import HvSupplyClient
 from rfpmt.slow_control.limits import SafetyLimits
-from rfpmt.slow_control.nodes import DEVICE_NODE_IDS, NOTIFIER_CYCLE, SDO_CHANNELS
+from rfpmt.slow_control.object_dictionary import DEVICE_NODE_IDS, SDO_CHANNELS
 
 __all__ = ["SlowControl"]
 
@@ -73,7 +74,7 @@ class SlowControl:
         Node ID per device (default 10, 11, 12).
     sdo_channel : int
         SDO server channel of every node that this client uses: 0 is the default channel
-        (0x600/0x580 + node ID), 1 to :data:`~rfpmt.slow_control.nodes.SDO_CHANNELS`
+        (0x600/0x580 + node ID), 1 to :data:`~rfpmt.slow_control.object_dictionary.SDO_CHANNELS`
         the additional server SDOs 0x1201 ff. Clients that run at the same time on one bus
         must each have a channel of their own (see ``docs/slow-control-bus.md``).
 
