@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 from hepunits import GeV, GHz, km, ns
 
 from rfpmt.commands._common import SEED, distinct_species, quantity
+from rfpmt.core import resources
 from rfpmt.core.validation import integer
 
 if TYPE_CHECKING:
@@ -42,6 +43,7 @@ RADIATORS = ("pbf2", "rutile", "none")
 
 def radiator_choice(name: str) -> Radiator | None:
     """The radiator of a ``--radiator`` choice (see :data:`RADIATORS`)."""
+    # lazy: start-up time
     from rfpmt.studies.calibration import PAIR_RADIATOR, TRIPLET_RADIATOR
 
     return {"pbf2": PAIR_RADIATOR, "rutile": TRIPLET_RADIATOR, "none": None}[name]
@@ -65,36 +67,16 @@ def add_setting_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the spectrometer setting and run-size options (units given with the values)."""
     length = quantity("length", 0.0, 100 * km, low_open=True, unit="cm")
     spread = quantity("length", 0.0, 100 * km, unit="cm")
-    parser.add_argument(
-        "--length",
-        type=length,
-        default=length(DEFAULT_LENGTH),
-        help=f"central flight path (default {DEFAULT_LENGTH})",
-    )
-    parser.add_argument(
-        "--sigma-length",
-        type=spread,
-        default=spread(DEFAULT_SIGMA_LENGTH),
-        help=f"per-particle path spread (default {DEFAULT_SIGMA_LENGTH})",
-    )
-    parser.add_argument(
-        "--sigma-p",
-        type=SPREAD_P,
-        default=SPREAD_P(DEFAULT_SIGMA_P),
-        help=f"per-particle momentum spread (default {DEFAULT_SIGMA_P})",
-    )
-    parser.add_argument(
-        "--sigma-t",
-        type=SIGMA_T,
-        default=SIGMA_T(DEFAULT_SIGMA_T),
-        help=f"timing resolution per event (default {DEFAULT_SIGMA_T})",
-    )
-    parser.add_argument(
-        "--rf",
-        type=RF,
-        default=RF(DEFAULT_RF),
-        help=f"RFPMT drive frequency; the period is its inverse (default {DEFAULT_RF})",
-    )
+    for flag, kind, default, text in (
+        ("--length", length, DEFAULT_LENGTH, "central flight path"),
+        ("--sigma-length", spread, DEFAULT_SIGMA_LENGTH, "per-particle path spread"),
+        ("--sigma-p", SPREAD_P, DEFAULT_SIGMA_P, "per-particle momentum spread"),
+        ("--sigma-t", SIGMA_T, DEFAULT_SIGMA_T, "timing resolution per event"),
+        ("--rf", RF, DEFAULT_RF, "RFPMT drive frequency; the period is its inverse"),
+    ):
+        parser.add_argument(
+            flag, type=kind, default=kind(default), help=f"{text} (default {default})"
+        )
     parser.add_argument(
         "--events",
         type=EVENTS,
@@ -123,8 +105,6 @@ def add_method_argument(parser: argparse.ArgumentParser, note: str = "") -> None
 def check_setting(args: argparse.Namespace, species: tuple[str, ...]) -> None:
     """Refuse, before simulating, species of equal mass and a run that exceeds the memory
     (the momenta of a pair are simulated one after the other)."""
-    from rfpmt.core import resources
-
     distinct_species(species)
     resources.require(
         f"mc --events {args.events}", memory=args.events * len(species) * BYTES_PER_EVENT
@@ -133,6 +113,7 @@ def check_setting(args: argparse.Namespace, species: tuple[str, ...]) -> None:
 
 def setting_from_args(args: argparse.Namespace, species: tuple[str, ...]) -> Setting:
     """The study setting given by the options of :func:`add_setting_arguments`."""
+    # lazy: start-up time
     from rfpmt.studies.calibration import Setting
 
     return Setting(

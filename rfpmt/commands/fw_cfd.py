@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hepunits import ps
+
 from rfpmt.commands._common import (
     add_force_flag,
     add_json_flag,
@@ -116,6 +118,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _trigger_config(args: argparse.Namespace) -> TriggerConfig:
+    # lazy: start-up time
     from rfpmt.firmware_models.fixed_point import Rounding
     from rfpmt.firmware_models.trigger import TriggerConfig
 
@@ -133,6 +136,7 @@ def _trigger_config(args: argparse.Namespace) -> TriggerConfig:
 
 def check(args: argparse.Namespace) -> None:
     """Refuse an empty amplitude range and a trigger the firmware model refuses, up front."""
+    # lazy: start-up time
     from rfpmt.core.errors import ConfigError
 
     low, high = args.amplitude
@@ -142,6 +146,7 @@ def check(args: argparse.Namespace) -> None:
     _trigger_config(args)
     plot = _plot_path(args)
     if plot is not None:
+        # lazy: start-up time
         from rfpmt.io import hdf5
 
         hdf5.check_output(plot, force=args.force, option="--plot" if args.plot else "--out")
@@ -156,8 +161,8 @@ def _plot_path(args: argparse.Namespace) -> Path | None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``rfpmt fw cfd``."""
+    # lazy: start-up time
     import numpy as np
-    from hepunits import ps
 
     from rfpmt.chain.figures import save_png
     from rfpmt.firmware_models.cfd_word_width import narrowest_width, width_study

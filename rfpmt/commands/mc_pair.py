@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import argparse
 
+from hepunits import cm, ps
+
 from rfpmt.commands._common import add_json_flag, print_json, print_table, species_name
 from rfpmt.commands._mc import (
     add_method_argument,
@@ -64,8 +66,8 @@ def check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate and estimate at each momentum; print a table or JSON."""
+    # lazy: start-up time
     import numpy as np
-    from hepunits import cm, ps
 
     from rfpmt.studies.calibration import pair_study
 

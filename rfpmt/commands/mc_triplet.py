@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 
+from hepunits import cm, ps
+
 from rfpmt.commands._common import add_json_flag, print_json, print_table, species_name
 from rfpmt.commands._mc import (
     add_method_argument,
@@ -58,8 +60,7 @@ def check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate and estimate; print a table or JSON."""
-    from hepunits import cm, ps
-
+    # lazy: start-up time
     from rfpmt.studies.calibration import triplet_study
 
     species = (args.species[0], args.species[1], args.species[2])

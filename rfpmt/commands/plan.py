@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from hepunits import GeV, km, ns
+from hepunits import GeV, MeV, cm, keV, km, mm, ns, ps
 
 from rfpmt.commands._common import add_json_flag, print_json, print_table, species_or_mass
 from rfpmt.core.validation import number, quantity
@@ -75,8 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _jacobian_rows(jacobian: PairJacobian | TripletJacobian) -> list[tuple[str, float, str]]:
-    from hepunits import keV, mm, ps
-
+    # lazy: start-up time
     from rfpmt.calib.planning import PairJacobian
 
     if isinstance(jacobian, PairJacobian):
@@ -97,8 +96,7 @@ def _jacobian_rows(jacobian: PairJacobian | TripletJacobian) -> list[tuple[str, 
 
 def run(args: argparse.Namespace) -> int:
     """Compute the plan and print it as a table or JSON."""
-    from hepunits import MeV, cm, keV, mm, ns, ps
-
+    # lazy: start-up time
     from rfpmt.calib.planning import events_needed
 
     plan = events_needed(
@@ -114,6 +112,17 @@ def run(args: argparse.Namespace) -> int:
         allocation=args.allocation,
     )
     kind = "pair" if len(plan.species) == 2 else "triplet"
+    per_species = list(
+        zip(
+            plan.species,
+            plan.masses,
+            plan.events,
+            plan.flight_times,
+            plan.time_spreads,
+            plan.mean_time_errors,
+            strict=True,
+        )
+    )
     jacobian_rows = _jacobian_rows(plan.jacobian)
     achieved = [
         ("sigma_p", plan.p_error / keV, "keV/c"),
@@ -139,15 +148,7 @@ def run(args: argparse.Namespace) -> int:
                         "sigma_per_event_ps": spread / ps,
                         "sigma_mean_ps": error / ps,
                     }
-                    for name, mass, n, t, spread, error in zip(
-                        plan.species,
-                        plan.masses,
-                        plan.events,
-                        plan.flight_times,
-                        plan.time_spreads,
-                        plan.mean_time_errors,
-                        strict=True,
-                    )
+                    for name, mass, n, t, spread, error in per_species
                 ],
                 "total_events": plan.total_events,
                 "jacobian": {name: value for name, value, _ in jacobian_rows},
@@ -166,15 +167,7 @@ def run(args: argparse.Namespace) -> int:
         ["species", "mass [MeV]", "t [ns]", "sigma/event [ps]", "events", "sigma(mean) [ps]"],
         [
             (name, f"{mass / MeV:.6g}", f"{t / ns:.4f}", f"{s / ps:.2f}", n, f"{e / ps:.4f}")
-            for name, mass, n, t, s, e in zip(
-                plan.species,
-                plan.masses,
-                plan.events,
-                plan.flight_times,
-                plan.time_spreads,
-                plan.mean_time_errors,
-                strict=True,
-            )
+            for name, mass, n, t, s, e in per_species
         ],
     )
     print(f"total events: {plan.total_events}")

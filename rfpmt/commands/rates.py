@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from hepunits import GHz
+from hepunits import GHz, hertz, mm, ps
 
 from rfpmt.commands._common import (
     SEED,
@@ -16,6 +18,9 @@ from rfpmt.commands._common import (
     progress_hidden,
 )
 from rfpmt.core.validation import integer, path, quantity, utf8_text
+
+if TYPE_CHECKING:
+    from rfpmt.studies.rates import RateStudy
 
 COMMAND = ("rates",)
 HELP = "readout rate limits: efficiency, merged/misplaced hits and resolution vs input rate"
@@ -107,6 +112,7 @@ def _png(args: argparse.Namespace) -> Path:
 
 def check(args: argparse.Namespace) -> None:
     """Refuse a PNG plot that exists (unless ``--force``) before the study runs."""
+    # lazy: start-up time
     from rfpmt.io import hdf5
 
     hdf5.check_output(_png(args), force=args.force, option="--out")
@@ -114,19 +120,14 @@ def check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the rate study and print it as a table or JSON, with a PNG plot."""
+    # lazy: start-up time
     import numpy as np
-    from hepunits import hertz
     from tqdm import tqdm
 
     from rfpmt.chain.figures import save_png
     from rfpmt.firmware_models.event_builder import EventBuilderConfig
     from rfpmt.studies.figures import rates_figure
-    from rfpmt.studies.rates import (
-        rate_study,
-        study_headers,
-        study_payload,
-        study_rows,
-    )
+    from rfpmt.studies.rates import rate_study
 
     low, high = args.rates
     rates = np.geomspace(low, high, args.points)
@@ -150,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         )
     plot = save_png(rates_figure(study), _png(args))
     if args.json:
-        payload = study_payload(study)
+        payload = study.to_dict()
         payload["plot"] = str(plot)
         print_json(payload)
         return 0
@@ -158,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         f"{args.readout} readout, {args.source} source, {args.hits} hits per rate; "
         + ", ".join(f"{k} = {v:.4g}" for k, v in study.parameters.items())
     )
-    print_table(study_headers(study), study_rows(study))
+    print_table(_headers(study), _rows(study))
     print()
     print("counts per mechanism (input hits lost; 'ambiguous': several time-sum solutions):")
     names = list(study.losses)
@@ -172,3 +173,35 @@ def run(args: argparse.Namespace) -> int:
     print(f"usable (efficiency >= 0.9) up to {study.usable_rate() / hertz:.3g} Hz")
     print(f"plot: {plot}")
     return 0
+
+
+def _rows(study: RateStudy) -> list[tuple[str, ...]]:
+    """Table rows: rate, efficiency, corrupted, merged, time and position resolution, analytic."""
+    first_curve = next(iter(study.analytic))
+    return [
+        (
+            f"{rate / hertz:.3g}",
+            f"{study.efficiency[i]:.4f}",
+            f"{study.corrupted_fraction[i]:.4f}",
+            f"{study.merged_fraction[i]:.4f}",
+            f"{study.time_resolution[i] / ps:.1f}",
+            f"{study.position_resolution[i] / mm:.3f}",
+            f"{study.gain_fraction[i]:.3f}",
+            f"{study.analytic[first_curve][i]:.4f}",
+        )
+        for i, rate in enumerate(study.rates)
+    ]
+
+
+def _headers(study: RateStudy) -> Sequence[str]:
+    """Column names of :func:`_rows`."""
+    return (
+        "rate [Hz]",
+        "efficiency",
+        "corrupted",
+        "merged",
+        "sigma_t [ps]",
+        "sigma_x [mm]",
+        "gain",
+        f"analytic {next(iter(study.analytic))}",
+    )

@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hepunits import GeV, mm, ns
+from hepunits import GeV, micrometer, mm, nanometer, ns, ps
 
 from rfpmt.commands._common import (
     add_force_flag,
@@ -134,6 +134,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def check(args: argparse.Namespace) -> None:
     """Refuse an unknown material, an impossible user material or a PNG that exists, before
     simulating."""
+    # lazy: start-up time
     from rfpmt.io import hdf5
 
     _material(args)
@@ -149,8 +150,7 @@ def _png(folder: Path, species: str | float) -> Path:
 
 
 def _material(args: argparse.Namespace) -> Material:
-    from hepunits import micrometer
-
+    # lazy: start-up time
     from rfpmt.readout.radiator import Material, get_material
 
     if args.sellmeier is not None:
@@ -167,8 +167,7 @@ def _material(args: argparse.Namespace) -> Material:
 
 def run(args: argparse.Namespace) -> int:
     """Run the study for each species and print (or write) the results."""
-    from hepunits import ps
-
+    # lazy: start-up time
     from rfpmt.chain.figures import save_png
     from rfpmt.readout.errors import BelowThresholdError, TrappedLightError
     from rfpmt.readout.phototube import Phototube, QuantumEfficiency
@@ -256,8 +255,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _describe(radiator: Radiator) -> dict[str, Any]:
-    from hepunits import nanometer
-
     return {
         "material": radiator.material.name,
         "thickness_mm": radiator.thickness,

@@ -29,7 +29,7 @@ from rfpmt.calib.estimators import (
     estimate_pair,
     estimate_triplet,
 )
-from rfpmt.calib.montecarlo import simulate_run
+from rfpmt.calib.montecarlo import CalibrationRun, simulate_run
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time
 from rfpmt.readout.radiator import (
@@ -199,31 +199,36 @@ class TripletStudy:
         }
 
 
-def _spreads(
-    sigma_p: float, sigma_length: float, sigma_t: float, period: float, events: int
-) -> dict[str, Any]:
-    """The run-size and spread keywords of :func:`~rfpmt.calib.montecarlo.simulate_run`."""
-    return {
-        "sigma_p": sigma_p,
-        "sigma_length": sigma_length,
-        "sigma_t": sigma_t,
-        "period": period,
-        "events": events,
-    }
-
-
-def _simulated_offsets(
+def _simulate(
     species: Sequence[str],
     p: float,
+    length: float,
+    spreads: tuple[float, float, float],
+    period: float,
+    events: int,
     radiator: Radiator | None,
     time_offsets: Mapping[str, float] | None,
-) -> dict[str, float]:
-    """Delays in the simulated measured times: radiator delay at ``p`` plus extra offsets."""
+    rng: np.random.Generator | int | None,
+) -> CalibrationRun:
+    """A run with spreads (sigma_p, sigma_length, sigma_t) whose measured times hold the
+    radiator delay at ``p`` plus the extra offsets."""
     offsets = {name: float(value) for name, value in (time_offsets or {}).items()}
     if radiator is not None:
         for name in species:
             offsets[name] = offsets.get(name, 0.0) + float(radiator_delay(name, p, radiator))
-    return offsets
+    sigma_p, sigma_length, sigma_t = spreads
+    return simulate_run(
+        species,
+        p,
+        length,
+        sigma_p=sigma_p,
+        sigma_length=sigma_length,
+        sigma_t=sigma_t,
+        period=period,
+        events=events,
+        time_offsets=offsets,
+        rng=rng,
+    )
 
 
 def _correction(radiator: Radiator | None, correct: bool) -> SpeciesDelay | None:
@@ -283,15 +288,21 @@ def pair_study(
     Returns
     -------
     PairStudy
+
+    Examples
+    --------
+    2000 events per species with the SpekC spreads: per-event spreads of 34.8 (e) and 52.0 ps
+    (pi) over sqrt(2000), times ``|dp/d dt|`` = 6.153 keV/c per ps, give 8.6 keV/c.
+
+    >>> from hepunits import MeV
+    >>> study = pair_study(133 * MeV, events=2000, rng=1)
+    >>> print(f"{study.estimate.p:.4f} +- {study.estimate.p_error:.4f} MeV/c")
+    133.0007 +- 0.0086 MeV/c
+    >>> round(study.pull, 2)
+    0.09
     """
-    run = simulate_run(
-        species,
-        p,
-        length,
-        **_spreads(sigma_p, sigma_length, sigma_t, period, events),
-        time_offsets=_simulated_offsets(species, p, radiator, time_offsets),
-        rng=rng,
-    )
+    spreads = (sigma_p, sigma_length, sigma_t)
+    run = _simulate(species, p, length, spreads, period, events, radiator, time_offsets, rng)
     estimate = estimate_pair(
         run.phases(),
         species,
@@ -333,14 +344,8 @@ def triplet_study(
     -------
     TripletStudy
     """
-    run = simulate_run(
-        species,
-        p,
-        length,
-        **_spreads(sigma_p, sigma_length, sigma_t, period, events),
-        time_offsets=_simulated_offsets(species, p, radiator, time_offsets),
-        rng=rng,
-    )
+    spreads = (sigma_p, sigma_length, sigma_t)
+    run = _simulate(species, p, length, spreads, period, events, radiator, time_offsets, rng)
     estimate = estimate_triplet(
         run.phases(),
         species,
@@ -427,6 +432,21 @@ def spekc_calibration(
     Returns
     -------
     SpekcCalibration
+
+    Examples
+    --------
+    With 2000 events per species the triplet knows the path to 4.5 mm; at
+    ``dp/dL = |dt dp/d dt| / L`` = 12.79 ns x 6.153 keV/c/ps / 853 cm = 9.2 keV/c per mm that
+    is 41 keV/c, and with the pair's 8.6 keV/c in quadrature 42 keV/c:
+
+    >>> from hepunits import cm
+    >>> plan = spekc_calibration(events=2000, seed=1)
+    >>> path = plan.triplet.estimate
+    >>> print(f"L = {path.length / cm:.2f} +- {path.length_error / cm:.2f} cm")
+    L = 852.98 +- 0.45 cm
+    >>> pair = plan.pair.estimate
+    >>> print(f"p = {pair.p:.3f} +- {pair.p_error:.3f} MeV/c")
+    p = 133.004 +- 0.042 MeV/c
     """
     rng = np.random.default_rng(seed)
     common: dict[str, Any] = {

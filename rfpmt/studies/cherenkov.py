@@ -219,6 +219,22 @@ def study_species(
         Below the Cherenkov threshold.
     TrappedLightError
         If no light leaves the radiator.
+    ReadoutValueError
+        For ``n_pe < 1``, ``n_events < 100`` or a tube that converts no photon of the band.
+
+    Examples
+    --------
+    133 MeV/c pions in 2 mm PbF2 (n = 1.82): beta = 133 / sqrt(133² + 139.57²) = 0.6899,
+    cos(theta_c) = 1 / (1.82 beta), and the mean delay at normal incidence
+    d (1/beta + n² beta) / 2c = 12.46 ps.
+
+    >>> import math
+    >>> from hepunits import MeV, ps
+    >>> study = study_species("pi", 133 * MeV, n_events=1000, rng=1)
+    >>> round(study.beta, 4), round(math.degrees(study.theta_c), 1), round(study.delay / ps, 2)
+    (0.6899, 37.2, 12.46)
+    >>> round(study.mean_rms / ps, 1)  # of the mean of 20 photoelectrons
+    2.2
     """
     if n_pe is not None and n_pe < 1:
         msg = f"n_pe={n_pe!r} must be >= 1 (or None for Poisson)"

@@ -90,7 +90,7 @@ def cfd_width_figure(results: Sequence[WidthResult], max_extra: float | None = N
     max_extra : float, optional
         Allowed extra RMS, ns: drawn as a horizontal line when given.
     """
-    from matplotlib.ticker import MaxNLocator  # noqa: PLC0415 - heavy or optional, imported when used
+    from matplotlib.ticker import MaxNLocator  # noqa: PLC0415 - lazy: start-up time
 
     bits = np.array([r.bits for r in results])
     figure = new_figure(10.0, 4.0)

@@ -50,7 +50,7 @@ Units: rates in 1/ns, times in ns, positions in mm (hepunits).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -178,6 +178,28 @@ class RateStudy:
             return 0.0
         first_bad = np.flatnonzero(~ok)
         return float(self.rates[first_bad[0] - 1] if first_bad.size else self.rates[-1])
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dictionary with units in the keys (rates in Hz, times in ps, positions in mm)."""
+        return {
+            "readout": self.readout,
+            "source": self.source,
+            "rates_Hz": self.rates / hertz,
+            "n_input": self.n_input,
+            "efficiency": self.efficiency,
+            "efficiency_error": self.efficiency_error,
+            "corrupted_fraction": self.corrupted_fraction,
+            "corrupted_error": self.corrupted_error,
+            "merged_fraction": self.merged_fraction,
+            "output_fraction": self.output_fraction,
+            "time_resolution_ps": self.time_resolution / ps,
+            "position_resolution_mm": self.position_resolution / mm,
+            "gain_fraction": self.gain_fraction,
+            "losses": self.losses,
+            "analytic": self.analytic,
+            "parameters": self.parameters,
+            "usable_rate_Hz": self.usable_rate() / hertz,
+        }
 
 
 def _robust_sigma(values: FloatArray) -> float:
@@ -352,6 +374,27 @@ def rate_study(
     Returns
     -------
     RateStudy
+
+    Raises
+    ------
+    ReadoutValueError
+        For an unknown readout or source, rates that are not finite and > 0, or ``n_hits``
+        out of range.
+
+    Examples
+    --------
+    The RFPMT resistive anode at 10 kHz and 10 MHz: the analytic fraction of pulses made of
+    one hit is :math:`e^{-n\tau_{pp}}` with the pulse-pair resolution of 3.0 ns, i.e.
+    exp(-3e-5) and exp(-0.030).
+
+    >>> from hepunits import MHz, kHz
+    >>> study = rate_study("resistive", [10 * kHz, 10 * MHz], n_hits=2000, seed=1)
+    >>> study.efficiency
+    array([1.   , 0.453])
+    >>> study.analytic["output_paralyzable"]
+    array([0.99996996, 0.97040522])
+    >>> print(f"usable up to {study.usable_rate() / kHz:g} kHz")
+    usable up to 10 kHz
     """
     config = readout_config(readout) if isinstance(readout, str) else readout
     name = readout if isinstance(readout, str) else "custom"
@@ -415,61 +458,3 @@ def rate_study(
         analytic=analytic,
         parameters=parameters,
     )
-
-
-def study_rows(study: RateStudy) -> list[tuple[str, ...]]:
-    """Table rows: rate, efficiency, corrupted, merged, time and position resolution, analytic."""
-    first_curve = next(iter(study.analytic))
-    rows: list[tuple[str, ...]] = []
-    for i, rate in enumerate(study.rates):
-        rows.append(
-            (
-                f"{rate / hertz:.3g}",
-                f"{study.efficiency[i]:.4f}",
-                f"{study.corrupted_fraction[i]:.4f}",
-                f"{study.merged_fraction[i]:.4f}",
-                f"{study.time_resolution[i] / ps:.1f}",
-                f"{study.position_resolution[i] / mm:.3f}",
-                f"{study.gain_fraction[i]:.3f}",
-                f"{study.analytic[first_curve][i]:.4f}",
-            )
-        )
-    return rows
-
-
-def study_headers(study: RateStudy) -> Sequence[str]:
-    """Column names of :func:`study_rows`."""
-    return (
-        "rate [Hz]",
-        "efficiency",
-        "corrupted",
-        "merged",
-        "sigma_t [ps]",
-        "sigma_x [mm]",
-        "gain",
-        f"analytic {next(iter(study.analytic))}",
-    )
-
-
-def study_payload(study: RateStudy) -> dict[str, Any]:
-    """JSON-ready dictionary of a study (rates in Hz, times in ps, positions in mm)."""
-    hz = hertz
-    return {
-        "readout": study.readout,
-        "source": study.source,
-        "rates_Hz": study.rates / hz,
-        "n_input": study.n_input,
-        "efficiency": study.efficiency,
-        "efficiency_error": study.efficiency_error,
-        "corrupted_fraction": study.corrupted_fraction,
-        "corrupted_error": study.corrupted_error,
-        "merged_fraction": study.merged_fraction,
-        "output_fraction": study.output_fraction,
-        "time_resolution_ps": study.time_resolution / ps,
-        "position_resolution_mm": study.position_resolution / mm,
-        "gain_fraction": study.gain_fraction,
-        "losses": study.losses,
-        "analytic": study.analytic,
-        "parameters": study.parameters,
-        "usable_rate_Hz": study.usable_rate() / hz,
-    }

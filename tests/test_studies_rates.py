@@ -22,7 +22,6 @@ from rfpmt.studies.rates import (
     RateStudy,
     rate_study,
     readout_config,
-    study_payload,
     through_event_builder,
 )
 
@@ -204,7 +203,7 @@ class TestKnownPicture:
         assert np.all(study.efficiency <= study.analytic["isolated"] + 4 * study.efficiency_error)
 
     def test_payload(self, studies: dict[str, RateStudy]) -> None:
-        payload = study_payload(studies["resistive"])
+        payload = studies["resistive"].to_dict()
         assert payload["rates_Hz"] == pytest.approx([1e4, 1e5, 1e6, 1e7])
         assert set(payload["analytic"]) >= {"output_paralyzable", "merged_outputs", "gain_fraction"}
 
