@@ -34,6 +34,7 @@ from hepunits import megahertz
 from rfpmt.calib.errors import CycleAmbiguityWarning, PhysicsValueError
 from rfpmt.calib.tof import flight_time
 from rfpmt.core.typing import FloatArray, IntArray
+from rfpmt.core.validation import check, quantity
 
 DEFAULT_RF_FREQUENCY: Final = 612.25 * megahertz
 """RFPMT drive frequency at MAMI: 2449 MHz / 4 (in 1/ns)."""
@@ -65,12 +66,11 @@ def _phases(phase: npt.ArrayLike, name: str = "phase") -> FloatArray:
     return values
 
 
+_PERIOD = quantity("time", low=0.0, low_open=True, unit="ns")
+
+
 def _period(period: float) -> float:
-    value = float(period)
-    if not (math.isfinite(value) and value > 0.0):
-        msg = f"period={period!r} must be a finite RF period > 0 ns"
-        raise PhysicsValueError(msg)
-    return value
+    return float(check(period, "period", _PERIOD, error=PhysicsValueError))
 
 
 def wrap(phase: npt.ArrayLike) -> FloatArray:

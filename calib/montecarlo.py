@@ -10,7 +10,6 @@ Units are hepunits: MeV, mm, ns.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -21,6 +20,7 @@ from rfpmt.calib.errors import PhysicsValueError
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import flight_time
 from rfpmt.core.typing import FloatArray, IntArray
+from rfpmt.core.validation import Validator, check, quantity
 
 
 @dataclass(frozen=True)
@@ -91,20 +91,17 @@ class CalibrationRun:
         return float(flight_time(self.samples[species].mass, self.p, self.length))
 
 
-def _nonnegative(value: float, name: str, unit: str) -> float:
-    number = float(value)
-    if not (math.isfinite(number) and number >= 0.0):
-        msg = f"{name}={value!r} must be a finite spread >= 0 {unit}"
-        raise PhysicsValueError(msg)
-    return number
+_MOMENTUM = quantity("momentum", low=0.0, low_open=True, unit="MeV/c")
+_LENGTH = quantity("length", low=0.0, low_open=True, unit="mm")
+_PERIOD = quantity("time", low=0.0, low_open=True, unit="ns")
+_MOMENTUM_SPREAD = quantity("momentum", low=0.0, unit="MeV/c")
+_LENGTH_SPREAD = quantity("length", low=0.0, unit="mm")
+_TIME_SPREAD = quantity("time", low=0.0, unit="ns")
 
 
-def _positive(value: float, name: str, unit: str) -> float:
-    number = float(value)
-    if not (math.isfinite(number) and number > 0.0):
-        msg = f"{name}={value!r} must be finite and > 0 {unit}"
-        raise PhysicsValueError(msg)
-    return number
+def _checked(value: float, name: str, rule: Validator) -> float:
+    """``value`` as a float if ``rule`` allows it, else a PhysicsValueError naming it."""
+    return float(check(value, name, rule, error=PhysicsValueError))
 
 
 def simulate_run(
@@ -163,13 +160,13 @@ def simulate_run(
         msg = f"species={names!r} must name at least one species, each once"
         raise PhysicsValueError(msg)
     masses = {name: particle_mass(name) for name in names}
-    p0 = _positive(p, "p", "MeV")
-    l0 = _positive(length, "length", "mm")
-    t0 = _positive(period, "period", "ns")
+    p0 = _checked(p, "p", _MOMENTUM)
+    l0 = _checked(length, "length", _LENGTH)
+    t0 = _checked(period, "period", _PERIOD)
     spreads = {
-        "sigma_p": _nonnegative(sigma_p, "sigma_p", "MeV"),
-        "sigma_length": _nonnegative(sigma_length, "sigma_length", "mm"),
-        "sigma_t": _nonnegative(sigma_t, "sigma_t", "ns"),
+        "sigma_p": _checked(sigma_p, "sigma_p", _MOMENTUM_SPREAD),
+        "sigma_length": _checked(sigma_length, "sigma_length", _LENGTH_SPREAD),
+        "sigma_t": _checked(sigma_t, "sigma_t", _TIME_SPREAD),
     }
     offsets = dict(time_offsets or {})
     unknown = set(offsets) - set(names)

@@ -97,6 +97,7 @@ from hepunits import c_light, keV, mm
 from rfpmt.calib import particles, tof
 from rfpmt.calib.errors import PhysicsValueError, PlanningError
 from rfpmt.core.typing import FloatArray
+from rfpmt.core.validation import check, positive, quantity
 
 Allocation = Literal["equal", "optimal"]
 
@@ -358,12 +359,24 @@ def triplet_jacobian(
     )
 
 
-def _spread(value: float, name: str, unit: str) -> float:
-    number = float(value)
-    if not (math.isfinite(number) and number >= 0.0):
-        msg = f"{name}={value!r} must be a finite spread >= 0 ({unit}, hepunits)"
-        raise PlanningError(msg)
-    return number
+_SPREADS = {
+    "sigma_t": quantity("time", low=0.0, unit="ns"),
+    "sigma_length": quantity("length", low=0.0, unit="mm"),
+    "sigma_p": quantity("momentum", low=0.0, unit="MeV/c"),
+    "length_uncertainty": quantity("length", low=0.0, unit="mm"),
+}
+"""The rules of the spreads and uncertainties (finite, >= 0) by argument name."""
+
+_TARGETS = {
+    "target_dp_over_p": positive(),
+    "target_length": quantity("length", low=0.0, low_open=True, unit="mm"),
+}
+"""The rules of the targets (finite, > 0) by argument name."""
+
+
+def _spread(value: float, name: str) -> float:
+    """``value`` as a float if it is a valid spread ``name``, else a PlanningError naming it."""
+    return float(check(value, name, _SPREADS[name], error=PlanningError))
 
 
 def flight_time_spread(
@@ -407,9 +420,9 @@ def flight_time_spread(
     return float(
         np.linalg.norm(
             [
-                _spread(sigma_t, "sigma_t", "ns"),
-                t / length * _spread(sigma_length, "sigma_length", "mm"),
-                dt_dp * _spread(sigma_p, "sigma_p", "MeV"),
+                _spread(sigma_t, "sigma_t"),
+                t / length * _spread(sigma_length, "sigma_length"),
+                dt_dp * _spread(sigma_p, "sigma_p"),
             ]
         )
     )
@@ -484,7 +497,7 @@ def _setup(
 
 def _length_floor(setup: _Setup, length_uncertainty: float) -> float:
     """Systematic error of p from the path uncertainty (pair), MeV; checks the argument."""
-    value = _spread(length_uncertainty, "length_uncertainty", "mm")
+    value = _spread(length_uncertainty, "length_uncertainty")
     if isinstance(setup.jacobian, PairJacobian):
         return abs(setup.jacobian.dp_dlength) * value
     if value != 0.0:
@@ -588,14 +601,6 @@ def error_budget(
     return _budget(setup, p, length, counts, p_syst, float(length_uncertainty))
 
 
-def _target(value: float, name: str, unit: str) -> float:
-    number = float(value)
-    if not (math.isfinite(number) and number > 0.0):
-        msg = f"{name}={value!r} must be a finite uncertainty > 0 ({unit})"
-        raise PlanningError(msg)
-    return number
-
-
 def events_needed(
     species: Sequence[str | float],
     p: float,
@@ -694,12 +699,14 @@ def events_needed(
                 "takes the path as known; use target_dp_over_p"
             )
             raise PlanningError(msg)
-        name, target = "target_length", _target(target_length, "target_length", "mm")
+        name = "target_length"
+        target = float(check(target_length, name, _TARGETS[name], error=PlanningError))
         variance = target**2
         grad = setup.grad_length
     else:
         assert target_dp_over_p is not None  # exactly one target, checked above
-        name, target = "target_dp_over_p", _target(target_dp_over_p, "target_dp_over_p", "1")
+        name = "target_dp_over_p"
+        target = float(check(target_dp_over_p, name, _TARGETS[name], error=PlanningError))
         reach = target * p
         if reach <= p_syst:
             msg = (

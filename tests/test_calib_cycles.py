@@ -171,7 +171,10 @@ def test_ambiguity_warning() -> None:
         (lambda: cycles.circular_mean([]), "phase is empty"),
         (lambda: cycles.circular_mean([0.0, 0.5]), "no circular mean"),
         (lambda: cycles.circular_mean([math.nan]), "phase=nan"),
-        (lambda: cycles.resolve_cycles(0.5, 0.0, 3.0), r"period=0.0 must be a finite RF period"),
+        (
+            lambda: cycles.resolve_cycles(0.5, 0.0, 3.0),
+            r"period=0 ns is out of range: allowed > 0 ns",
+        ),
         (lambda: cycles.resolve_cycles(0.5, 2.0, math.nan), "coarse_time=nan must be finite"),
         (lambda: cycles.resolve_cycles(0.5, 2.0, 3.0, coarse_sigma=-1.0), "coarse_sigma=-1.0"),
         (lambda: cycles.split_time(math.inf, 2.0), "time=inf must be finite"),

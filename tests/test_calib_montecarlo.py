@@ -72,9 +72,9 @@ def test_events_per_species_and_period() -> None:
     [
         ({"species": ["e", "e"]}, PhysicsValueError, "each once"),
         ({"species": ["e", "X"]}, UnknownParticleError, "unknown particle 'X'"),
-        ({"p": -1.0}, PhysicsValueError, r"p=-1.0 must be finite and > 0 MeV"),
-        ({"length": 0.0}, PhysicsValueError, r"length=0.0 must be finite and > 0 mm"),
-        ({"sigma_t": -1.0}, PhysicsValueError, r"sigma_t=-1.0 must be a finite spread"),
+        ({"p": -1.0}, PhysicsValueError, r"p=-1 MeV/c is out of range: allowed > 0 MeV/c"),
+        ({"length": 0.0}, PhysicsValueError, r"length=0 mm is out of range: allowed > 0 mm"),
+        ({"sigma_t": -1.0}, PhysicsValueError, r"sigma_t=-1 ns is out of range: allowed >= 0 ns"),
         ({"events": 0}, PhysicsValueError, r"events for 'e' is 0; need >= 1"),
         ({"time_offsets": {"K": 1.0}}, PhysicsValueError, r"time_offsets names \['K'\]"),
         ({"p": 1.0, "sigma_p": 5.0}, PhysicsValueError, r"p=.* momentum must be > 0"),

@@ -176,7 +176,9 @@ class TestFlightTimeSpread:
         assert spread == pytest.approx(5.0 * ps, rel=1e-12)
 
     def test_negative_spread(self) -> None:
-        with pytest.raises(PlanningError, match=r"sigma_p=-0\.1 must be a finite spread >= 0"):
+        with pytest.raises(
+            PlanningError, match=r"sigma_p=-0\.1 MeV/c is out of range: allowed >= 0 MeV/c"
+        ):
             planning.flight_time_spread(0.511, 100.0, 1000.0, 0.01, 1.0, -0.1)
 
 
@@ -394,10 +396,13 @@ class TestEventsNeeded:
             ({}, r"exactly one of target_dp_over_p and target_length"),
             ({"target_dp_over_p": 1e-4, "target_length": 1.0}, r"exactly one of"),
             ({"target_length": 1.0}, r"target_length=1.0 needs a triplet"),
-            ({"target_dp_over_p": 0.0}, r"target_dp_over_p=0.0 must be a finite uncertainty > 0"),
+            ({"target_dp_over_p": 0.0}, r"target_dp_over_p=0.0 is out of range: allowed > 0"),
             ({"target_dp_over_p": math.nan}, r"target_dp_over_p=nan"),
             ({"target_dp_over_p": 1e-4, "allocation": "best"}, r"allocation='best' must be"),
-            ({"target_dp_over_p": 1e-4, "sigma_t": -1.0}, r"sigma_t=-1.0 must be a finite spread"),
+            (
+                {"target_dp_over_p": 1e-4, "sigma_t": -1.0},
+                r"sigma_t=-1 ns is out of range: allowed >= 0 ns",
+            ),
             ({"target_dp_over_p": 1e-4, "sigma_t": 0.0}, r"all 0"),
             ({"target_dp_over_p": 1e-300}, r"more than 2\*\*62 events"),
             ({"target_dp_over_p": 1e-4, "species": ("pi", "e")}, r"pi .* is not lighter than e"),
@@ -408,7 +413,10 @@ class TestEventsNeeded:
                 {"target_dp_over_p": 1e-4, "species": ("e", "p", "d"), "length_uncertainty": 1.0},
                 r"length_uncertainty=1.0 applies only to a pair",
             ),
-            ({"target_dp_over_p": 1e-4, "length_uncertainty": -1.0}, r"length_uncertainty=-1.0"),
+            (
+                {"target_dp_over_p": 1e-4, "length_uncertainty": -1.0},
+                r"length_uncertainty=-1 mm is out of range: allowed >= 0 mm",
+            ),
         ],
     )
     def test_exceptions(self, kwargs: dict[str, object], match: str) -> None:
