@@ -3,9 +3,7 @@ MCP group, checked on every integration step of the simulated voltages."""
 
 from __future__ import annotations
 
-import logging
 import math
-import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
@@ -376,12 +374,11 @@ def test_random_commands_never_break_the_mcp_range_nor_a_rating(sequence: list[C
 
 
 @pytest.fixture
-def bare_master() -> Iterator[tuple[SimulatedCrate, dict[str, canopen.RemoteNode]]]:
+def bare_master(
+    quiet_canopen: None, channel: str
+) -> Iterator[tuple[SimulatedCrate, dict[str, canopen.RemoteNode]]]:
     """The crate on a virtual bus and a plain canopen master, its nodes from the EDS files."""
-    logger = logging.getLogger("canopen")
-    level = logger.level
-    logger.setLevel(logging.WARNING)
-    channel = f"safety-{uuid.uuid4().hex}"
+    del quiet_canopen
     with simulated_crate(channel, clock=SimulatedClock()) as crate:
         network = canopen.Network(can.Bus(interface="virtual", channel=channel))
         network.connect()
@@ -395,7 +392,6 @@ def bare_master() -> Iterator[tuple[SimulatedCrate, dict[str, canopen.RemoteNode
             yield crate, nodes
         finally:
             network.disconnect()
-            logger.setLevel(level)
 
 
 def _abort_code(action: Callable[[], object]) -> int:

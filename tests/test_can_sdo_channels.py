@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
-import uuid
 from collections.abc import Iterator
 
 import can
@@ -61,16 +59,10 @@ RECV_TIMEOUT = 2.0  # s; every wait for an answer that must come is bounded
 
 
 @pytest.fixture
-def crate_channel() -> Iterator[str]:
-    logger = logging.getLogger("canopen")
-    level = logger.level
-    logger.setLevel(logging.WARNING)
-    channel = f"sdo-{uuid.uuid4().hex}"
+def crate_channel(quiet_canopen: None, channel: str) -> Iterator[str]:
+    del quiet_canopen
     with simulated_crate(channel, clock=SimulatedClock()):
-        try:
-            yield channel
-        finally:
-            logger.setLevel(level)
+        yield channel
 
 
 class Client:
