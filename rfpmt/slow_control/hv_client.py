@@ -40,7 +40,18 @@ class HvSupplyClient(GuardedClient):
 
     @staticmethod
     def channel_number(channel: str) -> int:
-        """Sub-index (1-4) of a channel name."""
+        """Sub-index (1-4) of a channel name.
+
+        Raises
+        ------
+        SlowControlValueError
+            For a name that is not one of ``HV_CHANNELS``.
+
+        Examples
+        --------
+        >>> HvSupplyClient.channel_number("MCP-out")
+        3
+        """
         if channel not in HV_CHANNELS:
             msg = f"channel={channel!r} is not an HV channel; use one of {HV_CHANNELS}"
             raise SlowControlValueError(msg)
@@ -139,7 +150,14 @@ class HvSupplyClient(GuardedClient):
             raise SafetyLimitError(refusal)
 
     def set_ramp_rate(self, channel: str, rate: float) -> None:
-        """Set a channel's ramp rate (hepunits, volt / s); an MCP channel's path is checked."""
+        """Set a channel's ramp rate (hepunits, volt / s); an MCP channel's path is checked.
+
+        Raises
+        ------
+        SafetyLimitError
+            For a rate not in (0, ``max_ramp_rate``], or (an MCP channel) a path on which the
+            MCP differential leaves its range.
+        """
         number = self.channel_number(channel)
         self._check_rate(channel, rate)
         with self.lock:
@@ -155,7 +173,13 @@ class HvSupplyClient(GuardedClient):
             raise SafetyLimitError(msg)
 
     def set_trip(self, channel: str, current: float, duration: float) -> None:
-        """Set the current trip limit (hepunits) and trip time (ns) of a channel."""
+        """Set the current trip limit (hepunits) and trip time (ns) of a channel.
+
+        Raises
+        ------
+        DeviceRefusedError
+            If the device refuses the value (beyond its current rating or the EDS range).
+        """
         number = self.channel_number(channel)
         with self.lock:
             self.write(

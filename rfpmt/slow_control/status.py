@@ -62,6 +62,19 @@ class HvChannelStatus:
         An enabled channel ramps from its measured voltage to its set voltage at its ramp rate,
         a disabled one ramps down to 0 at the same rate; a tripped or interlocked channel
         discharges towards 0 faster than any ramp (taken as instantaneous).
+
+        Examples
+        --------
+        >>> from hepunits import s, volt
+        >>> status = HvChannelStatus(
+        ...     "MCP-in", voltage_set=800 * volt, voltage=200 * volt, current=0.0,
+        ...     ramp_rate=50 * volt / s, trip_current=0.0, trip_time=0.0,
+        ...     flags=frozenset({"on", "ramping"}), events=frozenset(),
+        ... )
+        >>> status.path().arrival / s
+        12.0
+        >>> status.planned(on=False).path().target / volt
+        0.0
         """
         if self.flags & {"trip", "interlock"}:
             return ChannelPath(self.voltage, 0.0, math.inf)
