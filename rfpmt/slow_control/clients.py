@@ -105,14 +105,7 @@ class NodeClient:
     def write(self, index: int, subindex: int, value: Any, what: str) -> None:
         """Write one object by SDO (EDS engineering units); ``what`` names it in messages.
 
-        Raises
-        ------
-        NodeTimeoutError
-            If the node's heartbeat is lost or it does not answer within the timeout.
-        DeviceRefusedError
-            If the node answers with an SDO abort (the code in its ``code`` attribute).
-        SlowControlProtocolError
-            If the response answers another request (another client on this SDO channel).
+        Raises the errors of :meth:`read`, for the same reasons.
         """
         with self.lock:
             self._check_alive(f"set {what}")

@@ -22,23 +22,6 @@ from rfpmt.slow_control.devices.model import (
 )
 from rfpmt.slow_control.errors import DeviceStateError, DeviceValueError
 
-__all__ = [
-    "ENV_ALL_OK",
-    "ENV_CHAIN",
-    "ENV_DOOR_CLOSED",
-    "ENV_ESTOP_RELEASED",
-    "ENV_INPUTS",
-    "ENV_PRESSURE",
-    "ENV_PRESSURE_LIMIT",
-    "ENV_RESET",
-    "ENV_SENSORS",
-    "ENV_TEMPERATURE",
-    "ENV_TEMPERATURE_LIMIT",
-    "ENV_TEMPERATURE_OK",
-    "ENV_VACUUM_OK",
-    "Environment",
-]
-
 ENV_SENSORS: Final[tuple[str, ...]] = ("photocathode", "MCP", "RF driver", "rack")
 ENV_TEMPERATURE, ENV_PRESSURE = 0x2000, 0x2010
 ENV_INPUTS, ENV_CHAIN = 0x2020, 0x2021

@@ -24,42 +24,6 @@ from rfpmt.slow_control.devices.model import (
 )
 from rfpmt.slow_control.errors import DeviceStateError, DeviceValueError, SetValueLimitError
 
-__all__ = [
-    "DEFAULT_HV_LOADS",
-    "HELD_DIFFERENTIAL",
-    "HELD_REVERSE",
-    "HV_CHANNELS",
-    "HV_COMMAND",
-    "HV_CONFIGURATION",
-    "HV_CURRENT",
-    "HV_CURRENT_LIMIT",
-    "HV_EVENTS",
-    "HV_HELD",
-    "HV_INPUT_ERROR",
-    "HV_INTERLOCK",
-    "HV_INTERLOCK_INPUT",
-    "HV_LIMIT",
-    "HV_MCP_DIFFERENTIAL",
-    "HV_ON",
-    "HV_RAMPING",
-    "HV_RAMP_LIMIT",
-    "HV_RAMP_RATE",
-    "HV_SET_POINTS",
-    "HV_STATUS",
-    "HV_STATUS_BITS",
-    "HV_TRIP",
-    "HV_TRIP_CURRENT",
-    "HV_TRIP_TIME",
-    "HV_VOLTAGE",
-    "HV_VOLTAGE_LIMIT",
-    "HV_VOLTAGE_SET",
-    "MCP_IN",
-    "MCP_OUT",
-    "HvLoad",
-    "HvSupply",
-    "group_move",
-]
-
 HV_CHANNELS: Final[tuple[str, ...]] = ("photocathode", "MCP-in", "MCP-out", "anode gap")
 #: sub-indices of the two channels of the MCP group
 MCP_IN, MCP_OUT = 2, 3

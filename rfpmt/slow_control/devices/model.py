@@ -15,30 +15,6 @@ from hepunits import kelvin, ms
 
 from rfpmt.slow_control.errors import DeviceValueError, SetValueLimitError
 
-__all__ = [
-    "CELSIUS_ZERO",
-    "EMCY_EXTERNAL",
-    "EMCY_GROUP_HELD",
-    "EMCY_OVER_CURRENT",
-    "EMCY_PLL_UNLOCK",
-    "EMCY_RESET",
-    "ERROR_CURRENT",
-    "ERROR_GENERIC",
-    "ERROR_MANUFACTURER",
-    "ERROR_TEMPERATURE",
-    "ERROR_VOLTAGE",
-    "Clock",
-    "DeviceModel",
-    "EmcyListener",
-    "Number",
-    "ObjectKey",
-    "SimulatedClock",
-    "StepListener",
-    "WallClock",
-    "crossing_time",
-    "relax",
-]
-
 ObjectKey = tuple[int, int]
 EmcyListener = Callable[[int, bytes], None]
 StepListener = Callable[[float], None]

@@ -18,21 +18,6 @@ from rfpmt.slow_control.devices.model import (
 )
 from rfpmt.slow_control.errors import DeviceStateError, DeviceValueError, SetValueLimitError
 
-__all__ = [
-    "RF_AMPLITUDE",
-    "RF_AMPLITUDE_LIMIT",
-    "RF_AMPLITUDE_SET",
-    "RF_COMMAND",
-    "RF_DIVIDER",
-    "RF_FREQUENCY",
-    "RF_LOCK",
-    "RF_LOCK_LOSSES",
-    "RF_MASTER",
-    "RF_PHASE",
-    "RF_REFERENCE",
-    "RfDriver",
-]
-
 RF_MASTER, RF_DIVIDER, RF_FREQUENCY = 0x2000, 0x2001, 0x2002
 RF_AMPLITUDE_SET, RF_AMPLITUDE, RF_PHASE = 0x2010, 0x2011, 0x2012
 RF_COMMAND, RF_LOCK, RF_REFERENCE, RF_LOCK_LOSSES = 0x2020, 0x2021, 0x2022, 0x2023
