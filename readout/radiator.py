@@ -793,9 +793,7 @@ def _photon_kernel(
     one uniform into the tabulated inverse CDF of the truncated normal; unless sin^2(theta_c)
     reaches ``sin2_bound``, one uniform for the Frank-Tamm acceptance (on rejection the photon
     restarts from 1/lambda); the emission point s; at oblique incidence one uniform u for the
-    azimuth, cos(phi_c) = cos(2 pi u) (earlier versions drew a point in the unit disc by
-    rejection, 2.5 uniforms on average, so oblique samples for a fixed seed differ from theirs;
-    normal-incidence samples agree to rounding). Returns (escaped, trapped, backward).
+    azimuth, cos(phi_c) = cos(2 pi u). Returns (escaped, trapped, backward).
     """
     track = thickness / cos_inc
     inv_beta_c = 1.0 / (beta * _C_LIGHT)

@@ -219,6 +219,14 @@ class TestDelay:
         assert delays[0, 1] == pytest.approx(rad.radiator_delay("pi", P), rel=1e-12)
         assert np.all(np.diff(delays.reshape(-1)) > 0.0)  # faster pions, more light delay
 
+    def test_species_delay_is_the_radiator_delay(self) -> None:
+        delay = rad.species_delay(rad.RUTILE_RADIATOR)
+        for name, p in (("e+", 800 * MeV), ("d", 800 * MeV), ("pi", P)):
+            assert delay(name, p) == rad.radiator_delay(name, p, rad.RUTILE_RADIATOR)
+        assert isinstance(delay("e", P), float)
+        with pytest.raises(BelowThresholdError):
+            rad.species_delay(rad.DEFAULT_RADIATOR)("d", 800 * MeV)  # no light in PbF2
+
     @pytest.mark.parametrize("incidence", [0.0, 0.5])
     def test_monte_carlo_mean(self, incidence: float) -> None:
         radiator = rad.Radiator(incidence=incidence)
