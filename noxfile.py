@@ -10,14 +10,21 @@ from pathlib import Path
 
 import nox
 
-nox.needs_version = ">=2024.3.2"
+nox.needs_version = ">=2025.2.9"  # nox.project.dependency_groups
 nox.options.default_venv_backend = "uv|virtualenv"
+
+PYPROJECT = nox.project.load_toml("pyproject.toml")
+
+
+def _group(name: str) -> tuple[str, ...]:
+    """The requirements of one dependency group of ``pyproject.toml``."""
+    return nox.project.dependency_groups(PYPROJECT, name)
 
 
 @nox.session(default=True)
 def lint(session: nox.Session) -> None:
     """Ruff and mypy."""
-    session.install(".[test]")
+    session.install(".", *_group("test"))
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")
     session.run("mypy")
@@ -25,16 +32,15 @@ def lint(session: nox.Session) -> None:
 
 @nox.session(default=True)
 def tests(session: nox.Session) -> None:
-    """The test suite against the installed package."""
-    session.install(".[test]")
+    """The test suite against the installed package (doctests included)."""
+    session.install(".", *_group("test"))
     session.run("pytest", *session.posargs)
 
 
 @nox.session(default=True)
 def docs(session: nox.Session) -> None:
     """The documentation site (docs/_build/html), warnings as errors."""
-    groups = nox.project.load_toml("pyproject.toml")["dependency-groups"]
-    session.install(".", *groups["docs"])
+    session.install(".", *_group("docs"))
     session.run(
         "sphinx-build",
         "-W",

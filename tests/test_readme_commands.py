@@ -18,6 +18,7 @@ import shlex
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -140,6 +141,35 @@ def test_shown_command_parses(
     if complete:  # a shell line is meant to be typed as it stands: it must parse whole
         args = parser.parse_args(argv)
         assert callable(args._run)
+
+
+def _quick_start() -> list[str]:
+    """The README's two Quick start commands: the main job and the test suite."""
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    quick = text.split("\n## Quick start\n", 1)[1].split("\n## ", 1)[0]
+    return [line for block in _bash_blocks(quick) for line in block]
+
+
+def test_the_quick_start_installs_the_test_group() -> None:
+    # development tools live in dependency groups only; the test command installs the group
+    # (.ci/run runs both commands verbatim, in a new venv whose pip predates --group)
+    pyproject = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
+    groups = pyproject["dependency-groups"]
+    assert "optional-dependencies" not in pyproject["project"], "a dev tool is an extra again"
+    main, tests = _quick_start()
+    assert main.startswith("python3 -m pip install . && "), main
+    assert main.endswith(" && rfpmt demo"), main
+    words = shlex.split(tests)
+    assert words[-3:] == ["python3", "-m", "pytest"]
+    assert "--group" in words, tests
+    assert words[words.index("--group") + 1] == "test"
+    assert tests.startswith("python3 -m pip install --upgrade pip && "), "pip < 25.1: no --group"
+    requirements = " ".join(groups["test"])
+    for tool in ("pytest", "hypothesis", "ruff", "mypy"):
+        assert tool in requirements
+    ci = (REPO / ".ci" / "run").read_text(encoding="utf-8")
+    for name in re.findall(r"--group (\w+)", ci + tests):
+        assert name in groups, f"--group {name}: pyproject.toml has no such dependency group"
 
 
 @pytest.mark.parametrize("words", list(_leaves(build_parser())), ids=" ".join)
