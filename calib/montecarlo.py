@@ -154,6 +154,25 @@ def simulate_run(
         momentum or path (spreads far too large for the central values).
     UnknownParticleError
         For an unknown species name.
+
+    Examples
+    --------
+    Without spreads every pion takes the nominal 41.2445 ns over 853 cm at 133 MeV/c
+    (:func:`~rfpmt.calib.tof.flight_time`), 25.252 periods at 612.25 MHz:
+
+    >>> from hepunits import MeV, cm, ps
+    >>> run = simulate_run(["e", "pi"], 133 * MeV, 853 * cm, events=3, rng=1)
+    >>> pions = run.samples["pi"]
+    >>> pions.measured_time
+    array([41.24454388, 41.24454388, 41.24454388])
+    >>> pions.cycle, pions.phase
+    (array([25, 25, 25]), array([0.25197199, 0.25197199, 0.25197199]))
+
+    With a timing resolution the phases scatter around it:
+
+    >>> run = simulate_run(["e", "pi"], 133 * MeV, 853 * cm, sigma_t=10 * ps, events=3, rng=1)
+    >>> run.phases()["pi"]
+    array([0.25563842, 0.25221519, 0.25018142])
     """
     names = list(species)
     if not names or len(set(names)) != len(names):
