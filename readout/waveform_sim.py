@@ -30,9 +30,11 @@ Signals
     quantises, inverts for negative polarity and flags saturation.
 
 Streaming
-    :class:`WaveformSimulator` keeps only the hits that can still reach a future record
-    (the template duration back), so memory does not grow with the number of records;
-    :func:`simulate_run` writes block by block.
+    :class:`WaveformSimulator` takes its photoelectrons from a :class:`HitSource` (the
+    :class:`PoissonTrain` above, or :class:`GivenHits` of a detector simulation) and keeps
+    only the hits that can still reach a future record (the template duration back), so
+    memory does not grow with the number of records; writing the blocks to a file is the
+    chain's (:func:`rfpmt.chain.waveform_run.simulate_run`).
 
 Units: hepunits.
 """
@@ -41,10 +43,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -53,8 +53,7 @@ from scipy import signal
 
 from rfpmt.calib.cycles import DEFAULT_BUNCH_SPACING, DEFAULT_RF_FREQUENCY
 from rfpmt.core.numba_config import kernel
-from rfpmt.io.hdf5 import PathLike
-from rfpmt.io.waveform_files import DigitizerCalibration, write_waveform_run
+from rfpmt.core.typing import BoolArray, FloatArray, IntArray
 from rfpmt.readout.delay_line import DelayLineRing
 from rfpmt.readout.errors import ReadoutValueError
 from rfpmt.readout.frontend import (
@@ -69,12 +68,30 @@ from rfpmt.readout.frontend import (
 from rfpmt.readout.mcp import MCPChevron, RateSag, single_electron_peak_current
 from rfpmt.readout.resistive_anode import ResistiveRing
 
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "EXHAUSTED",
+    "MAX_TEMPLATE_BINS",
+    "SOURCES",
+    "TRUTH_UNITS",
+    "Anode",
+    "AnodeTemplates",
+    "GivenHits",
+    "HitSource",
+    "PoissonTrain",
+    "SimBlock",
+    "WaveformSimConfig",
+    "WaveformSimulator",
+    "add_pulses",
+    "add_shaped_pair_noise",
+    "build_templates",
+]
+
 Anode = ResistiveRing | DelayLineRing
 
 SOURCES = ("continuous", "bunched")
-CLOUD_OFFSETS = np.array([-math.sqrt(3.0), 0.0, math.sqrt(3.0)])
-CLOUD_WEIGHTS = np.array([1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0])
+_CLOUD_OFFSETS = np.array([-math.sqrt(3.0), 0.0, math.sqrt(3.0)])
+_CLOUD_WEIGHTS = np.array([1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0])
+"""The three-point Gauss-Hermite rule of the charge cloud (offsets in sigma, charges)."""
 MAX_TEMPLATE_BINS = 200_000
 """Longest anode response, in steps of ``fine_dt``, that is tabulated."""
 
@@ -292,10 +309,10 @@ def add_pulses(
     jitter: npt.NDArray[np.floating[Any]],
     hit_time: FloatArray,
     hit_u: FloatArray,
-    hit_swap: npt.NDArray[np.bool_],
+    hit_swap: BoolArray,
     hit_q: FloatArray,
-    first: npt.NDArray[np.int64],
-    last: npt.NDArray[np.int64],
+    first: IntArray,
+    last: IntArray,
     templates: FloatArray,
     t_offset: float,
     fine_dt: float,
@@ -407,10 +424,10 @@ class _Hits:
     charge: FloatArray
     nominal: FloatArray
     sub_u: FloatArray
-    sub_swap: npt.NDArray[np.bool_]
+    sub_swap: BoolArray
     sub_q: FloatArray
 
-    def take(self, index: slice | npt.NDArray[np.int64]) -> _Hits:
+    def take(self, index: slice | IntArray) -> _Hits:
         return _Hits(**{f.name: getattr(self, f.name)[index] for f in dataclasses.fields(self)})
 
     @staticmethod
@@ -434,19 +451,125 @@ class SimBlock:
     truth: dict[str, npt.NDArray[Any]]
 
 
+class HitSource(Protocol):
+    """Where a :class:`WaveformSimulator` takes its photoelectrons from, in time order.
+
+    Attributes
+    ----------
+    clock : float
+        Time (ns) up to which every photoelectron of the source has been drawn.
+    """
+
+    clock: float
+
+    def draw(self, n: int, rng: np.random.Generator) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The next ``n`` photoelectrons (fewer when the source ends), advancing :attr:`clock`.
+
+        Parameters
+        ----------
+        n : int
+            Photoelectrons wanted, >= 0.
+        rng : numpy.random.Generator
+            The simulator's random source (a source may draw from it).
+
+        Returns
+        -------
+        time, theta, sag_time : ndarray, shape (m,), m <= n
+            Arrival times at the MCP (ns, ascending), ring angles (rad) and the times at which
+            the MCP's gain sag is evaluated (ns).
+        """
+
+
+@dataclass
+class PoissonTrain:
+    """The configured source: a Poisson train at ``config.rate``, snapped to the bunch lattice
+    for ``source="bunched"``, on the circle of the sweep (see the module notes).
+
+    Attributes
+    ----------
+    config : WaveformSimConfig
+        Rate, source kind, bunch spacing and jitter, sweep phase and RF frequency.
+    clock : float
+        Time of the last photoelectron drawn (ns).
+    """
+
+    config: WaveformSimConfig
+    clock: float = 0.0
+
+    def draw(self, n: int, rng: np.random.Generator) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The next ``n`` photoelectrons (:meth:`HitSource.draw`)."""
+        config = self.config
+        gaps = rng.exponential(1.0 / config.rate, size=n)
+        time = self.clock + np.cumsum(gaps)
+        if n:
+            self.clock = float(time[-1])
+        sag_time = time
+        if config.source == "bunched":
+            sag_time = np.round(time / config.bunch_spacing) * config.bunch_spacing
+            time = sag_time + config.bunch_jitter * rng.standard_normal(n)
+        theta = np.mod(
+            config.sweep_phase + 2 * math.pi * np.mod(config.rf_frequency * time, 1.0), 2 * math.pi
+        )
+        return time, theta, sag_time
+
+
+EXHAUSTED = 1e9 * ns
+"""Clock advance after the last of :class:`GivenHits` (1 s, far beyond any record)."""
+
+
+@dataclass
+class GivenHits:
+    """Given photoelectrons (e.g. of a detector simulation) as a :class:`HitSource`.
+
+    Attributes
+    ----------
+    time : ndarray, shape (n,)
+        Arrival times at the MCP, ns, ascending.
+    theta : ndarray, shape (n,)
+        Ring angles, rad.
+    clock : float
+        Time of the last photoelectron drawn (ns); after the last one, :data:`EXHAUSTED` later,
+        so that every buffered hit is final.
+    """
+
+    time: FloatArray
+    theta: FloatArray
+    clock: float = 0.0
+    _next: int = field(default=0, init=False, repr=False)
+
+    def draw(
+        self,
+        n: int,
+        rng: np.random.Generator,  # noqa: ARG002 - the protocol's; given hits draw nothing
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The next ``n`` given photoelectrons (:meth:`HitSource.draw`; ``rng`` is not used)."""
+        start = self._next
+        stop = min(start + n, self.time.size)
+        self._next = stop
+        time, theta = self.time[start:stop], self.theta[start:stop]
+        if stop > start:
+            last = float(self.time[-1]) + EXHAUSTED
+            self.clock = float(time[-1]) if stop < self.time.size else last
+        return time, theta, time
+
+
 class WaveformSimulator:
-    """Generate records block by block from a continuing hit train (state: clock, sag, buffer).
+    """Generate records block by block from a continuing hit train (state: sag, buffer, source).
 
     Parameters
     ----------
     config : WaveformSimConfig
+        The run.
     seed : int
         Seed of the random generator.
+    hits : HitSource, optional
+        The photoelectrons; default the configured :class:`PoissonTrain`.
     """
 
-    def __init__(self, config: WaveformSimConfig, seed: int) -> None:
+    def __init__(self, config: WaveformSimConfig, seed: int, hits: HitSource | None = None) -> None:
         self.config = config
         self.rng = np.random.default_rng(seed)
+        self.hits: HitSource = PoissonTrain(config) if hits is None else hits
         self.templates = build_templates(config)
         self.sag = RateSag(config.mcp, half_width=config.anode.radius + 5 * mm)
         self.pickup = config.pickup
@@ -457,53 +580,24 @@ class WaveformSimulator:
             self.templates.duration + self.templates.t_offset + self.templates.delay_per_u
         )
         self.lookahead = max(0.0, -self.templates.t_offset)
-        self.clock = 0.0
         self.events = 0
         self.next_index = 0
         self.buffer = self._generate(0)
 
     def _generate(self, n: int) -> _Hits:
-        """Draw the next ``n`` hits of the train in time order."""
-        config = self.config
-        gaps = self.rng.exponential(1.0 / config.rate, size=n)
-        time = self.clock + np.cumsum(gaps)
-        if n:
-            self.clock = float(time[-1])
-        sag_time = time
-        if config.source == "bunched":
-            sag_time = np.round(time / config.bunch_spacing) * config.bunch_spacing
-            time = sag_time + config.bunch_jitter * self.rng.standard_normal(n)
-        theta = np.mod(
-            config.sweep_phase + 2 * math.pi * np.mod(config.rf_frequency * time, 1.0), 2 * math.pi
-        )
-        return self.hits_at(time, theta, sag_time)
+        """Draw the next ``n`` hits of the source and their MCP response, in MCP-time order.
 
-    def hits_at(
-        self, time: FloatArray, theta: FloatArray, sag_time: FloatArray | None = None
-    ) -> _Hits:
-        """MCP response to photoelectrons at given times and ring angles, in MCP-time order.
-
-        Draws the gain (with the rate sag evaluated at ``sag_time``, default ``time``), the
-        transit time and the charge cloud's segments on the anode.
-
-        Parameters
-        ----------
-        time : ndarray, shape (n,)
-            Photoelectron arrival times at the MCP, ns.
-        theta : ndarray, shape (n,)
-            Ring angles of the hits, rad.
-        sag_time : ndarray, shape (n,), optional
-            Times at which the gain sag is evaluated (e.g. the bunch time of a synchronized
-            source), ns.
+        Draws the gain (with the rate sag evaluated at the source's sag times), the transit
+        time and the charge cloud's segments on the anode.
         """
         config = self.config
+        time, theta, sag_time = self.hits.draw(n, self.rng)
         radius = config.anode.radius
         n = time.size
         nominal = config.mcp.sample_gain(n, self.rng)
-        at = time if sag_time is None else sag_time
-        charge = self.sag.apply(at, radius * np.cos(theta), radius * np.sin(theta), nominal)
+        charge = self.sag.apply(sag_time, radius * np.cos(theta), radius * np.sin(theta), nominal)
         mcp_time = time + config.mcp.sample_transit(n, self.rng)
-        sub_theta = theta[:, None] + CLOUD_OFFSETS[None, :] * (config.mcp.cloud_sigma / radius)
+        sub_theta = theta[:, None] + _CLOUD_OFFSETS[None, :] * (config.mcp.cloud_sigma / radius)
         sub_u, sub_swap = config.anode.segment(sub_theta)
         hits = _Hits(
             time=time,
@@ -513,7 +607,7 @@ class WaveformSimulator:
             nominal=nominal,
             sub_u=sub_u,
             sub_swap=sub_swap,
-            sub_q=charge[:, None] * CLOUD_WEIGHTS[None, :],
+            sub_q=charge[:, None] * _CLOUD_WEIGHTS[None, :],
         )
         return hits.take(np.argsort(mcp_time, kind="stable"))
 
@@ -522,7 +616,7 @@ class WaveformSimulator:
         config = self.config
         snap = config.bunch_spacing / 2 if config.source == "bunched" else 0.0
         spread = 10 * (config.mcp.transit_jitter + config.bunch_jitter)
-        return self.clock - snap + config.mcp.transit_time - spread
+        return self.hits.clock - snap + config.mcp.transit_time - spread
 
     def _extend(self, needed_time: float) -> None:
         record = self.config.n_samples * self.config.digitizer.dt
@@ -532,7 +626,7 @@ class WaveformSimulator:
             order = np.argsort(self.buffer.mcp_time, kind="stable")
             self.buffer = self.buffer.take(order)
 
-    def _records(self, n_events: int) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64]]:
+    def _records(self, n_events: int) -> tuple[FloatArray, FloatArray, IntArray]:
         """Trigger times, record starts and the buffer index of each trigger."""
         dt = self.config.digitizer.dt
         length = self.config.n_samples * dt
@@ -634,9 +728,7 @@ class WaveformSimulator:
             z, (amplifier + root) / 2, (amplifier - root) / 2, self.noise_sos, self.warmup, pulses
         )
 
-    def _truth(
-        self, hits: _Hits, index: npt.NDArray[np.int64], events: npt.NDArray[np.int64]
-    ) -> dict[str, npt.NDArray[Any]]:
+    def _truth(self, hits: _Hits, index: IntArray, events: IntArray) -> dict[str, npt.NDArray[Any]]:
         config = self.config
         counts = np.diff(index)
         radius = config.anode.radius
@@ -677,86 +769,3 @@ TRUTH_UNITS = {
     "delay_0": "ns",
     "delay_1": "ns",
 }
-
-
-@dataclass(frozen=True)
-class RunSummary:
-    """What :func:`simulate_run` wrote."""
-
-    path: Path
-    events: int
-    rows: int
-    hits: int
-    piled_up_events: int
-    saturated_rows: int
-
-
-def simulate_run(
-    path: PathLike,
-    config: WaveformSimConfig,
-    n_events: int,
-    seed: int,
-    *,
-    block_events: int = 500,
-    progress: Callable[[int], None] | None = None,
-) -> RunSummary:
-    """Simulate ``n_events`` records and stream them to a waveform run file.
-
-    Parameters
-    ----------
-    path : path-like
-        Output HDF5 file (written atomically).
-    config : WaveformSimConfig
-    n_events : int
-        Records to simulate, >= 1.
-    seed : int
-        Random seed (recorded as provenance).
-    block_events : int
-        Records per block held in memory.
-    progress : callable, optional
-        Called with the number of records of each finished block.
-
-    Returns
-    -------
-    RunSummary
-    """
-    if n_events < 1:
-        msg = f"n_events={n_events} must be >= 1"
-        raise ReadoutValueError(msg)
-    if block_events < 1:
-        msg = f"block_events={block_events} must be >= 1"
-        raise ReadoutValueError(msg)
-    simulator = WaveformSimulator(config, seed)
-    digitizer = config.digitizer
-    calibration = DigitizerCalibration(
-        adc_bits=digitizer.bits,
-        adc_offset=float(digitizer.baseline_code),
-        adc_lsb_mV=digitizer.lsb / MILLIVOLT,
-        polarity=digitizer.polarity,
-        sampling_rate_GHz=digitizer.sampling_rate / GHz,
-    )
-    hits = piled = saturated = 0
-    with write_waveform_run(
-        path,
-        anode=config.anode.kind,
-        n_channels=config.anode.n_channels,
-        n_samples=config.n_samples,
-        calibration=calibration,
-        config=config.as_dict(),
-        seed=seed,
-        attributes=config.file_attributes(),
-    ) as writer:
-        done = 0
-        while done < n_events:
-            size = min(block_events, n_events - done)
-            block = simulator.next_block(size)
-            writer.append_waveforms(block.waveforms)
-            writer.append_truth(block.truth, {k: TRUTH_UNITS[k] for k in block.truth})
-            hits += block.truth["event"].size
-            piled += int(np.count_nonzero(np.bincount(block.truth["event"] - done) > 1))
-            saturated += int(np.count_nonzero(block.waveforms["saturated"]))
-            done += size
-            if progress is not None:
-                progress(size)
-        rows = writer.rows
-    return RunSummary(Path(path), n_events, rows, hits, piled, saturated)

@@ -18,15 +18,11 @@ from hepunits import MeV, MHz, kHz, ps
 
 import rfpmt
 from rfpmt.calib.montecarlo import simulate_run
-from rfpmt.chain.config import RunConfig
+from rfpmt.chain.config import STAGES, RunConfig
+from rfpmt.chain.estimate import estimate_stage
 from rfpmt.chain.figures import RUN_FIGURES, run_figures, save_png
-from rfpmt.chain.pipeline import (
-    SpeciesRun,
-    StageResult,
-    estimate_pair_stage,
-    estimate_triplet_stage,
-    stage_radiator,
-)
+from rfpmt.chain.photons import STAGE_RADIATORS
+from rfpmt.chain.records import SpeciesRun, StageResult
 from rfpmt.core.errors import ConfigError
 from rfpmt.firmware_models.cfd_word_width import WidthResult
 from rfpmt.readout.radiator import radiator_delay
@@ -51,9 +47,9 @@ def run_inputs() -> tuple[dict[str, SpeciesRun], StageResult, StageResult, RunCo
     config = RunConfig()
     period = 1.0 / config.setup.rf_frequency
     runs = {}
-    for seed, name in enumerate(("triplet", "pair"), start=1):
-        stage = getattr(config, name)
-        radiator = stage_radiator(name)
+    for seed, name in enumerate(STAGES, start=1):
+        stage = config.stage(name)
+        radiator = STAGE_RADIATORS[name]
         delays = {s: float(radiator_delay(s, stage.momentum, radiator)) for s in stage.species}
         simulated = simulate_run(
             stage.species,
@@ -87,8 +83,10 @@ def run_inputs() -> tuple[dict[str, SpeciesRun], StageResult, StageResult, RunCo
     def phases(stage: str) -> dict[str, np.ndarray]:
         return {run.species: run.phase for run in runs.values() if run.stage == stage}
 
-    triplet = estimate_triplet_stage(phases("triplet"), None, config)
-    pair = estimate_pair_stage(phases("pair"), None, config, triplet.value, triplet.error)
+    triplet = estimate_stage("triplet", phases("triplet"), None, config)
+    pair = estimate_stage(
+        "pair", phases("pair"), None, config, length=triplet.value, length_error=triplet.error
+    )
     return runs, triplet, pair, config
 
 

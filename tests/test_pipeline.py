@@ -14,11 +14,11 @@ from hepunits import MeV
 from rfpmt.calib.particles import mass
 from rfpmt.calib.planning import pair_jacobian
 from rfpmt.chain.config import RunConfig
-from rfpmt.chain.pipeline import estimate_pair_stage, photoelectrons, simulate_particles
+from rfpmt.chain.estimate import estimate_stage
+from rfpmt.chain.photons import STAGE_RADIATORS, photoelectrons, simulate_particles
 from rfpmt.io.hdf5 import open_input, read_table
 from rfpmt.readout.phototube import Phototube
 from rfpmt.readout.radiator import photon_yield, radiator_delay
-from rfpmt.studies.calibration import PAIR_RADIATOR
 
 SMALL = RunConfig(particles=150, flat_field=1200)
 
@@ -62,8 +62,8 @@ def test_photoelectrons_follow_the_frank_tamm_yield() -> None:
         "pi", SMALL.pair, dataclasses.replace(SMALL, particles=2000), rng
     )
     tube = Phototube()  # flat 25 % QE
-    pes = photoelectrons("pi", SMALL.pair.momentum, particles, PAIR_RADIATOR, tube, rng)
-    expected = photon_yield("pi", SMALL.pair.momentum, PAIR_RADIATOR) * 0.25
+    pes = photoelectrons("pi", SMALL.pair.momentum, particles, STAGE_RADIATORS["pair"], tube, rng)
+    expected = photon_yield("pi", SMALL.pair.momentum, STAGE_RADIATORS["pair"]) * 0.25
     # Poisson mean of 2000 particles: 4 sigma = 4 sqrt(mean / 2000)
     assert abs(np.mean(pes["n_pe"]) - expected) < 4 * np.sqrt(expected / 2000)
     assert np.all(np.diff(pes["time"]) >= 0)
@@ -80,13 +80,46 @@ def test_radiator_correction_off_gives_the_analytic_bias(
         phases[name] = table["phase"][table["valid"]]
     halves = (phases, phases)
     length = summary["chain_triplet"]["length_mm"]
-    on = estimate_pair_stage(phases, halves, SMALL, length, 0.0)
-    off = estimate_pair_stage(
-        phases, halves, dataclasses.replace(SMALL, radiator_correction=False), length, 0.0
+    on = estimate_stage("pair", phases, halves, SMALL, length=length)
+    off = estimate_stage(
+        "pair", phases, halves, dataclasses.replace(SMALL, radiator_correction=False), length=length
     )
     p = 133.0 * MeV
-    delay = radiator_delay("pi", p, PAIR_RADIATOR) - radiator_delay("e", p, PAIR_RADIATOR)
+    delay = radiator_delay("pi", p, STAGE_RADIATORS["pair"]) - radiator_delay(
+        "e", p, STAGE_RADIATORS["pair"]
+    )
     expected = pair_jacobian(p, length, mass("e"), mass("pi")).dp_ddt * delay
     # linear response over a 2 ps shift: curvature terms are ~1e-4 of it
     assert off.value - on.value == pytest.approx(expected, rel=0.02)
     assert expected > 0  # the radiator delays the electron more: ignoring it lowers Delta T
+
+
+def test_the_package_names_resolve_to_their_modules() -> None:
+    import importlib
+
+    import rfpmt.chain
+
+    assert sorted(rfpmt.chain.__all__) == sorted(rfpmt.chain._HOMES)
+    for name in rfpmt.chain.__all__:
+        home = importlib.import_module(f"rfpmt.chain.{rfpmt.chain._HOMES[name]}")
+        assert getattr(rfpmt.chain, name) is getattr(home, name)
+    with pytest.raises(AttributeError, match="no attribute 'pipeline_of_old'"):
+        _ = rfpmt.chain.pipeline_of_old  # type: ignore[attr-defined]
+
+
+def test_config_stage_names_its_choices() -> None:
+    from rfpmt.core.errors import ConfigError
+
+    assert SMALL.stage("pair") is SMALL.pair
+    with pytest.raises(
+        ConfigError, match=r"stage='quad' is not known; valid: \['triplet', 'pair'\]"
+    ):
+        SMALL.stage("quad")
+
+
+def test_pair_stage_needs_the_path() -> None:
+    from rfpmt.core.errors import ConfigError
+
+    phases = {"e": np.array([0.1]), "pi": np.array([0.2])}
+    with pytest.raises(ConfigError, match="needs the triplet's path"):
+        estimate_stage("pair", phases, None, SMALL)

@@ -11,7 +11,8 @@ import pytest
 from hepunits import ns
 
 from rfpmt.chain.config import RunConfig, check_record, from_mapping
-from rfpmt.chain.pipeline import TIME_SUM_TOLERANCE, circular_residual, delay_line_phases
+from rfpmt.chain.records import circular_residual
+from rfpmt.chain.waveform_positions import TIME_SUM_TOLERANCE, delay_line_phases
 from rfpmt.core.errors import ConfigError
 from rfpmt.io.hdf5 import open_input, read_table
 from rfpmt.readout.delay_line import DelayLineRing

@@ -11,8 +11,8 @@ import pytest
 from hepunits import mm, ns, ps
 
 from rfpmt.chain.config import from_mapping
-from rfpmt.chain.pipeline import circular_residual
-from rfpmt.chain.pixel import PixelClusters, particle_clouds, particle_of_clusters
+from rfpmt.chain.pixel_backend import PixelClusters, particle_clouds, particle_of_clusters
+from rfpmt.chain.records import circular_residual
 from rfpmt.firmware_models.tpx3 import decode_records
 from rfpmt.io.hdf5 import open_input, read_table
 from rfpmt.readout.mcp import MCPChevron

@@ -16,15 +16,17 @@ import numpy as np
 import pytest
 
 from rfpmt.chain.config import RunConfig
-from rfpmt.chain.pipeline import DSP_CHAIN, pulse_charges, simulate_species
 from rfpmt.chain.process_file import process_file
+from rfpmt.chain.waveform_backend import DSP_CHAIN, WaveformBackend
+from rfpmt.chain.waveform_positions import pulse_charges
 from rfpmt.io.hdf5 import open_input, read_table
 
 
 @pytest.fixture(scope="module")
 def deuterons(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int, np.ndarray]:
     out = tmp_path_factory.mktemp("deuterons")
-    path, _, records = simulate_species(out, "triplet", "d", RunConfig(), seed=3)
+    simulated = WaveformBackend(RunConfig()).simulate(out, "triplet", "d", seed=3)
+    path, records = simulated.path, simulated.particles["t_emit"].size
     with open_input(path) as file:
         truth = read_table(file, "truth")
     event = truth["event"].astype(np.int64)

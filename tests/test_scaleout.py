@@ -10,9 +10,10 @@ import pytest
 
 from rfpmt.chain.process_file import process_file
 from rfpmt.chain.scaleout import map_files
+from rfpmt.chain.waveform_run import simulate_run
 from rfpmt.core.errors import ConfigError
 from rfpmt.io.hdf5 import open_input, read_table
-from rfpmt.readout.waveform_sim import WaveformSimConfig, simulate_run
+from rfpmt.readout.waveform_sim import WaveformSimConfig
 
 
 @pytest.fixture(scope="module")

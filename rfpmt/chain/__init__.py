@@ -1,1 +1,93 @@
-"""The chain: photon stages, anode back ends, DSP on files, estimation, orchestration."""
+"""The chain: a simulated calibration run through the whole detector, and the DSP on files.
+
+Modules, in the order of the chain:
+
+:mod:`~rfpmt.chain.config`
+    The run configuration (:class:`RunConfig`, :func:`load`, :func:`from_mapping`).
+:mod:`~rfpmt.chain.photons`
+    Particles, Cherenkov photoelectrons and their places on the scanning circle.
+:mod:`~rfpmt.chain.backend`
+    The protocol of the anode back ends: :mod:`~rfpmt.chain.waveform_backend` (resistive ring
+    and delay line: waveforms, :mod:`~rfpmt.chain.waveform_run`, DSP,
+    :mod:`~rfpmt.chain.waveform_positions`) and :mod:`~rfpmt.chain.pixel_backend` (Timepix3).
+:mod:`~rfpmt.chain.estimate`
+    The triplet's path and the pair's momentum with their errors (:func:`estimate_stage`).
+:mod:`~rfpmt.chain.records`, :mod:`~rfpmt.chain.figures`
+    What a run produces, and its figures.
+:mod:`~rfpmt.chain.pipeline`
+    :func:`run_pipeline`, which picks the back end of ``run.readout``.
+:mod:`~rfpmt.chain.process_file`, :mod:`~rfpmt.chain.scaleout`
+    The DSP of one waveform file into a hit file, and a per-file function over many files.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rfpmt.chain.backend import AnodeBackend, Reconstruction, SimulatedSpecies
+    from rfpmt.chain.config import RunConfig, StageName, from_mapping, load
+    from rfpmt.chain.estimate import estimate_stage
+    from rfpmt.chain.figures import run_figures, save_figures, save_png
+    from rfpmt.chain.pipeline import backend_for, run_pipeline
+    from rfpmt.chain.process_file import process_file
+    from rfpmt.chain.records import SpeciesRun, StageResult
+    from rfpmt.chain.scaleout import FileResult, map_files
+    from rfpmt.chain.waveform_run import RunSummary, simulate_run
+
+_HOMES = {
+    "AnodeBackend": "backend",
+    "Reconstruction": "backend",
+    "SimulatedSpecies": "backend",
+    "RunConfig": "config",
+    "StageName": "config",
+    "from_mapping": "config",
+    "load": "config",
+    "estimate_stage": "estimate",
+    "run_figures": "figures",
+    "save_figures": "figures",
+    "save_png": "figures",
+    "backend_for": "pipeline",
+    "run_pipeline": "pipeline",
+    "process_file": "process_file",
+    "SpeciesRun": "records",
+    "StageResult": "records",
+    "FileResult": "scaleout",
+    "map_files": "scaleout",
+    "RunSummary": "waveform_run",
+    "simulate_run": "waveform_run",
+}
+"""The module of each public name."""
+
+__all__ = [
+    "AnodeBackend",
+    "FileResult",
+    "Reconstruction",
+    "RunConfig",
+    "RunSummary",
+    "SimulatedSpecies",
+    "SpeciesRun",
+    "StageName",
+    "StageResult",
+    "backend_for",
+    "estimate_stage",
+    "from_mapping",
+    "load",
+    "map_files",
+    "process_file",
+    "run_figures",
+    "run_pipeline",
+    "save_figures",
+    "save_png",
+    "simulate_run",
+]
+
+
+def __getattr__(name: str) -> Any:
+    """A public name from its module, imported on first use."""
+    if name not in _HOMES:
+        msg = f"module 'rfpmt.chain' has no attribute {name!r}"
+        raise AttributeError(msg)
+    # lazy: start-up time (the CLI's parsers import rfpmt.chain.config, not the whole chain)
+    return getattr(importlib.import_module(f"rfpmt.chain.{_HOMES[name]}"), name)

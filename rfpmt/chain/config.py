@@ -2,8 +2,11 @@
 
 A TOML file with the sections below; every key is optional and defaults to the paper's SpekC
 case at MAMI. Quantities carry units as strings (``length = "853 cm"``) and are parsed with
-:func:`rfpmt.core.units.parse_quantity`; an unknown section or key, a wrong type or a unit of the
-wrong dimension raises :class:`rfpmt.core.errors.ConfigError` naming the key.
+:func:`rfpmt.core.units.parse_quantity`; an unknown section or key, a wrong type, a unit of the
+wrong dimension or a value out of range raises :class:`rfpmt.core.errors.ConfigError` naming
+the key, the value and what is allowed. The schema (keys, dimensions, ranges) is that of the
+dataclass fields below: each field's ``metadata["spec"]`` is its
+:class:`~rfpmt.core.validation.Validator`.
 
 ``[run]``
     ``seed`` (int), ``particles`` (particles simulated per species, int >= 20),
@@ -12,9 +15,9 @@ wrong dimension raises :class:`rfpmt.core.errors.ConfigError` naming the key.
     (``"resistive"``: charge division on the resistive ring; ``"delay-line"``: time
     difference of the two ends of a delay line around the ring, with the time-sum check;
     ``"pixel"``: a Timepix3 quad, the phase from the cluster centroid on the fitted ellipse,
-    see :mod:`rfpmt.chain.pixel`), ``radiator_correction`` (bool), ``charge_division``
-    (``"linear"``, the default: theta = 2 pi Q1/(Q0+Q1), or ``"flat-field"``: the quantile
-    calibration from the uniform-illumination run).
+    see :mod:`rfpmt.chain.pixel_backend`), ``radiator_correction`` (bool),
+    ``charge_division`` (``"linear"``, the default: theta = 2 pi Q1/(Q0+Q1), or
+    ``"flat-field"``: the quantile calibration from the uniform-illumination run).
 ``[setup]``
     ``length`` (flight path), ``sigma_length`` (its spread per particle), ``sigma_p``
     (momentum spread per particle), ``rf_frequency`` (deflector), ``bunch_spacing`` (MAMI
@@ -40,112 +43,207 @@ Units are hepunits: mm, ns, MeV.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, NoReturn, TypeVar, get_args
 
 from hepunits import MeV, MHz, cm, mm, ns, ps
 
 from rfpmt.calib.cycles import DEFAULT_BUNCH_SPACING, DEFAULT_RF_FREQUENCY
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.core.errors import ConfigError
-from rfpmt.core.units import parse_quantity
+from rfpmt.core.typing import PathLike
+from rfpmt.core.validation import OptionError, Validator, check, choice, integer, number, quantity
+from rfpmt.readout.delay_line import DelayLineRing
 
-READOUTS = ("resistive", "delay-line", "pixel")
-CHARGE_DIVISION = ("linear", "flat-field")
-"""Charge-division models: the linear split, or the flat-field quantile calibration. The
-flat field is biased by records whose charge cloud straddles the ring's cut (their fraction
-falls anywhere in [0, 1]), which stretches the quantile map by ~1-2 % of the circumference
-(tens of ps) in the interior, and its statistical precision (binomial quantiles of a few
-thousand records, ~10 ps) is far from the ps needed; the DSP integrates the full pulse, so
-the linear split is unbiased to < 0.5 ps down to 2 photoelectrons (its residual ballistic
-deficit is modelled, :mod:`rfpmt.readout.charge_window`). Linear is the default."""
+__all__ = [
+    "DELAY_LINE_RECORD",
+    "PIXEL_MCP_GAIN",
+    "PIXEL_PARTICLE_SPACING",
+    "READOUTS",
+    "RECORD_TAIL",
+    "STAGES",
+    "ChargeDivision",
+    "Detector",
+    "Readout",
+    "RunConfig",
+    "Setup",
+    "Stage",
+    "StageName",
+    "Systematics",
+    "check_record",
+    "from_mapping",
+    "load",
+]
+
+Readout = Literal["resistive", "delay-line", "pixel"]
+"""The anode readout: resistive ring, delay line or Timepix3 quad."""
+READOUTS: tuple[Readout, ...] = get_args(Readout)
+ChargeDivision = Literal["linear", "flat-field"]
+"""Charge-division models of the resistive ring: the linear split (default; its residual
+ballistic deficit is modelled, :mod:`rfpmt.readout.charge_window`), or the quantile
+calibration from the uniform-illumination run."""
+StageName = Literal["triplet", "pair"]
+"""The two calibration stages: the triplet gives the path ``L``, the pair the momentum."""
+STAGES: tuple[StageName, ...] = get_args(StageName)
 DELAY_LINE_RECORD = 128.0 * ns
 """Default record length with the delay-line readout: the pretrigger plus the line's delay
 (63 ns for the default line) plus the pulse."""
 PIXEL_MCP_GAIN = 3.0e4
-"""Default MCP gain with the pixel readout. The Timepix3 pixels want 1e4-1e5 e above their
-~600 e threshold: a particle's photoelectrons land within ps at one spot as one charge cloud
-(rms 0.1 mm, 1.8 pixels), whose brightest pixel gets ~5 % of the charge. At 3e4 a single
-photoelectron puts ~1.4 ke on its brightest pixel (a cluster of ~18 pixels, so the
-deuterons' one or two photoelectrons are seen: 99.96 % of them give a cluster) and a
-33-photoelectron positron ~45 ke (ToT 4.5 us, ~90 pixels), within the 255 ke ToT range;
-the 2e5 of the waveform readouts would fire hundreds of pixels per particle with ToTs of
-tens of us."""
+"""Default MCP gain with the pixel readout: a single photoelectron's brightest pixel gets
+~1.4 ke over the ~600 e threshold and a bright positron stays within the ToT range."""
 PIXEL_PARTICLE_SPACING = 50.0 * 1000.0 * ns
-"""Default mean time between particles with the pixel readout (50 us, 20 kHz). All particles
-of a species hit the same spot, so the same pixels and double columns: a pixel is dead for
-its ToT plus 475 ns (up to ~5 us), and a double column drains 0.62 Mhit/s while a cluster
-puts ~15 hits in each of its ~6 double columns. At 20 kHz 0.2 % of the positrons' hits are
-lost to dead time and none to the FIFOs; at the waveform readouts' 0.5 MHz (gain 3e4) the
-electrons lose 6 % of their hits to dead time and 55 % to the double-column FIFOs, their
-clusters break up (median 1 hit) and the phase resolution per particle is 3 times worse."""
+"""Default mean time between particles with the pixel readout (50 us, 20 kHz): all particles
+of a species hit the same pixels, which lose < 0.2 % of the hits to dead time at this rate."""
 RECORD_TAIL = 10.0 * ns
 """Record time needed after the far end's pulse arrival of a delay line (pulse and window)."""
+
+_REPORT_UNITS: dict[str, tuple[str, float, str]] = {
+    "length": ("mm", mm, "mm"),
+    "time": ("ns", ns, "ns"),
+    "momentum": ("MeV", MeV, "MeV/c"),
+    "frequency": ("MHz", MHz, "MHz"),
+}
+"""Per dimension: the key suffix and the unit of :meth:`RunConfig.to_dict`, and the unit
+shown in error messages."""
+
+
+def _quantity(dimension: str, *, positive: bool = False) -> dict[str, Validator]:
+    """Field metadata of a quantity >= 0 (> 0 if ``positive``) of ``dimension``."""
+    unit = _REPORT_UNITS[dimension][2]
+    return {"spec": quantity(dimension, 0.0, low_open=positive, unit=unit)}
+
+
+def _number(low: float, high: float) -> dict[str, Validator]:
+    """Field metadata of a plain number in ``low..high``."""
+    return {"spec": number(low, high)}
+
+
+def _integer(low: int, high: int) -> dict[str, Validator]:
+    """Field metadata of an integer in ``low..high``."""
+    return {"spec": integer(low, high)}
+
+
+def _choice(kind: Any) -> dict[str, Validator]:
+    """Field metadata of one of the words of the ``Literal`` type ``kind``."""
+    return {"spec": choice(get_args(kind))}
+
+
+_SECTION = {"section": True}
+"""Field metadata of a section (a ``[table]`` of the file)."""
 
 
 @dataclass(frozen=True)
 class Setup:
-    """Spectrometer and beam (mm, ns, MeV)."""
+    """Spectrometer and beam (mm, ns, MeV; ``[setup]``)."""
 
-    length: float = 853.0 * cm
-    sigma_length: float = 1.0 * cm
-    sigma_p: float = 0.1 * MeV
-    rf_frequency: float = DEFAULT_RF_FREQUENCY
-    bunch_spacing: float = DEFAULT_BUNCH_SPACING
-    particle_spacing: float = 2000.0 * ns
+    length: float = field(default=853.0 * cm, metadata=_quantity("length", positive=True))
+    sigma_length: float = field(default=1.0 * cm, metadata=_quantity("length"))
+    sigma_p: float = field(default=0.1 * MeV, metadata=_quantity("momentum"))
+    rf_frequency: float = field(
+        default=DEFAULT_RF_FREQUENCY, metadata=_quantity("frequency", positive=True)
+    )
+    bunch_spacing: float = field(
+        default=DEFAULT_BUNCH_SPACING, metadata=_quantity("time", positive=True)
+    )
+    particle_spacing: float = field(default=2000.0 * ns, metadata=_quantity("time", positive=True))
 
 
 @dataclass(frozen=True)
 class Stage:
-    """One calibration stage: its species, momentum and deflector phase."""
+    """One calibration stage: its species, momentum (MeV) and deflector phase (turns)
+    (``[triplet]``, ``[pair]``)."""
 
     species: tuple[str, ...]
-    momentum: float
-    sweep_phase: float
+    momentum: float = field(metadata=_quantity("momentum", positive=True))
+    sweep_phase: float = field(metadata=_number(0.0, 1.0))
 
 
 @dataclass(frozen=True)
 class Detector:
-    """Photon detector and digitizer parameters (ns, mm)."""
+    """Photon detector and digitizer parameters (ns, mm; ``[detector]``)."""
 
-    qe: float = 0.25
-    tts: float = 10.0 * ps
-    spot_sigma: float = 0.05 * mm
-    mcp_gain: float = 2.0e5
-    record_length: float = 64.0 * ns
-    pretrigger: float = 45.0 * ns
+    qe: float = field(default=0.25, metadata=_number(1e-3, 1.0))
+    tts: float = field(default=10.0 * ps, metadata=_quantity("time"))
+    spot_sigma: float = field(default=0.05 * mm, metadata=_quantity("length"))
+    mcp_gain: float = field(default=2.0e5, metadata=_number(1e3, 1e8))
+    record_length: float = field(default=64.0 * ns, metadata=_quantity("time"))
+    pretrigger: float = field(default=45.0 * ns, metadata=_quantity("time"))
 
 
 @dataclass(frozen=True)
 class Systematics:
-    """Inputs of the systematic uncertainties (see :mod:`rfpmt.chain.pipeline`)."""
+    """Inputs of the systematic uncertainties (``[systematics]``, see
+    :mod:`rfpmt.chain.estimate`)."""
 
-    radiator_model: float = 0.1
-    phase_drift: float = 0.5 * ps
-    line_velocity: float = 0.001
+    radiator_model: float = field(default=0.1, metadata=_number(0.0, 1.0))
+    phase_drift: float = field(default=0.5 * ps, metadata=_quantity("time"))
+    line_velocity: float = field(default=0.001, metadata=_number(0.0, 0.5))
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    """A whole simulated calibration run (defaults: SpekC at MAMI)."""
+    """A whole simulated calibration run (defaults: SpekC at MAMI).
 
-    seed: int = 1
-    particles: int = 3000
-    flat_field: int = 3000
-    readout: str = "resistive"
+    The plain fields are the ``[run]`` table; the dataclass fields are the other sections.
+
+    Examples
+    --------
+    >>> config = RunConfig()
+    >>> config.readout, config.particles
+    ('resistive', 3000)
+    >>> config.stage("pair").species
+    ('e', 'pi')
+    >>> config.jobs
+    (('triplet', 'e+'), ('triplet', 'p'), ('triplet', 'd'), ('pair', 'e'), ('pair', 'pi'))
+    """
+
+    seed: int = field(default=1, metadata=_integer(0, 2**63 - 1))
+    particles: int = field(default=3000, metadata=_integer(20, 10_000_000))
+    flat_field: int = field(default=3000, metadata=_integer(600, 10_000_000))
+    readout: Readout = field(default="resistive", metadata=_choice(Readout))
     radiator_correction: bool = True
-    charge_division: str = "linear"
-    setup: Setup = field(default_factory=Setup)
+    charge_division: ChargeDivision = field(default="linear", metadata=_choice(ChargeDivision))
+    setup: Setup = field(default_factory=Setup, metadata=_SECTION)
     triplet: Stage = field(
-        default_factory=lambda: Stage(("e+", "p", "d"), 800.0 * MeV, sweep_phase=0.85)
+        default_factory=lambda: Stage(("e+", "p", "d"), 800.0 * MeV, sweep_phase=0.85),
+        metadata=_SECTION,
     )
-    pair: Stage = field(default_factory=lambda: Stage(("e", "pi"), 133.0 * MeV, sweep_phase=0.13))
-    detector: Detector = field(default_factory=Detector)
-    systematics: Systematics = field(default_factory=Systematics)
+    pair: Stage = field(
+        default_factory=lambda: Stage(("e", "pi"), 133.0 * MeV, sweep_phase=0.13),
+        metadata=_SECTION,
+    )
+    detector: Detector = field(default_factory=Detector, metadata=_SECTION)
+    systematics: Systematics = field(default_factory=Systematics, metadata=_SECTION)
+
+    def stage(self, name: StageName) -> Stage:
+        """The stage ``name`` (``"triplet"`` or ``"pair"``).
+
+        Raises
+        ------
+        ConfigError
+            If ``name`` is not a stage.
+
+        Examples
+        --------
+        >>> from hepunits import MeV
+        >>> RunConfig().stage("triplet").momentum / MeV
+        800.0
+        """
+        if name not in STAGES:
+            msg = f"stage={name!r} is not known; valid: {list(STAGES)}"
+            raise ConfigError(msg)
+        stage: Stage = getattr(self, name)
+        return stage
+
+    @property
+    def jobs(self) -> tuple[tuple[StageName, str], ...]:
+        """The species runs ``(stage, species)`` in run order: the triplet's, then the pair's
+        (the run of index ``i`` is seeded ``seed + 1 + i``)."""
+        return tuple((name, s) for name in STAGES for s in self.stage(name).species)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dictionary for provenance and ``summary.json``.
@@ -153,169 +251,118 @@ class RunConfig:
         Quantities with a dimension are numbers in one unit per dimension, the unit in the
         key: ``length_mm``, ``rf_frequency_MHz``, ``tts_ns``, ``momentum_MeV`` (MeV/c); pure
         numbers and names keep their keys.
+
+        Examples
+        --------
+        >>> plain = RunConfig().to_dict()
+        >>> plain["setup"]["length_mm"], plain["pair"]["momentum_MeV"]
+        (8530.0, 133.0)
         """
         plain = asdict(self)
-        for section in ("setup", "triplet", "pair", "detector", "systematics"):
-            kind = "stage" if section in ("triplet", "pair") else section
-            values = plain[section]
-            for key, dimension in _DIMENSIONS[kind].items():
-                if dimension is not None:
-                    name, unit = _REPORT_UNITS[dimension]
-                    values[f"{key}_{name}"] = values.pop(key) / unit
+        for name in _section_names():
+            values = plain[name]
+            for item in dataclasses.fields(getattr(self, name)):
+                spec = _spec(item)
+                if spec is not None and spec.dimension is not None:
+                    suffix, unit, _ = _REPORT_UNITS[spec.dimension]
+                    values[f"{item.name}_{suffix}"] = values.pop(item.name) / unit
         return plain
 
 
-_DIMENSIONS: dict[str, dict[str, str | None]] = {
-    "setup": {
-        "length": "length",
-        "sigma_length": "length",
-        "sigma_p": "momentum",
-        "rf_frequency": "frequency",
-        "bunch_spacing": "time",
-        "particle_spacing": "time",
-    },
-    "stage": {"species": None, "momentum": "momentum", "sweep_phase": None},
-    "detector": {
-        "qe": None,
-        "tts": "time",
-        "spot_sigma": "length",
-        "mcp_gain": None,
-        "record_length": "time",
-        "pretrigger": "time",
-    },
-    "systematics": {"radiator_model": None, "phase_drift": "time", "line_velocity": None},
-}
-_REPORT_UNITS: dict[str, tuple[str, float]] = {
-    "length": ("mm", mm),
-    "time": ("ns", ns),
-    "momentum": ("MeV", MeV),
-    "frequency": ("MHz", MHz),
-}
-"""Unit (key suffix, hepunits value) of each dimension in :meth:`RunConfig.to_dict`."""
-_RUN_KEYS = (
-    "seed",
-    "particles",
-    "flat_field",
-    "readout",
-    "radiator_correction",
-    "charge_division",
-)
+def _spec(item: dataclasses.Field[Any]) -> Validator | None:
+    spec: Validator | None = item.metadata.get("spec")
+    return spec
 
 
-def _fail(key: str, value: object, rule: str) -> ConfigError:
-    return ConfigError(f"{key}={value!r} {rule}")
+def _section_names() -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(RunConfig) if f.metadata.get("section"))
 
 
-def _number(key: str, value: object, low: float, high: float) -> float:
+def _reject(key: str, value: object, rule: str) -> NoReturn:
+    """Raise the :class:`ConfigError` of ``key=value``, which breaks ``rule``."""
+    msg = f"{key}={value!r} {rule}"
+    raise ConfigError(msg)
+
+
+def _value(key: str, value: object, item: dataclasses.Field[Any]) -> Any:
+    """One value of the file checked against its field's spec (a bool without one)."""
+    spec = _spec(item)
+    if spec is None:
+        if item.type == "bool":
+            if not isinstance(value, bool):
+                _reject(key, value, "must be true or false")
+            return value
+        return value  # the species, checked by their stage
+    if spec.kind == "quantity":
+        if not isinstance(value, str):
+            rule = f"must be a string with a unit of {spec.dimension}, e.g. '1 {spec.unit}'"
+            _reject(key, value, rule)
+        try:
+            return spec(value)
+        except OptionError as error:
+            msg = f"{key}={error}"
+            raise ConfigError(msg) from None
+    if spec.kind == "choice":
+        if value not in spec.choices:
+            _reject(key, value, f"is not known; valid: {list(spec.choices)}")
+        return value
+    if spec.kind == "integer":
+        if isinstance(value, bool) or not isinstance(value, int) or not spec.contains(value):
+            _reject(key, value, f"must be an integer from {spec.low} to {spec.high}")
+        return value
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise _fail(key, value, "must be a number")
-    if not (math.isfinite(value) and low <= value <= high):
-        raise _fail(key, value, f"is out of range; valid: {low:g} to {high:g}")
-    return float(value)
+        _reject(key, value, "must be a number")
+    return float(check(value, key, spec))
 
 
-def _integer(key: str, value: object, low: int, high: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-        raise _fail(key, value, f"must be an integer from {low} to {high}")
-    return value
+_Section = TypeVar("_Section", Setup, Stage, Detector, Systematics, RunConfig)
 
 
-def _quantity(key: str, value: object, dimension: str) -> float:
-    if not isinstance(value, str):
-        raise _fail(key, value, f"must be a string with a unit of {dimension}, e.g. '1 ns'")
-    number = parse_quantity(value, dimension, name=key)
-    if not (math.isfinite(number) and number >= 0.0):
-        raise _fail(key, value, "must be finite and >= 0")
-    return number
-
-
-def _section(
-    table: Mapping[str, Any], name: str, kinds: Mapping[str, str | None], default: Any
-) -> Any:
-    """Parse one section over the dataclass ``default``; plain-number keys handled by caller."""
+def _section(table: Mapping[str, Any], name: str, default: _Section) -> _Section:
+    """The keys of ``table`` checked by their fields' specs, over ``default``."""
+    items = {f.name: f for f in dataclasses.fields(default) if not f.metadata.get("section")}
     values: dict[str, Any] = {}
     for key, value in table.items():
         full = f"{name}.{key}"
-        if key not in kinds:
-            msg = f"unknown key {full!r}; valid: {sorted(kinds)}"
+        if key not in items:
+            msg = f"unknown key {full!r}; valid: {sorted(items)}"
             raise ConfigError(msg)
-        dimension = kinds[key]
-        values[key] = value if dimension is None else _quantity(full, value, dimension)
+        values[key] = _value(full, value, items[key])
     return replace(default, **values)
 
 
-def _stage(table: object, name: str, default: Stage) -> Stage:
+def _stage(table: object, name: StageName, default: Stage) -> Stage:
     if not isinstance(table, Mapping):
-        raise _fail(name, table, "must be a table")
-    stage: Stage = _section(table, name, _DIMENSIONS["stage"], default)
+        _reject(name, table, "must be a table")
+    stage = _section(table, name, default)
     species = stage.species
     count = len(default.species)
-    if not (
-        len(species) == count  # a list from TOML, not yet a tuple
-        and all(isinstance(s, str) for s in species)
-    ):
-        msg = f"{name}.species"
-        raise _fail(msg, species, f"must be a list of {count} species names")
+    if not (len(species) == count and all(isinstance(s, str) for s in species)):
+        _reject(f"{name}.species", species, f"must be a list of {count} species names")
     try:
         masses = [particle_mass(s) for s in species]
     except (ValueError, LookupError) as error:
         msg = f"{name}.species: {error}"
         raise ConfigError(msg) from None
     if name == "pair" and not masses[0] < masses[1]:
-        msg_0 = f"{name}.species"
-        raise _fail(msg_0, species, "must be (light, heavy)")
-    phase = _number(f"{name}.sweep_phase", stage.sweep_phase, 0.0, 1.0)
-    if stage.momentum <= 0.0:
-        msg_0 = f"{name}.momentum"
-        raise _fail(msg_0, stage.momentum / MeV, "must be > 0 MeV/c")
-    return Stage(tuple(species), stage.momentum, phase)
+        _reject(f"{name}.species", species, "must be (light, heavy)")
+    return replace(stage, species=tuple(species))  # a list from TOML
 
 
-def _run(table: Mapping[str, Any], config: RunConfig) -> RunConfig:
-    values: dict[str, Any] = {}
-    for key, value in table.items():
-        full = f"run.{key}"
-        if key not in _RUN_KEYS:
-            msg = f"unknown key {full!r}; valid: {sorted(_RUN_KEYS)}"
-            raise ConfigError(msg)
-        if key == "seed":
-            values[key] = _integer(full, value, 0, 2**63 - 1)
-        elif key == "particles":
-            values[key] = _integer(full, value, 20, 10_000_000)
-        elif key == "flat_field":
-            values[key] = _integer(full, value, 600, 10_000_000)
-        elif key == "readout":
-            if value not in READOUTS:
-                raise _fail(full, value, f"is not known; valid: {list(READOUTS)}")
-            values[key] = value
-        elif key == "charge_division":
-            if value not in CHARGE_DIVISION:
-                raise _fail(full, value, f"is not known; valid: {list(CHARGE_DIVISION)}")
-            values[key] = value
-        else:
-            if not isinstance(value, bool):
-                raise _fail(full, value, "must be true or false")
-            values[key] = value
-    return replace(config, **values)
-
-
-def _detector(table: Mapping[str, Any], readout: str) -> Detector:
+def _detector(table: Mapping[str, Any], readout: Readout) -> Detector:
     default = Detector()
     if readout == "delay-line":
         default = replace(default, record_length=DELAY_LINE_RECORD)
     elif readout == "pixel":
         default = replace(default, mcp_gain=PIXEL_MCP_GAIN)
-    detector: Detector = _section(table, "detector", _DIMENSIONS["detector"], default)
-    _number("detector.qe", detector.qe, 1e-3, 1.0)
-    _number("detector.mcp_gain", detector.mcp_gain, 1e3, 1e8)
+    detector = _section(table, "detector", default)
     if not 0.0 < detector.pretrigger < detector.record_length:
-        msg = "detector.pretrigger"
-        raise _fail(msg, detector.pretrigger / ns, "must lie inside the record (ns)")
+        _reject("detector.pretrigger", detector.pretrigger / ns, "must lie inside the record (ns)")
     check_record(detector, readout)
-    return replace(detector, qe=float(detector.qe), mcp_gain=float(detector.mcp_gain))
+    return detector
 
 
-def check_record(detector: Detector, readout: str) -> None:
+def check_record(detector: Detector, readout: Readout) -> None:
     """Check that the record holds the far end's pulse of a delay line (no-op otherwise).
 
     Raises
@@ -325,13 +372,10 @@ def check_record(detector: Detector, readout: str) -> None:
     """
     if readout != "delay-line":
         return
-    from rfpmt.readout.delay_line import DelayLineRing  # noqa: PLC0415 - only for this case
-
     needed = detector.pretrigger + DelayLineRing().line_delay + RECORD_TAIL
     if detector.record_length < needed:
-        msg = "detector.record_length"
-        raise _fail(
-            msg,
+        _reject(
+            "detector.record_length",
             detector.record_length / ns,
             f"is too short for the delay line; valid: >= {needed / ns:.1f} ns "
             "(pretrigger + line delay + 10 ns)",
@@ -341,55 +385,82 @@ def check_record(detector: Detector, readout: str) -> None:
 def from_mapping(table: Mapping[str, Any]) -> RunConfig:
     """Validate a parsed TOML mapping into a :class:`RunConfig`.
 
+    Parameters
+    ----------
+    table : mapping
+        Sections (``run``, ``setup``, ``triplet``, ``pair``, ``detector``, ``systematics``)
+        of keys; quantities as strings with a unit.
+
+    Returns
+    -------
+    RunConfig
+        The defaults (for the chosen readout) with the given keys.
+
     Raises
     ------
     ConfigError
         For an unknown section or key, a wrong type, a wrong unit or an impossible value;
-        the message names the key.
+        the message names the key, the value and what is allowed.
+
+    Examples
+    --------
+    >>> from hepunits import m
+    >>> config = from_mapping({"run": {"readout": "pixel"}, "setup": {"length": "5 m"}})
+    >>> config.readout, config.setup.length / m, config.detector.mcp_gain
+    ('pixel', 5.0, 30000.0)
+    >>> from_mapping({"run": {"particles": 5}})
+    Traceback (most recent call last):
+    ...
+    rfpmt.core.errors.ConfigError: run.particles=5 must be an integer from 20 to 10000000
     """
-    sections = {"run", "setup", "triplet", "pair", "detector", "systematics"}
-    config = RunConfig()
+    sections = {"run", *_section_names()}
     for name, value in table.items():
         if name not in sections:
             msg = f"unknown section {name!r}; valid: {sorted(sections)}"
             raise ConfigError(msg)
         if not isinstance(value, Mapping):
-            raise _fail(name, value, "must be a table")
-    config = _run(table.get("run", {}), config)
+            _reject(name, value, "must be a table")
+    config = _section(table.get("run", {}), "run", RunConfig())
     default_setup = config.setup
     if config.readout == "pixel":
         default_setup = replace(default_setup, particle_spacing=PIXEL_PARTICLE_SPACING)
-    setup: Setup = _section(table.get("setup", {}), "setup", _DIMENSIONS["setup"], default_setup)
-    for key in ("length", "rf_frequency", "bunch_spacing", "particle_spacing"):
-        if getattr(setup, key) <= 0.0:
-            msg_0 = f"setup.{key}"
-            raise _fail(msg_0, getattr(setup, key), "must be > 0")
-    systematics: Systematics = _section(
-        table.get("systematics", {}), "systematics", _DIMENSIONS["systematics"], Systematics()
-    )
-    _number("systematics.radiator_model", systematics.radiator_model, 0.0, 1.0)
-    _number("systematics.line_velocity", systematics.line_velocity, 0.0, 0.5)
     return replace(
         config,
-        setup=setup,
+        setup=_section(table.get("setup", {}), "setup", default_setup),
         triplet=_stage(table.get("triplet", {}), "triplet", config.triplet),
         pair=_stage(table.get("pair", {}), "pair", config.pair),
         detector=_detector(table.get("detector", {}), config.readout),
-        systematics=replace(
-            systematics,
-            radiator_model=float(systematics.radiator_model),
-            line_velocity=float(systematics.line_velocity),
-        ),
+        systematics=_section(table.get("systematics", {}), "systematics", Systematics()),
     )
 
 
-def load(path: str | Path) -> RunConfig:
+def load(path: PathLike) -> RunConfig:
     """Read and validate a run configuration file (TOML).
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML file (UTF-8), see the module notes.
+
+    Returns
+    -------
+    RunConfig
 
     Raises
     ------
     ConfigError
         If the file cannot be read, is not TOML or does not validate.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     path = Path(folder) / "run.toml"
+    ...     _ = path.write_text('[run]\\nseed = 7\\n[pair]\\nmomentum = "400 MeV/c"\\n')
+    ...     config = load(path)
+    >>> config.seed, config.to_dict()["pair"]["momentum_MeV"]
+    (7, 400.0)
     """
     try:
         text = Path(path).read_text(encoding="utf-8")

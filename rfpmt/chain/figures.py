@@ -31,15 +31,16 @@ from hepunits import mm, ns, ps
 from rfpmt.calib.cycles import unwrap
 from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.calib.tof import solve_pair
+from rfpmt.chain.config import RunConfig, StageName
+from rfpmt.chain.photons import anode_for
+from rfpmt.chain.records import SpeciesRun, StageResult, circular_residual
 from rfpmt.core.errors import ConfigError
+from rfpmt.core.typing import FloatArray
 from rfpmt.io.hdf5 import atomic_output
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
-
-    from rfpmt.chain.config import RunConfig
-    from rfpmt.chain.pipeline import FloatArray, SpeciesRun, StageResult
 
 RUN_FIGURES = ("hitmap", "phases", "tof", "dt_p", "residuals")
 """Names of the figures of :func:`run_figures`, in order (each saved as ``<name>.png``)."""
@@ -52,7 +53,7 @@ _MARKERS = ("o", "s", "^", "D", "v", "P", "X")
 
 def new_figure(width: float, height: float) -> Figure:
     """A figure of ``width`` x ``height`` inches with constrained layout, not known to pyplot."""
-    from matplotlib.figure import Figure  # noqa: PLC0415 - heavy or optional, imported when used
+    from matplotlib.figure import Figure  # noqa: PLC0415 - lazy: start-up time
 
     return Figure(figsize=(width, height), layout="constrained")
 
@@ -82,7 +83,7 @@ def save_png(figure: Figure, path: Path, dpi: int = 100) -> Path:
     ConfigError
         If ``dpi`` is outside 1 to 1000.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415 - heavy
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415 - lazy: start-up time
 
     if not 1 <= dpi <= 1000:
         msg = f"dpi={dpi!r} is out of range: allowed 1 to 1000 dots per inch"
@@ -110,9 +111,9 @@ def _circular_spread(phase: FloatArray) -> float:
     return 1.0 - float(np.abs(np.mean(np.exp(2j * math.pi * phase))))
 
 
-def _by_stage(runs: Mapping[str, SpeciesRun]) -> dict[str, list[str]]:
+def _by_stage(runs: Mapping[str, SpeciesRun]) -> dict[StageName, list[str]]:
     """The run keys of each stage, stages and keys in the order of ``runs``."""
-    stages: dict[str, list[str]] = {}
+    stages: dict[StageName, list[str]] = {}
     for key, run in runs.items():
         stages.setdefault(run.stage, []).append(key)
     return stages
@@ -124,8 +125,6 @@ def hitmap_figure(runs: Mapping[str, SpeciesRun], config: RunConfig) -> Figure:
     Each species has hollow markers of its own shape, and the narrower a species' spread the
     higher it is drawn, so a narrow cluster (the e+ inside the deuterons) stays visible.
     """
-    from rfpmt.chain.pipeline import anode_for  # noqa: PLC0415 - imports this module
-
     radius = anode_for(config).radius
     stages = _by_stage(runs)
     colours = _colours(runs)
@@ -133,7 +132,7 @@ def hitmap_figure(runs: Mapping[str, SpeciesRun], config: RunConfig) -> Figure:
     angle = np.linspace(0.0, 2.0 * math.pi, 361)
     panels = figure.subplots(1, len(stages), squeeze=False)[0]
     for axes, (stage, keys) in zip(panels, stages.items(), strict=True):
-        sweep = config.triplet.sweep_phase if stage == "triplet" else config.pair.sweep_phase
+        sweep = config.stage(stage).sweep_phase
         axes.plot(radius * np.cos(angle) / mm, radius * np.sin(angle) / mm, color="0.85", lw=1)
         widest_first = sorted(keys, key=lambda k: -_circular_spread(runs[k].phase))
         for key in keys:
@@ -260,8 +259,6 @@ def residuals_figure(
 ) -> Figure:
     """Phase residuals against the truth (ps) per species, one panel per stage, and the pull
     of each stage's estimate."""
-    from rfpmt.chain.pipeline import circular_residual  # noqa: PLC0415 - imports this module
-
     period = 1.0 / config.setup.rf_frequency
     residuals = {
         key: circular_residual(run.phase, run.phase_true) * period / ps for key, run in runs.items()

@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.core.errors import DataFileError
+from rfpmt.core.typing import PathLike
 from rfpmt.dsp.chain import Chain, load_chain
 from rfpmt.dsp.errors import DspValueError, WaveformFileError
 from rfpmt.dsp.flags import count_flags
@@ -39,7 +40,7 @@ from rfpmt.dsp.pulses import PULSE_DTYPE, STATUS_DTYPE, ChainLike, run_chain, wa
 from rfpmt.io.hdf5 import TableAppender, create_output, open_input, write_provenance
 from rfpmt.io.waveform_files import check_waveform_attributes
 
-PathLike = str | os.PathLike[str]
+__all__ = ["WRITE_ROWS", "process_file"]
 
 WRITE_ROWS = 65536
 """Hits are buffered and written in blocks of at least this many rows."""
@@ -158,6 +159,23 @@ def process_file(
         The input is missing, not HDF5, truncated, damaged or not a waveform table.
     ChainConfigError
         The configuration is invalid or does not fit the records.
+
+    Examples
+    --------
+    Four records of 256 samples, each with one negative pulse over the noise:
+
+    >>> import tempfile
+    >>> import numpy as np
+    >>> from pathlib import Path
+    >>> from rfpmt.io.waveform_files import write_waveform_file
+    >>> rng = np.random.default_rng(1)
+    >>> values = np.rint(2048 + 3 * rng.standard_normal((4, 256))).astype(np.int16)
+    >>> values[:, 120:126] -= np.array([100, 300, 400, 300, 150, 50], dtype=np.int16)
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     write_waveform_file(Path(folder) / "run.h5", values, dt=0.2)
+    ...     summary = process_file(Path(folder) / "run.h5", Path(folder) / "hits.h5")
+    >>> summary["n_waveforms"], summary["n_samples"], summary["n_hits"]
+    (4, 256, 4)
     """
     if chunk_rows < 1:
         msg = f"chunk_rows={chunk_rows!r} must be a positive number of waveforms"

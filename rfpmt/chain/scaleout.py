@@ -14,15 +14,16 @@ Schedulers: ``None`` runs serially in this process (default); ``workers=N`` star
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rfpmt.core.errors import ConfigError
+from rfpmt.core.typing import PathLike
 
-PathLike = str | os.PathLike[str]
+__all__ = ["FileResult", "FileTask", "map_files"]
+
 FileTask = Callable[[PathLike, PathLike, Any], Any]
 
 
@@ -51,7 +52,7 @@ class FileResult:
         return self.error is None
 
 
-def run_one(func: FileTask, in_path: PathLike, out_path: PathLike, config: Any) -> FileResult:
+def _run_one(func: FileTask, in_path: PathLike, out_path: PathLike, config: Any) -> FileResult:
     """Call ``func`` on one file, turning an exception into a reported :class:`FileResult`."""
     try:
         result = func(in_path, out_path, config)
@@ -96,6 +97,27 @@ def map_files(
     ------
     ConfigError
         For unequal path lists, ``workers < 1`` or both ``workers`` and ``scheduler``.
+
+    Examples
+    --------
+    A file whose call raises is reported; the others are processed:
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> def shout(in_path, out_path, config):
+    ...     Path(out_path).write_text(Path(in_path).read_text().upper())
+    ...     return config
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     source = Path(folder) / "a.txt"
+    ...     _ = source.write_text("rf")
+    ...     inputs = [source, Path(folder) / "missing.txt"]
+    ...     outputs = [Path(folder) / "A.txt", Path(folder) / "B.txt"]
+    ...     results = map_files(shout, inputs, outputs, "done")
+    ...     shouted = outputs[0].read_text()
+    >>> shouted, [(r.ok, r.result) for r in results]
+    ('RF', [(True, 'done'), (False, None)])
+    >>> results[1].error.split(":")[0]
+    'FileNotFoundError'
     """
     if len(in_paths) != len(out_paths):
         msg = f"in_paths has {len(in_paths)} files but out_paths {len(out_paths)}"
@@ -110,7 +132,7 @@ def map_files(
     if workers is None and scheduler is None:
         results = []
         for in_path, out_path in pairs:
-            results.append(run_one(func, in_path, out_path, config))
+            results.append(_run_one(func, in_path, out_path, config))
             if progress is not None:
                 progress(1)
         return results
@@ -125,7 +147,7 @@ def _map_dask(
     scheduler: str | None,
     progress: Callable[[int], None] | None,
 ) -> list[FileResult]:
-    from distributed import Client, LocalCluster, as_completed  # noqa: PLC0415 - heavy or optional, imported when used
+    from distributed import Client, LocalCluster, as_completed  # noqa: PLC0415 - lazy: start-up time
 
     cluster = None
     if workers is not None:
@@ -141,7 +163,7 @@ def _map_dask(
         client = Client(scheduler)  # type: ignore[no-untyped-call]
     try:
         futures = [
-            client.submit(run_one, func, str(a), str(b), config, pure=False) for a, b in pairs
+            client.submit(_run_one, func, str(a), str(b), config, pure=False) for a, b in pairs
         ]
         for _ in as_completed(futures):  # type: ignore[no-untyped-call]
             if progress is not None:

@@ -22,9 +22,9 @@ SEED = integer(0, LARGEST_INTEGER)
 
 def species_name(text: str) -> str:
     """Argparse type: a species name or alias ("e", "pi", "p", "deuteron", ...)."""
-    from rfpmt.calib.errors import UnknownParticleError
-    from rfpmt.calib.particles import canonical
-    from rfpmt.core.validation import OptionError, utf8_text
+    from rfpmt.calib.errors import UnknownParticleError  # lazy: start-up time
+    from rfpmt.calib.particles import canonical  # lazy: start-up time
+    from rfpmt.core.validation import OptionError, utf8_text  # lazy: start-up time
 
     try:
         canonical(utf8_text(text))
@@ -35,7 +35,7 @@ def species_name(text: str) -> str:
 
 def species_or_mass(text: str) -> str | float:
     """Argparse type: a species name, or a custom mass with its unit ("938.3 MeV", > 0)."""
-    from rfpmt.core.validation import OptionError, utf8_text
+    from rfpmt.core.validation import OptionError, utf8_text  # lazy: start-up time
 
     text = utf8_text(text)
     if text[:1].isdigit() or text[:1] in ".+-":
@@ -55,8 +55,8 @@ _MASS = quantity("energy", 0.0, 1e6, low_open=True, unit="MeV")
 
 def distinct_species(species: Sequence[str | float], option: str = "--species") -> None:
     """Refuse species of equal mass (their flight times cannot be told apart)."""
-    from rfpmt.calib.particles import mass
-    from rfpmt.core.errors import ConfigError
+    from rfpmt.calib.particles import mass  # lazy: start-up time
+    from rfpmt.core.errors import ConfigError  # lazy: start-up time
 
     masses = [mass(name) for name in species]
     if len(set(masses)) != len(masses):
@@ -95,7 +95,7 @@ def add_force_flag(parser: argparse.ArgumentParser) -> None:
 
 def check_inputs(paths: Sequence[str | Path], what: str = "input file") -> None:
     """Raise :class:`~rfpmt.core.errors.DataFileError` unless every path is an existing file."""
-    from rfpmt.core.errors import DataFileError
+    from rfpmt.core.errors import DataFileError  # lazy: start-up time
 
     for source in paths:
         if not Path(source).is_file():
@@ -106,7 +106,7 @@ def check_inputs(paths: Sequence[str | Path], what: str = "input file") -> None:
 
 def check_text_files(paths: Sequence[str | Path], what: str) -> None:
     """Raise :class:`~rfpmt.core.errors.ConfigError` unless every (existing) file is UTF-8 text."""
-    from rfpmt.core.errors import ConfigError
+    from rfpmt.core.errors import ConfigError  # lazy: start-up time
 
     check_inputs(paths, what)
     for source in paths:

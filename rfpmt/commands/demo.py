@@ -41,7 +41,7 @@ HELP = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``rfpmt demo``."""
-    from rfpmt.chain.config import READOUTS, RunConfig
+    from rfpmt.chain.config import READOUTS, RunConfig  # lazy: start-up time
 
     defaults = RunConfig()
     add_chain_arguments(parser)
@@ -70,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def check(args: argparse.Namespace) -> None:
     """Refuse an output folder that exists and a study that exceeds the memory."""
-    from rfpmt.studies.calibration import PAIR_SPECIES, TRIPLET_SPECIES
+    from rfpmt.studies.calibration import PAIR_SPECIES, TRIPLET_SPECIES  # lazy: start-up time
 
     for species in (TRIPLET_SPECIES, PAIR_SPECIES):  # the stages run one after the other
         check_setting(args, species)
@@ -80,10 +80,10 @@ def check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run both stages, print the table (or JSON) and write summary.json."""
-    from hepunits import cm, ps
+    from hepunits import cm, ps  # lazy: start-up time
 
-    from rfpmt.chain.config import from_mapping
-    from rfpmt.studies.calibration import spekc_calibration
+    from rfpmt.chain.config import from_mapping  # lazy: start-up time
+    from rfpmt.studies.calibration import spekc_calibration  # lazy: start-up time
 
     detector = _detector_stage(args.seed)
     result = spekc_calibration(
@@ -195,9 +195,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _detector_stage(seed: int) -> dict[str, dict[str, Any]]:
     """The paper's Cherenkov detector study for e and pi at 133 MeV/c (stage 0)."""
-    from hepunits import MeV
+    from hepunits import MeV  # lazy: start-up time
 
-    from rfpmt.studies.cherenkov import study_species
+    from rfpmt.studies.cherenkov import study_species  # lazy: start-up time
 
     return {
         name: study_species(name, 133.0 * MeV, n_pe=20, n_events=20_000, rng=seed).to_dict()

@@ -12,6 +12,7 @@ others still complete (exit status 1 then). An output that exists is refused unl
 from __future__ import annotations
 
 import argparse
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -79,12 +80,12 @@ def outputs(args: argparse.Namespace) -> list[Path]:
 
 def check(args: argparse.Namespace) -> None:
     """Inputs exist; outputs may be written; the chunks fit the memory (before any work)."""
-    import h5py
+    import h5py  # lazy: start-up time
 
-    from rfpmt.core import resources
-    from rfpmt.core.errors import ConfigError
-    from rfpmt.dsp.errors import WaveformFileError
-    from rfpmt.io import hdf5
+    from rfpmt.core import resources  # lazy: start-up time
+    from rfpmt.core.errors import ConfigError  # lazy: start-up time
+    from rfpmt.dsp.errors import WaveformFileError  # lazy: start-up time
+    from rfpmt.io import hdf5  # lazy: start-up time
 
     check_inputs(args.inputs, "input file")
     sources = [*args.inputs, *([args.config] if args.config is not None else [])]
@@ -136,10 +137,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _single(args: argparse.Namespace) -> int:
-    import h5py
-    from tqdm import tqdm
+    import h5py  # lazy: start-up time
+    from tqdm import tqdm  # lazy: start-up time
 
-    from rfpmt.chain.process_file import process_file
+    from rfpmt.chain.process_file import process_file  # lazy: start-up time
 
     source_path = args.inputs[0]
     with h5py.File(source_path, "r") as source:  # check() read it
@@ -176,12 +177,10 @@ def _print_summary(summary: dict[str, Any], output: Path) -> None:
 
 
 def _batch(args: argparse.Namespace) -> int:
-    import functools
+    from tqdm import tqdm  # lazy: start-up time
 
-    from tqdm import tqdm
-
-    from rfpmt.chain.process_file import process_file
-    from rfpmt.chain.scaleout import map_files
+    from rfpmt.chain.process_file import process_file  # lazy: start-up time
+    from rfpmt.chain.scaleout import map_files  # lazy: start-up time
 
     files = outputs(args)
     folder = files[0].parent

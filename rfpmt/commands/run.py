@@ -91,8 +91,8 @@ def default_out() -> Path:
 def check_out(out: Path, inputs: list[Path], *, force: bool) -> None:
     """Refuse an output folder that exists (unless ``force`` and it is a finished run or
     empty) or that holds one of the inputs."""
-    from rfpmt.core.validation import OutputExistsError
-    from rfpmt.io import hdf5
+    from rfpmt.core.validation import OutputExistsError  # lazy: start-up time
+    from rfpmt.io import hdf5  # lazy: start-up time
 
     hdf5.check_output(out, inputs=inputs, force=force, folder=True, option="--out")
     if out.is_dir() and any(out.iterdir()) and not (out / "summary.json").is_file():
@@ -106,8 +106,8 @@ def check_out(out: Path, inputs: list[Path], *, force: bool) -> None:
 def check(args: argparse.Namespace) -> None:
     """Refuse output folders that exist and configurations of the same name (and read and
     validate a single configuration) before any run starts."""
-    from rfpmt.chain.config import load
-    from rfpmt.core.errors import ConfigError
+    from rfpmt.chain.config import load  # lazy: start-up time
+    from rfpmt.core.errors import ConfigError  # lazy: start-up time
 
     configs = [Path(name) for name in args.configs]
     if len(configs) == 1:  # several: one that fails is reported and the others still run
@@ -158,8 +158,8 @@ def chain_rows(summary: dict[str, Any]) -> list[list[str]]:
 
 def write_summary(out: Path, summary: dict[str, Any]) -> Path:
     """Write ``summary.json`` atomically."""
-    from rfpmt.commands._common import _jsonable
-    from rfpmt.io.hdf5 import atomic_output
+    from rfpmt.commands._common import _jsonable  # lazy: start-up time
+    from rfpmt.io.hdf5 import atomic_output  # lazy: start-up time
 
     path = out / "summary.json"
     with atomic_output(path) as temporary:
@@ -179,8 +179,8 @@ def run_chain(
 ) -> dict[str, Any]:
     """The full chain into a temporary folder that becomes ``out`` with its ``summary.json``
     (``before`` first, then the chain's keys) only when everything is written."""
-    from rfpmt.chain.pipeline import run_pipeline
-    from rfpmt.io.hdf5 import atomic_folder
+    from rfpmt.chain.pipeline import run_pipeline  # lazy: start-up time
+    from rfpmt.io.hdf5 import atomic_folder  # lazy: start-up time
 
     with atomic_folder(out) as folder:
         chain = run_pipeline(
@@ -196,7 +196,7 @@ def run_chain(
 
 
 def _run_one(args: argparse.Namespace, config_path: Path, out: Path) -> dict[str, Any]:
-    from rfpmt.chain.config import load
+    from rfpmt.chain.config import load  # lazy: start-up time
 
     return run_chain(args, load(config_path), out)
 
@@ -213,7 +213,7 @@ def _single(args: argparse.Namespace, config_path: Path) -> int:
 
 
 def _many(args: argparse.Namespace) -> int:
-    from rfpmt.core.errors import RfpmtError
+    from rfpmt.core.errors import RfpmtError  # lazy: start-up time
 
     parent = Path(args.out) if args.out is not None else default_out()
     results: list[dict[str, Any]] = []

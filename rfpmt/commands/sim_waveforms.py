@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hepunits import GHz, ns
@@ -34,7 +35,7 @@ BYTES_PER_BLOCK_SAMPLE = 16
 500 events of 4096 and of 32768 samples)."""
 
 BLOCK_EVENTS = 500
-"""Events simulated per block (the default of :func:`~rfpmt.readout.waveform_sim.simulate_run`)."""
+"""Events simulated per block (the default of :func:`~rfpmt.chain.waveform_run.simulate_run`)."""
 
 WAVEFORM_CHUNK, TRUTH_CHUNK = 1024, 65536
 """Rows per HDF5 chunk of the two tables (:mod:`rfpmt.io.waveform_files`): whole chunks are stored."""
@@ -115,12 +116,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _config(args: argparse.Namespace) -> WaveformSimConfig:
     """The simulation configuration of the options (a value it refuses is a ConfigError)."""
-    from rfpmt.core.errors import ConfigError
-    from rfpmt.readout.delay_line import DelayLineRing
-    from rfpmt.readout.frontend import Digitizer, Shaper
-    from rfpmt.readout.mcp import MCPChevron
-    from rfpmt.readout.resistive_anode import ResistiveRing
-    from rfpmt.readout.waveform_sim import WaveformSimConfig
+    from rfpmt.core.errors import ConfigError  # lazy: start-up time
+    from rfpmt.readout.delay_line import DelayLineRing  # lazy: start-up time
+    from rfpmt.readout.frontend import Digitizer, Shaper  # lazy: start-up time
+    from rfpmt.readout.mcp import MCPChevron  # lazy: start-up time
+    from rfpmt.readout.resistive_anode import ResistiveRing  # lazy: start-up time
+    from rfpmt.readout.waveform_sim import WaveformSimConfig  # lazy: start-up time
 
     if args.closed and args.anode != "resistive":
         msg = "--closed applies to --anode resistive only"
@@ -156,10 +157,8 @@ def estimated_bytes(config: WaveformSimConfig, events: int) -> float:
 def check(args: argparse.Namespace) -> None:
     """Refuse an output that exists or a run that does not fit the disk or the memory, before
     simulating."""
-    from pathlib import Path
-
-    from rfpmt.core import resources
-    from rfpmt.io import hdf5
+    from rfpmt.core import resources  # lazy: start-up time
+    from rfpmt.io import hdf5  # lazy: start-up time
 
     config = _config(args)
     hdf5.check_output(args.output, force=args.force)
@@ -174,9 +173,9 @@ def check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate the run and print a summary."""
-    from tqdm import tqdm
+    from tqdm import tqdm  # lazy: start-up time
 
-    from rfpmt.readout.waveform_sim import simulate_run
+    from rfpmt.chain.waveform_run import simulate_run  # lazy: start-up time
 
     config = _config(args)
     with tqdm(total=args.events, unit="ev", disable=progress_hidden(args), desc="waveforms") as bar:
