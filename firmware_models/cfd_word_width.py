@@ -18,11 +18,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-import numpy.typing as npt
 
+from rfpmt.core.typing import FloatArray
+from rfpmt.core.validation import check, integer
 from rfpmt.dsp.timing import cfd_time
 from rfpmt.firmware_models.errors import FirmwareValueError
-from rfpmt.firmware_models.fixed_point import FixedFormat, Rounding, check_int, quantize
+from rfpmt.firmware_models.fixed_point import FixedFormat, Rounding, quantize
 from rfpmt.firmware_models.synthetic_pulses import PulseTrain
 from rfpmt.firmware_models.trigger import (
     FLAG_NO_CROSSING,
@@ -33,7 +34,11 @@ from rfpmt.firmware_models.trigger import (
     trigger_float,
 )
 
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "WidthResult",
+    "narrowest_width",
+    "width_study",
+]
 
 
 @dataclass(frozen=True)
@@ -146,7 +151,7 @@ def width_study(
         raise FirmwareValueError(msg)
     results = []
     for width in bits:
-        check_int("bits", width, 4, 24)
+        check(width, "bits", integer(4, 24), error=FirmwareValueError)
         code = max(1, round(threshold * 2 ** (width - 1)))
         rearm = round(hysteresis * 2 ** (width - 1))
         cfg = replace(

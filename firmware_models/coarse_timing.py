@@ -43,8 +43,9 @@ from rfpmt.calib.cycles import (
 )
 from rfpmt.calib.particles import mass
 from rfpmt.calib.tof import flight_time
+from rfpmt.core.typing import FloatArray, IntArray
+from rfpmt.core.validation import check, integer
 from rfpmt.firmware_models.errors import FirmwareValueError
-from rfpmt.firmware_models.fixed_point import check_int
 from rfpmt.firmware_models.tdc import (
     Calibration,
     DelayLine,
@@ -54,8 +55,22 @@ from rfpmt.firmware_models.tdc import (
     measure,
 )
 
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "BUNCH_PERIOD",
+    "LINAC_FREQUENCY",
+    "RF_PERIOD",
+    "SPEKC_LENGTH",
+    "CoarseTimer",
+    "CycleStudy",
+    "coarse_tof",
+    "cycle_study",
+    "identify_species",
+    "make_coarse_timer",
+    "predicted_times",
+    "separation_gap",
+    "single_event_reliability",
+    "stamps_to_time",
+]
 
 LINAC_FREQUENCY: Final = 4.0 * DEFAULT_RF_FREQUENCY
 """MAMI microwave frequency, 2449 MHz (1/ns): four times the RFPMT drive."""
@@ -133,11 +148,11 @@ def make_coarse_timer(
     FirmwareValueError
         For out-of-range arguments.
     """
-    check_int("clock_multiple", clock_multiple, 1, 32)
+    check(clock_multiple, "clock_multiple", integer(1, 32), error=FirmwareValueError)
     if not (math.isfinite(jitter) and jitter >= 0.0):
         msg = f"jitter={jitter!r} must be finite and >= 0 ns"
         raise FirmwareValueError(msg)
-    check_int("calibration_hits", calibration_hits, 1000, 1 << 40)
+    check(calibration_hits, "calibration_hits", integer(1000, 1 << 40), error=FirmwareValueError)
     period = BUNCH_PERIOD / clock_multiple
     line = make_delay_line(bin_width, period, dnl=dnl, rng=rng)
     codes = fine_codes(line, rng.uniform(0.0, period, calibration_hits))
@@ -350,7 +365,7 @@ def cycle_study(
     CycleStudy
         True, single-event and mean-coarse cycle numbers.
     """
-    check_int("n_events", n_events, 2, 1 << 40)
+    check(n_events, "n_events", integer(2, 1 << 40), error=FirmwareValueError)
     momenta = rng.normal(p, sigma_p, n_events)
     paths = rng.normal(length, sigma_length, n_events)
     true_time = np.asarray(flight_time(mass(species), momenta, paths), dtype=np.float64)

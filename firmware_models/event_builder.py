@@ -43,10 +43,8 @@ import numpy.typing as npt
 from hepunits import MHz
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import IntArray
 from rfpmt.firmware_models.errors import FirmwareValueError
-
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
 
 ACCEPTED: Final = 0
 """Status of a hit written to the FIFO."""

@@ -41,30 +41,29 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import FloatArray, IntArray
+from rfpmt.core.validation import check, integer
 from rfpmt.firmware_models.errors import FirmwareValueError, FixedPointOverflowError
 
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "MAX_BITS",
+    "FixedFormat",
+    "Overflow",
+    "Rounding",
+    "add",
+    "divide",
+    "divide_round",
+    "fit_word",
+    "multiply",
+    "quantize",
+    "requantize",
+    "rounding_error_bound",
+    "shift_round",
+    "to_float",
+]
 
 MAX_BITS: Final = 62
 """Widest word a model may declare: products of two words must still fit an int64."""
-
-
-def check_int(name: str, value: object, low: int, high: int) -> int:
-    """Validate an integer parameter in ``[low, high]`` and return it as an ``int``.
-
-    Raises
-    ------
-    FirmwareValueError
-        Naming the parameter, its value and the valid range.
-    """
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        msg = f"{name}={value!r} must be an integer in [{low}, {high}]"
-        raise FirmwareValueError(msg)
-    if not low <= int(value) <= high:
-        msg = f"{name}={value!r} must be an integer in [{low}, {high}]"
-        raise FirmwareValueError(msg)
-    return int(value)
 
 
 class Rounding(enum.IntEnum):
@@ -108,8 +107,10 @@ class FixedFormat:
     overflow: Overflow = Overflow.SATURATE
 
     def __post_init__(self) -> None:
-        check_int("bits", self.bits, 2 if self.signed else 1, MAX_BITS)
-        check_int("frac", self.frac, 0, MAX_BITS)
+        check(
+            self.bits, "bits", integer(2 if self.signed else 1, MAX_BITS), error=FirmwareValueError
+        )
+        check(self.frac, "frac", integer(0, MAX_BITS), error=FirmwareValueError)
         object.__setattr__(self, "rounding", Rounding(self.rounding))
         object.__setattr__(self, "overflow", Overflow(self.overflow))
 
@@ -265,7 +266,7 @@ def requantize(
     FixedPointOverflowError
         If ``fmt.overflow`` is ``RAISE`` and any value does not fit.
     """
-    check_int("from_frac", from_frac, 0, MAX_BITS)
+    check(from_frac, "from_frac", integer(0, MAX_BITS), error=FirmwareValueError)
     array = _as_codes(codes, name)
     flat, flags = _fit_array(
         np.ascontiguousarray(array.ravel()),
@@ -433,7 +434,7 @@ def divide(codes: npt.ArrayLike, denominator: int, rounding: Rounding) -> IntArr
     FirmwareValueError
         If ``denominator`` is not a positive integer or the codes are not integers.
     """
-    check_int("denominator", denominator, 1, 1 << MAX_BITS)
+    check(denominator, "denominator", integer(1, 1 << MAX_BITS), error=FirmwareValueError)
     array = _as_codes(codes, "codes")
     flat = _divide_array(np.ascontiguousarray(array.ravel()), denominator, int(rounding))
     return flat.reshape(array.shape)

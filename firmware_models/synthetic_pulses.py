@@ -17,11 +17,15 @@ import numpy as np
 import numpy.typing as npt
 from hepunits import ns, ps
 
+from rfpmt.core.typing import FloatArray
+from rfpmt.core.validation import check, integer, quantity
 from rfpmt.dsp.synthetic import mcp_template, waveforms
 from rfpmt.firmware_models.errors import FirmwareValueError
-from rfpmt.firmware_models.fixed_point import check_int
 
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "PulseTrain",
+    "pulse_train",
+]
 
 
 @dataclass(frozen=True)
@@ -46,12 +50,7 @@ class PulseTrain:
     sample_period: float
 
 
-def _positive(value: float, name: str, unit: str) -> float:
-    number = float(value)
-    if not (np.isfinite(number) and number > 0.0):
-        msg = f"{name}={value!r} must be finite and > 0 {unit}"
-        raise FirmwareValueError(msg)
-    return number
+_TIME = quantity("time", 0.0, low_open=True, unit="ns")
 
 
 def pulse_train(
@@ -103,13 +102,13 @@ def pulse_train(
         For a non-positive count, period, time constant or amplitude, negative noise, a bad
         order or a spacing below 8 samples.
     """
-    check_int("n_pulses", n_pulses, 1, 1 << 40)
-    check_int("spacing", spacing, 8, 1 << 40)
-    check_int("order", order, 1, 8)
-    period = _positive(sample_period, "sample_period", "ns")
+    check(n_pulses, "n_pulses", integer(1, 1 << 40), error=FirmwareValueError)
+    check(spacing, "spacing", integer(8, 1 << 40), error=FirmwareValueError)
+    check(order, "order", integer(1, 8), error=FirmwareValueError)
+    period = float(check(sample_period, "sample_period", _TIME, error=FirmwareValueError))
     template = mcp_template(
-        rise=_positive(rise_time, "rise_time", "ns"),
-        tau=_positive(shaping, "shaping", "ns"),
+        rise=float(check(rise_time, "rise_time", _TIME, error=FirmwareValueError)),
+        tau=float(check(shaping, "shaping", _TIME, error=FirmwareValueError)),
         order=order,
     )
     if not (np.isfinite(noise) and noise >= 0.0):

@@ -41,11 +41,23 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from rfpmt.core.typing import FloatArray, IntArray
+from rfpmt.core.validation import check, integer
 from rfpmt.firmware_models.errors import FirmwareValueError
-from rfpmt.firmware_models.fixed_point import FixedFormat, Rounding, check_int, divide, quantize
+from rfpmt.firmware_models.fixed_point import FixedFormat, Rounding, divide, quantize
 
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "Calibration",
+    "DelayLine",
+    "centre_table",
+    "code_density_calibration",
+    "expected_rms",
+    "fine_codes",
+    "fine_time",
+    "make_delay_line",
+    "measure",
+    "resolution",
+]
 
 
 @dataclass(frozen=True)
@@ -144,8 +156,8 @@ def make_delay_line(
     if not (np.isfinite(dnl) and 0.0 <= dnl <= 2.0):
         msg = f"dnl={dnl!r} must be in [0, 2] (relative RMS of the cell delays)"
         raise FirmwareValueError(msg)
-    check_int("n_lines", n_lines, 1, 64)
-    check_int("wave_union", wave_union, 1, 16)
+    check(n_lines, "n_lines", integer(1, 64), error=FirmwareValueError)
+    check(wave_union, "wave_union", integer(1, 16), error=FirmwareValueError)
     if not (np.isfinite(coverage) and coverage > 1.0):
         msg = f"coverage={coverage!r} must be finite and > 1"
         raise FirmwareValueError(msg)
@@ -262,7 +274,7 @@ def code_density_calibration(
     if array.min() < 0 or array.max() >= line.n_codes:
         msg = f"codes must lie in [0, {line.n_codes - 1}]; got [{array.min()}, {array.max()}]"
         raise FirmwareValueError(msg)
-    check_int("table_bits", table_bits, 1, 30)
+    check(table_bits, "table_bits", integer(1, 30), error=FirmwareValueError)
     n_hits = int(array.shape[0])
     counts = np.stack(
         [np.bincount(array[:, k], minlength=line.n_codes) for k in range(line.n_channels)]
@@ -361,7 +373,7 @@ def resolution(
         ``sqrt(mean((tau_measured - tau)**2))``; compare with :func:`expected_rms` and, for
         ideal bins, ``bin_width / sqrt(12)``.
     """
-    check_int("n_hits", n_hits, 2, 1 << 40)
+    check(n_hits, "n_hits", integer(2, 1 << 40), error=FirmwareValueError)
     tau = rng.uniform(0.0, line.period, n_hits)
     lsb = line.period / (1 << calibration.table_bits)
     estimate = fine_time(calibration, fine_codes(line, tau)) * lsb

@@ -61,7 +61,6 @@ than memory), the stateful :class:`Decoder`, and the encoders :func:`encode_hits
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,10 +74,40 @@ from numba.core.typing.templates import Signature
 from numba.extending import intrinsic, overload
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import PathLike
 from rfpmt.firmware_models.errors import CorruptPacketError, FirmwareValueError
 
-PathLike = str | os.PathLike[str]
-U64Array = npt.NDArray[np.uint64]
+__all__ = [
+    "COARSE_PERIOD",
+    "CONTROL_DTYPE",
+    "FTOA_STEP",
+    "GTIME_DTYPE",
+    "GTIME_HIGH",
+    "GTIME_LOW",
+    "HEADER_MAGIC",
+    "HIT_DTYPE",
+    "MAX_CHUNK_BYTES",
+    "PIXEL_ROLLOVER",
+    "TDC_DTYPE",
+    "TDC_FINE_STEP",
+    "TDC_KINDS",
+    "TDC_PERIOD",
+    "TDC_ROLLOVER",
+    "Decoder",
+    "Tpx3Data",
+    "decode_bytes",
+    "decode_file",
+    "decode_records",
+    "decode_words_into",
+    "encode_global_time",
+    "encode_hits",
+    "encode_tdc",
+    "frame_chunks",
+    "frame_runs",
+    "iter_decode",
+]
+
+_U64Array = npt.NDArray[np.uint64]
 
 COARSE_PERIOD: Final = 25.0 * ns
 """ToA / ToT clock period (40 MHz)."""
@@ -518,7 +547,7 @@ class Decoder:
 
 
 def decode_words_into(
-    words: U64Array,
+    words: _U64Array,
     framed: bool,
     state: npt.NDArray[np.int64],
     offset: int,
@@ -603,10 +632,28 @@ def decode_bytes(
     framed, chip
         See :class:`Decoder`.
 
+    Returns
+    -------
+    Tpx3Data
+        The records of every kind (hits, TDC, global time, control), in stream order.
+
     Raises
     ------
     CorruptPacketError
         On corrupt or truncated input; the message gives the byte offset.
+
+    Examples
+    --------
+    Two pixel hits, framed as one Serval chunk of chip 0, decoded back:
+
+    >>> import numpy as np
+    >>> words = encode_hits(col=[10, 11], row=[20, 20], toa=[40, 41], tot=[5, 7], ftoa=[3, 0],
+    ...                     spidr=[0, 0])
+    >>> data = decode_bytes(frame_runs(words, np.zeros(2, dtype=np.int64)))
+    >>> data.hits[["col", "row", "tot"]].tolist()
+    [(10, 20, 5), (11, 20, 7)]
+    >>> data.hits["time"].tolist()  # ns: 25 ns * toa - 1.5625 ns * ftoa
+    [995.3125, 1025.0]
     """
     decoder = Decoder(framed=framed, chip=chip)
     result = decoder.feed(data)
@@ -699,7 +746,7 @@ def encode_hits(
     tot: npt.ArrayLike,
     ftoa: npt.ArrayLike,
     spidr: npt.ArrayLike,
-) -> U64Array:
+) -> _U64Array:
     """Encode pixel hits as type-0xB packets.
 
     Parameters
@@ -724,7 +771,7 @@ def encode_hits(
     r = _field(row, "row", 8, n)
     pix = ((c & np.uint64(1)) << np.uint64(2)) | (r & np.uint64(3))
     addr = ((c & np.uint64(0xFE)) << np.uint64(8)) | ((r & np.uint64(0xFC)) << np.uint64(1)) | pix
-    words: U64Array = (
+    words: _U64Array = (
         (np.uint64(0xB) << np.uint64(60))
         | (addr << np.uint64(44))
         | (_field(toa, "toa", 14, n) << np.uint64(30))
@@ -740,7 +787,7 @@ def encode_tdc(
     stamp: npt.ArrayLike,
     trigger: npt.ArrayLike,
     kind: str = "tdc1_rise",
-) -> U64Array:
+) -> _U64Array:
     """Encode TDC packets (type 0x6).
 
     Parameters
@@ -762,7 +809,7 @@ def encode_tdc(
     if n and (np.min(s) < 1 or np.max(s) > 12):
         msg = f"stamp must be in 1..12; got values in {np.min(s)}..{np.max(s)}"
         raise FirmwareValueError(msg)
-    words: U64Array = (
+    words: _U64Array = (
         (np.uint64(0x60 | TDC_KINDS[kind]) << np.uint64(56))
         | (_field(trigger, "trigger", 12, n) << np.uint64(44))
         | (_field(coarse, "coarse", 35, n) << np.uint64(9))
@@ -771,7 +818,7 @@ def encode_tdc(
     return words
 
 
-def encode_global_time(clock: npt.ArrayLike, spidr: npt.ArrayLike) -> U64Array:
+def encode_global_time(clock: npt.ArrayLike, spidr: npt.ArrayLike) -> _U64Array:
     """Encode 48-bit global clock values (25 ns) as pairs of words ``0x44`` (low), ``0x45``.
 
     Returns

@@ -82,20 +82,36 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import FloatArray, IntArray
+from rfpmt.core.validation import check, integer
 from rfpmt.firmware_models.errors import FirmwareValueError, FixedPointOverflowError
 from rfpmt.firmware_models.fixed_point import (
     MAX_BITS,
     Overflow,
     Rounding,
-    check_int,
     divide_round,
     fit_word,
     rounding_error_bound,
     shift_round,
 )
 
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "FLAG_ADC_RANGE",
+    "FLAG_BITS",
+    "FLAG_NO_CROSSING",
+    "FLAG_OVERFLOW",
+    "FLAG_PILEUP",
+    "HIT_DTYPE",
+    "PIPELINE_REGISTERS",
+    "FloatHits",
+    "TriggerConfig",
+    "TriggerStream",
+    "hit_record_layout",
+    "hit_times",
+    "latency_cycles",
+    "quantisation_bound",
+    "trigger_float",
+]
 
 FLAG_NO_CROSSING: Final = 1
 """CFD found no zero crossing in the window; the timestamp is the arming tick, fine = 0."""
@@ -197,15 +213,20 @@ class TriggerConfig:
     fraction_code: int = field(init=False)
 
     def __post_init__(self) -> None:
-        check_int("sample_bits", self.sample_bits, 2, 24)
-        check_int("delay", self.delay, 1, 4096)
-        check_int("fraction_bits", self.fraction_bits, 1, 16)
-        check_int("fine_bits", self.fine_bits, 1, 16)
-        check_int("window", self.window, 2, 4096)
-        check_int("timestamp_bits", self.timestamp_bits, 1, MAX_BITS)
-        check_int("threshold", self.threshold, 1, (1 << (self.sample_bits - 1)) - 1)
-        check_int("hysteresis", self.hysteresis, 0, self.threshold)
-        check_int("baseline", self.baseline, -(1 << 30), 1 << 30)
+        check(self.sample_bits, "sample_bits", integer(2, 24), error=FirmwareValueError)
+        check(self.delay, "delay", integer(1, 4096), error=FirmwareValueError)
+        check(self.fraction_bits, "fraction_bits", integer(1, 16), error=FirmwareValueError)
+        check(self.fine_bits, "fine_bits", integer(1, 16), error=FirmwareValueError)
+        check(self.window, "window", integer(2, 4096), error=FirmwareValueError)
+        check(self.timestamp_bits, "timestamp_bits", integer(1, MAX_BITS), error=FirmwareValueError)
+        check(
+            self.threshold,
+            "threshold",
+            integer(1, (1 << (self.sample_bits - 1)) - 1),
+            error=FirmwareValueError,
+        )
+        check(self.hysteresis, "hysteresis", integer(0, self.threshold), error=FirmwareValueError)
+        check(self.baseline, "baseline", integer(-(1 << 30), 1 << 30), error=FirmwareValueError)
         if self.mode not in _MODES:
             msg = f"mode={self.mode!r} must be one of {sorted(_MODES)}"
             raise FirmwareValueError(msg)
@@ -219,10 +240,20 @@ class TriggerConfig:
         object.__setattr__(self, "overflow", Overflow(self.overflow))
         if self.cfd_frac_bits is None:
             object.__setattr__(self, "cfd_frac_bits", self.fraction_bits)
-        check_int("cfd_frac_bits", self.cfd_frac_bits, 0, self.fraction_bits)
+        check(
+            self.cfd_frac_bits,
+            "cfd_frac_bits",
+            integer(0, self.fraction_bits),
+            error=FirmwareValueError,
+        )
         if self.cfd_bits is None:
             object.__setattr__(self, "cfd_bits", self.sample_bits + self.cfd_word_frac + 1)
-        check_int("cfd_bits", self.cfd_bits, 2, MAX_BITS - self.fine_bits - 1)
+        check(
+            self.cfd_bits,
+            "cfd_bits",
+            integer(2, MAX_BITS - self.fine_bits - 1),
+            error=FirmwareValueError,
+        )
         scaled = float(self.fraction) * (1 << self.fraction_bits)
         code = {
             Rounding.TRUNCATE: np.floor(scaled),

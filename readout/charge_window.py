@@ -25,10 +25,9 @@ import numpy.typing as npt
 from hepunits import ns
 
 from rfpmt.core.errors import ConfigError
+from rfpmt.core.typing import FloatArray
 from rfpmt.readout.frontend import Shaper
 from rfpmt.readout.resistive_anode import ResistiveRing, rc_line_charge
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def contact_pulses(

@@ -31,10 +31,25 @@ import numpy as np
 import numpy.typing as npt
 from scipy import optimize, special
 
+from rfpmt.core.typing import FloatArray
 from rfpmt.readout.errors import ReadoutValueError
 from rfpmt.readout.frontend import Shaper
 
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "cluster_size_probability",
+    "isolated_probability",
+    "merged_hit_fraction",
+    "nonparalyzable_live_fraction",
+    "nonparalyzable_rate",
+    "nonparalyzable_true_rate",
+    "paralyzable_live_fraction",
+    "paralyzable_rate",
+    "paralyzable_true_rate",
+    "pileup_probability",
+    "pileup_time",
+    "poisson_probability",
+    "pulse_pair_resolution",
+]
 
 
 def _rates(rate: npt.ArrayLike, name: str = "rate") -> FloatArray:

@@ -29,13 +29,11 @@ import numpy.typing as npt
 from hepunits import mm
 
 from rfpmt.calib.circle import SweepEllipse, xy_from_phase
-from rfpmt.calib.cycles import DEFAULT_RF_FREQUENCY as DEFAULT_FREQUENCY
+from rfpmt.calib.cycles import DEFAULT_RF_FREQUENCY
+from rfpmt.core.typing import FloatArray
 from rfpmt.readout.errors import ReadoutValueError
 
-FloatArray = npt.NDArray[np.float64]
-
 __all__ = [
-    "DEFAULT_FREQUENCY",
     "DeflectedHits",
     "Deflector",
     "deflect",
@@ -64,7 +62,7 @@ class Deflector:
         Gaussian sigma of the photoelectron spot per axis on the detector, mm (>= 0).
     """
 
-    frequency: float = DEFAULT_FREQUENCY
+    frequency: float = DEFAULT_RF_FREQUENCY
     ellipse: SweepEllipse = field(default_factory=_default_ellipse)
     phase0: float = 0.0
     spot_sigma: float = 0.05 * mm
@@ -128,6 +126,20 @@ def deflect(
     -------
     DeflectedHits
         Positions (mm) and the input times.
+
+    Raises
+    ------
+    ReadoutValueError
+        If a time is not finite.
+
+    Examples
+    --------
+    A quarter of an RF period moves the spot a quarter of the way round the 10 mm circle:
+
+    >>> device = Deflector(spot_sigma=0.0)
+    >>> hits = deflect([0.0, device.period / 4, device.period / 2], device)
+    >>> hits.x.round(6).tolist(), hits.y.round(6).tolist()
+    ([10.0, 0.0, -10.0], [0.0, 10.0, 0.0])
     """
     device = Deflector() if deflector is None else deflector
     t = np.asarray(times, dtype=np.float64).reshape(-1)
@@ -144,7 +156,7 @@ def deflect(
     return DeflectedHits(x=x, y=y, t=t.copy())
 
 
-def scanning_speed(radius: float, frequency: float = DEFAULT_FREQUENCY) -> float:
+def scanning_speed(radius: float, frequency: float = DEFAULT_RF_FREQUENCY) -> float:
     """Spot speed on the circle :math:`v = 2\\pi R f`, mm/ns.
 
     Parameters
@@ -163,7 +175,7 @@ def scanning_speed(radius: float, frequency: float = DEFAULT_FREQUENCY) -> float
 def time_resolution(
     spot_size: float,
     radius: float,
-    frequency: float = DEFAULT_FREQUENCY,
+    frequency: float = DEFAULT_RF_FREQUENCY,
     position_resolution: float = 0.0,
 ) -> float:
     """Deflector time resolution :math:`\\Delta\\tau_d = D / v`, ns.

@@ -30,12 +30,18 @@ import numpy.typing as npt
 from hepunits import c_light, mm, ns
 from scipy import special
 
+from rfpmt.core.typing import BoolArray, FloatArray
 from rfpmt.readout.errors import ReadoutValueError
 
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
+__all__ = [
+    "DelayLineRing",
+    "reconstruct_angle",
+    "reconstruct_position",
+    "time_sum",
+    "time_sum_ok",
+]
 
-TWO_PI = 2.0 * math.pi
+_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
@@ -88,7 +94,7 @@ class DelayLineRing:
     @property
     def line_length(self) -> float:
         """Length of the line, :math:`2\\pi R` (mm)."""
-        return TWO_PI * self.radius
+        return _TWO_PI * self.radius
 
     @property
     def line_delay(self) -> float:
@@ -108,8 +114,8 @@ class DelayLineRing:
 
     def segment(self, theta: npt.ArrayLike) -> tuple[FloatArray, BoolArray]:
         """Line position ``u`` (from end 0) of hits at ring angles ``theta``; never swapped."""
-        phi = np.mod(np.asarray(theta, dtype=np.float64) - self.contact_angle, TWO_PI)
-        return phi / TWO_PI, np.zeros(phi.shape, dtype=bool)
+        phi = np.mod(np.asarray(theta, dtype=np.float64) - self.contact_angle, _TWO_PI)
+        return phi / _TWO_PI, np.zeros(phi.shape, dtype=bool)
 
     def end_delays(self, theta: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Propagation times (ns) from hits at ``theta`` to end 0 and end 1."""
@@ -159,9 +165,18 @@ def reconstruct_position(t0: npt.ArrayLike, t1: npt.ArrayLike, line: DelayLineRi
 
 
 def reconstruct_angle(t0: npt.ArrayLike, t1: npt.ArrayLike, line: DelayLineRing) -> FloatArray:
-    """Ring angle in [0, 2π) from the pulse times at the two ends (ns)."""
+    """Ring angle in [0, 2π) from the pulse times at the two ends (ns).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> line = DelayLineRing()  # 10 mm ring, 1 mm/ns: 62.8 ns end to end
+    >>> t0, t1 = line.end_delays(np.radians([90.0, 270.0]))
+    >>> np.degrees(reconstruct_angle(t0, t1, line)).round(9).tolist()
+    [90.0, 270.0]
+    """
     u = 0.5 + reconstruct_position(t0, t1, line) / line.line_length
-    return np.mod(line.contact_angle + TWO_PI * u, TWO_PI)
+    return np.mod(line.contact_angle + _TWO_PI * u, _TWO_PI)
 
 
 def time_sum(t0: npt.ArrayLike, t1: npt.ArrayLike, t_ref: npt.ArrayLike) -> FloatArray:

@@ -43,23 +43,38 @@ from scipy import signal
 
 from rfpmt.calib.cycles import DEFAULT_RF_FREQUENCY
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import FloatArray
+from rfpmt.core.validation import check, integer, quantity
 from rfpmt.readout.errors import ReadoutValueError
 
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "MILLIVOLT",
+    "PICOCOULOMB",
+    "Digitizer",
+    "NoiseModel",
+    "RFPickup",
+    "Shaper",
+    "phasor_sum",
+    "quantise",
+    "shaped_noise_rms",
+    "white_sample_sigma",
+]
 
 MILLIVOLT: Final = 1e-3 * volt
 PICOCOULOMB: Final = 1e-12 * coulomb
 
 
-def _check_range(
-    name: str, value: float, low: float, high: float, unit: float, symbol: str
-) -> None:
-    if not (math.isfinite(value) and low <= value <= high):
-        msg = (
-            f"{name}={value / unit:g} {symbol} is out of range; "
-            f"valid: {low / unit:g} to {high / unit:g} {symbol}"
-        )
-        raise ReadoutValueError(msg)
+_TAU = quantity("time", 0.05 * ns, 1000 * ns, unit="ns")
+_GAIN = quantity(
+    "gain", 1e-3 * MILLIVOLT / PICOCOULOMB, 1e6 * MILLIVOLT / PICOCOULOMB, unit="mV/pC"
+)
+_SHAPER_RATE = quantity("frequency", 1e-3 * GHz, 1e4 * GHz, unit="GHz")
+_DIGITIZER_RATE = quantity("frequency", 1e-3 * GHz, 100 * GHz, unit="GHz")
+_TEMPERATURE = quantity("temperature", 0.0, 1000 * K, unit="K")
+_FULL_RANGE = quantity("voltage", 1e-3 * volt, 100 * volt, unit="V")
+_CLOCK_JITTER = quantity("time", 0.0, 1 * ns, unit="ps")
+_RF_FREQUENCY = quantity("frequency", 1 * MHz, 100 * GHz, unit="MHz")
+"""Valid ranges of the front-end parameters."""
 
 
 @dataclass(frozen=True)
@@ -82,12 +97,9 @@ class Shaper:
     gain: float = 500 * MILLIVOLT / PICOCOULOMB
 
     def __post_init__(self) -> None:
-        _check_range("tau", self.tau, 0.05 * ns, 1000 * ns, ns, "ns")
-        if type(self.order) is not int or not 1 <= self.order <= 8:
-            msg = f"order={self.order!r} is out of range; valid: integer 1 to 8"
-            raise ReadoutValueError(msg)
-        unit = MILLIVOLT / PICOCOULOMB
-        _check_range("gain", self.gain, 1e-3 * unit, 1e6 * unit, unit, "mV/pC")
+        check(self.tau, "tau", _TAU, error=ReadoutValueError)
+        check(self.order, "order", integer(1, 8), error=ReadoutValueError)
+        check(self.gain, "gain", _GAIN, error=ReadoutValueError)
 
     @property
     def peak_factor(self) -> float:
@@ -157,7 +169,7 @@ class Shaper:
             Sections for :func:`scipy.signal.sosfilt`; they map input-current samples to
             output-voltage samples.
         """
-        _check_range("sampling_rate", sampling_rate, 1e-3 * GHz, 1e4 * GHz, GHz, "GHz")
+        check(sampling_rate, "sampling_rate", _SHAPER_RATE, error=ReadoutValueError)
         if not (0.0 < prewarp < sampling_rate / 2):
             msg = (
                 f"prewarp={prewarp / MHz:g} MHz must lie between 0 and the Nyquist frequency "
@@ -214,7 +226,7 @@ class RFPickup:
         if not (math.isfinite(self.amplitude) and self.amplitude >= 0.0):
             msg = f"amplitude={self.amplitude!r} must be a finite current >= 0"
             raise ReadoutValueError(msg)
-        _check_range("frequency", self.frequency, 1 * MHz, 100 * GHz, MHz, "MHz")
+        check(self.frequency, "frequency", _RF_FREQUENCY, error=ReadoutValueError)
         if any(not (math.isfinite(a) and a >= 0.0) for a in self.harmonics):
             msg = f"harmonics={self.harmonics!r} must be finite relative amplitudes >= 0"
             raise ReadoutValueError(msg)
@@ -340,7 +352,7 @@ class NoiseModel:
             if not (math.isfinite(value) and value >= 0.0):
                 msg = f"{name}={value!r} must be finite and >= 0"
                 raise ReadoutValueError(msg)
-        _check_range("temperature", self.temperature, 0.0, 1000 * K, K, "K")
+        check(self.temperature, "temperature", _TEMPERATURE, error=ReadoutValueError)
 
     def johnson_density(self, resistance: float) -> float:
         """One-sided short-circuit current-noise density :math:`\\sqrt{4kT/R}` of a resistor."""
@@ -424,18 +436,16 @@ class Digitizer:
     clock_jitter: float = 0.5 * ps
 
     def __post_init__(self) -> None:
-        _check_range("sampling_rate", self.sampling_rate, 1e-3 * GHz, 100 * GHz, GHz, "GHz")
-        if type(self.bits) is not int or not 4 <= self.bits <= 15:
-            msg = f"bits={self.bits!r} is out of range; valid: integer 4 to 15 (stored in int16)"
-            raise ReadoutValueError(msg)
-        _check_range("full_range", self.full_range, 1e-3 * volt, 100 * volt, volt, "V")
+        check(self.sampling_rate, "sampling_rate", _DIGITIZER_RATE, error=ReadoutValueError)
+        check(self.bits, "bits", integer(4, 15), error=ReadoutValueError)  # stored in int16
+        check(self.full_range, "full_range", _FULL_RANGE, error=ReadoutValueError)
         if self.polarity not in (-1, 1):
             msg = f"polarity={self.polarity!r} must be -1 or +1"
             raise ReadoutValueError(msg)
         if self.offset is not None and not (0 <= self.offset <= self.max_code):
             msg = f"offset={self.offset!r} is out of range; valid: 0 to {self.max_code}"
             raise ReadoutValueError(msg)
-        _check_range("clock_jitter", self.clock_jitter, 0.0, 1 * ns, ps, "ps")
+        check(self.clock_jitter, "clock_jitter", _CLOCK_JITTER, error=ReadoutValueError)
 
     @property
     def max_code(self) -> int:

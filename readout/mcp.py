@@ -42,9 +42,18 @@ from hepunits import ampere, mm, ms, ns, ps
 from scipy import optimize
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import FloatArray
 from rfpmt.readout.errors import ReadoutValueError
 
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "FWHM_PER_SIGMA",
+    "MCPChevron",
+    "RateSag",
+    "periodic_sag_depletion",
+    "polya_fwhm",
+    "polya_shape_for_fwhm",
+    "single_electron_peak_current",
+]
 
 FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
 

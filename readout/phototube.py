@@ -45,20 +45,29 @@ import numpy.typing as npt
 from hepunits import c_light, eV, kilovolt, mm, ps
 
 from rfpmt.calib.particles import mass
+from rfpmt.core.typing import FloatArray
+from rfpmt.core.validation import check, positive, quantity
 from rfpmt.readout.errors import ReadoutValueError
 
-FloatArray = npt.NDArray[np.float64]
+__all__ = [
+    "EXTENDED_CATHODE",
+    "PE_ENERGY_MAX",
+    "SMALL_CATHODE",
+    "ExtendedCathode",
+    "Photoelectrons",
+    "Phototube",
+    "QuantumEfficiency",
+    "SmallCathode",
+    "detect",
+    "photoelectron_counts",
+    "tts_accelerating_gap",
+]
+
+_LENGTH = quantity("length", 0.0, low_open=True, unit="mm")
+_ENERGY = quantity("energy", 0.0, low_open=True, unit="eV")
 
 PE_ENERGY_MAX: Final = 1.0 * eV
 """Largest initial photoelectron energy (uniform 0-1 eV, as in the paper's SIMION study)."""
-
-
-def _positive(value: float, name: str, unit: str) -> float:
-    number = float(value)
-    if not (math.isfinite(number) and number > 0.0):
-        msg = f"{name}={value!r} {unit} must be finite and > 0"
-        raise ReadoutValueError(msg)
-    return number
 
 
 def tts_accelerating_gap(voltage: float, gap: float, energy_max: float = PE_ENERGY_MAX) -> float:
@@ -81,9 +90,9 @@ def tts_accelerating_gap(voltage: float, gap: float, energy_max: float = PE_ENER
     float
         sigma of the crossing time, ns.
     """
-    v = _positive(voltage, "voltage", "(hepunits)")
-    g = _positive(gap, "gap", "mm")
-    e_max = _positive(energy_max, "energy_max", "(hepunits)")
+    v = float(check(voltage, "voltage", positive(), error=ReadoutValueError))
+    g = float(check(gap, "gap", _LENGTH, error=ReadoutValueError))
+    e_max = float(check(energy_max, "energy_max", _ENERGY, error=ReadoutValueError))
     if e_max >= 0.01 * v:
         msg = f"energy_max={energy_max!r} must be << e*voltage={voltage!r} for this expansion"
         raise ReadoutValueError(msg)
@@ -141,7 +150,9 @@ class ExtendedCathode:
         """Gaussian sigma of the transit time at a cathode voltage, ns (three terms in quadrature)."""
         cathode = tts_accelerating_gap(voltage, self.gap, PE_ENERGY_MAX)
         dynode = tts_accelerating_gap(self.dynode_voltage, self.dynode_gap, self.se_energy_max)
-        geometric = self.geometric_at_1kv / math.sqrt(_positive(voltage, "voltage", "") / kilovolt)
+        geometric = self.geometric_at_1kv / math.sqrt(
+            check(voltage, "voltage", positive(), error=ReadoutValueError) / kilovolt
+        )
         return math.sqrt(cathode**2 + dynode**2 + geometric**2)
 
 

@@ -50,11 +50,24 @@ import numpy.typing as npt
 from hepunits import cm, micrometer, mm, ns, ps
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import FloatArray, IntArray
 from rfpmt.firmware_models import tpx3
 from rfpmt.readout.errors import ReadoutValueError
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
+__all__ = [
+    "ASIC_HIT_DTYPE",
+    "CHIP_SIDE",
+    "N_PIXELS",
+    "PITCH",
+    "TDC_HIT_DTYPE",
+    "AsicOutput",
+    "PixelAsicConfig",
+    "pickoff_tdc",
+    "quad_layout",
+    "simulate",
+    "spread_charge",
+    "to_stream",
+]
 
 N_PIXELS: Final = 256
 """Pixels per chip side."""
@@ -62,7 +75,7 @@ PITCH: Final = 55 * micrometer
 """Pixel pitch."""
 CHIP_SIDE: Final = N_PIXELS * PITCH
 """Chip side: 14.08 mm."""
-MHZ_PER_NS: Final = 1e-3
+_MHZ_PER_NS: Final = 1e-3
 """1 MHz in 1/ns."""
 
 ASIC_HIT_DTYPE: Final = np.dtype(
@@ -170,8 +183,8 @@ class PixelAsicConfig:
     dcol_skew: float = 1.5 * ns
     jitter: float = 0.3 * ns
     pixel_dead_time: float = 475.0 * ns
-    area_rate: float = 40.0 * MHZ_PER_NS / cm**2
-    chip_rate: float = 80.0 * MHZ_PER_NS
+    area_rate: float = 40.0 * _MHZ_PER_NS / cm**2
+    chip_rate: float = 80.0 * _MHZ_PER_NS
     dcol_fifo: int = 128
     chip_fifo: int = 1024
     tdc_delay: float = 0.0 * ns
@@ -188,8 +201,8 @@ class PixelAsicConfig:
             "cloud_sigma": (self.cloud_sigma, mm, "mm"),
             "threshold": (self.threshold, 1.0, "e"),
             "tot_slope": (self.tot_slope, 1.0, "counts/ke"),
-            "area_rate": (self.area_rate, MHZ_PER_NS / cm**2, "MHz/cm^2"),
-            "chip_rate": (self.chip_rate, MHZ_PER_NS, "MHz"),
+            "area_rate": (self.area_rate, _MHZ_PER_NS / cm**2, "MHz/cm^2"),
+            "chip_rate": (self.chip_rate, _MHZ_PER_NS, "MHz"),
         }
         for name, (value, unit, symbol) in positive.items():
             if not (math.isfinite(value) and value > 0.0):

@@ -54,12 +54,27 @@ from hepunits import ns
 from rfpmt.calib.circle import SweepEllipse, phase_from_xy
 from rfpmt.calib.cycles import resolve_cycles
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import FloatArray, IntArray
 from rfpmt.firmware_models.tpx3 import FTOA_STEP
 from rfpmt.readout.errors import ReadoutValueError
 from rfpmt.readout.pixel_asic import N_PIXELS, PITCH, PixelAsicConfig
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
+__all__ = [
+    "CLUSTER_DTYPE",
+    "MAX_LABEL_HITS",
+    "N_DCOL",
+    "N_TOT",
+    "TimeWalkCalibration",
+    "absolute_times",
+    "calibrate_time_walk",
+    "cluster_phases",
+    "clusters_from_hits",
+    "grid_offsets",
+    "label_clusters",
+    "match_tdc",
+    "sort_by_time",
+    "time_order",
+]
 
 CLUSTER_DTYPE: Final = np.dtype(
     [

@@ -54,6 +54,8 @@ from hepunits import mm, ns, ps, us
 from scipy import optimize
 
 from rfpmt.core.numba_config import kernel
+from rfpmt.core.typing import BoolArray, FloatArray, IntArray
+from rfpmt.core.validation import check, number, quantity
 from rfpmt.firmware_models import tpx3
 from rfpmt.readout import deadtime, pixel_asic, pixel_clustering
 from rfpmt.readout.delay_line import DelayLineRing, reconstruct_position
@@ -62,9 +64,29 @@ from rfpmt.readout.frontend import Shaper
 from rfpmt.readout.mcp import MCPChevron, RateSag
 from rfpmt.readout.resistive_anode import ResistiveRing, charge_fraction
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
+__all__ = [
+    "BELOW_THRESHOLD",
+    "DEAD",
+    "GOOD",
+    "MAX_WARMUP_HITS",
+    "MERGED_INTO",
+    "OUTPUT_GOOD",
+    "OUTPUT_MERGED",
+    "OUTPUT_MISPLACED",
+    "REJECTED",
+    "SAG_WARMUP",
+    "SOURCES",
+    "DelayLineRateConfig",
+    "PixelRateConfig",
+    "RatePoint",
+    "ResistiveRateConfig",
+    "dead_time_keep",
+    "mcp_charges",
+    "poisson_hits",
+    "simulate_delay_line",
+    "simulate_pixel",
+    "simulate_resistive",
+]
 
 SOURCES: Final = ("uniform", "spot")
 
@@ -152,12 +174,12 @@ def _output_status(merged: BoolArray, misplaced: BoolArray) -> npt.NDArray[np.in
     return np.where(merged, OUTPUT_MERGED, status).astype(np.int8)
 
 
-def _positive(name: str, value: float, unit: float, symbol: str, allow_zero: bool = False) -> None:
-    ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
-    if not ok:
-        bound = ">= 0" if allow_zero else "> 0"
-        msg = f"{name}={value / unit:g} {symbol} must be finite and {bound}"
-        raise ReadoutValueError(msg)
+_TIME = quantity("time", 0.0, low_open=True, unit="ns")
+_TIME_OR_ZERO = quantity("time", 0.0, unit="ns")
+_LENGTH = quantity("length", 0.0, low_open=True, unit="mm")
+_RATE = quantity("frequency", 0.0, low_open=True, unit="MHz")
+_CHARGE_OR_ZERO = number(0.0)
+"""Rules of the models' parameters (a charge in electrons)."""
 
 
 def poisson_hits(
@@ -191,7 +213,7 @@ def poisson_hits(
     theta : ndarray, shape (n_hits,)
         Angles in [0, 2π), rad.
     """
-    _positive("rate", rate, 1.0 / ns, "1/ns")
+    check(rate, "rate", _RATE, error=ReadoutValueError)
     if n_hits < 1:
         msg = f"n_hits={n_hits} must be >= 1"
         raise ReadoutValueError(msg)
@@ -300,13 +322,13 @@ class ResistiveRateConfig:
     tail_fraction: float = 1e-4
 
     def __post_init__(self) -> None:
-        _positive("encoder_dead_time", self.encoder_dead_time, ns, "ns", allow_zero=True)
-        _positive("rejection_window", self.rejection_window, ns, "ns", allow_zero=True)
-        _positive("coupling_time", self.coupling_time, ns, "ns")
-        _positive("noise_charge", self.noise_charge, 1.0, "e", allow_zero=True)
-        _positive("time_jitter", self.time_jitter, ns, "ns", allow_zero=True)
-        _positive("threshold", self.threshold, 1.0, "e", allow_zero=True)
-        _positive("tolerance", self.tolerance, mm, "mm")
+        check(self.encoder_dead_time, "encoder_dead_time", _TIME_OR_ZERO, error=ReadoutValueError)
+        check(self.rejection_window, "rejection_window", _TIME_OR_ZERO, error=ReadoutValueError)
+        check(self.coupling_time, "coupling_time", _TIME, error=ReadoutValueError)
+        check(self.noise_charge, "noise_charge", _CHARGE_OR_ZERO, error=ReadoutValueError)
+        check(self.time_jitter, "time_jitter", _TIME_OR_ZERO, error=ReadoutValueError)
+        check(self.threshold, "threshold", _CHARGE_OR_ZERO, error=ReadoutValueError)
+        check(self.tolerance, "tolerance", _LENGTH, error=ReadoutValueError)
         if not 0.0 < self.tail_fraction < 0.1:
             msg = f"tail_fraction={self.tail_fraction!r} must lie in (0, 0.1)"
             raise ReadoutValueError(msg)
@@ -566,12 +588,12 @@ class DelayLineRateConfig:
     tolerance: float = 1 * mm
 
     def __post_init__(self) -> None:
-        _positive("channel_dead_time", self.channel_dead_time, ns, "ns", allow_zero=True)
-        _positive("time_sum_tolerance", self.time_sum_tolerance, ns, "ns")
-        _positive("reference_jitter", self.reference_jitter, ns, "ns", allow_zero=True)
-        _positive("end_jitter", self.end_jitter, ns, "ns", allow_zero=True)
-        _positive("threshold", self.threshold, 1.0, "e", allow_zero=True)
-        _positive("tolerance", self.tolerance, mm, "mm")
+        check(self.channel_dead_time, "channel_dead_time", _TIME_OR_ZERO, error=ReadoutValueError)
+        check(self.time_sum_tolerance, "time_sum_tolerance", _TIME, error=ReadoutValueError)
+        check(self.reference_jitter, "reference_jitter", _TIME_OR_ZERO, error=ReadoutValueError)
+        check(self.end_jitter, "end_jitter", _TIME_OR_ZERO, error=ReadoutValueError)
+        check(self.threshold, "threshold", _CHARGE_OR_ZERO, error=ReadoutValueError)
+        check(self.tolerance, "tolerance", _LENGTH, error=ReadoutValueError)
 
 
 @kernel()
@@ -726,10 +748,10 @@ class PixelRateConfig:
     tolerance: float = 0.2 * mm
 
     def __post_init__(self) -> None:
-        _positive("radius", self.radius, mm, "mm")
-        _positive("cluster_window", self.cluster_window, ns, "ns")
-        _positive("match_window", self.match_window, ns, "ns")
-        _positive("tolerance", self.tolerance, mm, "mm")
+        check(self.radius, "radius", _LENGTH, error=ReadoutValueError)
+        check(self.cluster_window, "cluster_window", _TIME, error=ReadoutValueError)
+        check(self.match_window, "match_window", _TIME, error=ReadoutValueError)
+        check(self.tolerance, "tolerance", _LENGTH, error=ReadoutValueError)
 
 
 def simulate_pixel(

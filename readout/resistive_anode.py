@@ -54,12 +54,20 @@ import numpy as np
 import numpy.typing as npt
 from hepunits import mm, ns, ohm, picofarad
 
+from rfpmt.core.typing import BoolArray, FloatArray
 from rfpmt.readout.errors import AmbiguousPositionWarning, ReadoutValueError
 
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
+__all__ = [
+    "FractionCalibration",
+    "ResistiveRing",
+    "RingPosition",
+    "charge_fraction",
+    "rc_line_charge",
+    "rc_line_current",
+    "reconstruct",
+]
 
-TWO_PI = 2.0 * math.pi
+_TWO_PI = 2.0 * math.pi
 
 
 def _series_terms(rc: float, t_min: float, tolerance: float) -> int:
@@ -209,7 +217,7 @@ class ResistiveRing:
     @property
     def line_length(self) -> float:
         """Length of one line between the contacts (mm)."""
-        return TWO_PI * self.radius / (2.0 if self.closed else 1.0)
+        return _TWO_PI * self.radius / (2.0 if self.closed else 1.0)
 
     @property
     def delay_per_u(self) -> float:
@@ -227,9 +235,9 @@ class ResistiveRing:
         ``u`` is measured from the contact of channel 0, unless ``swap`` is True (lower arc of
         the closed ring), where it is measured from channel 1.
         """
-        phi = np.mod(np.asarray(theta, dtype=np.float64) - self.contact_angle, TWO_PI)
+        phi = np.mod(np.asarray(theta, dtype=np.float64) - self.contact_angle, _TWO_PI)
         if not self.closed:
-            return phi / TWO_PI, np.zeros(phi.shape, dtype=bool)
+            return phi / _TWO_PI, np.zeros(phi.shape, dtype=bool)
         swap = phi >= math.pi
         return np.where(swap, phi - math.pi, phi) / math.pi, swap
 
@@ -366,16 +374,25 @@ def reconstruct(
         For a closed ring both solutions are returned, ``ambiguous`` is set and an
         :class:`~rfpmt.readout.errors.AmbiguousPositionWarning` is issued: the reconstruction
         does not choose.
+
+    Examples
+    --------
+    On a cut ring the fraction :math:`Q_1/(Q_0+Q_1)` is the way round from contact 0:
+
+    >>> import numpy as np
+    >>> position = reconstruct([3.0, 1.0, 0.0], [1.0, 1.0, 0.0], ResistiveRing())
+    >>> np.degrees(position.theta).tolist(), position.valid.tolist()
+    ([90.0, 180.0, 0.0], [True, True, False])
     """
     fraction, valid = charge_fraction(q0, q1)
     u = fraction if calibration is None else calibration(fraction)
     u = np.where(valid, u, 0.0)
     if not ring.closed:
-        theta = np.mod(ring.contact_angle + TWO_PI * u, TWO_PI)
+        theta = np.mod(ring.contact_angle + _TWO_PI * u, _TWO_PI)
         return RingPosition(theta, theta.copy(), np.zeros(theta.shape, dtype=bool), valid)
     phi = math.pi * u
-    theta = np.mod(ring.contact_angle + phi, TWO_PI)
-    mirror = np.mod(ring.contact_angle - phi, TWO_PI)
+    theta = np.mod(ring.contact_angle + phi, _TWO_PI)
+    mirror = np.mod(ring.contact_angle - phi, _TWO_PI)
     ambiguous = valid & ~np.isclose(theta, mirror, rtol=0.0, atol=1e-12)
     if np.any(ambiguous):
         warnings.warn(

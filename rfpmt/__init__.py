@@ -1,7 +1,9 @@
 """rfpmt: RF photomultiplier readout and time-of-flight momentum calibration.
 
-Subpackages
------------
+Subpackages, in layers (a room imports only its own layer or those below it)
+--------------------------------------------------------------------------
+rfpmt.core
+    Ground: errors, units, validation, numba settings, machine resources, typing aliases.
 rfpmt.calib
     Kinematics, TOF solvers, RF cycles and phases, Monte Carlo, run planning.
 rfpmt.readout
@@ -9,9 +11,17 @@ rfpmt.readout
 rfpmt.dsp
     Numba kernels turning digitized waveforms into pulses.
 rfpmt.firmware_models
-    Bit-accurate models of readout logic, packet formats and CAN slow-control nodes.
+    Bit-accurate models of readout logic and raw data formats.
+rfpmt.io
+    HDF5 helpers, waveform run files, raw Timepix3 files.
+rfpmt.chain, rfpmt.studies, rfpmt.slow_control
+    The simulation and reconstruction chain; calibration, rate and Cherenkov studies; slow
+    control over CAN.
+rfpmt.commands, rfpmt.cli
+    The ``rfpmt`` command line.
 
-Units are those of :mod:`hepunits` throughout: MeV, mm, ns.
+The package itself binds only ``__version__``. Units are those of :mod:`hepunits`
+throughout: MeV, mm, ns.
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -215,11 +215,11 @@ def _quiet_third_parties(record: logging.LogRecord) -> bool:
 def _raise(interrupt: BaseException, frame: FrameType | None) -> None:
     """Note a signal's exception and raise it, unless HDF5 is writing an output (then the
     writer raises it when HDF5 has returned: :func:`rfpmt.io.hdf5.inside_output_write`)."""
-    h5io = sys.modules.get("rfpmt.io.hdf5")  # not imported: no output is open
-    if h5io is None:
+    hdf5 = sys.modules.get("rfpmt.io.hdf5")  # not imported: no output is open
+    if hdf5 is None:
         raise interrupt
-    h5io.note_signal(interrupt)  # nothing is committed after it, whatever catches it
-    if not h5io.inside_output_write(frame):
+    hdf5.note_signal(interrupt)  # nothing is committed after it, whatever catches it
+    if not hdf5.inside_output_write(frame):
         raise interrupt
 
 
@@ -234,9 +234,9 @@ def _interrupt(_number: int, frame: FrameType | None) -> None:
 def _raise_lost_signal() -> None:
     """Raise the exception of a signal that arrived during the run but was lost on the way
     (raised inside a destructor, say): the command still ends as signalled."""
-    h5io = sys.modules.get("rfpmt.io.hdf5")
-    if h5io is not None:
-        h5io.raise_if_signalled()
+    hdf5 = sys.modules.get("rfpmt.io.hdf5")
+    if hdf5 is not None:
+        hdf5.raise_if_signalled()
 
 
 def _unraisable(hook: Callable[[Any], object], unraisable: Any) -> None:
@@ -267,9 +267,9 @@ def _signals() -> Iterator[None]:
     finally:
         sys.unraisablehook = unraisable
         signal.signal(signal.SIGTERM, previous)
-        h5io = sys.modules.get("rfpmt.io.hdf5")
-        if h5io is not None:
-            h5io.note_signal(None)  # the caller's later writes are its own
+        hdf5 = sys.modules.get("rfpmt.io.hdf5")
+        if hdf5 is not None:
+            hdf5.note_signal(None)  # the caller's later writes are its own
         if interrupt is signal.default_int_handler:
             signal.signal(signal.SIGINT, interrupt)
 

@@ -124,7 +124,9 @@ class TestFormat:
         assert FixedFormat(8, signed=False).max_code == 255
 
     def test_exceptions(self) -> None:
-        with pytest.raises(FirmwareValueError, match=r"bits=70 must be an integer in \[2, 62\]"):
+        with pytest.raises(
+            FirmwareValueError, match=r"bits=70 is out of range: allowed integers 2 to 62"
+        ):
             FixedFormat(70)
         with pytest.raises(FirmwareValueError, match="frac=-1"):
             FixedFormat(8, -1)

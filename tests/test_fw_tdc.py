@@ -141,7 +141,9 @@ class TestExceptions:
             make_delay_line(3.0, PERIOD)
         with pytest.raises(FirmwareValueError, match="rng must be given"):
             make_delay_line(BIN, PERIOD, dnl=0.2)
-        with pytest.raises(FirmwareValueError, match=r"wave_union=0 must be an integer"):
+        with pytest.raises(
+            FirmwareValueError, match=r"wave_union=0 is out of range: allowed integers 1 to 16"
+        ):
             make_delay_line(BIN, PERIOD, wave_union=0)
 
     def test_bad_codes(self) -> None:

@@ -259,7 +259,7 @@ class TestExceptions:
     @pytest.mark.parametrize(
         ("kwargs", "match"),
         [
-            ({"threshold": 0}, r"threshold=0 must be an integer in \[1, 2047\]"),
+            ({"threshold": 0}, r"threshold=0 is out of range: allowed integers 1 to 2047"),
             ({"threshold": 10, "mode": "dcfd"}, "mode='dcfd' must be one of"),
             ({"threshold": 10, "fraction": 1.0}, r"fraction=1.0 must be in \(0, 1\)"),
             ({"threshold": 10, "delay": 0}, "delay=0"),
@@ -267,7 +267,7 @@ class TestExceptions:
             ({"threshold": 10, "polarity": 0}, "polarity=0"),
             (
                 {"threshold": 10, "cfd_frac_bits": 9},
-                r"cfd_frac_bits=9 must be an integer in \[0, 8\]",
+                r"cfd_frac_bits=9 is out of range: allowed integers 0 to 8",
             ),
         ],
     )
@@ -304,6 +304,6 @@ class TestHysteresis:
 
     def test_bad_hysteresis(self) -> None:
         with pytest.raises(
-            FirmwareValueError, match=r"hysteresis=11 must be an integer in \[0, 10\]"
+            FirmwareValueError, match=r"hysteresis=11 is out of range: allowed integers 0 to 10"
         ):
             TriggerConfig(threshold=10, hysteresis=11)

@@ -1,7 +1,9 @@
 """The project's import structure: rooms in layers, imports pointing down only, no circles.
 
 Every import counts, also one inside a function (a lazy import for start-up time is still a
-dependency). The rooms and their layers are those of ``docs/architecture.md``.
+dependency). The rooms and their layers are those of ``docs/architecture.md``. An import inside
+a function is allowed only in the command line (:data:`LAZY_ROOMS`), for start-up time, and
+says so: :data:`LAZY_MARK` on its line, or on a comment line right above a run of imports.
 """
 
 from __future__ import annotations
@@ -31,6 +33,10 @@ LAYERS = {
 }
 #: The root package's ``__init__`` (``__version__``) is ground: everything may import it.
 ROOT = "rfpmt"
+#: The rooms whose functions may import (``rfpmt --help`` must not load numba, h5py, ...).
+LAZY_ROOMS = ("rfpmt.commands", "rfpmt (cli)")
+#: The comment that marks a lazy import.
+LAZY_MARK = "# lazy: start-up time"
 
 
 def _modules() -> dict[str, Path]:
@@ -142,6 +148,64 @@ def test_ground_imports_nothing_of_ours() -> None:
 
 def test_root_package_imports_nothing_of_ours() -> None:
     assert GRAPH[ROOT] == set()
+
+
+def _lazy_imports(source: str) -> list[tuple[int, bool]]:
+    """(line, marked) of each import inside a function of ``source``."""
+    lines = source.splitlines()
+    found = {
+        (node.lineno, node.end_lineno or node.lineno)
+        for function in ast.walk(ast.parse(source))
+        if isinstance(function, ast.FunctionDef | ast.AsyncFunctionDef)
+        for node in ast.walk(function)
+        if isinstance(node, ast.Import | ast.ImportFrom)
+    }
+    result: list[tuple[int, bool]] = []
+    marked_ends: set[int] = set()  # last lines of marked imports
+    for first, last in sorted(found):
+        above = first - 1  # the nearest line above that is not blank (1-based)
+        while above >= 1 and not lines[above - 1].strip():
+            above -= 1
+        marked = (
+            any(LAZY_MARK in line for line in lines[first - 1 : last])
+            or (above >= 1 and lines[above - 1].strip() == LAZY_MARK)
+            or above in marked_ends
+        )
+        if marked:
+            marked_ends.add(last)
+        result.append((first, marked))
+    return result
+
+
+def test_lazy_imports_only_in_the_command_line_and_marked() -> None:
+    wrong = sorted(
+        f"{name}:{line}" + ("" if _room(name) in LAZY_ROOMS else " (not a command-line room)")
+        for name, path in MODULES.items()
+        for line, marked in _lazy_imports(path.read_text(encoding="utf-8"))
+        if not (marked and _room(name) in LAZY_ROOMS)
+    )
+    assert wrong == []
+
+
+def test_the_lazy_check_sees_marks() -> None:
+    source = (
+        "import os\n"
+        "def f():\n"
+        "    import json  # lazy: start-up time\n"
+        "    # lazy: start-up time\n"
+        "    import csv\n"
+        "    from math import (\n"
+        "        pi,\n"
+        "    )\n"
+        "\n"
+        "    import re\n"
+        "    x = 1\n"
+        "    import sys\n"
+        "    def g():\n"
+        "        import glob\n"
+    )
+    marks = [(3, True), (5, True), (6, True), (10, True), (12, False), (14, False)]
+    assert _lazy_imports(source) == marks
 
 
 def test_the_checks_see_a_circle() -> None:

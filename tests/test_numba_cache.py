@@ -72,7 +72,7 @@ def test_cache_folder_prunes_only_long_unused_siblings(tmp_path: Path) -> None:
 def test_kernels_cache_in_the_digest_folder_only(tmp_path: Path) -> None:
     script = (
         "import numpy as np, numba\n"
-        "from rfpmt.dsp import fused\n"
+        "from rfpmt.dsp import _fused as fused\n"
         "fused.pre_trigger_stats(np.arange(8.0), 0, 8)\n"
         "print(numba.config.CACHE_DIR)\n"
     )
@@ -110,7 +110,7 @@ def test_vector_width_follows_the_features_numba_compiles_for(
 ) -> None:
     code = (
         "from rfpmt.core.numba_config import target_has\n"
-        "from rfpmt.dsp.first_order import STRIP\n"
+        "from rfpmt.dsp._first_order import STRIP\n"
         "print(target_has('avx512f'), target_has('avx512'), STRIP)"
     )
     env = {**os.environ, "NUMBA_CPU_FEATURES": features}

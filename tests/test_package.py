@@ -19,7 +19,7 @@ from rfpmt.cli import build_parser, main
 
 def test_installed_metadata_and_subpackages() -> None:
     assert version("rfpmt") == rfpmt.__version__
-    for name in ("calib", "dsp", "firmware_models", "readout"):
+    for name in ("calib", "core", "dsp", "firmware_models", "io", "readout"):
         module = importlib.import_module(f"rfpmt.{name}")
         assert module.__doc__
 
@@ -76,7 +76,7 @@ def test_kernels_keep_py_func_without_the_jit() -> None:
     # .py_func, so the compiled-versus-Python tests run in that mode too, in pure Python
     script = (
         "import numpy as np\n"
-        "from rfpmt.dsp import fused\n"
+        "from rfpmt.dsp import _fused as fused\n"
         "assert fused.tile_stats.py_func is fused.tile_stats\n"
         "assert not hasattr(fused.tile_stats, 'signatures')\n"
         "print(fused.pre_trigger_stats(np.arange(8.0), 0, 8))\n"

@@ -48,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _read_hits(path: Path) -> Any:
     """Hits of a .tpx3 file or of the ``hits`` table of an HDF5 file, as a structured array."""
+    # lazy: start-up time
     import numpy as np
 
     from rfpmt.firmware_models import tpx3
@@ -66,6 +67,7 @@ def _read_hits(path: Path) -> Any:
 
 def check(args: argparse.Namespace) -> None:
     """The input exists and the output may be written, before any work."""
+    # lazy: start-up time
     from rfpmt.io import hdf5
 
     check_inputs([args.input])
@@ -74,6 +76,7 @@ def check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Cluster the hits and print a summary."""
+    # lazy: start-up time
     import numpy as np
     from tqdm import tqdm
 

@@ -55,7 +55,7 @@ def decode_to_hdf5(
     in_path: Path, out_path: Path, *, block_bytes: int, framed: bool | None, chip: int, bar: Any
 ) -> dict[str, int]:
     """Decode ``in_path`` block by block into tables of ``out_path``; return row counts."""
-
+    # lazy: start-up time
     from rfpmt.firmware_models import tpx3
     from rfpmt.io import hdf5
 
@@ -87,6 +87,7 @@ def decode_to_hdf5(
 def check(args: argparse.Namespace) -> None:
     """The input exists, the output may be written, the blocks fit the memory and the
     decoded tables the disk."""
+    # lazy: start-up time
     from rfpmt.core import resources
     from rfpmt.io import hdf5
 
@@ -103,6 +104,7 @@ def check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Decode the file and print the record counts."""
+    # lazy: start-up time
     from tqdm import tqdm
 
     source = Path(args.input)

@@ -69,6 +69,7 @@ _UNITS: Final[dict[str, tuple[float, str]]] = {
     "K": (u.kelvin, "temperature"),
     "mbar": (u.millibar, "pressure"),
     "Pa": (u.pascal, "pressure"),
+    "mV/pC": (1e-3 * u.volt / (1e-12 * u.coulomb), "gain"),
     "W": (u.watt, "power"),
     "mW": (1e-3 * u.watt, "power"),
     "GS/s": (1.0 / u.ns, "frequency"),

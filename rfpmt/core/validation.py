@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -331,7 +332,8 @@ def check(
     Returns
     -------
     float, int or str
-        ``value`` unchanged (a quantity or number as given, an integer as ``int``).
+        ``value`` unchanged (a quantity or number as given, an integer as ``int``). An
+        integer rule takes ``int`` and numpy integers only (not a bool, not ``2.0``).
 
     Raises
     ------
@@ -346,6 +348,10 @@ def check(
     Traceback (most recent call last):
     ...
     ValueError: gap=0.0 is out of range: allowed > 0
+    >>> check(2.0, "order", integer(1, 8))
+    Traceback (most recent call last):
+    ...
+    rfpmt.core.validation.OptionError: order=2.0 is not an integer: allowed integers 1 to 8
     >>> from hepunits import ns
     >>> check(-1.0 * ns, "tau", quantity("time", low=0.0, unit="ns"))
     Traceback (most recent call last):
@@ -364,16 +370,18 @@ def check(
         return value
     shown = _shown(value, validator)
     try:
-        number = float(value)
+        if validator.kind == "integer":  # an int or numpy integer, not a bool or a float
+            number: float = operator.index(value)
+            if isinstance(value, bool):
+                raise TypeError(value)
+        else:
+            number = float(value)
     except (TypeError, ValueError):
         noun = "an integer" if validator.kind == "integer" else "a number"
         msg = f"{name}={shown} is not {noun}: allowed {validator.range_text()}"
         raise error(msg) from None
     if not math.isfinite(number):
         msg = f"{name}={shown} is not a finite number: allowed {validator.range_text()}"
-        raise error(msg)
-    if validator.kind == "integer" and (isinstance(value, bool) or number != math.floor(number)):
-        msg = f"{name}={shown} is not an integer: allowed {validator.range_text()}"
         raise error(msg)
     if not validator.contains(number):
         msg = f"{name}={shown} is out of range: allowed {validator.range_text()}"
