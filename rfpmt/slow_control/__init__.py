@@ -3,12 +3,12 @@
 The layout follows python-can's own: :mod:`~rfpmt.slow_control.bus` opens a bus (virtual,
 loopback socketcand, SocketCAN) and :mod:`~rfpmt.slow_control.broker` serves the socketcand
 protocol on loopback; :mod:`~rfpmt.slow_control.devices` (dynamics) and
-:mod:`~rfpmt.slow_control.nodes` (CANopen nodes, EDS files) are the firmware models of the
-devices; :mod:`~rfpmt.slow_control.master` with its clients (:mod:`~rfpmt.slow_control.clients`,
-:mod:`~rfpmt.slow_control.hv_client`), limits and status records is the host side;
-:mod:`~rfpmt.slow_control.recording` writes the traffic log and the HDF5 table;
-:mod:`~rfpmt.slow_control.errors` holds the exceptions.
-
+:mod:`~rfpmt.slow_control.nodes` (CANopen nodes, the simulated crate) are the firmware models
+of the devices, whose EDS files both sides read through
+:mod:`~rfpmt.slow_control.object_dictionary`; :mod:`~rfpmt.slow_control.master` with its clients
+(:mod:`~rfpmt.slow_control.clients`, :mod:`~rfpmt.slow_control.hv_client`), limits and status
+records is the host side; :mod:`~rfpmt.slow_control.recording` writes the traffic log and the
+HDF5 table; :mod:`~rfpmt.slow_control.errors` holds the exceptions.
 
 Importing the package is cheap (the CLI imports its errors at start-up): a name is imported
 from its module when it is first used.
