@@ -1,31 +1,224 @@
 """Time-of-flight calibration: kinematics, solvers, RF cycles, Monte Carlo and planning.
 
 The base layer above :mod:`rfpmt.core`: what it needs of the detector (a species' delay in the
-radiator) it takes as an argument (:data:`~rfpmt.calib.estimators.SpeciesDelay`). Its modules
-are imported by name (``from rfpmt.calib import particles, tof``); the package binds none, so
-that the mass table loads without numba and scipy.
+radiator) it takes as an argument (:data:`SpeciesDelay`). Its public names are imported from
+their modules on first use (``from rfpmt.calib import flight_time``), so that the mass table
+loads without numba and scipy; the modules can be imported by name as well
+(``from rfpmt.calib import particles, tof``).
 
 :mod:`~rfpmt.calib.particles`
-    Species masses: :func:`~rfpmt.calib.particles.mass`.
+    Species masses: :func:`mass`, :func:`canonical`.
 :mod:`~rfpmt.calib.tof`
-    Flight time and its closed-form inversions: :func:`~rfpmt.calib.tof.flight_time`,
-    :func:`~rfpmt.calib.tof.solve_pair`, :func:`~rfpmt.calib.tof.solve_triplet`.
+    Flight time and its closed-form inversions: :func:`flight_time`, :func:`solve_pair`,
+    :func:`solve_times`, :func:`solve_triplet`.
 :mod:`~rfpmt.calib.cycles`
-    RF phases and cycle numbers: :func:`~rfpmt.calib.cycles.circular_mean`,
-    :func:`~rfpmt.calib.cycles.unwrap`, :func:`~rfpmt.calib.cycles.resolve_cycles`.
+    RF phases and cycle numbers: :func:`circular_mean`, :func:`unwrap`, :func:`wrap`,
+    :func:`split_time`, :func:`resolve_cycles`.
 :mod:`~rfpmt.calib.circle`
-    The scanning ellipse: :func:`~rfpmt.calib.circle.fit_ellipse`,
-    :func:`~rfpmt.calib.circle.phase_from_xy`, drift tracking.
+    The scanning ellipse: :func:`fit_ellipse`, :func:`phase_from_xy`, :func:`xy_from_phase`,
+    drift tracking.
 :mod:`~rfpmt.calib.estimators`
-    Momentum and path from measured phases: :func:`~rfpmt.calib.estimators.estimate_pair`,
-    :func:`~rfpmt.calib.estimators.estimate_triplet`.
+    Momentum and path from measured phases: :func:`estimate_pair`, :func:`estimate_triplet`.
 :mod:`~rfpmt.calib.montecarlo`
-    Simulated calibration runs: :func:`~rfpmt.calib.montecarlo.simulate_run`.
+    Simulated calibration runs: :func:`simulate_run`.
 :mod:`~rfpmt.calib.planning`
-    Error budget and run size: :func:`~rfpmt.calib.planning.error_budget`,
-    :func:`~rfpmt.calib.planning.events_needed`.
+    Error budget and run size: :func:`error_budget`, :func:`events_needed`.
 :mod:`~rfpmt.calib.errors`
     Exceptions and warnings.
 """
 
-__all__ = ["circle", "cycles", "errors", "estimators", "montecarlo", "particles", "planning", "tof"]
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rfpmt.calib.circle import (
+        EllipseFit,
+        PhaseDrift,
+        SweepEllipse,
+        correct_drift,
+        fit_ellipse,
+        fit_ellipse_with_covariance,
+        phase_from_xy,
+        phase_reference,
+        track_phase_drift,
+        xy_from_phase,
+    )
+    from rfpmt.calib.cycles import (
+        DEFAULT_PERIOD,
+        DEFAULT_RF_FREQUENCY,
+        circular_mean,
+        circular_spread,
+        resolve_cycles,
+        resolve_cycles_nominal,
+        split_time,
+        unwrap,
+        wrap,
+    )
+    from rfpmt.calib.errors import (
+        CalibError,
+        CircleFitError,
+        CycleAmbiguityWarning,
+        IllConditionedWarning,
+        PhysicsValueError,
+        PlanningError,
+        UnknownParticleError,
+    )
+    from rfpmt.calib.estimators import (
+        MeanTime,
+        PairEstimate,
+        SpeciesDelay,
+        TripletEstimate,
+        estimate_pair,
+        estimate_triplet,
+        event_times,
+        mean_time,
+    )
+    from rfpmt.calib.montecarlo import CalibrationRun, SpeciesSample, simulate_run
+    from rfpmt.calib.particles import MASSES, canonical, mass
+    from rfpmt.calib.planning import (
+        ErrorBudget,
+        PairJacobian,
+        TripletJacobian,
+        error_budget,
+        events_needed,
+        flight_time_spread,
+        pair_jacobian,
+        triplet_jacobian,
+    )
+    from rfpmt.calib.tof import (
+        PairSolution,
+        TimesSolution,
+        TripletSolution,
+        flight_time,
+        solve_pair,
+        solve_times,
+        solve_triplet,
+    )
+
+_HOMES = {
+    "EllipseFit": "circle",
+    "PhaseDrift": "circle",
+    "SweepEllipse": "circle",
+    "correct_drift": "circle",
+    "fit_ellipse": "circle",
+    "fit_ellipse_with_covariance": "circle",
+    "phase_from_xy": "circle",
+    "phase_reference": "circle",
+    "track_phase_drift": "circle",
+    "xy_from_phase": "circle",
+    "DEFAULT_PERIOD": "cycles",
+    "DEFAULT_RF_FREQUENCY": "cycles",
+    "circular_mean": "cycles",
+    "circular_spread": "cycles",
+    "resolve_cycles": "cycles",
+    "resolve_cycles_nominal": "cycles",
+    "split_time": "cycles",
+    "unwrap": "cycles",
+    "wrap": "cycles",
+    "CalibError": "errors",
+    "CircleFitError": "errors",
+    "CycleAmbiguityWarning": "errors",
+    "IllConditionedWarning": "errors",
+    "PhysicsValueError": "errors",
+    "PlanningError": "errors",
+    "UnknownParticleError": "errors",
+    "MeanTime": "estimators",
+    "PairEstimate": "estimators",
+    "SpeciesDelay": "estimators",
+    "TripletEstimate": "estimators",
+    "estimate_pair": "estimators",
+    "estimate_triplet": "estimators",
+    "event_times": "estimators",
+    "mean_time": "estimators",
+    "CalibrationRun": "montecarlo",
+    "SpeciesSample": "montecarlo",
+    "simulate_run": "montecarlo",
+    "MASSES": "particles",
+    "canonical": "particles",
+    "mass": "particles",
+    "ErrorBudget": "planning",
+    "PairJacobian": "planning",
+    "TripletJacobian": "planning",
+    "error_budget": "planning",
+    "events_needed": "planning",
+    "flight_time_spread": "planning",
+    "pair_jacobian": "planning",
+    "triplet_jacobian": "planning",
+    "PairSolution": "tof",
+    "TimesSolution": "tof",
+    "TripletSolution": "tof",
+    "flight_time": "tof",
+    "solve_pair": "tof",
+    "solve_times": "tof",
+    "solve_triplet": "tof",
+}
+"""The module of each public name."""
+
+__all__ = [
+    "DEFAULT_PERIOD",
+    "DEFAULT_RF_FREQUENCY",
+    "MASSES",
+    "CalibError",
+    "CalibrationRun",
+    "CircleFitError",
+    "CycleAmbiguityWarning",
+    "EllipseFit",
+    "ErrorBudget",
+    "IllConditionedWarning",
+    "MeanTime",
+    "PairEstimate",
+    "PairJacobian",
+    "PairSolution",
+    "PhaseDrift",
+    "PhysicsValueError",
+    "PlanningError",
+    "SpeciesDelay",
+    "SpeciesSample",
+    "SweepEllipse",
+    "TimesSolution",
+    "TripletEstimate",
+    "TripletJacobian",
+    "TripletSolution",
+    "UnknownParticleError",
+    "canonical",
+    "circular_mean",
+    "circular_spread",
+    "correct_drift",
+    "error_budget",
+    "estimate_pair",
+    "estimate_triplet",
+    "event_times",
+    "events_needed",
+    "fit_ellipse",
+    "fit_ellipse_with_covariance",
+    "flight_time",
+    "flight_time_spread",
+    "mass",
+    "mean_time",
+    "pair_jacobian",
+    "phase_from_xy",
+    "phase_reference",
+    "resolve_cycles",
+    "resolve_cycles_nominal",
+    "simulate_run",
+    "solve_pair",
+    "solve_times",
+    "solve_triplet",
+    "split_time",
+    "track_phase_drift",
+    "triplet_jacobian",
+    "unwrap",
+    "wrap",
+    "xy_from_phase",
+]
+
+
+def __getattr__(name: str) -> Any:
+    """A public name from its module, imported on first use."""
+    if name not in _HOMES:
+        msg = f"module 'rfpmt.calib' has no attribute {name!r}"
+        raise AttributeError(msg)
+    # lazy: start-up time (the CLI's parsers import the mass table, not the solvers)
+    return getattr(importlib.import_module(f"rfpmt.calib.{_HOMES[name]}"), name)

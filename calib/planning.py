@@ -94,8 +94,10 @@ from typing import Literal, get_args
 import numpy as np
 from hepunits import c_light, keV, mm
 
-from rfpmt.calib import particles, tof
 from rfpmt.calib.errors import PhysicsValueError, PlanningError
+from rfpmt.calib.particles import canonical
+from rfpmt.calib.particles import mass as particle_mass
+from rfpmt.calib.tof import flight_time
 from rfpmt.core.typing import FloatArray
 from rfpmt.core.validation import check, positive, quantity
 
@@ -254,7 +256,7 @@ class ErrorBudget:
 def _energies(p: float, length: float, masses: Sequence[float]) -> tuple[float, list[float]]:
     """Validate the operating point and return tau (ns) and the energies E_i (MeV)."""
     for m in masses:
-        tof.flight_time(m, p, length)  # validates p, length and each mass, naming them
+        flight_time(m, p, length)  # validates p, length and each mass, naming them
     return length / c_light, [math.hypot(p, m) for m in masses]
 
 
@@ -414,7 +416,7 @@ def flight_time_spread(
     PhysicsValueError
         For an invalid operating point or mass.
     """
-    t = float(tof.flight_time(mass, p, length))
+    t = float(flight_time(mass, p, length))
     tau = length / c_light
     dt_dp = tau * mass**2 / (p**2 * math.hypot(p, mass))
     return float(
@@ -442,7 +444,7 @@ class _Setup:
 
 
 def _label(name: str | float) -> str:
-    return particles.canonical(name) if isinstance(name, str) else f"{float(name):g} MeV"
+    return canonical(name) if isinstance(name, str) else f"{float(name):g} MeV"
 
 
 def _setup(
@@ -459,7 +461,7 @@ def _setup(
             "a triplet: a sequence of 2 or 3 names or masses"
         )
         raise PlanningError(msg)
-    masses = tuple(particles.mass(name) for name in species)
+    masses = tuple(particle_mass(name) for name in species)
     labels = tuple(_label(name) for name in species)
     jacobian: PairJacobian | TripletJacobian
     times: tuple[float, ...]

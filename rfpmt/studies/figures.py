@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from hepunits import hertz, mm, ps
+from matplotlib.ticker import MaxNLocator
 
 from rfpmt.chain.figures import LEGEND, new_figure
 
@@ -90,8 +91,6 @@ def cfd_width_figure(results: Sequence[WidthResult], max_extra: float | None = N
     max_extra : float, optional
         Allowed extra RMS, ns: drawn as a horizontal line when given.
     """
-    from matplotlib.ticker import MaxNLocator  # noqa: PLC0415 - lazy: start-up time
-
     bits = np.array([r.bits for r in results])
     figure = new_figure(10.0, 4.0)
     left, right = figure.subplots(1, 2)
