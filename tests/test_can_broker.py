@@ -327,9 +327,11 @@ def _open_raw_v6(port: int) -> socket.socket:
 
 
 def test_broker_limits_are_checked() -> None:
-    with pytest.raises(DeviceValueError, match="max_clients=0 must be an integer >= 1"):
+    with pytest.raises(
+        DeviceValueError, match="max_clients=0 is out of range: allowed integers >= 1"
+    ):
         SocketcandBroker(max_clients=0)
-    with pytest.raises(DeviceValueError, match=r"send_timeout=0 s must be > 0"):
+    with pytest.raises(DeviceValueError, match=r"send_timeout=0 is out of range: allowed > 0"):
         SocketcandBroker(send_timeout=0)
 
 

@@ -43,6 +43,7 @@ from collections.abc import Iterator
 from types import TracebackType
 from typing import Final, Self
 
+from rfpmt.core.validation import check, integer, positive
 from rfpmt.slow_control.bus import DEFAULT_HOST, check_loopback
 from rfpmt.slow_control.errors import DeviceValueError
 
@@ -157,12 +158,8 @@ class SocketcandBroker:
             ("queue_size", queue_size, 1),
             ("send_buffer", send_buffer, 4096),
         ):
-            if value < low:
-                msg = f"{name}={value!r} must be an integer >= {low}"
-                raise DeviceValueError(msg)
-        if not send_timeout > 0:
-            msg = f"send_timeout={send_timeout!r} s must be > 0"
-            raise DeviceValueError(msg)
+            check(value, name, integer(low), error=DeviceValueError)
+        check(send_timeout, "send_timeout", positive(), error=DeviceValueError)
         self.max_clients = max_clients
         self.queue_size = queue_size
         self.send_timeout = send_timeout

@@ -18,6 +18,7 @@ from typing import Final
 import canopen
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable, datatypes
 
+from rfpmt.core.validation import check, integer
 from rfpmt.slow_control.devices import Number, ObjectKey
 from rfpmt.slow_control.errors import DeviceValueError
 
@@ -89,12 +90,8 @@ def sdo_channel_cob_ids(node_id: int, channel: int) -> tuple[int, int]:
     >>> [hex(cob_id) for cob_id in sdo_channel_cob_ids(10, 3)]
     ['0x3060a', '0x3058a']
     """
-    if not 1 <= node_id <= 127:
-        msg = f"node_id={node_id!r} is not a CANopen node ID; use 1-127"
-        raise DeviceValueError(msg)
-    if not 0 <= channel <= SDO_CHANNELS:
-        msg = f"channel={channel!r} is not an SDO channel; use 0-{SDO_CHANNELS}"
-        raise DeviceValueError(msg)
+    check(node_id, "node_id", integer(1, 127), error=DeviceValueError)
+    check(channel, "channel", integer(0, SDO_CHANNELS), error=DeviceValueError)
     base = channel << SDO_CHANNEL_SHIFT
     return base | (0x600 + node_id), base | (0x580 + node_id)
 
