@@ -25,10 +25,12 @@ from rfpmt.slow_control.object_dictionary import (
 
 
 @pytest.fixture(scope="module")
-def crate() -> Iterator[tuple[SimulatedCrate, can.BusABC]]:
+def fuzzed_crate() -> Iterator[tuple[SimulatedCrate, can.BusABC]]:
+    """The crate and a bare bus for the whole module (canopen quiet up to CRITICAL: the fuzzed
+    traffic is malformed on purpose)."""
     logger = logging.getLogger("canopen")
     level = logger.level
-    logger.setLevel(logging.CRITICAL)  # canopen logs malformed traffic as errors
+    logger.setLevel(logging.CRITICAL)
     channel = f"fuzz-{uuid.uuid4().hex}"
     with simulated_crate(channel, clock=SimulatedClock()) as crate:
         bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -86,9 +88,9 @@ def _in_limits(crate: SimulatedCrate) -> list[str]:
 @settings(max_examples=150, derandomize=True)
 @given(st.lists(frames, min_size=1, max_size=12))
 def test_random_frames_never_crash_nor_break_limits(
-    crate: tuple[SimulatedCrate, can.BusABC], sequence: list[tuple[int, bytes]]
+    fuzzed_crate: tuple[SimulatedCrate, can.BusABC], sequence: list[tuple[int, bytes]]
 ) -> None:
-    sim, bus = crate
+    sim, bus = fuzzed_crate
     start_all = (0x000, b"\x01\x00")  # OPERATIONAL, so that set values get range-checked
     for can_id, data in [start_all, *sequence, start_all]:
         bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=can_id > 0x7FF))
