@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 
 import pytest
 from hepunits import MeV, cm, keV, mm, ps
@@ -10,40 +11,13 @@ from hepunits import MeV, cm, keV, mm, ps
 from rfpmt.calib import planning
 from rfpmt.cli import main
 
-PAIR = [
-    "plan",
-    "--species",
-    "e",
-    "pi",
-    "--p",
-    "133 MeV/c",
-    "--length",
-    "853 cm",
-    "--sigma-t",
-    "10 ps",
-    "--sigma-length",
-    "1 cm",
-    "--sigma-p",
-    "0.1 MeV/c",
-    "--target-dp-over-p",
-    "1e-4",
-]
+SETTING = shlex.split(
+    "--length '853 cm' --sigma-t '10 ps' --sigma-length '1 cm' --sigma-p '0.1 MeV/c'"
+)
+PAIR = [*shlex.split("plan --species e pi --p '133 MeV/c'"), *SETTING, "--target-dp-over-p", "1e-4"]
 TRIPLET = [
-    "plan",
-    "--species",
-    "e",
-    "p",
-    "d",
-    "--p",
-    "800 MeV/c",
-    "--length",
-    "853 cm",
-    "--sigma-t",
-    "10 ps",
-    "--sigma-length",
-    "1 cm",
-    "--sigma-p",
-    "0.1 MeV/c",
+    *shlex.split("plan --species e p d --p '800 MeV/c'"),
+    *SETTING,
     "--target-length",
     "1 mm",
 ]
