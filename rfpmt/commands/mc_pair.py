@@ -32,6 +32,7 @@ COMMAND = ("mc", "pair")
 HELP = "Monte Carlo of a pair calibration (default e/pi over 853 cm, the paper's Table 2)"
 
 DEFAULT_MOMENTA = ("132", "132.5", "133", "133.5", "134")
+"""The momenta of the paper's Table 2, MeV/c."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

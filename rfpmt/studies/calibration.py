@@ -47,8 +47,6 @@ SPEKC_SIGMA_P: Final = 0.1 * MeV
 SPEKC_SIGMA_T: Final = 10.0 * ps
 SPEKC_EVENTS: Final = 100_000
 PAIR_SPECIES: Final = ("e", "pi")
-PAIR_MOMENTA: Final = (132.0 * MeV, 132.5 * MeV, 133.0 * MeV, 133.5 * MeV, 134.0 * MeV)
-"""The momenta of the paper's Table 2."""
 TRIPLET_SPECIES: Final = ("e+", "p", "d")
 TRIPLET_MOMENTUM: Final = 800.0 * MeV
 TRIPLET_RADIATOR: Final = RUTILE_RADIATOR
