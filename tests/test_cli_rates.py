@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 from rfpmt.cli import main
+from rfpmt.commands import rates as rates_command
+from rfpmt.studies.rates import READOUTS
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -75,3 +77,8 @@ def test_bad_options(argv: list[str], message: str, capsys: pytest.CaptureFixtur
         main(["rates", *argv])
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_readout_choices_are_the_built_in_readouts() -> None:
+    # the command names them without importing the study (start-up time)
+    assert rates_command.READOUT_CHOICES == READOUTS

@@ -26,6 +26,7 @@ COMMAND = ("rates",)
 HELP = "readout rate limits: efficiency, merged/misplaced hits and resolution vs input rate"
 
 READOUT_CHOICES = ("resistive", "quantar", "delay-line", "pixel")
+"""The built-in readouts, :data:`rfpmt.studies.rates.READOUTS` (not imported: start-up time)."""
 
 
 _RATE = quantity("frequency", 0.0, 100 * GHz, low_open=True, unit="Hz", bare_unit="Hz")

@@ -43,12 +43,19 @@ from rfpmt.readout.radiator import (
 SPEKC_LENGTH: Final = 853.0 * cm
 """Flight path target to Cherenkov detector in SpekC, mm."""
 SPEKC_SIGMA_LENGTH: Final = 1.0 * cm
+"""Per-particle spread of the path, mm."""
 SPEKC_SIGMA_P: Final = 0.1 * MeV
+"""Per-particle spread of the momentum, MeV."""
 SPEKC_SIGMA_T: Final = 10.0 * ps
+"""Timing resolution per event, ns."""
 SPEKC_EVENTS: Final = 100_000
+"""Events per species."""
 PAIR_SPECIES: Final = ("e", "pi")
+"""The pair (light, heavy)."""
 TRIPLET_SPECIES: Final = ("e+", "p", "d")
+"""The triplet (reference, 1, 2)."""
 TRIPLET_MOMENTUM: Final = 800.0 * MeV
+"""The triplet's momentum, MeV."""
 TRIPLET_RADIATOR: Final = RUTILE_RADIATOR
 """The triplet's radiator: index-matched rutile (:data:`rfpmt.readout.radiator.RUTILE_RADIATOR`)."""
 PAIR_RADIATOR: Final = DEFAULT_RADIATOR

@@ -84,8 +84,10 @@ from rfpmt.readout.rate_models import (
 )
 
 ReadoutConfig = ResistiveRateConfig | DelayLineRateConfig | PixelRateConfig
+"""The configuration of a readout's rate model."""
 
 READOUTS: Final = ("resistive", "quantar", "delay-line", "pixel")
+"""Names of the built-in readouts (:func:`readout_config`)."""
 
 
 def readout_config(name: str) -> ReadoutConfig:
