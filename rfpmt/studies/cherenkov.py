@@ -19,6 +19,7 @@ import numpy.typing as npt
 from hepunits import MeV, ps
 
 from rfpmt.core.typing import FloatArray
+from rfpmt.core.validation import check, integer
 from rfpmt.readout.errors import ReadoutValueError, TrappedLightError
 from rfpmt.readout.phototube import Phototube, detect, photoelectron_counts
 from rfpmt.readout.radiator import (
@@ -236,12 +237,9 @@ def study_species(
     >>> round(study.mean_rms / ps, 1)  # of the mean of 20 photoelectrons
     2.2
     """
-    if n_pe is not None and n_pe < 1:
-        msg = f"n_pe={n_pe!r} must be >= 1 (or None for Poisson)"
-        raise ReadoutValueError(msg)
-    if n_events < 100:
-        msg = f"n_events={n_events!r} must be >= 100"
-        raise ReadoutValueError(msg)
+    if n_pe is not None:
+        check(n_pe, "n_pe", integer(1), error=ReadoutValueError)
+    check(n_events, "n_events", integer(100), error=ReadoutValueError)
     phototube = Phototube() if tube is None else tube
     generator = np.random.default_rng(rng)
     b = float(beta(species, p))

@@ -59,6 +59,7 @@ import numpy.typing as npt
 from hepunits import MHz, hertz, kHz, mm, ns, ps, us
 
 from rfpmt.core.typing import FloatArray, IntArray
+from rfpmt.core.validation import check, choice, integer
 from rfpmt.firmware_models.event_builder import (
     ACCEPTED,
     EventBuilderConfig,
@@ -98,8 +99,7 @@ def readout_config(name: str) -> ReadoutConfig:
     ReadoutValueError
         If ``name`` is not one of :data:`READOUTS`.
     """
-    if name == "resistive":
-        return ResistiveRateConfig()
+    check(name, "readout", choice(READOUTS), error=ReadoutValueError)
     if name == "quantar":
         return ResistiveRateConfig(
             shaper=Shaper(tau=400 * ns, order=2),
@@ -113,8 +113,7 @@ def readout_config(name: str) -> ReadoutConfig:
         return DelayLineRateConfig()
     if name == "pixel":
         return PixelRateConfig()
-    msg = f"readout={name!r}; valid: {', '.join(READOUTS)}"
-    raise ReadoutValueError(msg)
+    return ResistiveRateConfig()
 
 
 @dataclass(frozen=True)
@@ -406,12 +405,8 @@ def rate_study(
     if grid.size == 0 or not np.all(np.isfinite(grid)) or np.any(grid <= 0):
         msg = f"rates must be a non-empty array of finite rates > 0 (1/ns); got {grid!r}"
         raise ReadoutValueError(msg)
-    if not 100 <= n_hits <= 10**7:
-        msg = f"n_hits={n_hits} is out of range; valid: 100 to 10000000"
-        raise ReadoutValueError(msg)
-    if source not in SOURCES:
-        msg = f"source={source!r}; valid: {', '.join(SOURCES)}"
-        raise ReadoutValueError(msg)
+    check(n_hits, "n_hits", integer(100, 10**7), error=ReadoutValueError)
+    check(source, "source", choice(SOURCES), error=ReadoutValueError)
     streams = np.random.SeedSequence(seed).spawn(grid.size)
     points = []
     for rate, stream in zip(grid, streams, strict=True):
