@@ -362,6 +362,22 @@ def fit_ellipse(x: npt.ArrayLike, y: npt.ArrayLike, *, clockwise: bool = False) 
     Returns
     -------
     SweepEllipse
+
+    Raises
+    ------
+    CircleFitError
+        For fewer than 6 points or points that do not outline an ellipse.
+
+    Examples
+    --------
+    Twelve points of a sweep give its geometry back:
+
+    >>> import numpy as np
+    >>> sweep = SweepEllipse(x0=1.0, y0=-2.0, ax=10.0, ay=8.0, delta=0.2)
+    >>> x, y = xy_from_phase(np.linspace(0.0, 1.0, 12, endpoint=False), sweep)
+    >>> fit = fit_ellipse(x, y)
+    >>> [round(value, 6) for value in (fit.x0, fit.y0, fit.ax, fit.ay, fit.delta)]
+    [1.0, -2.0, 10.0, 8.0, 0.2]
     """
     return fit_ellipse_with_covariance(x, y, clockwise=clockwise).ellipse
 
