@@ -2,19 +2,23 @@
 
 Build: ``sphinx-build -W --keep-going -b html docs docs/_build/html``. Pages are Markdown
 (MyST); the API reference is generated from the numpydoc docstrings of the installed (or
-checked-out) package by autosummary, one page per module. No intersphinx: the build runs
-offline.
+checked-out) package, one page per public module with its public names (``__all__``), by
+``docs/_ext/api_pages.py``. No intersphinx: the build runs offline.
 """
 
 from __future__ import annotations
 
+import sys
 import types
+from pathlib import Path
 from typing import Any
 
 from numpydoc.numpydoc import mangle_signature  # type: ignore[import-untyped]
 from sphinx.application import Sphinx
 
 import rfpmt
+
+sys.path.insert(0, str(Path(__file__).parent / "_ext"))
 
 project = "rfpmt"
 author = "rfpmt developers"
@@ -28,20 +32,27 @@ extensions = [
     "sphinx.ext.autosummary",
     "sphinx.ext.viewcode",
     "numpydoc",
+    "api_pages",  # docs/_ext/api_pages.py: a page per public module, from its __all__
 ]
 
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 exclude_patterns = ["_build"]
-templates_path = ["_templates"]
 
 myst_enable_extensions = ["colon_fence", "deflist"]
 myst_heading_anchors = 3
 
-autosummary_generate = True
-autosummary_imported_members = False
-autodoc_default_options = {"members": True, "show-inheritance": True}
+autosummary_generate = False  # the pages are written by api_pages; autosummary makes tables
+autodoc_default_options: dict[str, Any] = {}
 autodoc_member_order = "bysource"
 autodoc_typehints = "none"  # numpydoc's Parameters sections state the types
+
+# Nitpicky builds (-n): references into other projects cannot resolve offline (no intersphinx)
+_OTHER_PROJECTS = (
+    "numpy|scipy|numba|llvmlite|h5py|hepunits|can|canopen|matplotlib|dask|distributed|tqdm"
+    "|argparse|collections|concurrent|contextlib|enum|io|logging|os|pathlib|threading|types"
+    "|typing|warnings"
+)
+nitpick_ignore_regex = [(r"py:.*", rf"({_OTHER_PROJECTS})(\..*)?")]
 
 numpydoc_show_class_members = False
 numpydoc_class_members_toctree = False
