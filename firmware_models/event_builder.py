@@ -44,6 +44,7 @@ from hepunits import MHz
 
 from rfpmt.core.numba_config import kernel
 from rfpmt.core.typing import IntArray
+from rfpmt.core.validation import check, integer, quantity
 from rfpmt.firmware_models.errors import FirmwareValueError
 
 ACCEPTED: Final = 0
@@ -101,22 +102,16 @@ class EventBuilderConfig:
     low_watermark: int | None = None
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.clock_frequency) and 1e-3 * MHz <= self.clock_frequency):
-            msg = f"clock_frequency={self.clock_frequency / MHz:g} MHz must be >= 0.001 MHz"
-            raise FirmwareValueError(msg)
-        limits: dict[str, tuple[object, int, int]] = {
-            "word_bits": (self.word_bits, 1, 1024),
-            "fifo_depth": (self.fifo_depth, 1, 1 << 30),
-            "words_per_hit": (self.words_per_hit, 1, self.fifo_depth),
-            "link_bits_per_tick": (self.link_bits_per_tick, 1, 1 << 20),
-            "dead_time_ticks": (self.dead_time_ticks, 0, 1 << 40),
-        }
-        for name, (value, low, high) in limits.items():
-            if not (
-                isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
-            ):
-                msg = f"{name}={value!r} is out of range; valid: integer {low} to {high}"
-                raise FirmwareValueError(msg)
+        clock = quantity("frequency", 1e-3 * MHz, unit="MHz")
+        check(self.clock_frequency, "clock_frequency", clock, error=FirmwareValueError)
+        check(self.word_bits, "word_bits", integer(1, 1024), error=FirmwareValueError)
+        check(self.fifo_depth, "fifo_depth", integer(1, 1 << 30), error=FirmwareValueError)
+        words = integer(1, self.fifo_depth)
+        check(self.words_per_hit, "words_per_hit", words, error=FirmwareValueError)
+        links = integer(1, 1 << 20)
+        check(self.link_bits_per_tick, "link_bits_per_tick", links, error=FirmwareValueError)
+        dead = integer(0, 1 << 40)
+        check(self.dead_time_ticks, "dead_time_ticks", dead, error=FirmwareValueError)
         if self.dead_time_model not in DEAD_TIME_MODELS:
             msg = f"dead_time_model={self.dead_time_model!r}; valid: {', '.join(DEAD_TIME_MODELS)}"
             raise FirmwareValueError(msg)

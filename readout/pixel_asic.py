@@ -51,6 +51,7 @@ from hepunits import cm, micrometer, mm, ns, ps
 
 from rfpmt.core.numba_config import kernel
 from rfpmt.core.typing import FloatArray, IntArray
+from rfpmt.core.validation import check, integer, number, positive, quantity
 from rfpmt.firmware_models import tpx3
 from rfpmt.readout.errors import ReadoutValueError
 
@@ -137,6 +138,14 @@ def quad_layout(gap: float = 0.0, centre: tuple[float, float] = (0.0, 0.0)) -> F
     )
 
 
+_LENGTH = quantity("length", 0.0, low_open=True, unit="mm")
+_RATE = quantity("frequency", 0.0, low_open=True, unit="MHz")
+_TIME = quantity("time", 0.0, unit="ns")
+_NON_NEGATIVE = number(0.0)
+_FIFO = integer(1, 1 << 20)
+"""Rules of the :class:`PixelAsicConfig` parameters (a FIFO depth in packets)."""
+
+
 @dataclass(frozen=True)
 class PixelAsicConfig:
     """Parameters of the pixel anode (see the module notes for the model).
@@ -197,38 +206,28 @@ class PixelAsicConfig:
         if chips.ndim != 2 or chips.shape[1] != 2 or not 1 <= len(chips) <= 256:
             msg = f"chips must have shape (n_chips, 2) with 1..256 chips; got {chips.shape}"
             raise ReadoutValueError(msg)
-        positive = {
-            "cloud_sigma": (self.cloud_sigma, mm, "mm"),
-            "threshold": (self.threshold, 1.0, "e"),
-            "tot_slope": (self.tot_slope, 1.0, "counts/ke"),
-            "area_rate": (self.area_rate, _MHZ_PER_NS / cm**2, "MHz/cm^2"),
-            "chip_rate": (self.chip_rate, _MHZ_PER_NS, "MHz"),
+        rules = {
+            "cloud_sigma": (self.cloud_sigma, _LENGTH),
+            "threshold": (self.threshold, positive()),  # electrons
+            "tot_slope": (self.tot_slope, positive()),  # counts per ke
+            "area_rate": (self.area_rate, positive()),  # hits / ns / mm^2
+            "chip_rate": (self.chip_rate, _RATE),
+            "threshold_rms": (self.threshold_rms, _NON_NEGATIVE),
+            "tot_offset": (self.tot_offset, _NON_NEGATIVE),
+            "tot_curvature": (self.tot_curvature, _NON_NEGATIVE),
+            "walk_amplitude": (self.walk_amplitude, _TIME),
+            "walk_max": (self.walk_max, _TIME),
+            "dcol_skew": (self.dcol_skew, _TIME),
+            "jitter": (self.jitter, _TIME),
+            "pixel_dead_time": (self.pixel_dead_time, _TIME),
+            "tdc_delay": (self.tdc_delay, _TIME),
+            "tdc_jitter": (self.tdc_jitter, _TIME),
+            "tdc_dead_time": (self.tdc_dead_time, _TIME),
+            "dcol_fifo": (self.dcol_fifo, _FIFO),
+            "chip_fifo": (self.chip_fifo, _FIFO),
         }
-        for name, (value, unit, symbol) in positive.items():
-            if not (math.isfinite(value) and value > 0.0):
-                msg = f"{name}={value / unit:g} {symbol} must be finite and > 0"
-                raise ReadoutValueError(msg)
-        non_negative = {
-            "threshold_rms": self.threshold_rms,
-            "tot_offset": self.tot_offset,
-            "tot_curvature": self.tot_curvature,
-            "walk_amplitude": self.walk_amplitude,
-            "walk_max": self.walk_max,
-            "dcol_skew": self.dcol_skew,
-            "jitter": self.jitter,
-            "pixel_dead_time": self.pixel_dead_time,
-            "tdc_delay": self.tdc_delay,
-            "tdc_jitter": self.tdc_jitter,
-            "tdc_dead_time": self.tdc_dead_time,
-        }
-        for name, value in non_negative.items():
-            if not (math.isfinite(value) and value >= 0.0):
-                msg = f"{name}={value!r} must be finite and >= 0 (hepunits)"
-                raise ReadoutValueError(msg)
-        for name, depth in (("dcol_fifo", self.dcol_fifo), ("chip_fifo", self.chip_fifo)):
-            if not 1 <= depth <= 1 << 20:
-                msg = f"{name}={depth} must be in 1..{1 << 20} packets"
-                raise ReadoutValueError(msg)
+        for name, (value, rule) in rules.items():
+            check(value, name, rule, error=ReadoutValueError)
 
     @property
     def n_chips(self) -> int:

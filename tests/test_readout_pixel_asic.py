@@ -170,10 +170,10 @@ def test_tdc_dead_time() -> None:
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        ({"cloud_sigma": 0.0}, r"cloud_sigma=0 mm must be finite and > 0"),
+        ({"cloud_sigma": 0.0}, r"cloud_sigma=0 mm is out of range: allowed > 0 mm"),
         ({"chips": np.zeros((2, 3))}, r"chips must have shape \(n_chips, 2\)"),
-        ({"dcol_fifo": 0}, r"dcol_fifo=0 must be in 1"),
-        ({"jitter": -1.0}, r"jitter=-1.0 must be finite and >= 0"),
+        ({"dcol_fifo": 0}, r"dcol_fifo=0 is out of range: allowed integers 1 to 1048576"),
+        ({"jitter": -1.0}, r"jitter=-1 ns is out of range: allowed >= 0 ns"),
     ],
 )
 def test_config_validation(options: dict[str, object], message: str) -> None:
