@@ -7,8 +7,8 @@ page. A name that a package re-exports is documented once, in the module that de
 package's table links there. A name defined in a private module and exported by a public one
 is documented where it is exported.
 
-The rooms are the subpackages of :mod:`rfpmt` by layer (``docs/architecture.md``); a room
-missing from :data:`ROOMS` stops the build. References to a re-exported or imported name
+The rooms are the subpackages of :mod:`rfpmt` by layer, read from the table of
+``docs/architecture.md``; a room missing there stops the build. References to a re-exported or imported name
 (``rfpmt.dsp.find_pulses``, ``:class:`DataFileError``` inside :mod:`rfpmt.io.hdf5`) resolve to
 where the name is documented (:func:`resolve_alias`).
 """
@@ -21,6 +21,7 @@ import importlib.util
 import inspect
 import logging
 import pkgutil
+import re
 import typing
 from dataclasses import dataclass, field
 from functools import cache
@@ -37,24 +38,15 @@ from sphinx.pycode import ModuleAnalyzer
 
 import rfpmt
 
-#: Layer of each room (``docs/architecture.md``, checked by ``tests/test_layers.py``).
-ROOMS = {
-    "rfpmt.core": 0,
-    "rfpmt.calib": 1,
-    "rfpmt.readout": 2,
-    "rfpmt.dsp": 2,
-    "rfpmt.firmware_models": 2,
-    "rfpmt.io": 3,
-    "rfpmt.chain": 4,
-    "rfpmt.studies": 4,
-    "rfpmt.slow_control": 4,
-    "rfpmt.commands": 5,
-    "rfpmt.cli": 6,
-}
+#: The table of rooms and layers that the pages follow (``tests/test_layers.py`` checks it).
+ARCHITECTURE = Path(__file__).parents[1] / "architecture.md"
+_ROW = re.compile(r"^\| (\d+ [^|]+?) \| \{mod\}`(rfpmt\.\w+)` \|", re.MULTILINE)
 #: Modules with no page: ``python -m rfpmt`` holds nothing to document.
 NO_PAGE = {"rfpmt.__main__"}
 #: Where the pages go, relative to the documentation's source folder (ignored by git).
 OUT = Path("api") / "generated"
+#: The rooms by layer, included by ``docs/api/index.md`` (not a page of its own).
+ROOMS_INCLUDE = "rooms.rst.inc"
 #: Kinds of names, in the order of a page's tables: (heading, autodoc directive).
 KINDS = {
     "module": ("Modules", ""),
@@ -81,6 +73,15 @@ class Page:
     module: str
     entries: list[Entry] = field(default_factory=list)
     submodules: list[str] = field(default_factory=list)
+
+
+def rooms_by_layer() -> dict[str, str]:
+    """Layer (``"0 ground"``, ...) of each room, from the table of ``docs/architecture.md``."""
+    found = {room: layer for layer, room in _ROW.findall(ARCHITECTURE.read_text("utf-8"))}
+    if not found:
+        msg = f"{ARCHITECTURE} has no table of rooms (| 0 ground | {{mod}}`rfpmt.core` | ...)"
+        raise ExtensionError(msg)
+    return found
 
 
 def _private(name: str) -> bool:
@@ -163,11 +164,11 @@ def home_of(module: str, name: str, documented: set[str]) -> str:
 
 
 def collect() -> dict[str, Page]:
-    """Every public module's page, checked against :data:`ROOMS`."""
+    """Every public module's page; every room must be in the table of architecture.md."""
     modules = public_modules()
-    rooms = {".".join(name.split(".")[:2]) for name in modules}
-    if unknown := sorted(rooms - ROOMS.keys()):
-        msg = f"rooms missing from docs/_ext/api_pages.py ROOMS (and architecture.md): {unknown}"
+    found = {".".join(name.split(".")[:2]) for name in modules}
+    if unknown := sorted(found - rooms_by_layer().keys()):
+        msg = f"rooms missing from the table of {ARCHITECTURE.name}: {unknown}"
         raise ExtensionError(msg)
     documented = set(modules)
     pages = {name: Page(name) for name in modules}
@@ -219,12 +220,27 @@ def render(page: Page) -> str:
     return "\n".join(lines)
 
 
+def render_rooms() -> str:
+    """The rooms by layer, for the API index (``.. include::`` of ``docs/api/index.md``)."""
+    layers: dict[str, list[str]] = {}
+    for room, layer in rooms_by_layer().items():
+        layers.setdefault(layer, []).append(room)
+    lines = []
+    for layer, names in layers.items():
+        lines += [f".. rubric:: {layer}", "", ".. autosummary::", ""]
+        lines += [*(f"   {name}" for name in names), ""]
+    lines += [".. toctree::", "   :hidden:", ""]
+    lines += [f"   {OUT.name}/{room}" for room in rooms_by_layer()]
+    return "\n".join([*lines, ""])
+
+
 def write_pages(app: Sphinx) -> None:
     """Write every page into ``docs/api/generated``; remove the pages of modules now gone."""
     out = Path(app.srcdir) / OUT
     out.mkdir(parents=True, exist_ok=True)
     pages = collect()
     wanted = {f"{name}.rst": render(page) for name, page in pages.items()}
+    wanted[ROOMS_INCLUDE] = render_rooms()
     for stale in out.glob("*.rst"):
         if stale.name not in wanted:
             stale.unlink()
