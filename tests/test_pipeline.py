@@ -99,9 +99,10 @@ def test_the_package_names_resolve_to_their_modules() -> None:
 
     import rfpmt.chain
 
-    assert sorted(rfpmt.chain.__all__) == sorted(rfpmt.chain._HOMES)
+    homes = {**rfpmt.chain._HOMES, "process_file": "process_file"}
+    assert sorted(rfpmt.chain.__all__) == sorted(homes)
     for name in rfpmt.chain.__all__:
-        home = importlib.import_module(f"rfpmt.chain.{rfpmt.chain._HOMES[name]}")
+        home = importlib.import_module(f"rfpmt.chain.{homes[name]}")
         assert getattr(rfpmt.chain, name) is getattr(home, name)
     with pytest.raises(AttributeError, match="no attribute 'pipeline_of_old'"):
         _ = rfpmt.chain.pipeline_of_old  # type: ignore[attr-defined]

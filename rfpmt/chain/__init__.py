@@ -25,13 +25,15 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+# eager: the module of the same name would shadow the function once imported
+from rfpmt.chain.process_file import process_file
+
 if TYPE_CHECKING:
     from rfpmt.chain.backend import AnodeBackend, Reconstruction, SimulatedSpecies
     from rfpmt.chain.config import RunConfig, StageName, from_mapping, load
     from rfpmt.chain.estimate import estimate_stage
     from rfpmt.chain.figures import run_figures, save_figures, save_png
     from rfpmt.chain.pipeline import backend_for, run_pipeline
-    from rfpmt.chain.process_file import process_file
     from rfpmt.chain.records import SpeciesRun, StageResult
     from rfpmt.chain.scaleout import FileResult, map_files
     from rfpmt.chain.waveform_run import RunSummary, simulate_run
@@ -50,7 +52,6 @@ _HOMES = {
     "save_png": "figures",
     "backend_for": "pipeline",
     "run_pipeline": "pipeline",
-    "process_file": "process_file",
     "SpeciesRun": "records",
     "StageResult": "records",
     "FileResult": "scaleout",

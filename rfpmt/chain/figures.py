@@ -42,6 +42,20 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+__all__ = [
+    "LEGEND",
+    "RUN_FIGURES",
+    "dt_p_figure",
+    "hitmap_figure",
+    "new_figure",
+    "phases_figure",
+    "residuals_figure",
+    "run_figures",
+    "save_figures",
+    "save_png",
+    "tof_figure",
+]
+
 RUN_FIGURES = ("hitmap", "phases", "tof", "dt_p", "residuals")
 """Names of the figures of :func:`run_figures`, in order (each saved as ``<name>.png``)."""
 
