@@ -88,7 +88,9 @@ class TestWidthStudy:
 
     def test_exceptions(self, train: PulseTrain) -> None:
         config = TriggerConfig(threshold=1)
-        with pytest.raises(FirmwareValueError, match=r"bits=3 must be an integer in \[4, 24\]"):
+        with pytest.raises(
+            FirmwareValueError, match=r"bits=3 is out of range: allowed integers 4 to 24"
+        ):
             width_study(train, config, [3], threshold=0.05)
         with pytest.raises(FirmwareValueError, match=r"threshold=1\.5 must be in"):
             width_study(train, config, [8], threshold=1.5)
