@@ -44,7 +44,7 @@ from rfpmt.calib.cycles import (
 from rfpmt.calib.particles import mass
 from rfpmt.calib.tof import flight_time
 from rfpmt.core.typing import FloatArray, IntArray
-from rfpmt.core.validation import check, integer
+from rfpmt.core.validation import check, integer, quantity
 from rfpmt.firmware_models.errors import FirmwareValueError
 from rfpmt.firmware_models.tdc import (
     Calibration,
@@ -149,9 +149,7 @@ def make_coarse_timer(
         For out-of-range arguments.
     """
     check(clock_multiple, "clock_multiple", integer(1, 32), error=FirmwareValueError)
-    if not (math.isfinite(jitter) and jitter >= 0.0):
-        msg = f"jitter={jitter!r} must be finite and >= 0 ns"
-        raise FirmwareValueError(msg)
+    check(jitter, "jitter", quantity("time", 0.0, unit="ns"), error=FirmwareValueError)
     check(calibration_hits, "calibration_hits", integer(1000, 1 << 40), error=FirmwareValueError)
     period = BUNCH_PERIOD / clock_multiple
     line = make_delay_line(bin_width, period, dnl=dnl, rng=rng)
@@ -277,9 +275,7 @@ def single_event_reliability(sigma: float, period: float = RF_PERIOD) -> float:
     period : float
         RF period, ns.
     """
-    if not (math.isfinite(sigma) and sigma > 0.0):
-        msg = f"sigma={sigma!r} must be finite and > 0 ns"
-        raise FirmwareValueError(msg)
+    check(sigma, "sigma", quantity("time", 0.0, low_open=True, unit="ns"), error=FirmwareValueError)
     return math.erf(period / (2.0 * math.sqrt(2.0) * sigma))
 
 

@@ -42,7 +42,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rfpmt.core.typing import FloatArray, IntArray
-from rfpmt.core.validation import check, integer
+from rfpmt.core.validation import check, integer, number, quantity
 from rfpmt.firmware_models.errors import FirmwareValueError
 from rfpmt.firmware_models.fixed_point import FixedFormat, Rounding, divide, quantize
 
@@ -147,9 +147,9 @@ def make_delay_line(
     FirmwareValueError
         For out-of-range arguments or ``dnl > 0`` without ``rng``.
     """
-    if not (np.isfinite(period) and period > 0.0):
-        msg = f"period={period!r} must be finite and > 0 ns"
-        raise FirmwareValueError(msg)
+    check(
+        period, "period", quantity("time", 0.0, low_open=True, unit="ns"), error=FirmwareValueError
+    )
     if not (np.isfinite(bin_width) and 0.0 < bin_width < period):
         msg = f"bin_width={bin_width!r} must be in (0, period={period!r}) ns"
         raise FirmwareValueError(msg)
@@ -158,13 +158,9 @@ def make_delay_line(
         raise FirmwareValueError(msg)
     check(n_lines, "n_lines", integer(1, 64), error=FirmwareValueError)
     check(wave_union, "wave_union", integer(1, 16), error=FirmwareValueError)
-    if not (np.isfinite(coverage) and coverage > 1.0):
-        msg = f"coverage={coverage!r} must be finite and > 1"
-        raise FirmwareValueError(msg)
+    check(coverage, "coverage", number(1.0, low_open=True), error=FirmwareValueError)
     spacing = (8.0 + 1.0 / wave_union) * bin_width if edge_spacing is None else edge_spacing
-    if not (np.isfinite(spacing) and spacing >= 0.0):
-        msg = f"edge_spacing={edge_spacing!r} must be finite and >= 0 ns"
-        raise FirmwareValueError(msg)
+    check(spacing, "edge_spacing", quantity("time", 0.0, unit="ns"), error=FirmwareValueError)
     if dnl > 0.0 and rng is None:
         msg = "rng must be given when dnl > 0 (the cell delays are random)"
         raise FirmwareValueError(msg)

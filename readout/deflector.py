@@ -31,6 +31,7 @@ from hepunits import mm
 from rfpmt.calib.circle import SweepEllipse, xy_from_phase
 from rfpmt.calib.cycles import DEFAULT_RF_FREQUENCY
 from rfpmt.core.typing import FloatArray
+from rfpmt.core.validation import check, number, quantity
 from rfpmt.readout.errors import ReadoutValueError
 
 __all__ = [
@@ -40,6 +41,12 @@ __all__ = [
     "scanning_speed",
     "time_resolution",
 ]
+
+
+_FREQUENCY = quantity("frequency", 0.0, low_open=True, unit="MHz")
+_RADIUS = quantity("length", 0.0, low_open=True, unit="mm")
+_SIZE = quantity("length", 0.0, unit="mm")
+"""Rules of the deflector's parameters."""
 
 
 def _default_ellipse() -> SweepEllipse:
@@ -68,15 +75,9 @@ class Deflector:
     spot_sigma: float = 0.05 * mm
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.frequency) and self.frequency > 0.0):
-            msg = f"frequency={self.frequency!r} must be a finite RF frequency > 0 (1/ns)"
-            raise ReadoutValueError(msg)
-        if not math.isfinite(self.phase0):
-            msg = f"phase0={self.phase0!r} rad must be finite"
-            raise ReadoutValueError(msg)
-        if not (math.isfinite(self.spot_sigma) and self.spot_sigma >= 0.0):
-            msg = f"spot_sigma={self.spot_sigma!r} mm must be finite and >= 0"
-            raise ReadoutValueError(msg)
+        check(self.frequency, "frequency", _FREQUENCY, error=ReadoutValueError)
+        check(self.phase0, "phase0", number(), error=ReadoutValueError)
+        check(self.spot_sigma, "spot_sigma", _SIZE, error=ReadoutValueError)
 
     @property
     def period(self) -> float:
@@ -166,9 +167,8 @@ def scanning_speed(radius: float, frequency: float = DEFAULT_RF_FREQUENCY) -> fl
     frequency : float
         RF frequency, 1/ns (> 0).
     """
-    if not (radius > 0.0 and frequency > 0.0):
-        msg = f"radius={radius!r} mm and frequency={frequency!r} /ns must both be > 0"
-        raise ReadoutValueError(msg)
+    check(radius, "radius", _RADIUS, error=ReadoutValueError)
+    check(frequency, "frequency", _FREQUENCY, error=ReadoutValueError)
     return 2.0 * math.pi * radius * frequency
 
 
@@ -197,10 +197,6 @@ def time_resolution(
     float
         Time resolution, ns.
     """
-    if not (spot_size >= 0.0 and position_resolution >= 0.0):
-        msg = (
-            f"spot_size={spot_size!r} and position_resolution={position_resolution!r} mm "
-            "must be >= 0"
-        )
-        raise ReadoutValueError(msg)
+    check(spot_size, "spot_size", _SIZE, error=ReadoutValueError)
+    check(position_resolution, "position_resolution", _SIZE, error=ReadoutValueError)
     return math.hypot(spot_size, position_resolution) / scanning_speed(radius, frequency)

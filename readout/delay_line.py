@@ -31,6 +31,7 @@ from hepunits import c_light, mm, ns
 from scipy import special
 
 from rfpmt.core.typing import BoolArray, FloatArray
+from rfpmt.core.validation import check, number, quantity
 from rfpmt.readout.errors import ReadoutValueError
 
 __all__ = [
@@ -42,6 +43,13 @@ __all__ = [
 ]
 
 _TWO_PI = 2.0 * math.pi
+
+
+_RADIUS = quantity("length", 0.1 * mm, 1000 * mm, unit="mm")
+_VELOCITY = quantity("velocity", 0.01 * mm / ns, c_light, high_open=True, unit="mm/ns")
+"""Below c; 0.7-1.4 mm/ns is typical."""
+_ATTENUATION = quantity("length", 0.0, low_open=True, unit="mm")
+_TOLERANCE = quantity("time", 0.0, low_open=True, unit="ns")
 
 
 @dataclass(frozen=True)
@@ -72,24 +80,11 @@ class DelayLineRing:
     kind = "delay-line"
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.radius) and 0.1 * mm <= self.radius <= 1000 * mm):
-            msg = f"radius={self.radius / mm:g} mm is out of range; valid: 0.1 to 1000 mm"
-            raise ReadoutValueError(msg)
-        if not (math.isfinite(self.velocity) and 0.01 * mm / ns <= self.velocity < c_light):
-            msg = (
-                f"velocity={self.velocity / (mm / ns):g} mm/ns is out of range; valid: 0.01 to "
-                f"{c_light / (mm / ns):.1f} mm/ns (below c; 0.7-1.4 mm/ns is typical)"
-            )
-            raise ReadoutValueError(msg)
-        if not (math.isfinite(self.attenuation_length) and self.attenuation_length > 0):
-            msg = f"attenuation_length={self.attenuation_length!r} must be a finite length > 0"
-            raise ReadoutValueError(msg)
-        if not (math.isfinite(self.dispersion) and self.dispersion >= 0):
-            msg = f"dispersion={self.dispersion!r} must be finite and >= 0 (ns^2/mm)"
-            raise ReadoutValueError(msg)
-        if not math.isfinite(self.contact_angle):
-            msg = f"contact_angle={self.contact_angle!r} must be finite (rad)"
-            raise ReadoutValueError(msg)
+        check(self.radius, "radius", _RADIUS, error=ReadoutValueError)
+        check(self.velocity, "velocity", _VELOCITY, error=ReadoutValueError)
+        check(self.attenuation_length, "attenuation_length", _ATTENUATION, error=ReadoutValueError)
+        check(self.dispersion, "dispersion", number(0.0), error=ReadoutValueError)  # ns^2/mm
+        check(self.contact_angle, "contact_angle", number(), error=ReadoutValueError)
 
     @property
     def line_length(self) -> float:
@@ -215,9 +210,7 @@ def time_sum_ok(
     -------
     ndarray of bool
     """
-    if not (math.isfinite(tolerance) and tolerance > 0):
-        msg = f"tolerance={tolerance!r} must be a finite time > 0 (ns)"
-        raise ReadoutValueError(msg)
+    check(tolerance, "tolerance", _TOLERANCE, error=ReadoutValueError)
     deviation = time_sum(t0, t1, t_ref) - line.line_delay - offset
     with np.errstate(invalid="ignore"):
         return np.asarray(np.abs(deviation) <= tolerance)

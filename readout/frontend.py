@@ -44,7 +44,7 @@ from scipy import signal
 from rfpmt.calib.cycles import DEFAULT_RF_FREQUENCY
 from rfpmt.core.numba_config import kernel
 from rfpmt.core.typing import FloatArray
-from rfpmt.core.validation import check, integer, quantity
+from rfpmt.core.validation import check, integer, number, quantity
 from rfpmt.readout.errors import ReadoutValueError
 
 __all__ = [
@@ -347,18 +347,30 @@ class NoiseModel:
     temperature: float = 300.0 * K
 
     def __post_init__(self) -> None:
-        for name in ("amplifier_current_density", "output_rms", "flicker_corner"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                msg = f"{name}={value!r} must be finite and >= 0"
-                raise ReadoutValueError(msg)
+        density = self.amplifier_current_density  # A/sqrt(Hz)
+        check(density, "amplifier_current_density", number(0.0), error=ReadoutValueError)
+        check(
+            self.output_rms,
+            "output_rms",
+            quantity("voltage", 0.0, unit="mV"),
+            error=ReadoutValueError,
+        )
+        check(
+            self.flicker_corner,
+            "flicker_corner",
+            quantity("frequency", 0.0, unit="MHz"),
+            error=ReadoutValueError,
+        )
         check(self.temperature, "temperature", _TEMPERATURE, error=ReadoutValueError)
 
     def johnson_density(self, resistance: float) -> float:
         """One-sided short-circuit current-noise density :math:`\\sqrt{4kT/R}` of a resistor."""
-        if not (math.isfinite(resistance) and resistance > 0.0):
-            msg = f"resistance={resistance!r} must be finite and > 0"
-            raise ReadoutValueError(msg)
+        check(
+            resistance,
+            "resistance",
+            quantity("resistance", 0.0, low_open=True, unit="ohm"),
+            error=ReadoutValueError,
+        )
         return math.sqrt(4 * k_Boltzmann * self.temperature / resistance)
 
     def flicker(

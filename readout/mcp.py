@@ -43,6 +43,7 @@ from scipy import optimize
 
 from rfpmt.core.numba_config import kernel
 from rfpmt.core.typing import FloatArray
+from rfpmt.core.validation import check, number, quantity
 from rfpmt.readout.errors import ReadoutValueError
 
 __all__ = [
@@ -54,6 +55,10 @@ __all__ = [
     "polya_shape_for_fwhm",
     "single_electron_peak_current",
 ]
+
+_CURRENT_DENSITY = quantity(
+    "current density", 1e-18 * ampere / mm**2, 1.0 * ampere / mm**2, unit="nA/mm^2"
+)
 
 FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
 
@@ -132,30 +137,19 @@ class MCPChevron:
     sag_cell: float = 1 * mm
 
     def __post_init__(self) -> None:
-        checks = {
-            "mean_gain": (self.mean_gain, 1e3, 1e8, 1.0, ""),
-            "shape": (self.shape, 1.0, 1e6, 1.0, ""),
-            "transit_time": (self.transit_time, 0.0, 100 * ns, ns, " ns"),
-            "transit_jitter": (self.transit_jitter, 0.0, 10 * ns, ps, " ps"),
-            "pulse_fwhm": (self.pulse_fwhm, 10 * ps, 100 * ns, ps, " ps"),
-            "cloud_sigma": (self.cloud_sigma, 0.05 * mm, 5 * mm, mm, " mm"),
-            "recharge_time": (self.recharge_time, 1 * ns, 1e10 * ns, ns, " ns"),
-            "max_current_density": (
-                self.max_current_density,
-                1e-18 * ampere / mm**2,
-                1.0 * ampere / mm**2,
-                1e-9 * ampere / mm**2,
-                " nA/mm^2",
-            ),
-            "sag_cell": (self.sag_cell, 0.01 * mm, 100 * mm, mm, " mm"),
+        rules = {
+            "mean_gain": (self.mean_gain, number(1e3, 1e8)),
+            "shape": (self.shape, number(1.0, 1e6)),
+            "transit_time": (self.transit_time, quantity("time", 0.0, 100 * ns, unit="ns")),
+            "transit_jitter": (self.transit_jitter, quantity("time", 0.0, 10 * ns, unit="ps")),
+            "pulse_fwhm": (self.pulse_fwhm, quantity("time", 10 * ps, 100 * ns, unit="ps")),
+            "cloud_sigma": (self.cloud_sigma, quantity("length", 0.05 * mm, 5 * mm, unit="mm")),
+            "recharge_time": (self.recharge_time, quantity("time", 1 * ns, 1e10 * ns, unit="ns")),
+            "max_current_density": (self.max_current_density, _CURRENT_DENSITY),
+            "sag_cell": (self.sag_cell, quantity("length", 0.01 * mm, 100 * mm, unit="mm")),
         }
-        for name, (value, low, high, unit, symbol) in checks.items():
-            if not (math.isfinite(value) and low <= value <= high):
-                msg = (
-                    f"{name}={value / unit:g}{symbol} is out of range; "
-                    f"valid: {low / unit:g} to {high / unit:g}{symbol}"
-                )
-                raise ReadoutValueError(msg)
+        for name, (value, rule) in rules.items():
+            check(value, name, rule, error=ReadoutValueError)
 
     @property
     def pulse_sigma(self) -> float:

@@ -46,7 +46,7 @@ from hepunits import c_light, eV, kilovolt, mm, ps
 
 from rfpmt.calib.particles import mass
 from rfpmt.core.typing import FloatArray
-from rfpmt.core.validation import check, positive, quantity
+from rfpmt.core.validation import check, number, positive, quantity
 from rfpmt.readout.errors import ReadoutValueError
 
 __all__ = [
@@ -225,12 +225,8 @@ class Phototube:
     delay: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.tts) and self.tts >= 0.0):
-            msg = f"tts={self.tts!r} ns must be finite and >= 0"
-            raise ReadoutValueError(msg)
-        if not math.isfinite(self.delay):
-            msg = f"delay={self.delay!r} ns must be finite"
-            raise ReadoutValueError(msg)
+        check(self.tts, "tts", quantity("time", 0.0, unit="ps"), error=ReadoutValueError)
+        check(self.delay, "delay", quantity("time", unit="ns"), error=ReadoutValueError)
 
 
 @dataclass(frozen=True)
@@ -307,9 +303,7 @@ def photoelectron_counts(
     -------
     ndarray of int64, shape (n_events,)
     """
-    if not (math.isfinite(mean) and mean >= 0.0):
-        msg = f"mean={mean!r} photoelectrons must be finite and >= 0"
-        raise ReadoutValueError(msg)
+    check(mean, "mean", number(0.0), error=ReadoutValueError)  # photoelectrons
     if int(n_events) < 0:
         msg = f"n_events={n_events!r} must be >= 0"
         raise ReadoutValueError(msg)

@@ -55,6 +55,7 @@ import numpy.typing as npt
 from hepunits import mm, ns, ohm, picofarad
 
 from rfpmt.core.typing import BoolArray, FloatArray
+from rfpmt.core.validation import check, number, quantity
 from rfpmt.readout.errors import AmbiguousPositionWarning, ReadoutValueError
 
 __all__ = [
@@ -153,6 +154,12 @@ def rc_line_current(
     return weights @ decay, (weights * alternating) @ decay
 
 
+_RADIUS = quantity("length", 0.1 * mm, 1000 * mm, unit="mm")
+_RESISTANCE = quantity("resistance", 10 * ohm, 1e7 * ohm, unit="ohm")
+_CAPACITANCE = quantity("capacitance", 0.01 * picofarad, 1e4 * picofarad, unit="pF")
+"""Valid ranges of the ring's parameters."""
+
+
 @dataclass(frozen=True)
 class ResistiveRing:
     """A ring resistive anode with two contacts (see the module notes).
@@ -182,27 +189,10 @@ class ResistiveRing:
     kind = "resistive"
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.radius) and 0.1 * mm <= self.radius <= 1000 * mm):
-            msg = f"radius={self.radius / mm:g} mm is out of range; valid: 0.1 to 1000 mm"
-            raise ReadoutValueError(msg)
-        if not (math.isfinite(self.resistance) and 10 * ohm <= self.resistance <= 1e7 * ohm):
-            msg = (
-                f"resistance={self.resistance / ohm:g} ohm is out of range; "
-                "valid: 10 ohm to 10 Mohm"
-            )
-            raise ReadoutValueError(msg)
-        if not (
-            math.isfinite(self.capacitance)
-            and 0.01 * picofarad <= self.capacitance <= 1e4 * picofarad
-        ):
-            msg = (
-                f"capacitance={self.capacitance / picofarad:g} pF is out of range; "
-                "valid: 0.01 to 10000 pF"
-            )
-            raise ReadoutValueError(msg)
-        if not math.isfinite(self.contact_angle):
-            msg = f"contact_angle={self.contact_angle!r} must be finite (rad)"
-            raise ReadoutValueError(msg)
+        check(self.radius, "radius", _RADIUS, error=ReadoutValueError)
+        check(self.resistance, "resistance", _RESISTANCE, error=ReadoutValueError)
+        check(self.capacitance, "capacitance", _CAPACITANCE, error=ReadoutValueError)
+        check(self.contact_angle, "contact_angle", number(), error=ReadoutValueError)
 
     @property
     def line_rc(self) -> float:

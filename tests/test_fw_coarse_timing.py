@@ -117,7 +117,7 @@ def test_single_event_reliability_values() -> None:
         math.erf(0.81666 / math.sqrt(2.0)), rel=1e-4
     )
     assert single_event_reliability(100.0 * ps) > 1.0 - 1e-15
-    with pytest.raises(FirmwareValueError, match=r"sigma=0\.0 must be finite and > 0"):
+    with pytest.raises(FirmwareValueError, match=r"sigma=0 ns is out of range: allowed > 0 ns"):
         single_event_reliability(0.0)
 
 

@@ -70,6 +70,8 @@ _UNITS: Final[dict[str, tuple[float, str]]] = {
     "mbar": (u.millibar, "pressure"),
     "Pa": (u.pascal, "pressure"),
     "mV/pC": (1e-3 * u.volt / (1e-12 * u.coulomb), "gain"),
+    "mm/ns": (u.mm / u.ns, "velocity"),
+    "nA/mm^2": (u.nanoampere / u.mm**2, "current density"),
     "W": (u.watt, "power"),
     "mW": (1e-3 * u.watt, "power"),
     "GS/s": (1.0 / u.ns, "frequency"),
