@@ -177,9 +177,11 @@ def _analysis_stage(
 
 
 def stage_times(raw: np.ndarray, repeats: int) -> list[tuple[str, float]]:
-    """CPU time per sample (s) of each stage of :func:`rfpmt.dsp._fused.fused_chain` over all blocks.
+    """CPU time per sample (s) of each stage of :func:`rfpmt.dsp._fused.fused_chain`, all blocks.
 
-    The default chain in float32 blocks of its ``block`` waveforms (:func:`rfpmt.dsp._fused.block_lanes`); the stages get the inputs they
+    The default chain in float32 blocks of its ``block`` waveforms
+    (:func:`rfpmt.dsp._fused.block_lanes`), on the work arrays of
+    :func:`rfpmt.dsp._fused.block_work`; the stages get the inputs they
     get inside the kernel (baseline from the pre-trigger stats, RF coefficients zero, which
     costs the same as fitted ones; the tile sums, the shaping and the hit analysis of every
     block run on the transposed and shaped samples of the last block). The RF fit from the

@@ -20,10 +20,10 @@ import functools
 import math
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args, get_type_hints
 
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +31,7 @@ import numpy.typing as npt
 from rfpmt.core.errors import UnitError
 from rfpmt.core.typing import FloatArray
 from rfpmt.core.units import parse_quantity
+from rfpmt.core.validation import Validator, check, choice, integer, number, positive, quantity
 from rfpmt.dsp.analysis import AnalysisParams
 from rfpmt.dsp.errors import ChainConfigError
 from rfpmt.dsp.rf_removal import rf_basis
@@ -44,30 +45,65 @@ from rfpmt.dsp.shaping import (
     trapezoid,
 )
 
-_TOP = {"polarity", "precision", "engine", "block", "threads", "baseline", "rf", "shaping"}
-_TOP |= {"hits", "timing", "saturation"}
-_SECTIONS: dict[str, set[str]] = {
-    "baseline": {"start", "stop", "estimator"},
-    "rf": {"method", "frequency", "threshold", "guard_before", "guard_after", "quality"},
-    "hits": {"arm", "disarm", "noise_floor", "min_gap", "prominence", "pre", "post", "max_hits"},
-    "timing": {
-        "method",
-        "fraction",
-        "interpolation",
-        "peak",
-        "threshold",
-        "walk_coefficient",
-        "walk_exponent",
-    },
-    "saturation": {"low", "high"},
+_TIME = quantity("time", low=0.0, unit="ns")
+"""A time >= 0 (guards, windows, gaps)."""
+
+_DURATION = quantity("time", low=0.0, low_open=True, unit="ns")
+"""A time > 0 (time constants, filter lengths)."""
+
+_ABSENT = object()
+"""A key the merged configuration does not have (only ``[saturation]`` may be absent)."""
+
+
+def _value(value: Any, key: str, rule: Validator) -> Any:
+    """``value`` of TOML key ``key`` checked by ``rule``: a quantity (a string with a unit,
+    returned in hepunits), an integer or a number (TOML numbers, not strings or booleans).
+
+    Raises
+    ------
+    ChainConfigError
+        Naming ``key``, the value and the allowed range.
+    """
+    if rule.kind == "quantity":
+        if not isinstance(value, str):
+            msg = (
+                f"{key}={value!r} must be a string with a unit of {rule.dimension} "
+                f"(e.g. '3 {rule.unit}')"
+            )
+            raise ChainConfigError(msg)
+        try:
+            number = parse_quantity(value, str(rule.dimension), name=key)
+        except UnitError as error:
+            raise ChainConfigError(str(error)) from None
+        return float(check(number, key, rule, error=ChainConfigError))
+    if rule.kind == "choice":
+        return check(value, key, rule, error=ChainConfigError)
+    integral = rule.kind == "integer"
+    if isinstance(value, bool) or not isinstance(value, int if integral else int | float):
+        msg = f"{key}={value!r} must be {'an integer' if integral else 'a number'}"
+        raise ChainConfigError(msg)
+    checked = check(value, key, rule, error=ChainConfigError)
+    return int(checked) if integral else float(checked)
+
+
+def _literal(value: Any, key: str, options: tuple[Any, ...]) -> Any:
+    """``value`` if it is one of ``options`` (of the same type: ``1.0`` is not ``1``)."""
+    for option in options:
+        if type(value) is type(option) and value == option:
+            return option
+    msg = f"{key}={value!r} must be one of {list(options)}"
+    raise ChainConfigError(msg)
+
+
+_STAGES: dict[str, dict[str, Validator | None]] = {
+    "crrc": {"tau_diff": _DURATION, "tau_int": _DURATION, "order": integer(0, 8)},
+    "sos": {"sos": None},
+    "pole_zero": {"tau": _DURATION},
+    "moving_average": {"length": _DURATION},
+    "trapezoid": {"rise": _DURATION, "flat": _TIME},
 }
-_STAGES: dict[str, set[str]] = {
-    "crrc": {"tau_diff", "tau_int", "order"},
-    "sos": {"sos"},
-    "pole_zero": {"tau"},
-    "moving_average": {"length"},
-    "trapezoid": {"rise", "flat"},
-}
+"""The shaping stages: ``type`` -> its keys and their rules (``tau_diff`` may also be
+``"inf"``; ``sos`` is a list of rows ``[b0, b1, b2, a0, a1, a2]``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,44 +118,134 @@ class Stage:
     sos: tuple[tuple[float, ...], ...] = ()
 
 
+def _stage(stage: Any, index: int) -> Stage:
+    where = f"shaping[{index}]"
+    if not isinstance(stage, Mapping) or "type" not in stage:
+        msg = f"{where} must be a table with a 'type' key, got {stage!r}"
+        raise ChainConfigError(msg)
+    kind = str(_value(stage["type"], f"{where}.type", choice(tuple(_STAGES))))
+    keys = set(_STAGES[kind])
+    extra = set(stage) - keys - {"type"}
+    missing = keys - set(stage)
+    if extra or missing:
+        msg = (
+            f"{where} (type {kind!r}): unknown key(s) {sorted(extra)}, missing key(s) "
+            f"{sorted(missing)}; a {kind} stage takes {sorted(keys)}"
+        )
+        raise ChainConfigError(msg)
+    if kind == "sos":
+        rows = stage["sos"]
+        ok = isinstance(rows, list) and rows and all(isinstance(r, list) for r in rows)
+        array = np.asarray(rows, dtype=float) if ok else np.zeros((0, 0))
+        if not ok or array.ndim != 2 or array.shape[1] != 6 or not np.all(np.isfinite(array)):
+            msg = f"{where}.sos must be a list of rows [b0, b1, b2, a0, a1, a2], got {rows!r}"
+            raise ChainConfigError(msg)
+        if np.any(array[:, 3] == 0):
+            msg = f"{where}.sos: a0 (column 3) must be non-zero in every row, got {rows!r}"
+            raise ChainConfigError(msg)
+        array = array / array[:, 3:4]
+        return Stage(kind, sos=tuple(tuple(float(v) for v in row) for row in array))
+    params = {
+        name: math.inf
+        if name == "tau_diff" and stage[name] == "inf"
+        else float(_value(stage[name], f"{where}.{name}", rule))
+        for name, rule in _STAGES[kind].items()
+        if rule is not None
+    }
+    return Stage(kind, params)
+
+
+def _shaping(value: Any, key: str) -> tuple[Stage, ...]:
+    if not isinstance(value, list):
+        msg = f"{key} must be an array of tables ([[shaping]]), got {value!r}"
+        raise ChainConfigError(msg)
+    return tuple(_stage(stage, index) for index, stage in enumerate(value))
+
+
+def _noise_floor(value: Any, key: str) -> float | None:
+    """``"auto"`` (None: the quantisation noise for integer samples) or a number >= 0."""
+    if value == "auto":
+        return None
+    if isinstance(value, str):
+        msg = f'{key}={value!r} must be "auto" or a number >= 0 (input units)'
+        raise ChainConfigError(msg)
+    return float(_value(value, key, number(0.0)))
+
+
+def _saturation(value: Any, key: str) -> tuple[float, float] | None:
+    """The ``[saturation]`` table's ``low`` and ``high`` (either may be left out: no limit),
+    or None where the table is absent."""
+    if value is _ABSENT:
+        return None
+    if not isinstance(value, Mapping):
+        msg = f"{key} must be a table (section), got {value!r}"
+        raise ChainConfigError(msg)
+    low = _value(value["low"], f"{key}.low", number()) if "low" in value else -math.inf
+    high = _value(value["high"], f"{key}.high", number()) if "high" in value else math.inf
+    if not high > low:
+        msg = f"{key}.high={high!r} must exceed {key}.low={low!r}"
+        raise ChainConfigError(msg)
+    return (low, high)
+
+
+def _setting(
+    key: str,
+    rule: Validator | None = None,
+    parse: Callable[[Any, str], Any] | None = None,
+    keys: tuple[str, ...] = (),
+) -> Any:
+    """A :class:`Chain` field read from the TOML key ``key`` (``section.name`` or a top-level
+    name), checked by ``rule``, or by the field's ``Literal`` values where ``rule`` and
+    ``parse`` are None, or converted by ``parse(value, key)``; ``keys``: the keys of a field
+    that is a whole table."""
+    return dataclasses.field(metadata={"key": key, "rule": rule, "parse": parse, "keys": keys})
+
+
 @dataclasses.dataclass(frozen=True)
 class Chain:
     """A validated processing chain (times in ns, frequencies in 1/ns, hepunits).
 
-    ``noise_floor`` is None for ``"auto"`` (see :func:`resolve`).
+    Each field names its TOML key and rule (:func:`load_chain` reads and checks the fields
+    from them; their meaning is documented in :file:`default_chain.toml`). ``noise_floor`` is
+    None for ``"auto"`` (see :func:`resolve`); ``saturation`` is None where the chain sets
+    none.
     """
 
-    polarity: int
-    precision: str
-    engine: str
-    block: int
-    threads: int
-    baseline_start: float
-    baseline_stop: float
-    estimator: str
-    rf_method: str
-    rf_frequency: float
-    rf_threshold: float
-    rf_guard_before: float
-    rf_guard_after: float
-    rf_quality: float
-    shaping: tuple[Stage, ...]
-    arm: float
-    disarm: float
-    noise_floor: float | None
-    min_gap: float
-    prominence: float
-    pre: float
-    post: float
-    max_hits: int
-    timing_method: str
-    fraction: float
-    interpolation: str
-    peak: str
-    le_threshold: float
-    walk_coefficient: float
-    walk_exponent: float
-    saturation: tuple[float, float] | None
+    polarity: Literal[-1, 1] = _setting("polarity")
+    precision: Literal["float32", "float64"] = _setting("precision")
+    engine: Literal["fused", "composable"] = _setting("engine")
+    block: int = _setting("block", integer(0, 4096))
+    threads: int = _setting("threads", integer(0, 1024))
+    baseline_start: float = _setting("baseline.start", _TIME)
+    baseline_stop: float = _setting("baseline.stop", _TIME)
+    estimator: Literal["mean", "median"] = _setting("baseline.estimator")
+    rf_method: Literal["fit", "notch", "none"] = _setting("rf.method")
+    rf_frequency: float = _setting(
+        "rf.frequency", quantity("frequency", low=0.0, low_open=True, unit="MHz")
+    )
+    rf_threshold: float = _setting("rf.threshold", positive())
+    rf_guard_before: float = _setting("rf.guard_before", _TIME)
+    rf_guard_after: float = _setting("rf.guard_after", _TIME)
+    rf_quality: float = _setting("rf.quality", positive())
+    shaping: tuple[Stage, ...] = _setting("shaping", parse=_shaping)
+    arm: float = _setting("hits.arm", positive())
+    disarm: float = _setting("hits.disarm", positive())
+    noise_floor: float | None = _setting("hits.noise_floor", parse=_noise_floor)
+    min_gap: float = _setting("hits.min_gap", _TIME)
+    prominence: float = _setting("hits.prominence", positive())
+    pre: float = _setting("hits.pre", _TIME)
+    post: float = _setting("hits.post", _TIME)
+    max_hits: int = _setting("hits.max_hits", integer(1, 1024))
+    timing_method: Literal["cfd", "leading_edge"] = _setting("timing.method")
+    fraction: float = _setting("timing.fraction", number(0.0, 1.0, low_open=True, high_open=True))
+    interpolation: Literal["linear", "cubic"] = _setting("timing.interpolation")
+    peak: Literal["parabola", "sample"] = _setting("timing.peak")
+    le_threshold: float = _setting("timing.threshold", positive())
+    walk_coefficient: float = _setting("timing.walk_coefficient", quantity("time", unit="ns"))
+    walk_exponent: float = _setting("timing.walk_exponent", number())
+    saturation: tuple[float, float] | None = _setting(
+        "saturation", parse=_saturation, keys=("low", "high")
+    )
     source: dict[str, Any] = dataclasses.field(compare=False, repr=False, default_factory=dict)
     """The merged TOML-level configuration, for provenance."""
 
@@ -137,6 +263,31 @@ class Chain:
             low, high = changes["saturation"]
             source["saturation"] = {"low": low, "high": high}
         return dataclasses.replace(self, source=source, **changes)
+
+
+_SETTINGS = tuple(field for field in dataclasses.fields(Chain) if "key" in field.metadata)
+"""The fields of :class:`Chain` read from the TOML configuration."""
+
+_TYPES = get_type_hints(Chain)
+
+_TOP = frozenset(field.metadata["key"].split(".")[0] for field in _SETTINGS)
+"""The top-level keys of a chain configuration."""
+
+
+def _tables() -> dict[str, frozenset[str]]:
+    """The tables of a chain configuration and their keys, from the fields' keys."""
+    tables: dict[str, set[str]] = {}
+    for field in _SETTINGS:
+        section, _, name = field.metadata["key"].rpartition(".")
+        if section:
+            tables.setdefault(section, set()).add(name)
+        if field.metadata["keys"]:
+            tables.setdefault(name, set()).update(field.metadata["keys"])
+    return {section: frozenset(names) for section, names in tables.items()}
+
+
+_SECTIONS = _tables()
+"""The tables of a chain configuration and their keys."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,6 +345,19 @@ def load_chain(config: Chain | Mapping[str, Any] | str | os.PathLike[str] | None
     ------
     ChainConfigError
         Unknown key, wrong unit, impossible value or unreadable file (the message names it).
+
+    Examples
+    --------
+    >>> from rfpmt.dsp import load_chain
+    >>> chain = load_chain({"hits": {"arm": 6.0}, "rf": {"method": "none"}})
+    >>> chain.arm, chain.disarm, chain.rf_method
+    (6.0, 2.0, 'none')
+    >>> chain.baseline_stop  # ns
+    40.0
+    >>> load_chain({"hits": {"arm": 0}})
+    Traceback (most recent call last):
+    ...
+    rfpmt.dsp.errors.ChainConfigError: hits.arm=0 is out of range: allowed > 0
     """
     if isinstance(config, Chain):
         return config
@@ -229,176 +393,31 @@ def load_chain(config: Chain | Mapping[str, Any] | str | os.PathLike[str] | None
 
 
 def _build(c: dict[str, Any]) -> Chain:
+    """The :class:`Chain` of the merged TOML tables ``c``, every field checked by its rule."""
     for section, allowed in _SECTIONS.items():
         extra = set(c.get(section, {})) - allowed
         if extra:
             msg = f"unknown key(s) {sorted(extra)} in [{section}]; known: {sorted(allowed)}"
             raise ChainConfigError(msg)
-    b, rf, hits, timing = c["baseline"], c["rf"], c["hits"], c["timing"]
-    polarity = _integer(c["polarity"], "polarity")
-    if polarity not in (-1, 1):
-        msg = f"polarity={polarity!r} must be -1 (negative pulses) or +1"
-        raise ChainConfigError(msg)
-    start = _time(b["start"], "baseline.start", minimum=0.0)
-    stop = _time(b["stop"], "baseline.stop", minimum=0.0)
-    if not stop > start:
+    values: dict[str, Any] = {}
+    for field in _SETTINGS:
+        key = field.metadata["key"]
+        section, _, name = key.rpartition(".")
+        value = (c[section] if section else c).get(name, _ABSENT)
+        if field.metadata["parse"] is not None:
+            values[field.name] = field.metadata["parse"](value, key)
+        elif field.metadata["rule"] is not None:
+            values[field.name] = _value(value, key, field.metadata["rule"])
+        else:
+            values[field.name] = _literal(value, key, get_args(_TYPES[field.name]))
+    b = c["baseline"]
+    if not values["baseline_stop"] > values["baseline_start"]:
         msg = f"baseline.stop={b['stop']!r} must lie after baseline.start={b['start']!r}"
         raise ChainConfigError(msg)
-    arm = _number(hits["arm"], "hits.arm", low=0.0)
-    disarm = _number(hits["disarm"], "hits.disarm", low=0.0)
-    if disarm > arm:
-        msg = f"hits.disarm={disarm!r} must not exceed hits.arm={arm!r} (hysteresis)"
+    if values["disarm"] > values["arm"]:
+        msg = f"hits.disarm={values['disarm']!r} must not exceed hits.arm={values['arm']!r} (hysteresis)"
         raise ChainConfigError(msg)
-    saturation = None
-    if "saturation" in c:
-        low = _number(c["saturation"].get("low", -math.inf), "saturation.low")
-        high = _number(c["saturation"].get("high", math.inf), "saturation.high")
-        if not high > low:
-            msg = f"saturation.high={high!r} must exceed saturation.low={low!r}"
-            raise ChainConfigError(msg)
-        saturation = (low, high)
-    shaping = c["shaping"]
-    if not isinstance(shaping, list):
-        msg = f"shaping must be an array of tables ([[shaping]]), got {shaping!r}"
-        raise ChainConfigError(msg)
-    return Chain(
-        polarity=polarity,
-        precision=_choice(c["precision"], "precision", ("float32", "float64")),
-        engine=_choice(c["engine"], "engine", ("fused", "composable")),
-        block=_integer(c["block"], "block", 0, 4096),
-        threads=_integer(c["threads"], "threads", 0, 1024),
-        baseline_start=start,
-        baseline_stop=stop,
-        estimator=_choice(b["estimator"], "baseline.estimator", ("mean", "median")),
-        rf_method=_choice(rf["method"], "rf.method", ("fit", "notch", "none")),
-        rf_frequency=_quantity(rf["frequency"], "frequency", "rf.frequency", 0.0),
-        rf_threshold=_number(rf["threshold"], "rf.threshold", low=0.0),
-        rf_guard_before=_time(rf["guard_before"], "rf.guard_before", minimum=0.0),
-        rf_guard_after=_time(rf["guard_after"], "rf.guard_after", minimum=0.0),
-        rf_quality=_number(rf["quality"], "rf.quality", low=0.0),
-        shaping=tuple(_stage(stage, index) for index, stage in enumerate(shaping)),
-        arm=arm,
-        disarm=disarm,
-        noise_floor=_noise_floor(hits["noise_floor"]),
-        min_gap=_time(hits["min_gap"], "hits.min_gap", minimum=0.0),
-        prominence=_number(hits["prominence"], "hits.prominence", low=0.0),
-        pre=_time(hits["pre"], "hits.pre", minimum=0.0),
-        post=_time(hits["post"], "hits.post", minimum=0.0),
-        max_hits=_integer(hits["max_hits"], "hits.max_hits", 1, 1024),
-        timing_method=_choice(timing["method"], "timing.method", ("cfd", "leading_edge")),
-        fraction=_number(timing["fraction"], "timing.fraction", low=0.0, high=1.0),
-        interpolation=_choice(timing["interpolation"], "timing.interpolation", ("linear", "cubic")),
-        peak=_choice(timing["peak"], "timing.peak", ("parabola", "sample")),
-        le_threshold=_number(timing["threshold"], "timing.threshold", low=0.0),
-        walk_coefficient=_time(timing["walk_coefficient"], "timing.walk_coefficient"),
-        walk_exponent=_number(timing["walk_exponent"], "timing.walk_exponent"),
-        saturation=saturation,
-        source=c,
-    )
-
-
-def _stage(stage: Any, index: int) -> Stage:
-    where = f"shaping[{index}]"
-    if not isinstance(stage, Mapping) or "type" not in stage:
-        msg = f"{where} must be a table with a 'type' key, got {stage!r}"
-        raise ChainConfigError(msg)
-    kind = _choice(stage["type"], f"{where}.type", tuple(_STAGES))
-    extra = set(stage) - _STAGES[kind] - {"type"}
-    missing = _STAGES[kind] - set(stage)
-    if extra or missing:
-        msg = (
-            f"{where} (type {kind!r}): unknown key(s) {sorted(extra)}, missing key(s) "
-            f"{sorted(missing)}; a {kind} stage takes {sorted(_STAGES[kind])}"
-        )
-        raise ChainConfigError(msg)
-    if kind == "crrc":
-        tau_diff = stage["tau_diff"]
-        params = {
-            "tau_diff": math.inf
-            if tau_diff == "inf"
-            else _time(tau_diff, f"{where}.tau_diff", minimum=0.0, strict=True),
-            "tau_int": _time(stage["tau_int"], f"{where}.tau_int", minimum=0.0, strict=True),
-            "order": float(_integer(stage["order"], f"{where}.order", 0, 8)),
-        }
-        return Stage(kind, params)
-    if kind == "sos":
-        rows = stage["sos"]
-        ok = isinstance(rows, list) and rows and all(isinstance(r, list) for r in rows)
-        array = np.asarray(rows, dtype=float) if ok else np.zeros((0, 0))
-        if not ok or array.ndim != 2 or array.shape[1] != 6 or not np.all(np.isfinite(array)):
-            msg = f"{where}.sos must be a list of rows [b0, b1, b2, a0, a1, a2], got {rows!r}"
-            raise ChainConfigError(msg)
-        if np.any(array[:, 3] == 0):
-            msg = f"{where}.sos: a0 (column 3) must be non-zero in every row, got {rows!r}"
-            raise ChainConfigError(msg)
-        array = array / array[:, 3:4]
-        return Stage(kind, sos=tuple(tuple(float(v) for v in row) for row in array))
-    if kind == "pole_zero":
-        return Stage(kind, {"tau": _time(stage["tau"], f"{where}.tau", minimum=0.0, strict=True)})
-    if kind == "moving_average":
-        return Stage(
-            kind, {"length": _time(stage["length"], f"{where}.length", minimum=0.0, strict=True)}
-        )
-    return Stage(
-        kind,
-        {
-            "rise": _time(stage["rise"], f"{where}.rise", minimum=0.0, strict=True),
-            "flat": _time(stage["flat"], f"{where}.flat", minimum=0.0),
-        },
-    )
-
-
-def _quantity(value: Any, dimension: str, name: str, minimum: float | None) -> float:
-    if not isinstance(value, str):
-        msg = f"{name}={value!r} must be a string with a unit of {dimension} (e.g. '3 ns')"
-        raise ChainConfigError(msg)
-    try:
-        number = parse_quantity(value, dimension, name=name)
-    except UnitError as error:
-        raise ChainConfigError(str(error)) from None
-    if minimum is not None and not number > minimum:
-        msg = f"{name}={value!r} must be positive"
-        raise ChainConfigError(msg)
-    return number
-
-
-def _time(value: Any, name: str, minimum: float | None = None, strict: bool = False) -> float:
-    number = _quantity(value, "time", name, None)
-    if minimum is not None and (number < minimum or (strict and number == minimum)):
-        relation = ">" if strict else ">="
-        msg = f"{name}={value!r} must be {relation} {minimum} ns"
-        raise ChainConfigError(msg)
-    return number
-
-
-def _number(
-    value: Any,
-    name: str,
-    low: float | None = None,
-    high: float | None = None,
-    inclusive: bool = False,
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
-        msg = f"{name}={value!r} must be a number"
-        raise ChainConfigError(msg)
-    number = float(value)
-    below = low is not None and (number < low if inclusive else number <= low)
-    above = high is not None and number >= high
-    if below or above:
-        bound = "[" if inclusive else "("
-        msg = f"{name}={value!r} must lie in {bound}{low}, {high if high is not None else 'inf'})"
-        raise ChainConfigError(msg)
-    return number
-
-
-def _noise_floor(value: Any) -> float | None:
-    """``"auto"`` (None: the quantisation noise for integer samples) or a number >= 0."""
-    if value == "auto":
-        return None
-    if isinstance(value, str):
-        msg = f'hits.noise_floor={value!r} must be "auto" or a number >= 0 (input units)'
-        raise ChainConfigError(msg)
-    return _number(value, "hits.noise_floor", low=0.0, inclusive=True)
+    return Chain(**values, source=c)
 
 
 def shape_rows(chain: Chain, dt: float, y: FloatArray) -> FloatArray:
@@ -444,23 +463,6 @@ def quantisation_floor(chain: Chain, dt: float, n_samples: int) -> float:
         impulse = sosfilt(notch_sos(chain.rf_frequency, chain.rf_quality, dt), impulse)
     response = shape_rows(chain, dt, impulse)
     return QUANTISATION_RMS * float(np.sqrt(np.sum(response**2)))
-
-
-def _integer(value: Any, name: str, low: int | None = None, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        msg = f"{name}={value!r} must be an integer"
-        raise ChainConfigError(msg)
-    if (low is not None and value < low) or (high is not None and value > high):
-        msg = f"{name}={value!r} must lie in [{low}, {high}]"
-        raise ChainConfigError(msg)
-    return value
-
-
-def _choice(value: Any, name: str, options: tuple[str, ...]) -> str:
-    if value not in options:
-        msg = f"{name}={value!r} must be one of {list(options)}"
-        raise ChainConfigError(msg)
-    return str(value)
 
 
 def stage_sos(stage: Stage, dt: float) -> npt.NDArray[np.float64]:

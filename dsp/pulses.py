@@ -178,6 +178,22 @@ def process_waveforms(
         Waveforms of the wrong dtype or shape, or a bad ``dt``.
     ChainConfigError
         Invalid configuration, or one that does not fit the record.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rfpmt.dsp import process_waveforms
+    >>> t = np.arange(1024) * 0.2
+    >>> pulse = 2000 - 300 * np.exp(-0.5 * ((t - 100) / 0.5) ** 2)
+    >>> noise = np.random.default_rng(0).normal(0, 3, (3, 1024))
+    >>> waves = np.round(pulse + noise).astype(np.int16)
+    >>> waves[2] = np.round(2000 + noise[2])  # no pulse
+    >>> pulses, status = process_waveforms(waves, 0.2, {"threads": 1})
+    >>> pulses["wf"].tolist(), status["n_hits"].tolist()
+    ([0, 1], [1, 1, 0])
+    >>> from rfpmt.dsp.flags import NO_PULSE
+    >>> bool(status["flags"][2] & NO_PULSE), bool(abs(status["baseline"][2] - 2000) < 1)
+    (True, True)
     """
     pulses, status, silent = run_chain(waveforms, dt, config, threads, saturation)
     warn_silent(silent, status.shape[0], stacklevel=2)

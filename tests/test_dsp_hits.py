@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 from hepunits import ns
 from hypothesis import given
@@ -209,19 +212,19 @@ def test_tile_skipping_finds_the_same_hits(
     arm=st.floats(-5, 20),
     j=st.integers(-1, 200),
 )
-def test_active_words_and_next_active(tile_max: np.ndarray, arm: float, j: int) -> None:
+def test_active_words_and_next_active(
+    tile_max: np.ndarray, arm: float, j: int, compiled_vs_python: Callable[..., Any]
+) -> None:
     # the masks hold exactly the tiles at or above arm; next_active is the first such tile
     # after j, or 64 times the number of words
     n_tiles = tile_max.size
     words = np.zeros((-(-n_tiles // 64), 3), np.uint64)
-    python = words.copy()
-    for function, out in ((active_words, words), (active_words.py_func, python)):
-        function(np.repeat(tile_max[:, None], 3, axis=1), np.full(3, arm), 2, out)
-    np.testing.assert_array_equal(words, python)
+    tiles = np.repeat(tile_max[:, None], 3, axis=1)
+    _, (*_, words) = compiled_vs_python(active_words, tiles, np.full(3, arm), 2, words)
     assert not words[:, 2].any()  # lanes beyond width are left at zero
     bits = [(int(words[k // 64, 0]) >> (k % 64)) & 1 for k in range(64 * words.shape[0])]
     assert bits[:n_tiles] == (tile_max >= arm).astype(int).tolist()
     assert not any(bits[n_tiles:])
     later = [k for k in range(j + 1, n_tiles) if tile_max[k] >= arm]
     expected = later[0] if later else 64 * words.shape[0]
-    assert next_active(words[:, 0], j) == next_active.py_func(words[:, 0], j) == expected
+    assert compiled_vs_python(next_active, words[:, 0], j)[0] == expected
