@@ -13,14 +13,13 @@ its mean.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from rfpmt.core.typing import FloatArray
-from rfpmt.core.validation import check, integer
+from rfpmt.core.validation import check, integer, quantity
 from rfpmt.dsp.timing import cfd_time
 from rfpmt.firmware_models.errors import FirmwareValueError
 from rfpmt.firmware_models.fixed_point import FixedFormat, Rounding, quantize
@@ -39,6 +38,9 @@ __all__ = [
     "narrowest_width",
     "width_study",
 ]
+
+
+_TIME = quantity("time", 0.0, low_open=True, unit="ns")
 
 
 @dataclass(frozen=True)
@@ -187,8 +189,6 @@ def width_study(
 
 def narrowest_width(results: Sequence[WidthResult], max_extra: float) -> WidthResult | None:
     """The narrowest width whose extra resolution is at most ``max_extra`` (ns), or None."""
-    if not (math.isfinite(max_extra) and max_extra > 0.0):
-        msg = f"max_extra={max_extra!r} must be finite and > 0 ns"
-        raise FirmwareValueError(msg)
+    check(max_extra, "max_extra", _TIME, error=FirmwareValueError)
     passing = [r for r in results if r.extra_resolution <= max_extra]
     return min(passing, key=lambda r: r.bits) if passing else None
