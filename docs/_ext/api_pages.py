@@ -8,9 +8,9 @@ package's table links there. A name defined in a private module and exported by 
 is documented where it is exported.
 
 The rooms are the subpackages of :mod:`rfpmt` by layer, read from the table of
-``docs/architecture.md``; a room missing there stops the build. References to a re-exported or imported name
-(``rfpmt.dsp.find_pulses``, ``:class:`DataFileError``` inside :mod:`rfpmt.io.hdf5`) resolve to
-where the name is documented (:func:`resolve_alias`).
+``docs/architecture.md``; a room missing there stops the build. References to a re-exported
+or imported name (``rfpmt.dsp.find_pulses``, ``:class:`DataFileError``` inside a module that
+imports it) resolve to where the name is documented (:func:`resolve_alias`).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from sphinx.pycode import ModuleAnalyzer
 
 import rfpmt
 
-#: The table of rooms and layers that the pages follow (``tests/test_layers.py`` checks it).
+#: The page whose table of rooms and layers the pages follow (``LAYERS`` of tests/test_layers.py).
 ARCHITECTURE = Path(__file__).parents[1] / "architecture.md"
 _ROW = re.compile(r"^\| (\d+ [^|]+?) \| \{mod\}`(rfpmt\.\w+)` \|", re.MULTILINE)
 #: Modules with no page: ``python -m rfpmt`` holds nothing to document.
