@@ -45,7 +45,7 @@ from rfpmt.core.errors import ConfigError
 from rfpmt.core.typing import FloatArray
 from rfpmt.readout.radiator import species_delay
 
-__all__ = ["POSITION_SYSTEMATIC", "Halves", "estimate_stage"]
+__all__ = ["ALTERNATIVE_SYSTEMATIC", "POSITION_SYSTEMATIC", "Halves", "estimate_stage"]
 
 POSITION_SYSTEMATIC = {"delay-line": "line_velocity", "pixel": "ellipse_fit"}
 """Name of the position systematic by readout (``charge_division`` for the resistive ring)."""

@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from hepunits import mm, ns, ps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from rfpmt.calib.cycles import unwrap
 from rfpmt.calib.particles import mass as particle_mass
@@ -40,7 +42,6 @@ from rfpmt.io.hdf5 import atomic_output
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
-    from matplotlib.figure import Figure
 
 __all__ = [
     "LEGEND",
@@ -67,8 +68,6 @@ _MARKERS = ("o", "s", "^", "D", "v", "P", "X")
 
 def new_figure(width: float, height: float) -> Figure:
     """A figure of ``width`` x ``height`` inches with constrained layout, not known to pyplot."""
-    from matplotlib.figure import Figure  # noqa: PLC0415 - lazy: start-up time
-
     return Figure(figsize=(width, height), layout="constrained")
 
 
@@ -97,8 +96,6 @@ def save_png(figure: Figure, path: Path, dpi: int = 100) -> Path:
     ConfigError
         If ``dpi`` is outside 1 to 1000.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415 - lazy: start-up time
-
     if not 1 <= dpi <= 1000:
         msg = f"dpi={dpi!r} is out of range: allowed 1 to 1000 dots per inch"
         raise ConfigError(msg)

@@ -55,7 +55,6 @@ __all__ = [
     "simulate_photon_stages",
 ]
 
-TWO_PI = 2.0 * math.pi
 RECORD_GAP = 200.0 * ns
 """Smallest time between two particles beyond the record length (no overlapping records)."""
 STAGE_RADIATORS: Mapping[StageName, Radiator] = {
@@ -66,15 +65,18 @@ STAGE_RADIATORS: Mapping[StageName, Radiator] = {
 sapphire window for the pair."""
 
 
-def file_tag(species: str) -> str:
-    """File-name form of a species name.
+def file_tag(stage: StageName, species: str, *, bunched: bool = True) -> str:
+    """The part of a run's file names that names its species run (``"flatfield"`` for the
+    uniform illumination).
 
     Examples
     --------
-    >>> file_tag("e+"), file_tag("pi-")
-    ('eplus', 'piminus')
+    >>> file_tag("triplet", "e+"), file_tag("pair", "pi-"), file_tag("triplet", "e+", bunched=False)
+    ('triplet_eplus', 'pair_piminus', 'flatfield')
     """
-    return species.replace("+", "plus").replace("-", "minus")
+    if not bunched:
+        return "flatfield"
+    return f"{stage}_" + species.replace("+", "plus").replace("-", "minus")
 
 
 def anode_for(config: RunConfig) -> ResistiveRing | DelayLineRing:
@@ -89,7 +91,7 @@ def deflector_for(config: RunConfig, sweep_phase: float) -> Deflector:
     return Deflector(
         frequency=config.setup.rf_frequency,
         ellipse=SweepEllipse(0.0, 0.0, ring.radius, ring.radius, 0.0),
-        phase0=TWO_PI * sweep_phase,
+        phase0=math.tau * sweep_phase,
         spot_sigma=config.detector.spot_sigma,
     )
 
@@ -208,7 +210,7 @@ def deflect_photoelectrons(
         ``x``, ``y`` (mm) and the ring angle ``theta`` (rad, in [0, 2 pi)).
     """
     hits = deflect(times, deflector, rng)
-    return {"x": hits.x, "y": hits.y, "theta": np.mod(np.arctan2(hits.y, hits.x), TWO_PI)}
+    return {"x": hits.x, "y": hits.y, "theta": np.mod(np.arctan2(hits.y, hits.x), math.tau)}
 
 
 @dataclass(frozen=True)

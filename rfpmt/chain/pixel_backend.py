@@ -267,8 +267,7 @@ class PixelBackend:
         clouds = particle_clouds(photons.pes, photons.on_circle, mcp, rng)
         table = {k: v[photons.lit] for k, v in photons.particles.items()}
         table |= {"t_cloud": clouds["t"], "charge": clouds["charge"]}
-        tag = f"{stage}_{file_tag(species)}" if bunched else "flatfield"
-        path = out / f"pixels_{tag}.tpx3"
+        path = out / f"pixels_{file_tag(stage, species, bunched=bunched)}.tpx3"
         output = simulate_pixels(path, clouds, seed)
         return SimulatedSpecies(stage, species, path, table, {"losses": output.losses})
 
@@ -396,7 +395,7 @@ class PixelBackend:
         }
         cluster_units = {"x": "mm", "y": "mm", "x_unweighted": "mm", "y_unweighted": "mm"}
         cluster_units |= {"time": "ns", "tot_sum": "", "tot_max": "", "n_hits": "", "tdc_index": ""}
-        tag = f"{stage_name}_{file_tag(species)}"
+        tag = file_tag(stage_name, species)
         clusters_path = out / f"clusters_{tag}.h5"
         write_table(clusters_path, "clusters", cluster_columns, cluster_units, config)
         columns = {

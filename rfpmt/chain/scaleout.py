@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from distributed import Client, LocalCluster, as_completed
+
 from rfpmt.core.errors import ConfigError
 from rfpmt.core.typing import PathLike
 
@@ -147,8 +149,6 @@ def _map_dask(
     scheduler: str | None,
     progress: Callable[[int], None] | None,
 ) -> list[FileResult]:
-    from distributed import Client, LocalCluster, as_completed  # noqa: PLC0415 - lazy: start-up time
-
     cluster = None
     if workers is not None:
         cluster = LocalCluster(  # type: ignore[no-untyped-call]

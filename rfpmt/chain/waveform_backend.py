@@ -37,7 +37,7 @@ from rfpmt.chain.config import RunConfig, StageName
 from rfpmt.chain.photons import anode_for, file_tag, simulate_photon_stages
 from rfpmt.chain.process_file import process_file
 from rfpmt.chain.records import SpeciesRun, write_table
-from rfpmt.chain.scaleout import map_files
+from rfpmt.chain.scaleout import FileResult, map_files
 from rfpmt.chain.waveform_positions import (
     channel_noise,
     flat_field_calibration,
@@ -56,7 +56,6 @@ from rfpmt.readout.waveform_sim import GivenHits, WaveformSimConfig
 
 __all__ = ["DSP_ALTERNATIVE", "DSP_CHAIN", "WaveformBackend", "waveform_config"]
 
-TWO_PI = 2.0 * math.pi
 DSP_CHAIN: dict[str, Any] = {"rf": {"method": "notch"}}
 """The DSP chain of the run, over :file:`rfpmt/dsp/default_chain.toml`: the RF pickup is
 removed with the notch, which leaves small pulses whole."""
@@ -78,7 +77,7 @@ def waveform_config(config: RunConfig, sweep_phase: float) -> WaveformSimConfig:
         digitizer=digitizer,
         rate=1.0 / config.setup.particle_spacing,
         rf_frequency=config.setup.rf_frequency,
-        sweep_phase=TWO_PI * sweep_phase,
+        sweep_phase=math.tau * sweep_phase,
         n_samples=round(config.detector.record_length * digitizer.sampling_rate),
         pretrigger=config.detector.pretrigger,
     )
@@ -122,8 +121,7 @@ class WaveformBackend:
         rng = np.random.default_rng(seed)
         photons = simulate_photon_stages(stage, species, config, rng, bunched=bunched)
         pes, lit = photons.pes, photons.lit
-        tag = f"{stage}_{file_tag(species)}" if bunched else "flatfield"
-        path = out / f"waveforms_{tag}.h5"
+        path = out / f"waveforms_{file_tag(stage, species, bunched=bunched)}.h5"
         simulate_run(
             path,
             waveform_config(config, config.stage(stage).sweep_phase),
@@ -203,7 +201,7 @@ class WaveformBackend:
         dsp: Mapping[str, Any],
         label: str,
         progress: bool,
-    ) -> list[Any]:
+    ) -> list[FileResult]:
         """:func:`~rfpmt.chain.process_file.process_file` over files with a progress bar."""
         with tqdm(total=len(inputs), desc=label, unit="file", disable=not progress) as bar:
             return map_files(
@@ -249,7 +247,7 @@ class WaveformBackend:
         valid = full["valid"]
         if config.readout == "delay-line":
             t0, t1 = measured["t0"], measured["t1"]
-            u = float(np.mean(full["theta"][valid])) / TWO_PI if np.any(valid) else 0.5
+            u = float(np.mean(full["theta"][valid])) / math.tau if np.any(valid) else 0.5
             offset = config.systematics.line_velocity * (u - 0.5) * period
             both = np.isfinite(t0) & np.isfinite(t1)
             columns = {
@@ -291,7 +289,7 @@ class WaveformBackend:
             "length_true": "mm",
             "tof_true": "ns",
         }
-        path = out / f"positions_{simulated.stage}_{file_tag(simulated.species)}.h5"
+        path = out / f"positions_{file_tag(simulated.stage, simulated.species)}.h5"
         write_table(path, "positions", columns, units, config)
         return SpeciesRun(
             simulated.stage,

@@ -41,7 +41,6 @@ __all__ = [
     "window_bias",
 ]
 
-TWO_PI = 2.0 * math.pi
 TIME_SUM_TOLERANCE = 1.0 * ns
 """Accepted deviation of a delay-line record's time sum from the run's median (pulses of
 two different hits or a missed pulse are tens of ns off)."""
@@ -195,7 +194,7 @@ def delay_line_phases(
     theta = np.where(
         both, reconstruct_angle(np.where(both, t0, 0.0), np.where(both, t1, 0.0), line), 0.0
     )
-    phase = np.mod(theta / TWO_PI - sweep_phase, 1.0)
+    phase = np.mod(theta / math.tau - sweep_phase, 1.0)
     return {"time_sum": sums, "theta": theta, "phase": phase, "valid": valid}
 
 
@@ -229,7 +228,7 @@ def record_phases(
     position = reconstruct(q0, q1, ResistiveRing(), calibration)
     valid = position.valid & (q0 > 0) & (q1 > 0)
     fraction = np.divide(q1, q0 + q1, out=np.zeros_like(q0), where=position.valid)
-    phase = np.mod(position.theta / TWO_PI - sweep_phase, 1.0)
+    phase = np.mod(position.theta / math.tau - sweep_phase, 1.0)
     return {"fraction": fraction, "theta": position.theta, "phase": phase, "valid": valid}
 
 
