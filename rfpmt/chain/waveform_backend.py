@@ -68,8 +68,22 @@ _Calibrations = tuple[FractionCalibration, FractionCalibration, FractionCalibrat
 
 
 def waveform_config(config: RunConfig, sweep_phase: float) -> WaveformSimConfig:
-    """Anode, MCP, front end and digitizer of the run (resistive ring or delay line, 5 GS/s,
-    12 bit), the deflector at ``sweep_phase`` (turns) at t = 0."""
+    """The waveform simulation of a species run.
+
+    Parameters
+    ----------
+    config : RunConfig
+        The run: readout (resistive ring or delay line), MCP gain, particle spacing (the
+        rate), RF frequency, record length and pretrigger.
+    sweep_phase : float
+        Deflector phase at t = 0, turns.
+
+    Returns
+    -------
+    WaveformSimConfig
+        Default front end and digitizer (5 GS/s, 12 bit); records of
+        ``record_length * sampling_rate`` samples.
+    """
     digitizer = Digitizer()
     return WaveformSimConfig(
         anode=anode_for(config),

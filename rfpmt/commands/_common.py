@@ -132,15 +132,17 @@ def add_json_flag(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
+    """``value`` with numpy arrays and scalars as lists and numbers, tuples as lists, keys as
+    strings and non-finite floats as None (strict JSON)."""
     if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
+        return jsonable(value.tolist())
     if isinstance(value, np.generic):
-        return _jsonable(value.item())
+        return jsonable(value.item())
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
@@ -148,7 +150,7 @@ def _jsonable(value: Any) -> Any:
 
 def print_json(payload: Any) -> None:
     """Print a payload as JSON (numpy scalars and arrays converted, NaN as null)."""
-    print(json.dumps(_jsonable(payload), indent=2, sort_keys=False))
+    print(json.dumps(jsonable(payload), indent=2, sort_keys=False))
 
 
 def print_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:

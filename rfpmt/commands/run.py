@@ -26,6 +26,7 @@ from rfpmt.commands._common import (
     add_force_flag,
     add_json_flag,
     check_inputs,
+    jsonable,
     print_json,
     print_table,
     progress_hidden,
@@ -158,12 +159,11 @@ def chain_rows(summary: dict[str, Any]) -> list[list[str]]:
 
 def write_summary(out: Path, summary: dict[str, Any]) -> Path:
     """Write ``summary.json`` atomically."""
-    from rfpmt.commands._common import _jsonable  # lazy: start-up time
     from rfpmt.io.hdf5 import atomic_output  # lazy: start-up time
 
     path = out / "summary.json"
     with atomic_output(path) as temporary:
-        temporary.write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+        temporary.write_text(json.dumps(jsonable(summary), indent=2) + "\n")
     return path
 
 
