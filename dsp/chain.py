@@ -5,6 +5,9 @@ is given is merged over :file:`default_chain.toml` (section by section; a given 
 replaces the default one). Every time or frequency is a string with a unit (``"3 ns"``,
 ``"612.25 MHz"``). Unknown keys, wrong units and impossible values raise
 :class:`~rfpmt.dsp.errors.ChainConfigError` naming the key (``hits.arm``, ``shaping[0].order``).
+The schema is written once: each field of :class:`Chain` names its TOML key and the rule of
+its values (a ``Literal`` type, or a :mod:`rfpmt.core.validation` rule); the known keys and
+tables are derived from the fields.
 
 :func:`resolve` turns a chain into the numbers the kernels take for one sample spacing and
 record length: sections, sample counts and an :class:`~rfpmt.dsp.analysis.AnalysisParams`,
@@ -14,7 +17,6 @@ with the ``"auto"`` noise floor of :func:`quantisation_floor` for integer record
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import functools
 import math
@@ -75,15 +77,23 @@ def _value(value: Any, key: str, rule: Validator) -> Any:
             number = parse_quantity(value, str(rule.dimension), name=key)
         except UnitError as error:
             raise ChainConfigError(str(error)) from None
-        return float(check(number, key, rule, error=ChainConfigError))
+        return float(_checked(number, key, rule))
     if rule.kind == "choice":
-        return check(value, key, rule, error=ChainConfigError)
+        return value if value in rule.choices else check(value, key, rule, error=ChainConfigError)
     integral = rule.kind == "integer"
-    if isinstance(value, bool) or not isinstance(value, int if integral else int | float):
+    if isinstance(value, bool) or not isinstance(value, int if integral else (int, float)):
         msg = f"{key}={value!r} must be {'an integer' if integral else 'a number'}"
         raise ChainConfigError(msg)
-    checked = check(value, key, rule, error=ChainConfigError)
+    checked = _checked(value, key, rule)
     return int(checked) if integral else float(checked)
+
+
+def _checked(value: float, key: str, rule: Validator) -> float:
+    """``value`` if ``rule`` allows it, else the error of :func:`~rfpmt.core.validation.check`
+    (whose message, which shows the value in the rule's unit, is made only then)."""
+    if math.isfinite(value) and rule.contains(value):
+        return value
+    return float(check(value, key, rule, error=ChainConfigError))
 
 
 def _literal(value: Any, key: str, options: tuple[Any, ...]) -> Any:
@@ -105,6 +115,8 @@ _STAGES: dict[str, dict[str, Validator | None]] = {
 """The shaping stages: ``type`` -> its keys and their rules (``tau_diff`` may also be
 ``"inf"``; ``sos`` is a list of rows ``[b0, b1, b2, a0, a1, a2]``)."""
 
+_STAGE_TYPE = choice(tuple(_STAGES))
+
 
 @dataclasses.dataclass(frozen=True)
 class Stage:
@@ -123,7 +135,7 @@ def _stage(stage: Any, index: int) -> Stage:
     if not isinstance(stage, Mapping) or "type" not in stage:
         msg = f"{where} must be a table with a 'type' key, got {stage!r}"
         raise ChainConfigError(msg)
-    kind = str(_value(stage["type"], f"{where}.type", choice(tuple(_STAGES))))
+    kind = str(_value(stage["type"], f"{where}.type", _STAGE_TYPE))
     keys = set(_STAGES[kind])
     extra = set(stage) - keys - {"type"}
     missing = keys - set(stage)
@@ -268,7 +280,28 @@ class Chain:
 _SETTINGS = tuple(field for field in dataclasses.fields(Chain) if "key" in field.metadata)
 """The fields of :class:`Chain` read from the TOML configuration."""
 
-_TYPES = get_type_hints(Chain)
+
+_Reader = tuple[str, str, str, str, Callable[[Any, str], Any]]
+
+
+def _reader(field: dataclasses.Field[Any]) -> _Reader:
+    """How a :class:`Chain` field is read: its name, TOML key, table (empty at the top level),
+    name in the table, and the function that reads and checks its value."""
+    key: str = field.metadata["key"]
+    section, _, name = key.rpartition(".")
+    read: Callable[[Any, str], Any]
+    if field.metadata["parse"] is not None:
+        read = field.metadata["parse"]
+    elif field.metadata["rule"] is not None:
+        read = functools.partial(_value, rule=field.metadata["rule"])
+    else:
+        read = functools.partial(_literal, options=get_args(get_type_hints(Chain)[field.name]))
+    return field.name, key, section, name, read
+
+
+_READERS = tuple(_reader(field) for field in _SETTINGS)
+"""Per field read from the configuration: its name, TOML key, table (empty at the top
+level), name in the table, and reader."""
 
 _TOP = frozenset(field.metadata["key"].split(".")[0] for field in _SETTINGS)
 """The top-level keys of a chain configuration."""
@@ -320,6 +353,16 @@ def default_chain_text() -> str:
     return resources.files("rfpmt.dsp").joinpath("default_chain.toml").read_text()
 
 
+def _copy(tables: Any) -> Any:
+    """A copy of parsed TOML: its tables and arrays new, its values (immutable) shared; the
+    result of :func:`copy.deepcopy`, made faster."""
+    if isinstance(tables, dict):
+        return {key: _copy(value) for key, value in tables.items()}
+    if isinstance(tables, list):
+        return [_copy(value) for value in tables]
+    return tables
+
+
 @functools.cache
 def _default_tables() -> dict[str, Any]:
     """The built-in chain parsed, once per process (parsing costs more than a
@@ -361,7 +404,7 @@ def load_chain(config: Chain | Mapping[str, Any] | str | os.PathLike[str] | None
     """
     if isinstance(config, Chain):
         return config
-    defaults = copy.deepcopy(_default_tables())  # the merged tables become Chain.source
+    defaults = _copy(_default_tables())  # the merged tables become Chain.source
     if config is None:
         given: Mapping[str, Any] = {}
     elif isinstance(config, Mapping):
@@ -400,16 +443,8 @@ def _build(c: dict[str, Any]) -> Chain:
             msg = f"unknown key(s) {sorted(extra)} in [{section}]; known: {sorted(allowed)}"
             raise ChainConfigError(msg)
     values: dict[str, Any] = {}
-    for field in _SETTINGS:
-        key = field.metadata["key"]
-        section, _, name = key.rpartition(".")
-        value = (c[section] if section else c).get(name, _ABSENT)
-        if field.metadata["parse"] is not None:
-            values[field.name] = field.metadata["parse"](value, key)
-        elif field.metadata["rule"] is not None:
-            values[field.name] = _value(value, key, field.metadata["rule"])
-        else:
-            values[field.name] = _literal(value, key, get_args(_TYPES[field.name]))
+    for field, key, section, name, read in _READERS:
+        values[field] = read((c[section] if section else c).get(name, _ABSENT), key)
     b = c["baseline"]
     if not values["baseline_stop"] > values["baseline_start"]:
         msg = f"baseline.stop={b['stop']!r} must lie after baseline.start={b['start']!r}"

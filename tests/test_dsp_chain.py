@@ -6,6 +6,7 @@ import math
 import os
 import subprocess
 import sys
+import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -78,6 +79,18 @@ def test_default_tables_are_parsed_once_and_copied() -> None:
 def test_invalid_configurations_name_the_key(config: dict, match: str) -> None:
     with pytest.raises(ChainConfigError, match=match):
         load_chain(config)
+
+
+def test_the_schema_from_the_fields_is_the_default_files() -> None:
+    # the keys derived from the Chain fields are those of default_chain.toml (whose
+    # [saturation] table is commented out), no more and no fewer
+    from rfpmt.dsp.chain import _SECTIONS, _TOP
+
+    tables = tomllib.loads(default_chain_text())
+    assert set(tables) | {"saturation"} == _TOP
+    assert set(_SECTIONS) == {name for name in _TOP if isinstance(tables.get(name, {}), dict)}
+    for section, keys in _SECTIONS.items():
+        assert keys == (set(tables[section]) if section != "saturation" else {"low", "high"})
 
 
 def test_resolve_checks_the_record() -> None:
