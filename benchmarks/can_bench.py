@@ -24,7 +24,7 @@ import canopen
 
 from rfpmt.slow_control.devices import SimulatedClock
 from rfpmt.slow_control.master import SlowControl
-from rfpmt.slow_control.nodes import NOTIFIER_CYCLE, eds_path, simulated_crate
+from rfpmt.slow_control import NOTIFIER_CYCLE, eds_path, simulated_crate
 
 
 def _master(channel: str) -> canopen.Network:
