@@ -29,8 +29,9 @@ loads without numba and scipy; the modules can be imported by name as well
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from rfpmt.core.exports import lazy_exports
 
 if TYPE_CHECKING:
     from rfpmt.calib.circle import (
@@ -215,10 +216,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    """A public name from its module, imported on first use."""
-    if name not in _HOMES:
-        msg = f"module 'rfpmt.calib' has no attribute {name!r}"
-        raise AttributeError(msg)
-    # lazy: start-up time (the CLI's parsers import the mass table, not the solvers)
-    return getattr(importlib.import_module(f"rfpmt.calib.{_HOMES[name]}"), name)
+__getattr__ = lazy_exports(__name__, _HOMES)

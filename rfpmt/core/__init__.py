@@ -5,4 +5,4 @@ Imports nothing of the project outside this package. Its modules are imported by
 one module does not import numba.
 """
 
-__all__ = ["errors", "numba_config", "resources", "typing", "units", "validation"]
+__all__ = ["errors", "exports", "numba_config", "resources", "typing", "units", "validation"]

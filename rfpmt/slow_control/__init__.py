@@ -16,8 +16,9 @@ from its module when it is first used.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from rfpmt.core.exports import lazy_exports
 
 if TYPE_CHECKING:
     from rfpmt.slow_control.broker import SocketcandBroker
@@ -132,33 +133,64 @@ __all__ = [
     "simulated_crate",
 ]
 
-#: The modules that define the names of ``__all__``, searched in this order.
-_MODULES = (
-    "errors",
-    "bus",
-    "broker",
-    "devices",
-    "object_dictionary",
-    "nodes",
-    "limits",
-    "status",
-    "clients",
-    "hv_client",
-    "master",
-    "recording",
-)
+_HOMES = {
+    "SocketcandBroker": "broker",
+    "DEFAULT_CHANNEL": "bus",
+    "DEFAULT_HOST": "bus",
+    "DEFAULT_PORT": "bus",
+    "INTERFACES": "bus",
+    "NOTIFIER_CYCLE": "bus",
+    "check_loopback": "bus",
+    "open_bus": "bus",
+    "quiet_socketcand_parser": "bus",
+    "EnvironmentClient": "clients",
+    "NodeClient": "clients",
+    "RfDriverClient": "clients",
+    "DeviceModel": "devices",
+    "ENV_SENSORS": "devices",
+    "Environment": "devices",
+    "HV_CHANNELS": "devices",
+    "HV_STATUS_BITS": "devices",
+    "HvLoad": "devices",
+    "HvSupply": "devices",
+    "RfDriver": "devices",
+    "SimulatedClock": "devices",
+    "WallClock": "devices",
+    "BusUnavailableError": "errors",
+    "DeviceRefusedError": "errors",
+    "DeviceStateError": "errors",
+    "DeviceValueError": "errors",
+    "NodeTimeoutError": "errors",
+    "SafetyLimitError": "errors",
+    "SetValueLimitError": "errors",
+    "SlowControlError": "errors",
+    "SlowControlProtocolError": "errors",
+    "SlowControlValueError": "errors",
+    "HvSupplyClient": "hv_client",
+    "ChannelPath": "limits",
+    "GAP_TOLERANCE": "limits",
+    "MCP_CHANNELS": "limits",
+    "SafetyLimits": "limits",
+    "gap_range": "limits",
+    "SlowControl": "master",
+    "DeviceNode": "nodes",
+    "SimulatedCrate": "nodes",
+    "simulated_crate": "nodes",
+    "DEVICE_NODE_IDS": "object_dictionary",
+    "SDO_CHANNELS": "object_dictionary",
+    "eds_path": "object_dictionary",
+    "load_object_dictionary": "object_dictionary",
+    "sdo_channel_cob_ids": "object_dictionary",
+    "SlowControlRecorder": "recording",
+    "TrafficLog": "recording",
+    "iter_samples": "recording",
+    "HvChannelStatus": "status",
+    "InterlockStatus": "status",
+    "LockStatus": "status",
+}
+"""The module of each public name."""
 
-
-def __getattr__(name: str) -> Any:  # lazy: start-up time
-    if name in __all__:
-        for module in _MODULES:
-            found = importlib.import_module(f"{__name__}.{module}")
-            if hasattr(found, name):
-                value = getattr(found, name)
-                globals()[name] = value
-                return value
-    msg = f"module {__name__!r} has no attribute {name!r}"
-    raise AttributeError(msg)
+__getattr__ = lazy_exports(__name__, _HOMES)
 
 
 def __dir__() -> list[str]:

@@ -19,8 +19,9 @@ models of the others.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from rfpmt.core.exports import lazy_exports
 
 if TYPE_CHECKING:
     from rfpmt.studies.calibration import (
@@ -98,10 +99,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    """A public name from its module, imported on first use."""
-    if name not in _HOMES:
-        msg = f"module 'rfpmt.studies' has no attribute {name!r}"
-        raise AttributeError(msg)
-    # lazy: start-up time (a study imports only the models it runs)
-    return getattr(importlib.import_module(f"rfpmt.studies.{_HOMES[name]}"), name)
+__getattr__ = lazy_exports(__name__, _HOMES)
