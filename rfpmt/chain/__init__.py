@@ -22,11 +22,11 @@ Modules, in the order of the chain:
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 # eager: the module of the same name would shadow the function once imported
 from rfpmt.chain.process_file import process_file
+from rfpmt.core.exports import lazy_exports
 
 if TYPE_CHECKING:
     from rfpmt.chain.backend import AnodeBackend, Reconstruction, SimulatedSpecies
@@ -59,7 +59,8 @@ _HOMES = {
     "RunSummary": "waveform_run",
     "simulate_run": "waveform_run",
 }
-"""The module of each public name."""
+"""The module of each public name, imported on first use (start-up time: the CLI's parsers
+import rfpmt.chain.config, not the whole chain)."""
 
 __all__ = [
     "AnodeBackend",
@@ -85,10 +86,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    """A public name from its module, imported on first use."""
-    if name not in _HOMES:
-        msg = f"module 'rfpmt.chain' has no attribute {name!r}"
-        raise AttributeError(msg)
-    # lazy: start-up time (the CLI's parsers import rfpmt.chain.config, not the whole chain)
-    return getattr(importlib.import_module(f"rfpmt.chain.{_HOMES[name]}"), name)
+__getattr__ = lazy_exports(__name__, _HOMES)
