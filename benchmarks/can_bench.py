@@ -22,9 +22,9 @@ import uuid
 import can
 import canopen
 
+from rfpmt.slow_control import NOTIFIER_CYCLE, eds_path, simulated_crate
 from rfpmt.slow_control.devices import SimulatedClock
 from rfpmt.slow_control.master import SlowControl
-from rfpmt.slow_control import NOTIFIER_CYCLE, eds_path, simulated_crate
 
 
 def _master(channel: str) -> canopen.Network:

@@ -40,9 +40,10 @@ def main() -> None:
     events = 500 if args.quick else args.events
     repeats = 2 if args.quick else args.repeats
 
+    from rfpmt.chain.waveform_run import simulate_run
     from rfpmt.readout.delay_line import DelayLineRing
     from rfpmt.readout.resistive_anode import ResistiveRing
-    from rfpmt.readout.waveform_sim import WaveformSimConfig, WaveformSimulator, simulate_run
+    from rfpmt.readout.waveform_sim import WaveformSimConfig, WaveformSimulator
 
     anode = ResistiveRing() if args.anode == "resistive" else DelayLineRing()
     config = WaveformSimConfig(anode=anode)
