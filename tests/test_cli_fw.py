@@ -83,7 +83,9 @@ class TestWidthStudy:
         results = [_result(8, 10 * ps), _result(10, 2 * ps), _result(12, 0.5 * ps)]
         assert narrowest_width(results, 3 * ps) == results[1]
         assert narrowest_width(results, 0.1 * ps) is None
-        with pytest.raises(FirmwareValueError, match=r"max_extra=0 ns is out of range: allowed > 0 ns"):
+        with pytest.raises(
+            FirmwareValueError, match=r"max_extra=0 ns is out of range: allowed > 0 ns"
+        ):
             narrowest_width(results, 0.0)
 
     def test_exceptions(self, train: PulseTrain) -> None:
