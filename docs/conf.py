@@ -49,7 +49,7 @@ autodoc_typehints = "none"  # numpydoc's Parameters sections state the types
 # Nitpicky builds (-n): references into other projects cannot resolve offline (no intersphinx)
 _OTHER_PROJECTS = (
     "numpy|scipy|numba|llvmlite|h5py|hepunits|can|canopen|matplotlib|dask|distributed|tqdm"
-    "|argparse|collections|concurrent|contextlib|enum|io|logging|os|pathlib|threading|types"
+    "|abc|argparse|collections|concurrent|contextlib|enum|io|logging|os|pathlib|threading|types"
     "|typing|warnings"
 )
 nitpick_ignore_regex = [(r"py:.*", rf"({_OTHER_PROJECTS})(\..*)?")]

@@ -312,9 +312,24 @@ def drop_borrowed_docstring(
         lines.clear()
 
 
+def public_bases(app: Sphinx, name: str, obj: Any, options: Any, bases: list[Any]) -> None:
+    """A class's private bases (no page of their own) are shown as their own bases."""
+    del app, name, obj, options
+    shown: list[Any] = []
+    pending = list(bases)
+    while pending:
+        base = pending.pop(0)
+        if getattr(base, "__name__", "").startswith("_"):
+            pending[:0] = [b for b in getattr(base, "__bases__", ()) if b is not object]
+        elif base not in shown:
+            shown.append(base)
+    bases[:] = shown
+
+
 def setup(app: Sphinx) -> dict[str, Any]:
     """Write the pages before Sphinx reads the sources; resolve re-exported names."""
     app.connect("builder-inited", write_pages)
     app.connect("missing-reference", resolve_alias)
     app.connect("autodoc-process-docstring", drop_borrowed_docstring, priority=100)
+    app.connect("autodoc-process-bases", public_bases)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
