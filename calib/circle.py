@@ -48,7 +48,7 @@ from rfpmt.calib.errors import CircleFitError, PhysicsValueError
 from rfpmt.core.typing import FloatArray, IntArray
 
 PARAMETERS: Final = ("x0", "y0", "ax", "ay", "delta")
-"""Order of the fit parameters in :attr:`EllipseFit.covariance`."""
+"""Order of the fit parameters in ``covariance`` of :class:`EllipseFit`."""
 
 
 @dataclass(frozen=True)

@@ -454,7 +454,7 @@ def solve_pair(
 def solve_times(
     t_light: npt.ArrayLike, t_heavy: npt.ArrayLike, m_light: float, m_heavy: float
 ) -> TimesSolution:
-    """Path and momentum from the absolute flight times of two species (paper Eq. 5-6).
+    """Path and momentum from the absolute flight times of two species (paper Eqs 5-6).
 
     Parameters
     ----------
@@ -499,7 +499,7 @@ def solve_times(
 def solve_triplet(
     dt1: npt.ArrayLike, dt2: npt.ArrayLike, m_ref: float, m1: float, m2: float
 ) -> TripletSolution:
-    """Path, momentum and reference flight time from a triplet of species (Eq. 18 generalised).
+    """Path, momentum and reference flight time from a triplet of species (Eq 18 generalised).
 
     Parameters
     ----------

@@ -46,7 +46,9 @@ autodoc_default_options: dict[str, Any] = {}
 autodoc_member_order = "bysource"
 autodoc_typehints = "none"  # numpydoc's Parameters sections state the types
 
-# Nitpicky builds (-n): references into other projects cannot resolve offline (no intersphinx)
+# Every reference must resolve (a nitpicky build, as with -n), except those into other
+# projects, which cannot resolve offline (no intersphinx)
+nitpicky = True
 _OTHER_PROJECTS = (
     "numpy|scipy|numba|llvmlite|h5py|hepunits|can|canopen|matplotlib|dask|distributed|tqdm"
     "|abc|argparse|collections|concurrent|contextlib|enum|io|logging|os|pathlib|threading|types"

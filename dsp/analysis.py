@@ -122,7 +122,7 @@ class WaveformStatus(NamedTuple):
 
 @kernel(inline="always")
 def borrowed_slots(slots: HitSlots) -> HitSlots:
-    """``slots`` with borrowed views of its arrays (:func:`rfpmt.dsp._views.whole`), for the
+    """``slots`` with borrowed views of its arrays (``rfpmt.dsp._views.whole``), for the
     loops that pass them to :func:`analyse_waveform` for every waveform."""
     return HitSlots(
         whole(slots.start),

@@ -1,6 +1,6 @@
 """Waveforms in memory to pulses: :func:`find_pulses` and :func:`process_waveforms`.
 
-The chain runs either fused (:mod:`rfpmt.dsp._fused`, the default for recursive shaping) or
+The chain runs either fused (``rfpmt.dsp._fused``, the default for recursive shaping) or
 kernel by kernel (the composable tier below: every stage a 2-D kernel in float64, needed for
 the FIR shapers ``moving_average`` and ``trapezoid``). Both fill the same hit slots and give the
 same table.

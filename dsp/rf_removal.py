@@ -12,20 +12,20 @@ frequency and slowly varying amplitude and phase. Two methods remove it:
   Small slow pulses (the far contact of a resistive anode for a single photoelectron) stay
   below ``threshold`` sample by sample and would be fitted as pickup, losing part of their
   charge. The fit is therefore done twice (:func:`fit_pickup`): the residual of the first fit
-  is summed over tiles of :data:`MASK_TILE` samples and over pairs of neighbouring tiles
+  is summed over tiles of ``MASK_TILE`` samples and over pairs of neighbouring tiles
   (moving sums that raise the signal-to-noise ratio of a pulse of that width by up to
   ``sqrt(width)``), tiles whose residual sum exceeds ``threshold`` times its noise (estimated
   from the quiet tiles themselves, so correlated noise is accounted for) are left out as well,
-  with the same guards, and the fit is repeated (:func:`~rfpmt.dsp._rf_tiles.quiet_tiles`). Where the second fit
-  has too few samples the first one is kept.
+  with the same guards, and the fit is repeated (``rfpmt.dsp._rf_tiles.quiet_tiles``). Where the
+  second fit has too few samples the first one is kept.
 * **IIR notch** (:func:`rfpmt.dsp.shaping.notch_sos`): a second-order notch run before the
   shaper; cheaper to configure, but it rings for ~Q periods after every pulse. Its residual
   pickup can be measured with :func:`rf_fit` on the notched waveform.
 
 Kernels take 2-D arrays ``(n_waveforms, n_samples)`` (input units) and the basis
 ``cos(w t_k), sin(w t_k)`` of :func:`rf_basis`; the tile masks and tile sums they build on
-are in :mod:`rfpmt.dsp._rf_tiles`. This is the readable reference of the fit; the fused tier
-computes the same fit from per-tile sums (:mod:`rfpmt.dsp._fused`).
+are in ``rfpmt.dsp._rf_tiles``. This is the readable reference of the fit; the fused tier
+computes the same fit from per-tile sums (``rfpmt.dsp._fused``).
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ def pulse_free_mask(
 ) -> npt.NDArray[np.bool_]:
     """Mark the samples that lie away from every excursion of the waveform.
 
-    The record is cut into tiles of :data:`MASK_TILE` samples; a tile holding an excursion
+    The record is cut into tiles of ``MASK_TILE`` samples; a tile holding an excursion
     ``|x - baseline| > threshold`` and the tiles within ``guard_before`` / ``guard_after``
     samples (rounded up to whole tiles) before / after it are left out.
 
@@ -245,8 +245,8 @@ def refine_mask(
 ) -> npt.NDArray[np.bool_]:
     """Leave out of a tile mask the small pulses that a first fit left in its residual.
 
-    Sums the residual ``x - baseline - (a cos + b sin + c)`` over tiles of :data:`MASK_TILE`
-    samples and narrows the mask with :func:`~rfpmt.dsp._rf_tiles.quiet_tiles`.
+    Sums the residual ``x - baseline - (a cos + b sin + c)`` over tiles of ``MASK_TILE``
+    samples and narrows the mask with ``rfpmt.dsp._rf_tiles.quiet_tiles``.
 
     Parameters
     ----------

@@ -9,7 +9,7 @@ exponentials), so a CR-RC^n stage on samples 0.2 ns apart has the poles of the a
 A cascade of first-order stages (a CR-RC^n shaper, a pole-zero correction) is also kept as
 its stages, rows ``[b0, b1, a1]`` (:func:`crrc_stages`; :func:`pair_stages` gives its
 sections), which the fused tier runs in strips with its states in registers
-(:mod:`rfpmt.dsp._first_order`).
+(``rfpmt.dsp._first_order``).
 
 Two memory orders share the same recursion: :func:`sosfilt` runs along each row of a
 ``(n_waveforms, n_samples)`` array (the composable tier); :func:`sosfilt_row` advances a

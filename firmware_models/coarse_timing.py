@@ -79,7 +79,7 @@ BUNCH_PERIOD: Final = DEFAULT_BUNCH_SPACING
 RF_PERIOD: Final = DEFAULT_PERIOD
 """RFPMT scanning period, 4 / 2449 MHz = 1.633 ns (612.25 MHz)."""
 SPEKC_LENGTH: Final = 853.0 * cm
-"""SpekC flight path from target to detector (paper, Sec. 3)."""
+"""SpekC flight path from target to detector (paper, section 3)."""
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ Overflow onset: with words written at :math:`r_{in}` words per tick and drained 
 :math:`r_{out}` = ``link_bits_per_tick / word_bits``, a FIFO that starts empty overflows after
 about ``fifo_depth`` / :math:`(r_{in} - r_{out})` ticks (:func:`overflow_onset`).
 
-Units: ticks of the board clock (int64); :attr:`EventBuilderConfig.clock_frequency` in 1/ns
+Units: ticks of the board clock (int64); ``clock_frequency`` of :class:`EventBuilderConfig` in 1/ns
 (hepunits) converts to and from ns.
 """
 

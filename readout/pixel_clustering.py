@@ -11,7 +11,7 @@ Clustering (:func:`label_clusters`)
     ``(2 radius + 1)^2`` map look-ups per hit: linear in the number of hits, no neighbour
     search between hits. Cluster numbers follow the time of their first hit. The map also
     holds the root of each pixel's latest hit, so that most hits join their cluster without
-    union-find steps (see :func:`_label_kernel`).
+    union-find steps (see ``_label_kernel``).
 
 Time order (:func:`time_order`, :func:`sort_by_time`)
     Decoded hit times are whole multiples of the 1.5625 ns fine step: they are ordered by a

@@ -335,7 +335,7 @@ def add_pulses(
     first, last : ndarray of int64, shape (n_events,)
         Hit index range per record.
     templates : ndarray, shape (n_positions, n_t)
-        :attr:`AnodeTemplates.values`; ``t_offset``, ``fine_dt`` and ``delay_per_u`` in ns.
+        ``values`` of :class:`AnodeTemplates`; ``t_offset``, ``fine_dt`` and ``delay_per_u`` in ns.
     """
     n_events, n_channels, n_samples = out.shape
     n_u, n_t = templates.shape
@@ -463,7 +463,7 @@ class HitSource(Protocol):
     clock: float
 
     def draw(self, n: int, rng: np.random.Generator) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The next ``n`` photoelectrons (fewer when the source ends), advancing :attr:`clock`.
+        """The next ``n`` photoelectrons (fewer when the source ends), advancing ``clock``.
 
         Parameters
         ----------

@@ -296,7 +296,8 @@ def residuals_figure(
 def run_figures(
     runs: Mapping[str, SpeciesRun], triplet: StageResult, pair: StageResult, config: RunConfig
 ) -> dict[str, Figure]:
-    """The figures of a run by name (:data:`RUN_FIGURES`), for :func:`save_figures`.
+    """The figures of a run by name (:data:`~rfpmt.chain.figures.RUN_FIGURES`), for
+    :func:`save_figures`.
 
     Parameters
     ----------

@@ -21,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def status_payload(snapshot: dict[str, Any]) -> dict[str, Any]:
-    """A :meth:`SlowControl.snapshot` in engineering units, for JSON and tables."""
+    """A :meth:`SlowControl.snapshot <rfpmt.slow_control.SlowControl.snapshot>` in engineering
+    units, for JSON and tables."""
     rf = snapshot["rf"]
     return {
         "hv": {

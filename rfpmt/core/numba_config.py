@@ -6,11 +6,12 @@ an on-disk cache). Set ``RFPMT_NUMBA_CACHE=0`` to switch the cache off; ``NUMBA_
 
 numba's cache notices a change of a kernel's own source file, not of the kernels it calls in
 other modules: after an edit of :mod:`rfpmt.dsp.rf_removal`, say, a cached
-:mod:`rfpmt.dsp._fused` kernel would still run the old code. So the kernels of this package are
+``rfpmt.dsp._fused`` kernel would still run the old code. So the kernels of this package are
 cached in a folder named after a digest of the sources of the rooms that can hold kernels or
 what they call (:data:`KERNEL_ROOMS`; the rooms above them cannot be imported by them, which
 ``tests/test_layers.py`` checks), under ``NUMBA_CACHE_DIR`` or ``~/.cache/rfpmt/numba``
-(:func:`cache_folder`): any change there compiles afresh, an unchanged install keeps its cache. Folders unused for :data:`CACHE_KEEP_DAYS` are removed.
+(:func:`cache_folder`): any change there compiles afresh, an unchanged install keeps its
+cache. Folders unused for :data:`CACHE_KEEP_DAYS` are removed.
 """
 
 from __future__ import annotations

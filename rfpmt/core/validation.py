@@ -6,7 +6,7 @@ a command-line option (or a configuration value) it returns the number or string
 :class:`OptionError` naming what is allowed; it is an ``argparse`` ``type``, and argparse puts
 the option's name in front of the message. Library code checks values that are already
 numbers with :func:`check` (value, name, rule and the room's own exception). The validator
-also carries its range (:attr:`Validator.low`, :attr:`Validator.high`) so that a test can
+also carries its range (``low`` and ``high`` of :class:`Validator`) so that a test can
 derive from the parser which values each option must refuse.
 
 >>> integer(low=1)("12")

@@ -15,16 +15,16 @@ monitor, a CLI command) share one bus without any CAN hardware:
 Sharing: nothing one client does can stall the others. Each client has a bounded queue of
 outgoing text and a writer thread of its own; forwarding a frame only appends it to the
 queues. A client that stops reading fills its queue (or a send to it blocks for longer than
-``send_timeout``) and is dropped, with a warning in the log (:attr:`SocketcandBroker.slow_drops`).
-At most ``max_clients`` are connected at once; one more is told ``< error ... >`` and
-closed (:attr:`SocketcandBroker.refused`). The broker binds to a loopback address only.
+``send_timeout``) and is dropped, with a warning in the log (counted in ``slow_drops`` of
+:class:`SocketcandBroker`). At most ``max_clients`` are connected at once; one more is told
+``< error ... >`` and closed (counted in ``refused``). The broker binds to a loopback address only.
 
 Frames for a client that has just entered raw mode are queued at once and sent after its
 first command, or :data:`HANDSHAKE_HOLD_OFF` after the ``< ok >`` if it sends nothing: the
 client has then read the ``< ok >``, which python-can's handshake compares verbatim, so no
 frame arrives glued to it, and no frame is lost meanwhile.
 
-Malformed commands are dropped (and counted in :attr:`SocketcandBroker.dropped`). Each client
+Malformed commands are dropped (and counted in ``dropped``). Each client
 is served by two threads (named ``socketcand-client-PORT`` and ``socketcand-writer-PORT`` after
 the client's port) that end, and are forgotten, when the client disconnects; the counters are
 updated under the broker's lock, so they are exact with any number of concurrent clients.
@@ -95,7 +95,7 @@ class SocketcandBroker:
     host : str
         Loopback address to bind (default ``127.0.0.1``; any other address is refused).
     port : int
-        TCP port; 0 picks a free one (read it back from :attr:`port`).
+        TCP port; 0 picks a free one (read it back from the attribute ``port``).
     max_clients : int
         Most clients connected at once (>= 1).
     queue_size : int
@@ -109,6 +109,8 @@ class SocketcandBroker:
 
     Attributes
     ----------
+    port : int
+        The TCP port the broker listens on.
     frames : int
         Frames forwarded (each counted once, however many clients receive it).
     dropped : int

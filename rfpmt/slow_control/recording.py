@@ -188,7 +188,7 @@ class TrafficLog(_AtomicRecording, can.Listener):
         return True
 
     def close(self) -> None:
-        """Stop recording and move the complete log into place under :attr:`path`.
+        """Stop recording and move the complete log into place under ``path``.
 
         Raises
         ------

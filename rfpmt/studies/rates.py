@@ -20,8 +20,8 @@ Built-in readouts (:data:`READOUTS`, :func:`readout_config`)
     A quad of Timepix3-like chips (475 ns + ToT pixel dead time, 40 Mhit/s/cm² double-column
     and 80 Mhit/s chip bandwidth), MCP gain 5e4, MCP pick-off TDC for the RF cycle.
 
-Analytic curves in :attr:`RateStudy.analytic` (all fractions of the input hits unless said)
---------------------------------------------------------------------------------------------
+Analytic curves, ``RateStudy.analytic`` (all fractions of the input hits unless said)
+-------------------------------------------------------------------------------------
 resistive, quantar
     ``output_paralyzable``: :math:`e^{-n\tau_{pp}}` (pulses from merging hits, exact without
     encoder dead time); ``output_series``: that rate through the non-paralyzable encoder dead
@@ -366,8 +366,8 @@ def rate_study(
         ``"uniform"`` on the circle or ``"spot"`` (synchronized source on one spot).
     event_builder : EventBuilderConfig, optional
         Pass the outputs through the readout board's FIFO and link
-        (:func:`through_event_builder`); its losses join :attr:`RateStudy.losses` and the
-        analytic curve ``link_limit``, :math:`\min(1, r_{max}/m)` of the simulated output
+        (:func:`through_event_builder`); its losses join ``losses`` of the :class:`RateStudy`
+        and the analytic curve ``link_limit``, :math:`\min(1, r_{max}/m)` of the simulated output
         rate :math:`m`, joins the curves.
     progress : callable, optional
         Called with 1 after each rate (e.g. ``tqdm.update``).

@@ -5,8 +5,8 @@ CANopen node. They live in *simulated time*: absolute times are float64 ns (hepu
 by the caller, from a :class:`SimulatedClock` that tests advance by hand, or from a
 :class:`WallClock` when a crate runs for people (``rfpmt sc simulate``).
 
-Values crossing the object-dictionary boundary (:meth:`DeviceModel.read`,
-:meth:`DeviceModel.write`) are plain numbers in the engineering units the EDS files name
+Values crossing the object-dictionary boundary (:meth:`DeviceModel.read_at`,
+:meth:`DeviceModel.write_at`) are plain numbers in the engineering units the EDS files name
 (V, uA, V/s, ms, Hz, deg, mbar, degC); inside, everything is in hepunits. Objects are addressed
 by ``(index, subindex)`` as in the EDS; array sub-index ``n`` is channel (or sensor) ``n``.
 Power-on values of the writable objects come from the EDS ``DefaultValue`` entries, passed in as
