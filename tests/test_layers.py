@@ -1,7 +1,9 @@
 """The project's import structure: rooms in layers, imports pointing down only, no circles.
 
 Every import counts, also one inside a function (a lazy import for start-up time is still a
-dependency). The rooms and their layers are those of ``docs/architecture.md``. An import inside
+dependency). The rooms and their layers are read from the table of ``docs/architecture.md``,
+the one place that states them (the API pages follow it too); without that file or table the
+tests fail. An import inside
 a function is allowed only in the command line (:data:`LAZY_ROOMS`), for start-up time, and
 says so: :data:`LAZY_MARK` on its line, or on a comment line right above a run of imports.
 """
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -17,24 +20,37 @@ import pytest
 
 import rfpmt
 
-#: Layer of each room; a room may import rooms of its own layer or below, never above.
-LAYERS = {
-    "rfpmt.core": 0,
-    "rfpmt.calib": 1,
-    "rfpmt.readout": 2,
-    "rfpmt.dsp": 2,
-    "rfpmt.firmware_models": 2,
-    "rfpmt.io": 3,
-    "rfpmt.chain": 4,
-    "rfpmt.studies": 4,
-    "rfpmt.slow_control": 4,
-    "rfpmt.commands": 5,
-    "rfpmt (cli)": 6,
-}
+#: The page whose table gives the rooms and their layers.
+ARCHITECTURE = Path(__file__).parents[1] / "docs" / "architecture.md"
+#: A row of that table: ``| 0 ground | {mod}`rfpmt.core` | what it holds |``.
+_ROW = re.compile(r"^\| (\d+) [^|]*\| \{mod\}`(rfpmt\.\w+)` \|", re.MULTILINE)
+#: The command line's room in the table; the modules of the root package outside every
+#: subpackage (``rfpmt.cli``, ``rfpmt.__main__``) belong to it.
+CLI = "rfpmt.cli"
+
+
+def _layers(text: str) -> dict[str, int]:
+    """Layer of each room, from the rows of the table of rooms in ``text``."""
+    rows = _ROW.findall(text)
+    layers = {room: int(layer) for layer, room in rows}
+    if not layers or CLI not in layers:
+        msg = (
+            f"{ARCHITECTURE} has no table of rooms with {CLI} (| 0 ground | {{mod}}`rfpmt.core` |)"
+        )
+        raise ValueError(msg)
+    if len(layers) != len(rows):
+        msg = f"a room is in two rows of the table of {ARCHITECTURE}: {sorted(r for _, r in rows)}"
+        raise ValueError(msg)
+    return layers
+
+
+#: Layer of each room; a room may import rooms of its own layer or below, never above. A missing
+#: file or table fails the collection of this module, so every test fails (none is skipped).
+LAYERS = _layers(ARCHITECTURE.read_text(encoding="utf-8"))
 #: The root package's ``__init__`` (``__version__``) is ground: everything may import it.
 ROOT = "rfpmt"
 #: The rooms whose functions may import (``rfpmt --help`` must not load numba, h5py, ...).
-LAZY_ROOMS = ("rfpmt.commands", "rfpmt (cli)")
+LAZY_ROOMS = ("rfpmt.commands", CLI)
 #: The comment that marks a lazy import.
 LAZY_MARK = "# lazy: start-up time"
 
@@ -76,13 +92,16 @@ def _imports(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
 
 
 def _room(module: str) -> str:
+    """The room of a module: its subpackage of the root, or the command line's."""
     if module == ROOT:
         return "rfpmt.core"
     prefix = ".".join(module.split(".")[:2])
-    return prefix if prefix in LAYERS else "rfpmt (cli)"
+    return prefix if prefix in PACKAGES else CLI
 
 
 MODULES = _modules()
+#: The packages among them (``__init__.py``): a room is a subpackage of the root.
+PACKAGES = {name for name, path in MODULES.items() if path.name == "__init__.py"}
 GRAPH = {name: _imports(name, path, MODULES) for name, path in MODULES.items()}
 
 
@@ -109,19 +128,28 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
+def _upward(graph: dict[str, set[str]], layers: dict[str, int]) -> list[str]:
+    """The imports of ``graph`` (module -> modules) into a higher layer of ``layers``."""
+    return sorted(
+        f"{name} -> {target}"
+        for name, targets in graph.items()
+        for target in targets
+        if layers[_room(target)] > layers[_room(name)]
+    )
+
+
 def test_every_module_is_in_a_room() -> None:
     assert len(MODULES) > 100  # every subpackage was found
-    assert all(_room(name) in LAYERS for name in MODULES)
+    missing = sorted({_room(name) for name in MODULES} - LAYERS.keys())
+    assert missing == [], f"rooms missing from the table of {ARCHITECTURE}"
+
+
+def test_every_room_of_the_table_exists() -> None:
+    assert sorted(LAYERS.keys() - {_room(name) for name in MODULES}) == []
 
 
 def test_imports_point_down() -> None:
-    upward = sorted(
-        f"{name} -> {target}"
-        for name, targets in GRAPH.items()
-        for target in targets
-        if LAYERS[_room(target)] > LAYERS[_room(name)]
-    )
-    assert upward == []
+    assert _upward(GRAPH, LAYERS) == []
 
 
 def test_no_module_import_circle() -> None:
@@ -206,6 +234,26 @@ def test_the_lazy_check_sees_marks() -> None:
     )
     marks = [(3, True), (5, True), (6, True), (10, True), (12, False), (14, False)]
     assert _lazy_imports(source) == marks
+
+
+def test_the_table_is_read() -> None:
+    text = "| layer | room |\n| --- | --- |\n| 0 ground | {mod}`rfpmt.core` | x |\n"
+    assert _layers(text + "| 6 command line | {mod}`rfpmt.cli` | y |\n") == {
+        "rfpmt.core": 0,
+        "rfpmt.cli": 6,
+    }
+    for wrong in ("", text, text + text + "| 6 cli | {mod}`rfpmt.cli` | y |\n"):
+        with pytest.raises(ValueError, match="table of"):
+            _layers(wrong)
+    assert LAYERS["rfpmt.core"] == 0
+    assert max(LAYERS.values()) == LAYERS[CLI]
+
+
+def test_the_checks_see_an_upward_import() -> None:
+    graph = {"rfpmt.core.units": {"rfpmt.chain.pipeline"}, "rfpmt.cli": {"rfpmt.core.units"}}
+    assert _upward(graph, LAYERS) == ["rfpmt.core.units -> rfpmt.chain.pipeline"]
+    assert _room("rfpmt.__main__") == CLI
+    assert _room("rfpmt") == "rfpmt.core"
 
 
 def test_the_checks_see_a_circle() -> None:

@@ -38,7 +38,7 @@ from sphinx.pycode import ModuleAnalyzer
 
 import rfpmt
 
-#: The page whose table of rooms and layers the pages follow (``LAYERS`` of tests/test_layers.py).
+#: The page whose table of rooms and layers the pages follow (tests/test_layers.py reads it too).
 ARCHITECTURE = Path(__file__).parents[1] / "architecture.md"
 _ROW = re.compile(r"^\| (\d+ [^|]+?) \| \{mod\}`(rfpmt\.\w+)` \|", re.MULTILINE)
 #: Modules with no page: ``python -m rfpmt`` holds nothing to document.
