@@ -1,24 +1,27 @@
 """rfpmt: RF photomultiplier readout and time-of-flight momentum calibration.
 
-Subpackages, in layers (a room imports only its own layer or those below it)
---------------------------------------------------------------------------
+Rooms (subpackages) by layer, 0 to 5; a room imports only its own layer or those below it
+-----------------------------------------------------------------------------------------
 rfpmt.core
-    Ground: errors, units, validation, numba settings, machine resources, typing aliases.
+    0 ground: errors, units, validation, numba settings, machine resources, typing aliases.
 rfpmt.calib
-    Kinematics, TOF solvers, RF cycles and phases, Monte Carlo, run planning.
+    1 base: kinematics, TOF solvers, RF cycles and phases, estimators, Monte Carlo, planning.
 rfpmt.readout
-    Forward models of the detector (radiator to digitizer) and position reconstruction.
+    2 middle: forward models of the detector (radiator to digitizer), position reconstruction.
 rfpmt.dsp
-    Numba kernels turning digitized waveforms into pulses.
+    2 middle: the DSP chain that turns digitized waveforms into pulses (numba kernels).
 rfpmt.firmware_models
-    Bit-accurate models of readout logic and raw data formats.
+    2 middle: bit-accurate models of readout logic, the Timepix3 packet codec.
 rfpmt.io
-    HDF5 helpers, waveform run files, raw Timepix3 files.
-rfpmt.chain, rfpmt.studies, rfpmt.slow_control
-    The simulation and reconstruction chain; calibration, rate and Cherenkov studies; slow
-    control over CAN.
-rfpmt.commands, rfpmt.cli
-    The ``rfpmt`` command line.
+    3 I/O: HDF5 tables with units, atomic writes, waveform run files, raw Timepix3 files.
+rfpmt.chain
+    4 top: a simulated calibration run end to end, and the DSP on files and its scale-out.
+rfpmt.studies
+    4 top: Cherenkov light and timing, readout rate limits, calibration Monte Carlo.
+rfpmt.slow_control
+    4 top: slow control over CAN: bus and broker, device models, master, limits, recording.
+rfpmt.commands
+    5 commands: one module per subcommand of the ``rfpmt`` command line (:mod:`rfpmt.cli`).
 
 The package itself binds only ``__version__``. Units are those of :mod:`hepunits`
 throughout: MeV, mm, ns.
