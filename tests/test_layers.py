@@ -3,9 +3,9 @@
 Every import counts, also one inside a function (a lazy import for start-up time is still a
 dependency). The rooms and their layers are read from the table of ``docs/architecture.md``,
 the one place that states them (the API pages follow it too); without that file or table the
-tests fail. An import inside
-a function is allowed only in the command line (:data:`LAZY_ROOMS`), for start-up time, and
-says so: :data:`LAZY_MARK` on its line, or on a comment line right above a run of imports.
+tests fail. An import inside a function is allowed only in the command line
+(:data:`LAZY_ROOMS`), for start-up time, and says so: :data:`LAZY_MARK` on its line, or on a
+comment line right above a run of imports.
 """
 
 from __future__ import annotations
