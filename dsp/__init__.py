@@ -2,7 +2,7 @@
 
 :func:`find_pulses` turns a batch of waveforms in memory into a pulse table, and
 :func:`process_waveforms` also reports every waveform's status
-(:func:`rfpmt.chain.process_file.process_file` streams an HDF5 waveform run through them). The
+(:func:`rfpmt.chain.files.process_file` streams an HDF5 waveform run through them). The
 chain is configured in TOML (:func:`load_chain`, :mod:`rfpmt.dsp.chain`, defaults in
 :file:`default_chain.toml`); flag bits are documented in :mod:`rfpmt.dsp.flags`.
 

@@ -16,8 +16,7 @@ LAZY_PACKAGES = ["rfpmt.calib", "rfpmt.studies", "rfpmt.slow_control", "rfpmt.ch
 @pytest.mark.parametrize("package", LAZY_PACKAGES)
 def test_every_public_name_resolves_to_its_home(package: str) -> None:
     module = importlib.import_module(package)
-    eager = {"process_file"} if package == "rfpmt.chain" else set()  # bound by the package itself
-    assert set(module.__all__) == set(module._HOMES) | eager
+    assert set(module.__all__) == set(module._HOMES)
     for name, home in module._HOMES.items():
         assert getattr(module, name) is getattr(importlib.import_module(f"{package}.{home}"), name)
 

@@ -69,7 +69,7 @@ class TestNeverDestroy:
         assert _left(run_file.parent) == ["link.h5", "wf.h5"]
 
     def test_library_refuses_the_input_as_output(self, run_file: Path) -> None:
-        from rfpmt.chain.process_file import process_file
+        from rfpmt.chain.files import process_file
 
         with pytest.raises(OutputExistsError, match="would overwrite the input"):
             process_file(run_file, run_file)

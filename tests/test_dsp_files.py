@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hepunits import ns
 
-from rfpmt.chain.process_file import process_file
+from rfpmt.chain.files import process_file
 from rfpmt.dsp import find_pulses, synthetic
 from rfpmt.dsp.errors import ChainConfigError, WaveformFileError
 from rfpmt.io.hdf5 import read_table

@@ -17,7 +17,7 @@ import pytest
 from hepunits import ns
 from scipy import signal
 
-from rfpmt.chain.process_file import process_file
+from rfpmt.chain.files import process_file
 from rfpmt.dsp import find_pulses, process_waveforms, synthetic
 from rfpmt.dsp.chain import load_chain, quantisation_floor, resolve, stage_sos
 from rfpmt.dsp.errors import ChainConfigError, DspWarning

@@ -20,11 +20,12 @@ import rfpmt
 from rfpmt.calib.montecarlo import simulate_run
 from rfpmt.chain.config import STAGES, RunConfig
 from rfpmt.chain.estimate import estimate_stage
-from rfpmt.chain.figures import RUN_FIGURES, run_figures, save_png
+from rfpmt.chain.figures import RUN_FIGURES, run_figures
 from rfpmt.chain.photons import STAGE_RADIATORS
 from rfpmt.chain.records import SpeciesRun, StageResult
 from rfpmt.core.errors import ConfigError
 from rfpmt.firmware_models.cfd_word_width import WidthResult
+from rfpmt.io.figure_files import save_png
 from rfpmt.readout.radiator import radiator_delay
 from rfpmt.studies.cherenkov import SpeciesStudy, study_species
 from rfpmt.studies.figures import cfd_width_figure, cherenkov_figure, rates_figure
@@ -215,7 +216,7 @@ def test_saved_as_png(name: str, tmp_path: Path) -> None:
 
 
 def test_a_failed_render_leaves_no_file(tmp_path: Path) -> None:
-    from rfpmt.chain.figures import new_figure
+    from rfpmt.io.figure_files import new_figure
 
     figure = new_figure(2.0, 2.0)
     figure.suptitle(r"$\notacommand$")  # mathtext fails only when drawn
@@ -273,7 +274,7 @@ import matplotlib
 before = matplotlib.get_backend()
 import test_figures
 from pathlib import Path
-from rfpmt.chain.figures import save_png
+from rfpmt.io.figure_files import save_png
 
 for name in sys.argv[2:]:
     save_png(test_figures.FIGURES[name](), Path(sys.argv[1]) / f"{name}.png", dpi=30)

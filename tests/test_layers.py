@@ -3,8 +3,9 @@
 Every import counts, also one inside a function (a lazy import for start-up time is still a
 dependency). The rooms and their layers are read from the table of ``docs/architecture.md``,
 the one place that states them (the API pages follow it too); without that file or table the
-tests fail. An import inside a function is allowed only in the command line
-(:data:`LAZY_ROOMS`), for start-up time, and says so: :data:`LAZY_MARK` on its line, or on a
+tests fail. An import inside a function is allowed only in the command line and in the chain
+whose configuration the command line's parsers import (:data:`LAZY_ROOMS`), for start-up time,
+and says so: :data:`LAZY_MARK` on its line, or on a
 comment line right above a run of imports.
 """
 
@@ -50,7 +51,7 @@ LAYERS = _layers(ARCHITECTURE.read_text(encoding="utf-8"))
 #: The root package's ``__init__`` (``__version__``) is ground: everything may import it.
 ROOT = "rfpmt"
 #: The rooms whose functions may import (``rfpmt --help`` must not load numba, h5py, ...).
-LAZY_ROOMS = ("rfpmt.commands", CLI)
+LAZY_ROOMS = ("rfpmt.commands", CLI, "rfpmt.chain")
 #: The comment that marks a lazy import.
 LAZY_MARK = "# lazy: start-up time"
 
@@ -205,7 +206,7 @@ def _lazy_imports(source: str) -> list[tuple[int, bool]]:
     return result
 
 
-def test_lazy_imports_only_in_the_command_line_and_marked() -> None:
+def test_lazy_imports_only_where_the_command_line_starts_and_marked() -> None:
     wrong = sorted(
         f"{name}:{line}" + ("" if _room(name) in LAZY_ROOMS else " (not a command-line room)")
         for name, path in MODULES.items()

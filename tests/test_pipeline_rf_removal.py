@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from rfpmt.chain.config import RunConfig
-from rfpmt.chain.process_file import process_file
+from rfpmt.chain.files import process_file
 from rfpmt.chain.waveform_backend import DSP_CHAIN, WaveformBackend
 from rfpmt.chain.waveform_positions import pulse_charges
 from rfpmt.io.hdf5 import open_input, read_table

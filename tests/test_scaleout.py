@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
-from rfpmt.chain.process_file import process_file
+from rfpmt.chain.files import process_file
 from rfpmt.chain.scaleout import map_files
 from rfpmt.chain.waveform_run import simulate_run
 from rfpmt.core.errors import ConfigError

@@ -16,7 +16,7 @@ Modules, in the order of the chain:
     What a run produces, and its figures.
 :mod:`~rfpmt.chain.pipeline`
     :func:`run_pipeline`, which picks the back end of ``run.readout``.
-:mod:`~rfpmt.chain.process_file`, :mod:`~rfpmt.chain.scaleout`
+:mod:`~rfpmt.chain.files`, :mod:`~rfpmt.chain.scaleout`
     The DSP of one waveform file into a hit file, and a per-file function over many files.
 """
 
@@ -24,15 +24,14 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-# eager: the module of the same name would shadow the function once imported
-from rfpmt.chain.process_file import process_file
 from rfpmt.core.exports import lazy_exports
 
 if TYPE_CHECKING:
     from rfpmt.chain.backend import AnodeBackend, Reconstruction, SimulatedSpecies
     from rfpmt.chain.config import RunConfig, StageName, from_mapping, load
     from rfpmt.chain.estimate import estimate_stage
-    from rfpmt.chain.figures import run_figures, save_figures, save_png
+    from rfpmt.chain.figures import run_figures
+    from rfpmt.chain.files import process_file
     from rfpmt.chain.pipeline import backend_for, run_pipeline
     from rfpmt.chain.records import SpeciesRun, StageResult
     from rfpmt.chain.scaleout import FileResult, map_files
@@ -48,8 +47,7 @@ _HOMES = {
     "load": "config",
     "estimate_stage": "estimate",
     "run_figures": "figures",
-    "save_figures": "figures",
-    "save_png": "figures",
+    "process_file": "files",
     "backend_for": "pipeline",
     "run_pipeline": "pipeline",
     "SpeciesRun": "records",
@@ -80,8 +78,6 @@ __all__ = [
     "process_file",
     "run_figures",
     "run_pipeline",
-    "save_figures",
-    "save_png",
     "simulate_run",
 ]
 

@@ -57,7 +57,6 @@ from rfpmt.calib.particles import mass as particle_mass
 from rfpmt.core.errors import ConfigError
 from rfpmt.core.typing import PathLike
 from rfpmt.core.validation import OptionError, Validator, check, choice, integer, number, quantity
-from rfpmt.readout.delay_line import DelayLineRing
 
 __all__ = [
     "DELAY_LINE_RECORD",
@@ -372,6 +371,9 @@ def check_record(detector: Detector, readout: Readout) -> None:
     """
     if readout != "delay-line":
         return
+    # the CLI's parsers import this module; the delay-line model imports scipy.special
+    from rfpmt.readout.delay_line import DelayLineRing  # noqa: PLC0415  # lazy: start-up time
+
     needed = detector.pretrigger + DelayLineRing().line_delay + RECORD_TAIL
     if detector.record_length < needed:
         _reject(

@@ -1,9 +1,10 @@
-"""Figures of a simulated calibration run, and the PNG writer of every figure of the toolkit.
+"""Figures of a simulated calibration run (written by :func:`rfpmt.io.figure_files.save_png`).
 
 The builders return :class:`matplotlib.figure.Figure` objects made directly, without pyplot:
 nothing here selects a backend, registers a figure with a GUI or keeps a reference to it, so
 they are safe in a notebook or an application; the caller shows or saves them
-(:func:`save_png` renders with the Agg canvas whatever the session's backend is).
+(:func:`~rfpmt.io.figure_files.save_png` renders with the Agg canvas whatever the session's
+backend is).
 
 ``hitmap``
     Reconstructed positions on the scanning circle, one panel per stage, one marker per species.
@@ -22,12 +23,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from hepunits import mm, ns, ps
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from rfpmt.calib.cycles import unwrap
@@ -36,78 +35,26 @@ from rfpmt.calib.tof import solve_pair
 from rfpmt.chain.config import RunConfig, StageName
 from rfpmt.chain.photons import anode_for
 from rfpmt.chain.records import SpeciesRun, StageResult, circular_residual
-from rfpmt.core.errors import ConfigError
 from rfpmt.core.typing import FloatArray
-from rfpmt.io.hdf5 import atomic_output
+from rfpmt.io.figure_files import LEGEND, new_figure
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
 __all__ = [
-    "LEGEND",
     "RUN_FIGURES",
     "dt_p_figure",
     "hitmap_figure",
-    "new_figure",
     "phases_figure",
     "residuals_figure",
     "run_figures",
-    "save_figures",
-    "save_png",
     "tof_figure",
 ]
 
-RUN_FIGURES = ("hitmap", "phases", "tof", "dt_p", "residuals")
-"""Names of the figures of :func:`run_figures`, in order (each saved as ``<name>.png``)."""
-
-LEGEND: dict[str, Any] = {"fontsize": 9, "framealpha": 0.85}
-"""Legend style of every figure: readable at the saved size, over the data when it must be."""
-
 _MARKERS = ("o", "s", "^", "D", "v", "P", "X")
 
-
-def new_figure(width: float, height: float) -> Figure:
-    """A figure of ``width`` x ``height`` inches with constrained layout, not known to pyplot."""
-    return Figure(figsize=(width, height), layout="constrained")
-
-
-def save_png(figure: Figure, path: Path, dpi: int = 100) -> Path:
-    """Render a figure with the Agg canvas and write it as PNG atomically.
-
-    The PNG goes to a temporary name in the folder of ``path`` and is renamed over ``path``
-    only when complete (:func:`rfpmt.io.hdf5.atomic_output`), so a failure leaves no partial file.
-
-    Parameters
-    ----------
-    figure : matplotlib.figure.Figure
-        The figure; its canvas becomes an Agg canvas.
-    path : pathlib.Path
-        The PNG file; missing parent folders are made.
-    dpi : int
-        Resolution, dots per inch (1 to 1000).
-
-    Returns
-    -------
-    pathlib.Path
-        ``path``.
-
-    Raises
-    ------
-    ConfigError
-        If ``dpi`` is outside 1 to 1000.
-    """
-    if not 1 <= dpi <= 1000:
-        msg = f"dpi={dpi!r} is out of range: allowed 1 to 1000 dots per inch"
-        raise ConfigError(msg)
-    canvas = FigureCanvasAgg(figure)
-    with atomic_output(path) as temporary:
-        canvas.print_figure(temporary, format="png", dpi=dpi)
-    return path
-
-
-def save_figures(figures: Mapping[str, Figure], folder: Path, dpi: int = 100) -> list[Path]:
-    """Write each figure as ``folder / f"{name}.png"`` with :func:`save_png`; returns the paths."""
-    return [save_png(figure, folder / f"{name}.png", dpi) for name, figure in figures.items()]
+RUN_FIGURES = ("hitmap", "phases", "tof", "dt_p", "residuals")
+"""Names of the figures of :func:`run_figures`, in order (each saved as ``<name>.png``)."""
 
 
 def _colours(runs: Mapping[str, SpeciesRun]) -> dict[str, str]:
@@ -297,7 +244,7 @@ def run_figures(
     runs: Mapping[str, SpeciesRun], triplet: StageResult, pair: StageResult, config: RunConfig
 ) -> dict[str, Figure]:
     """The figures of a run by name (:data:`~rfpmt.chain.figures.RUN_FIGURES`), for
-    :func:`save_figures`.
+    :func:`~rfpmt.io.figure_files.save_figures`.
 
     Parameters
     ----------

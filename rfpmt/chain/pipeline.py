@@ -27,11 +27,12 @@ from rfpmt.calib.cycles import circular_mean
 from rfpmt.chain.backend import AnodeBackend, Reconstruction, SimulatedSpecies
 from rfpmt.chain.config import RunConfig, StageName, check_record
 from rfpmt.chain.estimate import Halves, estimate_stage
-from rfpmt.chain.figures import run_figures, save_figures
+from rfpmt.chain.figures import run_figures
 from rfpmt.chain.pixel_backend import PixelBackend
 from rfpmt.chain.records import SpeciesRun, StageResult, circular_residual, write_table
 from rfpmt.chain.waveform_backend import WaveformBackend
 from rfpmt.core.typing import FloatArray
+from rfpmt.io.figure_files import save_figures
 
 __all__ = ["backend_for", "run_pipeline"]
 

@@ -1,7 +1,7 @@
 """Spread a per-file function over many files: serially, on a local Dask cluster or a remote one.
 
 The unit of work is one pure function call per file, ``func(in_path, out_path, config)``
-(e.g. :func:`rfpmt.chain.process_file.process_file`), that opens and closes its own files:
+(e.g. :func:`rfpmt.chain.files.process_file`), that opens and closes its own files:
 only paths, a picklable configuration and the plain result travel between processes, never an
 h5py handle.
 A file whose task raises is reported in its :class:`FileResult` (``error``) and the others still

@@ -8,7 +8,7 @@ Stages per species, after the photon stages (:mod:`rfpmt.chain.photons`):
    :class:`~rfpmt.readout.waveform_sim.GivenHits`), streamed to a waveform file. The
    photoelectrons of one particle arrive within a few ps at nearly one spot, so they add to
    one anode pulse whose position is the charge-weighted mean of theirs.
-5. DSP (:func:`rfpmt.chain.process_file.process_file` with :data:`DSP_CHAIN`, spread over files
+5. DSP (:func:`rfpmt.chain.files.process_file` with :data:`DSP_CHAIN`, spread over files
    by :func:`rfpmt.chain.scaleout.map_files`), and again with :data:`DSP_ALTERNATIVE` for the
    ``rf_removal`` systematic.
 6. :meth:`WaveformBackend.reconstruct`: positions and phases
@@ -34,8 +34,8 @@ from tqdm import tqdm
 
 from rfpmt.chain.backend import Reconstruction, SimulatedSpecies
 from rfpmt.chain.config import RunConfig, StageName
+from rfpmt.chain.files import process_file
 from rfpmt.chain.photons import anode_for, file_tag, simulate_photon_stages
-from rfpmt.chain.process_file import process_file
 from rfpmt.chain.records import SpeciesRun, write_table
 from rfpmt.chain.scaleout import FileResult, map_files
 from rfpmt.chain.waveform_positions import (
@@ -216,7 +216,7 @@ class WaveformBackend:
         label: str,
         progress: bool,
     ) -> list[FileResult]:
-        """:func:`~rfpmt.chain.process_file.process_file` over files with a progress bar."""
+        """:func:`~rfpmt.chain.files.process_file` over files with a progress bar."""
         with tqdm(total=len(inputs), desc=label, unit="file", disable=not progress) as bar:
             return map_files(
                 process_file,

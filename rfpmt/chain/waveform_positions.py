@@ -52,7 +52,7 @@ def pulse_charges(hits_path: Path, n_records: int) -> tuple[FloatArray, FloatArr
     Parameters
     ----------
     hits_path : pathlib.Path
-        A hit file (:func:`rfpmt.chain.process_file.process_file`).
+        A hit file (:func:`rfpmt.chain.files.process_file`).
     n_records : int
         Records of the run; hits of other records are ignored.
 

@@ -164,9 +164,9 @@ def run(args: argparse.Namespace) -> int:
     # lazy: start-up time
     import numpy as np
 
-    from rfpmt.chain.figures import save_png
     from rfpmt.firmware_models.cfd_word_width import narrowest_width, width_study
     from rfpmt.firmware_models.synthetic_pulses import pulse_train
+    from rfpmt.io.figure_files import save_png
     from rfpmt.studies.figures import cfd_width_figure
 
     low, high = args.amplitude

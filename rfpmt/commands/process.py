@@ -140,7 +140,7 @@ def _single(args: argparse.Namespace) -> int:
     import h5py  # lazy: start-up time
     from tqdm import tqdm  # lazy: start-up time
 
-    from rfpmt.chain.process_file import process_file  # lazy: start-up time
+    from rfpmt.chain.files import process_file  # lazy: start-up time
 
     source_path = args.inputs[0]
     with h5py.File(source_path, "r") as source:  # check() read it
@@ -179,7 +179,7 @@ def _print_summary(summary: dict[str, Any], output: Path) -> None:
 def _batch(args: argparse.Namespace) -> int:
     from tqdm import tqdm  # lazy: start-up time
 
-    from rfpmt.chain.process_file import process_file  # lazy: start-up time
+    from rfpmt.chain.files import process_file  # lazy: start-up time
     from rfpmt.chain.scaleout import map_files  # lazy: start-up time
 
     files = outputs(args)

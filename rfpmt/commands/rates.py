@@ -125,8 +125,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from rfpmt.chain.figures import save_png
     from rfpmt.firmware_models.event_builder import EventBuilderConfig
+    from rfpmt.io.figure_files import save_png
     from rfpmt.studies.figures import rates_figure
     from rfpmt.studies.rates import rate_study
 

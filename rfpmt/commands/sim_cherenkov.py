@@ -168,7 +168,7 @@ def _material(args: argparse.Namespace) -> Material:
 def run(args: argparse.Namespace) -> int:
     """Run the study for each species and print (or write) the results."""
     # lazy: start-up time
-    from rfpmt.chain.figures import save_png
+    from rfpmt.io.figure_files import save_png
     from rfpmt.readout.errors import BelowThresholdError, TrappedLightError
     from rfpmt.readout.phototube import Phototube, QuantumEfficiency
     from rfpmt.readout.radiator import SAPPHIRE_INDEX, Radiator

@@ -1,6 +1,6 @@
 """Figures of the detector studies: readout rate limits, Cherenkov timing, CFD word widths.
 
-Like :mod:`rfpmt.chain.figures` (whose :func:`~rfpmt.chain.figures.save_png` writes them), each builder
+Like :mod:`rfpmt.chain.figures` (:func:`~rfpmt.io.figure_files.save_png` writes them), each builder
 returns a :class:`matplotlib.figure.Figure` made without pyplot and leaves the backend alone.
 """
 
@@ -13,7 +13,7 @@ import numpy as np
 from hepunits import hertz, mm, ps
 from matplotlib.ticker import MaxNLocator
 
-from rfpmt.chain.figures import LEGEND, new_figure
+from rfpmt.io.figure_files import LEGEND, new_figure
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
