@@ -104,14 +104,16 @@ class EventBuilderConfig:
     def __post_init__(self) -> None:
         clock = quantity("frequency", 1e-3 * MHz, unit="MHz")
         check(self.clock_frequency, "clock_frequency", clock, error=FirmwareValueError)
-        check(self.word_bits, "word_bits", integer(1, 1024), error=FirmwareValueError)
-        check(self.fifo_depth, "fifo_depth", integer(1, 1 << 30), error=FirmwareValueError)
-        words = integer(1, self.fifo_depth)
-        check(self.words_per_hit, "words_per_hit", words, error=FirmwareValueError)
-        links = integer(1, 1 << 20)
-        check(self.link_bits_per_tick, "link_bits_per_tick", links, error=FirmwareValueError)
-        dead = integer(0, 1 << 40)
-        check(self.dead_time_ticks, "dead_time_ticks", dead, error=FirmwareValueError)
+        for name, given in (
+            ("word_bits", integer(1, 1024)),
+            ("fifo_depth", integer(1, 1 << 30)),
+            ("words_per_hit", None),  # at most one FIFO: checked once fifo_depth is
+            ("link_bits_per_tick", integer(1, 1 << 20)),
+            ("dead_time_ticks", integer(0, 1 << 40)),
+        ):
+            rule = given or integer(1, self.fifo_depth)
+            value = check(getattr(self, name), name, rule, error=FirmwareValueError)
+            object.__setattr__(self, name, value)  # a numpy integer is stored as int
         if self.dead_time_model not in DEAD_TIME_MODELS:
             msg = f"dead_time_model={self.dead_time_model!r}; valid: {', '.join(DEAD_TIME_MODELS)}"
             raise FirmwareValueError(msg)

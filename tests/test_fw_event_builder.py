@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -220,3 +221,10 @@ class TestInterface:
         np.testing.assert_array_equal(
             eb.ticks_from_times([0.0, 3.9, 4.0, 8.1], config), [0, 0, 1, 2]
         )
+
+
+def test_numpy_integers_are_stored_as_int() -> None:
+    config = eb.EventBuilderConfig(fifo_depth=np.int64(16), words_per_hit=np.int32(2))
+    assert type(config.fifo_depth) is int
+    assert type(config.words_per_hit) is int
+    assert json.loads(json.dumps(config.fifo_depth)) == 16

@@ -368,7 +368,6 @@ def check(
             msg = f"{name}={value!r}: an empty {validator.kind} is not allowed"
             raise error(msg)
         return value
-    shown = _shown(value, validator)
     try:
         if validator.kind == "integer":  # an int or numpy integer, not a bool or a float
             number: float = operator.index(value)
@@ -378,13 +377,14 @@ def check(
             number = float(value)
     except (TypeError, ValueError):
         noun = "an integer" if validator.kind == "integer" else "a number"
-        msg = f"{name}={shown} is not {noun}: allowed {validator.range_text()}"
+        msg = f"{name}={_shown(value, validator)} is not {noun}: allowed {validator.range_text()}"
         raise error(msg) from None
     if not math.isfinite(number):
+        shown = _shown(value, validator)
         msg = f"{name}={shown} is not a finite number: allowed {validator.range_text()}"
         raise error(msg)
     if not validator.contains(number):
-        msg = f"{name}={shown} is out of range: allowed {validator.range_text()}"
+        msg = f"{name}={_shown(value, validator)} is out of range: allowed {validator.range_text()}"
         raise error(msg)
     return int(number) if validator.kind == "integer" else value
 
