@@ -99,7 +99,7 @@ def test_the_package_names_resolve_to_their_modules() -> None:
 
     import rfpmt.chain
 
-    homes = {**rfpmt.chain._HOMES, "process_file": "process_file"}
+    homes = rfpmt.chain._HOMES
     assert sorted(rfpmt.chain.__all__) == sorted(homes)
     for name in rfpmt.chain.__all__:
         home = importlib.import_module(f"rfpmt.chain.{homes[name]}")
