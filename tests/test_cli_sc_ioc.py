@@ -1,0 +1,147 @@
+"""``rfpmt sc ioc``: the PV listing, and the command serving a simulated crate to a CA client."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from rfpmt.cli import main
+from rfpmt.slow_control.epics_pvs import eds_thresholds, pv_table
+from rfpmt.slow_control.limits import SafetyLimits
+
+caproto_client = pytest.importorskip("caproto.sync.client", reason="caproto is in the test group")
+
+
+def test_list_documents_every_pv_with_its_eds_origin(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sc", "ioc", "--list", "--json", "--prefix", "LAB:"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    table = pv_table(SafetyLimits(), eds_thresholds())
+    assert [row["name"] for row in rows] == ["LAB:" + pv.name for pv in table]
+    assert len({row["name"] for row in rows}) == len(rows)
+    bridge_own = {"LAB:Heartbeat", "LAB:LastError"}
+    for row in rows:
+        if row["name"] in bridge_own:
+            assert row["eds"] is None
+        else:
+            assert re.fullmatch(r"(hv|rf|env) 0x[0-9A-F]{4}:\d", row["eds"]), row
+    vset = next(row for row in rows if row["name"] == "LAB:HV:PC:VSet")
+    assert (vset["record"], vset["egu"], vset["drive"]) == ("ao", "V", [0.0, 3000.0])
+    assert vset["eds"] == "hv 0x2010:1"
+    capsys.readouterr()
+    assert main(["sc", "ioc", "--list"]) == 0
+    assert "RFPMT:ENV:Pressure" in capsys.readouterr().out
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def _start(command: list[str], env: dict[str, str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "rfpmt", *command],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
+
+
+@pytest.fixture
+def processes() -> Iterator[list[subprocess.Popen[str]]]:
+    started: list[subprocess.Popen[str]] = []
+    yield started
+    for process in reversed(started):  # the bridge first, then the crate
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(10.0)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(10.0)
+        if process.stdout is not None:
+            process.stdout.close()
+
+
+def test_ioc_serves_a_simulated_crate(
+    processes: list[subprocess.Popen[str]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ca_port = str(_free_port(socket.SOCK_STREAM))
+    env = {
+        **os.environ,
+        "EPICS_CA_ADDR_LIST": "127.0.0.1",
+        "EPICS_CA_AUTO_ADDR_LIST": "NO",
+        "EPICS_CAS_SERVER_PORT": ca_port,
+        "EPICS_CA_SERVER_PORT": ca_port,
+    }
+    for name in ("EPICS_CAS_INTF_ADDR_LIST", "EPICS_CAS_BEACON_ADDR_LIST"):
+        env.pop(name, None)  # the command's own defaults: loopback, beacons to 127.0.0.1
+    for name in ("EPICS_CA_ADDR_LIST", "EPICS_CA_AUTO_ADDR_LIST", "EPICS_CA_SERVER_PORT"):
+        monkeypatch.setenv(name, env[name])
+    crate = _start(["sc", "simulate", "--port", "0", "--heartbeat", "50 ms"], env)
+    processes.append(crate)
+    assert crate.stdout is not None
+    line = crate.stdout.readline()
+    match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
+    assert match, line
+    ioc = _start(
+        ["sc", "ioc", "--port", match.group(1), "--period", "100 ms", "--timeout", "5 s"], env
+    )
+    processes.append(ioc)
+    assert ioc.stdout is not None
+    line = ioc.stdout.readline()
+    assert re.match(r"serving 50 PVs RFPMT:\* on 127\.0\.0\.1", line), line
+    deadline = time.monotonic() + 10.0
+    while True:
+        try:
+            response = caproto_client.read("RFPMT:RF:Freq", timeout=2.0, repeater=False)
+            break
+        except TimeoutError:
+            assert time.monotonic() < deadline
+    assert response.data[0] == pytest.approx(612.25e6)
+    caproto_client.write("RFPMT:HV:Gap:VSet", 42.0, notify=True, timeout=5.0, repeater=False)
+    response = caproto_client.read("RFPMT:HV:Gap:VSet", timeout=5.0, repeater=False)
+    assert response.data[0] == pytest.approx(42.0)
+    ioc.send_signal(signal.SIGINT)  # Ctrl-C stops the bridge promptly
+    assert ioc.wait(10.0) == 130
+
+
+def test_on_loopback_the_beacons_stay_on_loopback(monkeypatch: pytest.MonkeyPatch) -> None:
+    import caproto
+
+    from rfpmt.commands.sc_ioc import _interfaces
+
+    for name in (
+        "EPICS_CAS_INTF_ADDR_LIST",
+        "EPICS_CAS_BEACON_ADDR_LIST",
+        "EPICS_CAS_AUTO_BEACON_ADDR_LIST",
+    ):
+        monkeypatch.delenv(name, raising=False)  # restored afterwards, also what the call sets
+    assert caproto.get_beacon_address_list()[0][0] == "255.255.255.255"  # caproto's default
+    assert _interfaces(argparse.Namespace(bind=None)) == ["127.0.0.1"]
+    assert {host for host, _ in caproto.get_beacon_address_list()} == {"127.0.0.1"}
+
+
+def test_another_interface_is_named_and_warned_about(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from rfpmt.commands.sc_ioc import _interfaces
+    from rfpmt.core.validation import OptionError
+
+    monkeypatch.delenv("EPICS_CAS_BEACON_ADDR_LIST", raising=False)
+    # only parsed here: nothing is bound or sent
+    assert _interfaces(argparse.Namespace(bind=["192.0.2.10"])) == ["192.0.2.10"]
+    assert "serving on 192.0.2.10: every client on that network can put" in caplog.text
+    assert "EPICS_CAS_BEACON_ADDR_LIST" not in os.environ  # the lab's beacons are the lab's
+    with pytest.raises(OptionError, match=r"--bind 'lab' is not an IP address"):
+        _interfaces(argparse.Namespace(bind=["lab"]))
