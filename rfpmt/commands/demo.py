@@ -197,6 +197,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print_chain(summary)
     print(f"summary, HDF5 files and figures written to {out}")
+    print(f"follow a run in the browser: rfpmt monitor {out} (page at http://127.0.0.1:8080/)")
     return 0
 
 

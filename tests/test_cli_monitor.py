@@ -1,0 +1,52 @@
+"""``rfpmt monitor``: loopback by default, another interface only when asked (and warned),
+refused sources and ports before any server starts."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import pytest
+
+from rfpmt.cli import main
+from rfpmt.monitor import MonitorError
+from rfpmt.monitor.address import check_address, origin
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1", "127.3.0.9", "::1", "localhost"])
+def test_loopback_hosts_are_accepted_silently(host: str, caplog: pytest.LogCaptureFixture) -> None:
+    check_address(host, 8080)
+    assert caplog.records == []
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "192.0.2.7", "::", "2001:db8::1"])
+def test_other_interfaces_need_allow_remote_and_warn(
+    host: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    with pytest.raises(MonitorError, match=f"host='{host}' is not a loopback address"):
+        check_address(host, 8080)
+    with caplog.at_level(logging.WARNING):
+        check_address(host, 8080, allow_remote=True)  # only checked: nothing binds here
+    assert [r.levelno for r in caplog.records] == [logging.WARNING]
+    assert "non-loopback" in caplog.records[0].getMessage()
+
+
+def test_host_names_and_ports_out_of_range_are_refused() -> None:
+    with pytest.raises(MonitorError, match=r"host='example\.org' must be 'localhost' or an IP"):
+        check_address("example.org", 8080)
+    with pytest.raises(MonitorError, match=r"port=70000 must be in \[0, 65535\]"):
+        check_address("127.0.0.1", 70000)
+
+
+def test_origin_brackets_ipv6() -> None:
+    assert origin("::1", 8080) == "[::1]:8080"
+    assert origin("127.0.0.1", 8080) == "127.0.0.1:8080"
+
+
+def test_command_refuses_before_serving(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["monitor", str(tmp_path)], check_only=True) == 0
+    status = main(["monitor", str(tmp_path), "--host", "192.0.2.7"], check_only=True)
+    assert status != 0
+    assert "--allow-remote" in capsys.readouterr().err
+    assert main(["monitor", str(tmp_path / "missing")], check_only=True) != 0
+    assert "source" in capsys.readouterr().err
