@@ -156,7 +156,9 @@ def test_the_quick_start_installs_the_test_group() -> None:
     pyproject = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
     groups = pyproject["dependency-groups"]
     extras = pyproject["project"].get("optional-dependencies", {})
-    assert set(extras) <= {"root", "monitor"}, f"extras are for users' features, not dev tools: {extras}"
+    assert set(extras) <= {"root", "monitor"}, (
+        f"extras are for users' features, not dev tools: {extras}"
+    )
     for tool in ("pytest", "hypothesis", "ruff", "mypy", "nox"):
         assert not any(tool in " ".join(needs) for needs in extras.values()), tool
     main, tests = _quick_start()
