@@ -240,8 +240,8 @@ class RunModel:
 
     def _add_hits(self, columns: dict[str, Any]) -> None:
         flags = np.asarray(columns["flags"], dtype=np.uint32)
-        bits = np.arange(_FLAG_BITS, dtype=np.uint32)
-        self.flags.fill(np.nonzero((flags[:, None] >> bits) & 1)[1])
+        for bit in range(_FLAG_BITS):
+            self.flags.view()[bit] += np.count_nonzero(flags & np.uint32(1 << bit))
         self.hits += int(flags.size)
         times = columns["time"]
         if times.size:
