@@ -60,12 +60,16 @@ def test_page_renders_and_follows_a_growing_run(monitor: tuple[str, Path]) -> No
         page.on("pageerror", lambda error: errors.append(str(error)))
         page.goto(url)
         page.get_by_text("files read: 2").wait_for(timeout=30_000)
-        # four plots, each drawn on its canvases
-        assert page.locator("canvas").count() >= 4
+        plots = [page.locator(f".rfpmt-{name}") for name in ("hitmap", "phases", "flags")]
+        page.wait_for_timeout(500)  # the canvases are drawn after the data arrive
+        first = [plot.screenshot() for plot in plots]
         for index in range(1, len(RUN)):
             write_species(folder, index)
             page.get_by_text(f"files read: {2 * (index + 1)}").wait_for(timeout=30_000)
         page.get_by_text("ΔT pair/pi-e").wait_for(timeout=10_000)
+        page.wait_for_timeout(500)
+        # every plot was redrawn with the new data: its pixels changed
+        assert all(plot.screenshot() != before for plot, before in zip(plots, first, strict=True))
         for name in ("triplet/eplus", "triplet/p", "triplet/d", "pair/e", "pair/pi"):
             assert page.get_by_text(name, exact=True).count() == 1  # one legend entry each
         ARTIFACTS.mkdir(parents=True, exist_ok=True)

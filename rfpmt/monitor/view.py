@@ -53,6 +53,7 @@ class RunView:
             width=420,
             height=420,
             name="hitmap",
+            css_classes=["rfpmt-hitmap"],
         )
         mapper = LinearColorMapper(palette=Viridis256, low=0)
         glyph = Image(image="image", x="x", y="y", dw="dw", dh="dh", color_mapper=mapper)
@@ -65,6 +66,7 @@ class RunView:
             width=560,
             height=420,
             name="phases",
+            css_classes=["rfpmt-phases"],
         )
         self.species: list[str] = []
         self.flags = ColumnDataSource({"flag": list(FLAG_NAMES), "hits": [0] * len(FLAG_NAMES)})
@@ -75,6 +77,7 @@ class RunView:
             width=560,
             height=300,
             name="flags",
+            css_classes=["rfpmt-flags"],
         )
         flags.vbar(x="flag", top="hits", width=0.8, source=self.flags)
         flags.xaxis.major_label_orientation = 0.8
@@ -86,6 +89,7 @@ class RunView:
             width=420,
             height=300,
             name="arrivals",
+            css_classes=["rfpmt-arrivals"],
         )
         arrivals.step(x="t", y="hits", source=self.arrivals, mode="after")
         self.status = Div(text="", name="status", width=980)
