@@ -4,6 +4,7 @@ the plots render and follow a run that grows, and keeps a screenshot
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -11,9 +12,14 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 from monitor_run import RUN, write_species
+from playwright import sync_api
+
+if TYPE_CHECKING:
+    from playwright.sync_api import Browser, Playwright
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(
@@ -24,7 +30,6 @@ if not CHROMIUM.is_file():
         f"{CHROMIUM} is missing: apt-get install -y chromium (.ci/run does)",
         allow_module_level=True,
     )
-sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is in the test group")
 
 
 def free_port() -> int:
@@ -33,28 +38,38 @@ def free_port() -> int:
         return int(probe.getsockname()[1])
 
 
+@contextlib.contextmanager
+def rfpmt(*arguments: str) -> Iterator[subprocess.Popen[str]]:
+    """An rfpmt command in the background, ended by SIGTERM (exit 143, as every command)."""
+    command = [sys.executable, "-m", "rfpmt", *arguments]
+    with subprocess.Popen(command, stdout=subprocess.PIPE, text=True) as process:
+        try:
+            yield process
+        finally:
+            process.terminate()
+            assert process.wait(timeout=20) == 143
+
+
+def launch(playwright: Playwright) -> Browser:
+    args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+    return playwright.chromium.launch(executable_path=str(CHROMIUM), args=args)
+
+
 @pytest.fixture
 def monitor(tmp_path: Path) -> Iterator[tuple[str, Path]]:
     """``rfpmt monitor`` on an empty run folder; yields the page's address and the folder."""
-    command = [sys.executable, "-m", "rfpmt", "monitor", str(tmp_path), "--json"]
-    command += ["--port", str(free_port()), "--interval", "0.2 s"]
-    with subprocess.Popen(command, stdout=subprocess.PIPE, text=True) as process:
-        try:
-            assert process.stdout is not None
-            url = json.loads(process.stdout.readline())["url"]
-            yield url, tmp_path
-        finally:
-            process.terminate()
-            assert process.wait(timeout=20) == 143  # SIGTERM ends it as every rfpmt command
+    arguments = ["monitor", str(tmp_path), "--json", "--port", str(free_port())]
+    with rfpmt(*arguments, "--interval", "0.2 s") as process:
+        assert process.stdout is not None
+        yield json.loads(process.stdout.readline())["url"], tmp_path
 
 
 def test_page_renders_and_follows_a_growing_run(monitor: tuple[str, Path]) -> None:
     url, folder = monitor
     assert url.startswith("http://127.0.0.1:")
     write_species(folder, 0)
-    args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
     with sync_api.sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=args)
+        browser = launch(playwright)
         page = browser.new_page(viewport={"width": 1100, "height": 1000})
         errors: list[str] = []
         page.on("pageerror", lambda error: errors.append(str(error)))
@@ -78,3 +93,24 @@ def test_page_renders_and_follows_a_growing_run(monitor: tuple[str, Path]) -> No
         browser.close()
     assert errors == []
     assert shot.stat().st_size > 10_000
+
+
+def test_page_shows_the_crate_readbacks_read_only(tmp_path: Path) -> None:
+    broker = free_port()
+    with rfpmt("sc", "simulate", "--port", str(broker), "--heartbeat", "20 ms") as crate:
+        assert crate.stdout is not None
+        assert crate.stdout.readline().startswith("socketcand broker listening")
+        assert crate.stdout.readline().startswith("crate running")
+        arguments = ["monitor", str(tmp_path), "--json", "--port", str(free_port())]
+        arguments += ["--interval", "0.2 s", "--crate", "--crate-port", str(broker)]
+        arguments += ["--crate-timeout", "5 s"]
+        with rfpmt(*arguments) as monitor, sync_api.sync_playwright() as playwright:
+            assert monitor.stdout is not None
+            url = json.loads(monitor.stdout.readline())["url"]
+            browser = launch(playwright)
+            page = browser.new_page()
+            page.goto(url)
+            page.get_by_text("interlock: closed").wait_for(timeout=30_000)
+            assert page.get_by_text("MHz, ").count() == 1  # the RF readback line
+            assert page.get_by_text("locked").count() >= 1
+            browser.close()

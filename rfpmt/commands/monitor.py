@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hepunits import ms, s
 
 from rfpmt.commands._common import check_inputs, quantity
+from rfpmt.commands._sc_options import INTERFACES, POSITIVE_TIME
 from rfpmt.core.validation import integer
+
+if TYPE_CHECKING:
+    from rfpmt.monitor.crate import CrateReader
 
 COMMAND = ("monitor",)
 HELP = "serve a live page of a run (hit map, phases, Delta T, rates) as its files appear"
@@ -18,7 +25,8 @@ _INTERVAL = quantity("time", 50 * ms, 1000 * s, unit="s")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the sources, --host, --port, --allow-remote, --interval and --json."""
+    """Add the sources, --host, --port, --allow-remote, --interval, the --crate options and
+    --json."""
     parser.add_argument(
         "sources",
         nargs="+",
@@ -45,6 +53,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="1 s",
         help="time between two looks at the sources (50 ms to 1000 s; default 1 s)",
     )
+    crate = parser.add_argument_group(
+        "slow-control crate (optional, read only: no NMT start, no set value)"
+    )
+    crate.add_argument(
+        "--crate", action="store_true", help="show the HV, RF and interlock readbacks"
+    )
+    crate.add_argument(
+        "--crate-interface",
+        choices=INTERFACES,
+        default="socketcand",
+        help="python-can back-end (default socketcand, the broker of 'rfpmt sc simulate')",
+    )
+    crate.add_argument("--crate-channel", default="can0", help="bus name or SocketCAN interface")
+    crate.add_argument(
+        "--crate-host", default="127.0.0.1", help="socketcand broker (loopback only)"
+    )
+    crate.add_argument(
+        "--crate-port", type=integer(0, 65535), default=29536, help="socketcand broker TCP port"
+    )
+    crate.add_argument(
+        "--crate-timeout",
+        type=POSITIVE_TIME,
+        default="500 ms",
+        help="bound of every exchange with the crate (> 0; default 500 ms)",
+    )
     parser.add_argument(
         "--json", action="store_true", help='print the page\'s address as JSON ({"url": ...})'
     )
@@ -67,12 +100,39 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"url": url}) if args.json else f"run monitor at {url}", flush=True)
 
     model = RunModel(args.sources)
-    serve(
-        model,
-        args.host,
-        args.port,
-        args.interval,
-        allow_remote=args.allow_remote,
-        started=started,
-    )
+    with contextlib.ExitStack() as stack:
+        crate = stack.enter_context(_crate(args)) if args.crate else None
+        serve(
+            model,
+            args.host,
+            args.port,
+            args.interval,
+            allow_remote=args.allow_remote,
+            crate=crate,
+            started=started,
+        )
     return 0
+
+
+@contextlib.contextmanager
+def _crate(args: argparse.Namespace) -> Iterator[CrateReader]:
+    """A reader of the crate, connected without NMT start, read every ``--interval``."""
+    from rfpmt.monitor.crate import CrateReader  # lazy: start-up time
+    from rfpmt.slow_control.master import SlowControl  # lazy: start-up time
+
+    heartbeat_timeout = max(args.crate_timeout, 500 * ms)
+    with SlowControl.connect(
+        args.crate_interface,
+        args.crate_channel,
+        host=args.crate_host,
+        port=args.crate_port,
+        timeout=args.crate_timeout,
+        heartbeat_timeout=heartbeat_timeout,
+    ) as client:
+        client.wait_for_nodes(timeout=heartbeat_timeout)
+        reader = CrateReader(client, args.interval)
+        reader.start()
+        try:
+            yield reader
+        finally:
+            reader.stop()

@@ -16,6 +16,7 @@ from bokeh.application.handlers.function import FunctionHandler
 from bokeh.server.server import Server
 
 from rfpmt.monitor.address import check_address, origin
+from rfpmt.monitor.crate import CrateReader
 from rfpmt.monitor.model import RunModel
 from rfpmt.monitor.view import add_run_view
 
@@ -25,7 +26,13 @@ _log = logging.getLogger(__name__)
 
 
 def make_server(
-    model: RunModel, host: str, port: int, interval: float, *, allow_remote: bool = False
+    model: RunModel,
+    host: str,
+    port: int,
+    interval: float,
+    *,
+    allow_remote: bool = False,
+    crate: CrateReader | None = None,
 ) -> Server:
     """A Bokeh server of the run monitor at ``http://host:port/`` (not started).
 
@@ -42,6 +49,8 @@ def make_server(
         Time between two looks at the run folder (time).
     allow_remote : bool
         Accept a non-loopback ``host`` (with a warning).
+    crate : CrateReader or None
+        Slow-control readbacks to show (read by the caller's reader thread).
 
     Raises
     ------
@@ -49,7 +58,9 @@ def make_server(
         If ``host`` or ``port`` is refused.
     """
     check_address(host, port, allow_remote=allow_remote)
-    handler = FunctionHandler(functools.partial(add_run_view, model=model, interval=interval))
+    handler = FunctionHandler(
+        functools.partial(add_run_view, model=model, interval=interval, crate=crate)
+    )
     origins = [origin(host, port)] + ([f"localhost:{port}"] if host != "localhost" else [])
     return Server(
         {"/": Application(handler)},
@@ -67,6 +78,7 @@ def serve(
     interval: float,
     *,
     allow_remote: bool = False,
+    crate: CrateReader | None = None,
     started: Callable[[str], None] | None = None,
 ) -> None:
     """Serve the monitor until interrupted (Ctrl-C, SIGTERM).
@@ -74,7 +86,7 @@ def serve(
     ``started`` is called with the page's address once the server listens. Parameters and
     errors as :func:`make_server`.
     """
-    server = make_server(model, host, port, interval, allow_remote=allow_remote)
+    server = make_server(model, host, port, interval, allow_remote=allow_remote, crate=crate)
     server.start()
     address = f"http://{origin(host, server.port or port)}/"
     _log.info("run monitor at %s", address)

@@ -16,6 +16,7 @@ from bokeh.plotting import figure
 from hepunits import ms
 
 from rfpmt.dsp.flags import NAMES as FLAG_NAMES
+from rfpmt.monitor.crate import CrateReader, crate_html
 from rfpmt.monitor.model import RunModel
 
 __all__ = ["RunView", "add_run_view"]
@@ -28,10 +29,13 @@ class RunView:
     ----------
     model : RunModel
         The run's state, shared by every session (polled by whichever session updates).
+    crate : CrateReader or None
+        The slow-control readbacks to show beside the run, if a crate is read.
     """
 
-    def __init__(self, model: RunModel) -> None:
+    def __init__(self, model: RunModel, crate: CrateReader | None = None) -> None:
         self.model = model
+        self.crate = crate
         self.shown = -1
         self._colors = itertools.cycle(Category10_10)
         edges = np.asarray(model.hitmap.axes[0].edges)
@@ -93,14 +97,21 @@ class RunView:
         )
         arrivals.step(x="t", y="hits", source=self.arrivals, mode="after")
         self.status = Div(text="", name="status", width=980)
+        self.crate_text = Div(text="", name="crate", width=980, visible=crate is not None)
         self.layout = column(
-            self.status, row(hitmap, self.phase_figure), row(arrivals, flags), name="monitor"
+            self.status,
+            self.crate_text,
+            row(hitmap, self.phase_figure),
+            row(arrivals, flags),
+            name="monitor",
         )
 
     def update(self) -> None:
         """Read the files that appeared and redraw if the model has new ones."""
         self.model.poll()
         snapshot = self.model.snapshot()
+        if self.crate is not None:
+            self.crate_text.text = crate_html(self.crate)
         if len(snapshot["files"]) == self.shown:
             return
         self.shown = len(snapshot["files"])
@@ -144,10 +155,12 @@ def status_html(snapshot: dict[str, Any]) -> str:
     return "<br>".join(lines)
 
 
-def add_run_view(document: Document, model: RunModel, interval: float) -> None:
-    """Put a :class:`RunView` of ``model`` in a session's document, updated every
-    ``interval`` (time)."""
-    view = RunView(model)
+def add_run_view(
+    document: Document, model: RunModel, interval: float, crate: CrateReader | None = None
+) -> None:
+    """Put a :class:`RunView` of ``model`` (and ``crate``) in a session's document, updated
+    every ``interval`` (time)."""
+    view = RunView(model, crate)
     view.update()
     document.title = "rfpmt run monitor"
     document.add_root(view.layout)
