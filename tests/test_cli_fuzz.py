@@ -52,6 +52,7 @@ BASE: dict[tuple[str, ...], list[str]] = {
     ("inspect",): ["waveforms.h5"],
     ("mc", "pair"): [],
     ("mc", "triplet"): [],
+    ("monitor",): ["."],
     ("plan",): [
         *("--species", "e", "pi", "--p", "133 MeV/c", "--length", "853 cm"),
         *("--sigma-t", "10 ps", "--target-dp-over-p", "1e-4"),

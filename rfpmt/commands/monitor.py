@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ipaddress
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,6 +25,25 @@ HELP = "serve a live page of a run (hit map, phases, Delta T, rates) as its file
 _INTERVAL = quantity("time", 50 * ms, 1000 * s, unit="s")
 
 
+def _host(text: str) -> str:
+    """``localhost`` or an IP address literal (whether it may be used is :func:`check`'s)."""
+    if text != "localhost":
+        try:
+            ipaddress.ip_address(text)
+        except ValueError:
+            msg = f"{text!r} is not 'localhost' or an IP address (e.g. 127.0.0.1)"
+            raise argparse.ArgumentTypeError(msg) from None
+    return text
+
+
+def _bus_channel(text: str) -> str:
+    """A CAN channel name: non-empty, printable, no spaces (``can0``, a virtual bus name)."""
+    if not text or not text.isprintable() or any(c.isspace() for c in text):
+        msg = f"{text!r} is not a channel name (non-empty, printable, no spaces; e.g. can0)"
+        raise argparse.ArgumentTypeError(msg)
+    return text
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the sources, --host, --port, --allow-remote, --interval, the --crate options and
     --json."""
@@ -36,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--host",
+        type=_host,
         default="127.0.0.1",
         help="address to listen on (default 127.0.0.1, loopback; another needs --allow-remote)",
     )
@@ -65,9 +86,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="socketcand",
         help="python-can back-end (default socketcand, the broker of 'rfpmt sc simulate')",
     )
-    crate.add_argument("--crate-channel", default="can0", help="bus name or SocketCAN interface")
     crate.add_argument(
-        "--crate-host", default="127.0.0.1", help="socketcand broker (loopback only)"
+        "--crate-channel",
+        type=_bus_channel,
+        default="can0",
+        help="bus name or SocketCAN interface",
+    )
+    crate.add_argument(
+        "--crate-host", type=_host, default="127.0.0.1", help="socketcand broker (loopback only)"
     )
     crate.add_argument(
         "--crate-port", type=integer(0, 65535), default=29536, help="socketcand broker TCP port"
