@@ -50,3 +50,14 @@ def test_command_refuses_before_serving(tmp_path: Path, capsys: pytest.CaptureFi
     assert "--allow-remote" in capsys.readouterr().err
     assert main(["monitor", str(tmp_path / "missing")], check_only=True) != 0
     assert "source" in capsys.readouterr().err
+
+
+def test_command_names_the_missing_extra(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("rfpmt.commands.monitor.EXTRA", ("bokeh", "no_such_module_rfpmt"))
+    assert main(["monitor", str(tmp_path)], check_only=True) == 1
+    err = capsys.readouterr().err
+    assert "no_such_module_rfpmt" in err
+    assert "pip install 'rfpmt[monitor]'" in err
+    assert "bokeh" not in err.split("needs", 1)[1].split("of the optional")[0]

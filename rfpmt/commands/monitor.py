@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import ipaddress
 import json
 from collections.abc import Iterator
@@ -23,6 +24,9 @@ COMMAND = ("monitor",)
 HELP = "serve a live page of a run (hit map, phases, Delta T, rates) as its files appear"
 
 _INTERVAL = quantity("time", 50 * ms, 1000 * s, unit="s")
+
+EXTRA = ("boost_histogram", "bokeh")
+"""The modules of the optional extra ``monitor``."""
 
 
 def _host(text: str) -> str:
@@ -110,7 +114,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check(args: argparse.Namespace) -> None:
-    """Sources exist and the address is allowed (before the server starts)."""
+    """The extra is installed, the sources exist and the address is allowed (before the
+    server starts)."""
+    from rfpmt.io.root_files import MissingDependencyError  # lazy: start-up time
+
+    missing = [name for name in EXTRA if importlib.util.find_spec(name) is None]
+    if missing:
+        msg = (
+            f"rfpmt monitor needs {', '.join(missing)}, of the optional extra 'monitor': "
+            "pip install 'rfpmt[monitor]'"
+        )
+        raise MissingDependencyError(msg)
     from rfpmt.monitor.address import check_address  # lazy: start-up time
 
     check_inputs(args.sources, "source", folders=True)

@@ -1,8 +1,8 @@
 """Slow-control readbacks beside the run: a crate read in a thread, never written to.
 
-The reader only reads (SDO uploads of the master's :meth:`~rfpmt.slow_control.master.
-SlowControl.snapshot`): no NMT start, no set value, so the nodes stay in whatever state the
-operators left them.
+The reader only reads (SDO uploads of the master's
+:meth:`~rfpmt.slow_control.master.SlowControl.snapshot`): no NMT start, no set value, so the
+nodes stay in whatever state the operators left them.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ class CrateReader:
         self._thread.join(timeout=max(2 * self.interval / s, 2.0))
 
     def read_once(self) -> None:
-        """One reading: update :attr:`latest` or :attr:`error`."""
+        """One reading: update ``latest`` or ``error``."""
         try:
             self.latest = readback(self.client.snapshot(), self.client.lost_nodes())
             self.error = None
