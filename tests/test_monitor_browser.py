@@ -1,0 +1,116 @@
+"""The monitor in a real browser: the system's headless Chromium, driven by Playwright, sees
+the plots render and follow a run that grows, and keeps a screenshot
+(``build/test-artifacts/monitor.png``, or under ``$RFPMT_TEST_ARTIFACTS``)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import pytest
+from monitor_run import RUN, write_species
+from playwright import sync_api
+
+if TYPE_CHECKING:
+    from playwright.sync_api import Browser, Playwright
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = Path(
+    os.environ.get("RFPMT_TEST_ARTIFACTS", Path(__file__).parents[1] / "build" / "test-artifacts")
+)
+if not CHROMIUM.is_file():
+    pytest.skip(
+        f"{CHROMIUM} is missing: apt-get install -y chromium (.ci/run does)",
+        allow_module_level=True,
+    )
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+@contextlib.contextmanager
+def rfpmt(*arguments: str) -> Iterator[subprocess.Popen[str]]:
+    """An rfpmt command in the background, ended by SIGTERM (exit 143, as every command)."""
+    command = [sys.executable, "-m", "rfpmt", *arguments]
+    with subprocess.Popen(command, stdout=subprocess.PIPE, text=True) as process:
+        try:
+            yield process
+        finally:
+            process.terminate()
+            assert process.wait(timeout=20) == 143
+
+
+def launch(playwright: Playwright) -> Browser:
+    args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+    return playwright.chromium.launch(executable_path=str(CHROMIUM), args=args)
+
+
+@pytest.fixture
+def monitor(tmp_path: Path) -> Iterator[tuple[str, Path]]:
+    """``rfpmt monitor`` on an empty run folder; yields the page's address and the folder."""
+    arguments = ["monitor", str(tmp_path), "--json", "--port", str(free_port())]
+    with rfpmt(*arguments, "--interval", "0.2 s") as process:
+        assert process.stdout is not None
+        yield json.loads(process.stdout.readline())["url"], tmp_path
+
+
+def test_page_renders_and_follows_a_growing_run(monitor: tuple[str, Path]) -> None:
+    url, folder = monitor
+    assert url.startswith("http://127.0.0.1:")
+    write_species(folder, 0)
+    with sync_api.sync_playwright() as playwright:
+        browser = launch(playwright)
+        page = browser.new_page(viewport={"width": 1100, "height": 1000})
+        errors: list[str] = []
+        page.on("pageerror", lambda error: errors.append(str(error)))
+        page.goto(url)
+        page.get_by_text("files read: 2").wait_for(timeout=30_000)
+        plots = [page.locator(f".rfpmt-{name}") for name in ("hitmap", "phases", "flags")]
+        page.wait_for_timeout(500)  # the canvases are drawn after the data arrive
+        first = [plot.screenshot() for plot in plots]
+        for index in range(1, len(RUN)):
+            write_species(folder, index)
+            page.get_by_text(f"files read: {2 * (index + 1)}").wait_for(timeout=30_000)
+        page.get_by_text("ΔT pair/pi-e").wait_for(timeout=10_000)
+        page.wait_for_timeout(500)
+        # every plot was redrawn with the new data: its pixels changed
+        assert all(plot.screenshot() != before for plot, before in zip(plots, first, strict=True))
+        for name in ("triplet/eplus", "triplet/p", "triplet/d", "pair/e", "pair/pi"):
+            assert page.get_by_text(name, exact=True).count() == 1  # one legend entry each
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        shot = ARTIFACTS / "monitor.png"
+        page.screenshot(path=str(shot), full_page=True)
+        browser.close()
+    assert errors == []
+    assert shot.stat().st_size > 10_000
+
+
+def test_page_shows_the_crate_readbacks_read_only(tmp_path: Path) -> None:
+    broker = free_port()
+    with rfpmt("sc", "simulate", "--port", str(broker), "--heartbeat", "20 ms") as crate:
+        assert crate.stdout is not None
+        assert crate.stdout.readline().startswith("socketcand broker listening")
+        assert crate.stdout.readline().startswith("crate running")
+        arguments = ["monitor", str(tmp_path), "--json", "--port", str(free_port())]
+        arguments += ["--interval", "0.2 s", "--crate", "--crate-port", str(broker)]
+        arguments += ["--crate-timeout", "5 s"]
+        with rfpmt(*arguments) as monitor, sync_api.sync_playwright() as playwright:
+            assert monitor.stdout is not None
+            url = json.loads(monitor.stdout.readline())["url"]
+            browser = launch(playwright)
+            page = browser.new_page()
+            page.goto(url)
+            page.get_by_text("interlock: closed").wait_for(timeout=30_000)
+            assert page.get_by_text("MHz, ").count() == 1  # the RF readback line
+            assert page.get_by_text("locked").count() >= 1
+            browser.close()
