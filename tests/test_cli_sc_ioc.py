@@ -99,8 +99,12 @@ def test_ioc_serves_a_simulated_crate(
     )
     processes.append(ioc)
     assert ioc.stdout is not None
-    line = ioc.stdout.readline()
+    before = []  # without a CA repeater on this host, one warning about the beacons
+    while not (line := ioc.stdout.readline()).startswith("serving"):
+        assert line, before
+        before.append(line)
     assert re.match(r"serving 50 PVs RFPMT:\* on 127\.0\.0\.1", line), line
+    assert all("repeater" in line for line in before), before
     deadline = time.monotonic() + 10.0
     while True:
         try:
@@ -114,6 +118,8 @@ def test_ioc_serves_a_simulated_crate(
     assert response.data[0] == pytest.approx(42.0)
     ioc.send_signal(signal.SIGINT)  # Ctrl-C stops the bridge promptly
     assert ioc.wait(10.0) == 130
+    rest = ioc.stdout.read()
+    assert "Traceback" not in rest, rest  # a refused beacon is told once, not at every period
 
 
 def test_on_loopback_the_beacons_stay_on_loopback(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -124,6 +124,34 @@ def _make_channel(pv: Pv, hook: _Put | None) -> ChannelData:
     return channel
 
 
+class _RefusedBeacons(logging.Filter):
+    """Turn caproto's traceback per refused beacon into one warning.
+
+    A beacon to an address where no CA repeater listens (127.0.0.1:5065 on a host without
+    caRepeater or caproto-repeater) comes back refused at every beacon period; the PVs are
+    still found by search, so the bridge says it once and keeps beaconing.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.told: set[str] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        refused = error is not None and isinstance(error.__cause__, ConnectionRefusedError)
+        if not (refused and str(record.msg).startswith("Failed to send beacon")):
+            return True
+        address = "%s:%s" % record.args[0] if isinstance(record.args, tuple) else "?"
+        if address not in self.told:
+            self.told.add(address)
+            logger.warning(
+                "no Channel Access repeater at %s: beacons are not delivered (clients still "
+                "find the PVs by search; most CA clients start a repeater)",
+                address,
+            )
+        return False
+
+
 class EpicsBridge:
     """Channel Access server for a connected master.
 
@@ -232,6 +260,8 @@ class EpicsBridge:
         when it is unset); the port is ``EPICS_CAS_SERVER_PORT`` (default 5064).
         """
         context = Context(self.pvdb, interfaces)
+        beacons = _RefusedBeacons()
+        logging.getLogger("caproto.ctx").addFilter(beacons)
         server = asyncio.create_task(context.run(log_pv_names=False))
         try:
             await self.poll_once()
@@ -243,3 +273,4 @@ class EpicsBridge:
         finally:
             server.cancel()
             await asyncio.gather(server, return_exceptions=True)
+            logging.getLogger("caproto.ctx").removeFilter(beacons)
