@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
-import socket
-import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -13,28 +9,18 @@ from typing import Any
 import pytest
 from hepunits import kelvin, microampere, ms, ohm, s, volt
 
-from rfpmt.slow_control import open_bus
 from rfpmt.slow_control.devices import CELSIUS_ZERO
-from rfpmt.slow_control.epics_pvs import SEVERITIES, alarm_of, pv_table
-from rfpmt.slow_control.master import SlowControl
+from rfpmt.slow_control.epics_pvs import SEVERITIES, alarm_of
 from rfpmt.slow_control.nodes import SimulatedCrate
 
 caproto_client = pytest.importorskip("caproto.sync.client", reason="caproto is in the test group")
 from caproto import AlarmStatus, ErrorResponseReceived
 from caproto.threading import client as threading_client
+from epics_bridge import PREFIX, THRESHOLDS, serve_bridge, wait_for
 
 from rfpmt.slow_control.epics_server import EpicsBridge, read_device
 
 pytestmark = pytest.mark.usefixtures("quiet_canopen")
-
-PREFIX = "TEST:"
-THRESHOLDS = {"temperature": 45.0, "pressure": 1e-4}
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 @pytest.fixture
@@ -42,38 +28,8 @@ def bridge(
     crate: SimulatedCrate, channel: str, monkeypatch: pytest.MonkeyPatch
 ) -> Iterator[EpicsBridge]:
     del crate
-    port = _free_port()
-    for name, value in {
-        "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
-        "EPICS_CAS_BEACON_ADDR_LIST": "127.0.0.1",  # not caproto's default 255.255.255.255
-        "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
-        "EPICS_CA_ADDR_LIST": "127.0.0.1",
-        "EPICS_CA_AUTO_ADDR_LIST": "NO",
-        "EPICS_CAS_SERVER_PORT": str(port),
-        "EPICS_CA_SERVER_PORT": str(port),
-    }.items():
-        monkeypatch.setenv(name, value)
-    with SlowControl(open_bus("virtual", channel), heartbeat_timeout=200 * ms) as master:
-        master.wait_for_nodes()
-        master.start()
-        bridge = EpicsBridge(master, pv_table(master.limits, THRESHOLDS), PREFIX, 50 * ms)
-        loop = asyncio.new_event_loop()
-        ready = threading.Event()
-        task = loop.create_task(bridge.serve(["127.0.0.1"], ready.set))
-
-        def run() -> None:
-            with contextlib.suppress(asyncio.CancelledError):
-                loop.run_until_complete(task)
-
-        thread = threading.Thread(target=run, daemon=True)
-        thread.start()
-        assert ready.wait(10.0)
-        try:
-            yield bridge
-        finally:
-            loop.call_soon_threadsafe(task.cancel)
-            thread.join(10.0)
-            loop.close()
+    with serve_bridge(channel, monkeypatch.setenv) as served:
+        yield served.bridge
 
 
 def read(name: str, data_type: str = "time") -> Any:
@@ -82,13 +38,6 @@ def read(name: str, data_type: str = "time") -> Any:
 
 def write(name: str, value: Any) -> None:
     caproto_client.write(PREFIX + name, value, notify=True, timeout=5.0, repeater=False)
-
-
-def wait_for(predicate: Any, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "condition not met in time"
-        time.sleep(0.02)
 
 
 def test_every_pv_reads_with_its_units_and_limits(bridge: EpicsBridge) -> None:

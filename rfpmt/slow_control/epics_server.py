@@ -141,7 +141,8 @@ class _RefusedBeacons(logging.Filter):
         refused = error is not None and isinstance(error.__cause__, ConnectionRefusedError)
         if not (refused and str(record.msg).startswith("Failed to send beacon")):
             return True
-        address = "%s:%s" % record.args[0] if isinstance(record.args, tuple) else "?"
+        target = record.args[0] if isinstance(record.args, tuple) and record.args else None
+        address = ":".join(str(part) for part in target) if isinstance(target, tuple) else "?"
         if address not in self.told:
             self.told.add(address)
             logger.warning(
