@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from hepunits import MeV, MHz, cm, ns, ps, us
 
-from rfpmt.chain.config import RunConfig, from_mapping, load
+from rfpmt.chain.config import RunConfig, from_dict, from_mapping, load
 from rfpmt.core.errors import ConfigError
 
 
@@ -147,3 +147,28 @@ def test_stated_kinematics_default_to_the_true_ones(tmp_path: Path) -> None:
     assert plain["triplet"]["p_prior_MeV"] == pytest.approx(40.0)
     with pytest.raises(ConfigError, match=r"setup\.nominal_length"):
         from_mapping({"setup": {"nominal_length": "3 ns"}})
+
+
+@pytest.mark.parametrize(
+    "table",
+    [
+        {},
+        {"run": {"readout": "pixel", "radiator_correction": False}},
+        {"run": {"readout": "delay-line"}, "detector": {"tts": "25 ps"}},
+        {
+            "setup": {"nominal_length": "8.63 m", "length_prior": "3 cm", "rf_frequency": "1 GHz"},
+            "triplet": {"species": ["e+", "p", "d"], "nominal_momentum": "801 MeV/c"},
+            "pair": {"p_prior": "0.7 MeV/c"},
+        },
+    ],
+)
+def test_from_dict_reads_back_to_dict(table: dict) -> None:  # type: ignore[type-arg]
+    config = from_mapping(table)
+    assert from_dict(config.to_dict()) == config  # a file's config_json is the run again
+
+
+def test_from_dict_refuses_a_quantity_without_its_unit() -> None:
+    plain = RunConfig().to_dict()
+    plain["setup"]["length"] = plain["setup"].pop("length_mm")
+    with pytest.raises(ConfigError, match=r"setup\.length=8530\.0 must be a string with a unit"):
+        from_dict(plain)

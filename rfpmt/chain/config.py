@@ -471,6 +471,49 @@ def from_mapping(table: Mapping[str, Any]) -> RunConfig:
     )
 
 
+def from_dict(plain: Mapping[str, Any]) -> RunConfig:
+    """The configuration of :meth:`RunConfig.to_dict` (e.g. a file's ``config_json``).
+
+    Parameters
+    ----------
+    plain : mapping
+        The ``[run]`` keys at the top, the sections as mappings; quantities as numbers in the
+        unit their key ends with (``length_mm``, ``rf_frequency_MHz``, ``momentum_MeV``).
+
+    Returns
+    -------
+    RunConfig
+        Validated by :func:`from_mapping`, as a TOML file would be.
+
+    Raises
+    ------
+    ConfigError
+        For what :func:`from_mapping` refuses, and a quantity's key without its unit.
+
+    Examples
+    --------
+    >>> config = RunConfig(particles=500)
+    >>> from_dict(config.to_dict()) == config
+    True
+    """
+    sections = _section_names()
+    suffixes = {f"_{suffix}": text for suffix, _, text in _REPORT_UNITS.values()}
+    table: dict[str, Any] = {"run": {}}
+    for key, value in plain.items():
+        if key in sections:
+            values: dict[str, Any] = {}
+            for name, item in value.items():
+                end = next((end for end in suffixes if name.endswith(end)), None)
+                if end is None:
+                    values[name] = list(item) if isinstance(item, list | tuple) else item
+                elif item is not None:  # None: the default (the truth, no prior)
+                    values[name.removesuffix(end)] = f"{item!r} {suffixes[end]}"
+            table[key] = values
+        else:
+            table["run"][key] = value
+    return from_mapping(table)
+
+
 def load(path: PathLike) -> RunConfig:
     """Read and validate a run configuration file (TOML).
 
