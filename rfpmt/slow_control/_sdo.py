@@ -44,6 +44,12 @@ def _describe(frame: bytes) -> str:
     return f"{kind} for 0x{index:04X}:{subindex}"
 
 
+class _Response(bytes):
+    """An SDO response frame's data with the python-can timestamp of the frame (s, epoch)."""
+
+    timestamp: float
+
+
 class StrictSdoClient(SdoClient):
     """canopen's SDO client, accepting only the answer to its own request.
 
@@ -56,6 +62,12 @@ class StrictSdoClient(SdoClient):
     toggle bit of the segment request. Anything else raises
     :class:`~rfpmt.slow_control.errors.SlowControlProtocolError` (without sending an abort, which
     would end the other client's transfer): a response that is not ours is never a result.
+
+    :attr:`upload_times` keeps, per object (index, sub-index), the time of the last upload
+    response that answered this client: the python-can timestamp of the CAN frame (seconds
+    since the epoch: the kernel's reception time on socketcan, the daemon's on socketcand, the
+    sending time on the virtual bus), or the time it reached this client where the interface
+    leaves the timestamp at 0.
 
     Parameters
     ----------
@@ -72,6 +84,14 @@ class StrictSdoClient(SdoClient):
         self.label = label
         self._request = bytes(8)
         self._multiplexer = (0, 0)
+        self.upload_times: dict[tuple[int, int], float] = {}
+
+    def on_response(self, can_id: int, data: bytes | bytearray, timestamp: float) -> None:
+        """Queue a response frame's data with its timestamp (canopen's network callback)."""
+        del can_id
+        response = _Response(data)
+        response.timestamp = timestamp or time.time()
+        self.responses.put(response)
 
     def request_response(self, sdo_request: bytes | bytearray) -> bytes:
         """Send a request and return its answer (see the class docstring for the checks)."""
@@ -84,7 +104,7 @@ class StrictSdoClient(SdoClient):
     def read_response(self) -> bytes:
         """Wait for the response, check that it answers the request; raise on an abort."""
         try:
-            response: bytes = self.responses.get(block=True, timeout=self.RESPONSE_TIMEOUT)
+            response: _Response = self.responses.get(block=True, timeout=self.RESPONSE_TIMEOUT)
         except queue.Empty:
             msg = "No SDO response received"
             raise SdoCommunicationError(msg) from None
@@ -100,6 +120,8 @@ class StrictSdoClient(SdoClient):
         if response[0] == sdo.RESPONSE_ABORTED:
             (code,) = struct.unpack_from("<L", response, 4)
             raise SdoAbortedError(code)
+        if response[0] & 0xE0 in (sdo.RESPONSE_UPLOAD, sdo.RESPONSE_SEGMENT_UPLOAD):
+            self.upload_times[self._multiplexer] = response.timestamp
         return response
 
     def _answers(self, response: bytes) -> bool:

@@ -2,11 +2,12 @@
 
 Every PV of :func:`~rfpmt.slow_control.epics_pvs.pv_table` is a caproto channel. A poll loop
 reads each node through the master (:class:`~rfpmt.slow_control.master.SlowControl`) and posts
-the values with the time of the reading and their alarm severity; the PVs of a node whose
-heartbeat is lost, or that does not answer, go to severity INVALID (``...:Conn`` = Lost). A put
-on an output PV calls the master's client method (the same as ``rfpmt sc set``): what that
-method refuses (a safety limit, the device, a lost node) answers the client with a put failure,
-leaves the PV as it was, is logged and is shown in ``...:LastError``.
+the values with the timestamps of the CAN frames that carried them and their alarm severity;
+the PVs of a node whose heartbeat is lost, or that does not answer, go to severity INVALID
+(``...:Conn`` = Lost). A put on an output PV calls the master's client method (the same as
+``rfpmt sc set``): what that method refuses (a safety limit, the device, a lost node) answers
+the client with a put failure, leaves the PV as it was, is logged and is shown in
+``...:LastError``.
 
 Needs the optional extra ``rfpmt[epics]`` (caproto).
 """
@@ -228,9 +229,18 @@ class EpicsBridge:
                 )
 
     async def poll_once(self) -> None:
-        """Read every node once and post its PVs (INVALID for a node that is lost)."""
+        """Read every node once and post its PVs (INVALID for a node that is lost).
+
+        A PV's timestamp is that of the CAN frame that answered the SDO upload of its EDS
+        object in this reading (``upload_times`` of the node's SDO client);
+        a PV whose object the reading does not upload (``...:Conn``) takes the node's newest
+        answer. The PVs of a lost node take the time the loss was noticed, ``Heartbeat`` the
+        end of the cycle.
+        """
         loop = asyncio.get_running_loop()
         for device in ("hv", "rf", "env"):
+            upload_times = self.master.clients[device].node.sdo.upload_times
+            upload_times.clear()  # what this reading answers, nothing older
             try:
                 reading = await loop.run_in_executor(
                     None, functools.partial(read_device, self.master, device)
@@ -245,10 +255,12 @@ class EpicsBridge:
                 logger.warning("%s: node answers again; NMT start", device)
                 self.lost.discard(device)
                 await loop.run_in_executor(None, self.master.clients[device].nmt, "OPERATIONAL")
-            timestamp = time.time()
+            stamps = dict(upload_times)
+            newest = max(stamps.values(), default=time.time())
             for pv in self.pvs:
                 if pv.device == device:
-                    await self._post(pv, pv.get(reading), timestamp)
+                    stamp = newest if pv.origin is None else stamps.get(pv.origin, newest)
+                    await self._post(pv, pv.get(reading), stamp)
         self.cycles += 1
         await self._post(self.pvs[0], self.cycles, time.time())
 
