@@ -1,0 +1,98 @@
+"""The monitor's current estimate: the chain's stage solvers on the phases of a run's files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hepunits import MeV
+
+from rfpmt.chain.config import RunConfig, from_dict
+from rfpmt.chain.photons import file_tag
+from rfpmt.io.hdf5 import open_input, read_table
+from rfpmt.monitor.estimate import current_estimates
+
+SMALL = RunConfig(particles=150, flat_field=1200)
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    from rfpmt.chain.pipeline import run_pipeline
+
+    out = tmp_path_factory.mktemp("chain")
+    return out, run_pipeline(SMALL, out, progress=False)
+
+
+def _phases(folder: Path, config: RunConfig) -> tuple[dict[str, dict[str, Any]], RunConfig]:
+    """The valid phases of each species' positions file, by stage and species name."""
+    phases: dict[str, dict[str, Any]] = {}
+    stated = None
+    for stage in ("triplet", "pair"):
+        for species in config.stage(stage).species:
+            tag = file_tag(stage, species)
+            with open_input(folder / f"positions_{tag}.h5") as file:
+                table = read_table(file, "positions")
+                stated = from_dict(json.loads(file.attrs["config_json"]))
+            phases.setdefault(stage, {})[species] = table["phase"][table["valid"].astype(bool)]
+    assert stated is not None
+    return phases, stated
+
+
+def test_the_estimate_from_the_files_is_the_chains(chain: tuple[Path, dict[str, Any]]) -> None:
+    """The run's files, their own configuration: the path, momenta, time differences and RF
+    cycles of summary.json (the same solver on the same phases: equal to rounding)."""
+    folder, summary = chain
+    phases, config = _phases(folder, SMALL)
+    assert config == SMALL
+    estimate = current_estimates(config, phases)
+    triplet, pair = summary["chain_triplet"], summary["chain_pair"]
+    assert estimate["triplet"]["length_mm"] == pytest.approx(triplet["length_mm"], rel=1e-12)
+    assert estimate["triplet"]["length_error_mm"] == pytest.approx(
+        triplet["length_stat_mm"], rel=1e-12
+    )
+    assert estimate["triplet"]["cycles"] == triplet["cycles"]
+    (dt1, dt2) = estimate["triplet"]["dt"].values()
+    assert (dt1["value_ps"], dt2["value_ps"]) == pytest.approx(
+        (triplet["dt1_ps"], triplet["dt2_ps"]), rel=1e-12
+    )
+    assert estimate["pair"]["p_MeV"] == pytest.approx(pair["p_MeV"], rel=1e-12)
+    ((name, dt),) = estimate["pair"]["dt"].items()
+    assert name == "pi-e"
+    assert (dt["value_ps"], dt["error_ps"]) == pytest.approx(
+        (pair["dt_ps"], pair["dt_error_ps"]), rel=1e-12
+    )
+    assert estimate["pair"]["cycles"] == pair["cycles"]
+
+
+def test_stages_wait_for_their_species(chain: tuple[Path, dict[str, Any]]) -> None:
+    phases, config = _phases(chain[0], SMALL)
+    del phases["triplet"]["d"]
+    estimate = current_estimates(config, phases)
+    assert estimate == {
+        "triplet": {"status": "waiting for d"},
+        "pair": {"status": "waiting for the triplet's path"},
+    }
+    phases, _ = _phases(chain[0], SMALL)
+    phases["pair"]["pi"] = phases["pair"]["pi"][:1]  # one phase has no standard error
+    assert current_estimates(config, phases)["pair"] == {"status": "waiting for pi"}
+
+
+def test_a_refused_cycle_is_shown_not_raised(chain: tuple[Path, dict[str, Any]]) -> None:
+    """A stated momentum 40 MeV/c off with a 0.1 MeV/c prior: no RF cycle combination is
+    compatible; the page shows the solver's reason."""
+    phases, config = _phases(chain[0], SMALL)
+    wrong = from_dict(
+        {
+            **config.to_dict(),
+            "triplet": {
+                **config.to_dict()["triplet"],
+                "nominal_momentum_MeV": (config.triplet.momentum + 40 * MeV) / MeV,
+                "p_prior_MeV": 0.1,
+            },
+        }
+    )
+    estimate = current_estimates(wrong, phases)
+    assert "prior" in estimate["triplet"]["status"], estimate
+    assert estimate["pair"] == {"status": "waiting for the triplet's path"}
