@@ -3,13 +3,16 @@ refused sources and ports before any server starts."""
 
 from __future__ import annotations
 
+import json
 import logging
+import os
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from rfpmt.cli import main
-from rfpmt.monitor import MonitorError
+from rfpmt.monitor import MonitorError, RunModel
 from rfpmt.monitor.address import check_address, origin
 
 
@@ -48,8 +51,51 @@ def test_command_refuses_before_serving(tmp_path: Path, capsys: pytest.CaptureFi
     status = main(["monitor", str(tmp_path), "--host", "192.0.2.7"], check_only=True)
     assert status != 0
     assert "--allow-remote" in capsys.readouterr().err
-    assert main(["monitor", str(tmp_path / "missing")], check_only=True) != 0
-    assert "source" in capsys.readouterr().err
+    assert main(["monitor", str(tmp_path / "no" / "run")], check_only=True) != 0
+    assert "source=" in capsys.readouterr().err
+    assert main(["monitor", str(tmp_path / "missing.h5")], check_only=True) != 0
+    assert "source=" in capsys.readouterr().err
+
+
+def test_command_says_it_waits_for_a_folder_to_come(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A folder that does not exist yet is waited for, said on stderr (a typo must show),
+    and stdout keeps the page's address as JSON alone."""
+    served: list[tuple[list[Path], str, int, bool, object]] = []
+
+    def serve(
+        model: RunModel,
+        host: str,
+        port: int,
+        interval: float,
+        *,
+        allow_remote: bool,
+        crate: object,
+        started: Callable[[str], None],
+    ) -> None:
+        assert interval > 0
+        served.append((model.sources, host, port, allow_remote, crate))
+        started(f"http://{host}:{port}/")
+
+    monkeypatch.setattr("rfpmt.monitor.server.serve", serve)
+    out = tmp_path / "out"
+    assert main(["monitor", str(out), str(tmp_path), "--json"]) == 0
+    printed = capsys.readouterr()
+    assert json.loads(printed.out) == {"url": "http://127.0.0.1:8080/"}
+    assert printed.err.splitlines() == [f"waiting for {out} (a run in progress writes .out.*.part)"]
+    part = tmp_path / f".out.{os.getpid()}.part"
+    part.mkdir()
+    assert main(["monitor", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert printed.out == "run monitor at http://127.0.0.1:8080/\n"
+    assert printed.err.splitlines() == [
+        f"following {part}, the folder of a run in progress that becomes {out}"
+    ]
+    assert served == [
+        ([out, tmp_path], "127.0.0.1", 8080, False, None),
+        ([out], "127.0.0.1", 8080, False, None),
+    ]
 
 
 def test_command_names_the_missing_extra(

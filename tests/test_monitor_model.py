@@ -6,47 +6,20 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from hepunits import MHz, mm, ns
-from monitor_run import RUN, write_species
+from monitor_run import RUN, offline, write_species
 
-from rfpmt.dsp.flags import count_flags
-from rfpmt.io.hdf5 import open_input, read_table
+from rfpmt.io.hdf5 import atomic_folder
 from rfpmt.monitor import MonitorError, RunModel
-from rfpmt.monitor.model import PHASE_BINS
 
 EXTENT = 15 * mm
 BINS = 60
-
-
-def offline(folder: Path) -> dict[str, Any]:
-    """Histograms and counts of the whole folder in one pass, with numpy."""
-    xs, ys, phases, flags = [], [], {}, []
-    for path in sorted(folder.glob("positions_*.h5")):
-        with open_input(path) as file:
-            table = read_table(file, "positions")
-        valid = table["valid"]
-        xs.append(table["x"][valid])
-        ys.append(table["y"][valid])
-        phases[path.stem.removeprefix("positions_").replace("_", "/", 1)] = table["phase"][valid]
-    for path in sorted(folder.glob("hits_*.h5")):
-        with open_input(path) as file:
-            flags.append(read_table(file, "hits")["flags"])
-    edges = np.linspace(-EXTENT / mm, EXTENT / mm, BINS + 1)
-    hitmap, _, _ = np.histogram2d(np.concatenate(xs), np.concatenate(ys), bins=(edges, edges))
-    return {
-        "hitmap": hitmap.T.astype(int).tolist(),
-        "phases": {
-            name: np.histogram(values, bins=PHASE_BINS, range=(0.0, 1.0))[0].tolist()
-            for name, values in sorted(phases.items())
-        },
-        "flags": count_flags(np.concatenate(flags)),
-        "phase_values": phases,
-    }
 
 
 def test_model_follows_five_files_and_ends_equal_to_offline(tmp_path: Path) -> None:
@@ -67,7 +40,7 @@ def test_model_follows_five_files_and_ends_equal_to_offline(tmp_path: Path) -> N
         assert len(model.snapshot()["phases"]["species"]) == index + 1
     assert all(a < b for a, b in itertools.pairwise(filled))
 
-    expected = offline(tmp_path)
+    expected = offline(tmp_path, EXTENT, BINS)
     snapshot = model.snapshot()
     assert snapshot["hitmap"]["counts"] == expected["hitmap"]
     assert snapshot["phases"]["species"] == expected["phases"]
@@ -113,7 +86,8 @@ def test_model_reads_named_files(tmp_path: Path) -> None:
     ("kwargs", "match"),
     [
         ({"sources": []}, "sources=\\[\\] is empty"),
-        ({"sources": ["missing.txt"]}, "source='missing.txt' is neither"),
+        ({"sources": ["missing.h5"]}, "source='missing.h5' is neither"),
+        ({"sources": ["no/such/run"]}, "source='no/such/run' is neither a folder \\(one to come"),
         ({"bins": 2}, "bins=2 must be in \\[4, 1000\\]"),
         ({"extent": -1 * mm}, "extent=-1.0 mm must be > 0 mm"),
         ({"rf_frequency": 0.0}, "rf_frequency=0.0 MHz must be > 0 MHz"),
@@ -123,3 +97,63 @@ def test_model_refuses_bad_arguments(tmp_path: Path, kwargs: dict[str, Any], mat
     arguments = {"sources": [tmp_path], **kwargs}
     with pytest.raises(MonitorError, match=match):
         RunModel(**arguments)
+
+
+def test_model_follows_a_run_folder_through_its_temporary_and_its_rename(tmp_path: Path) -> None:
+    """``rfpmt run --out OUT`` writes ``.OUT.<pid>.part`` and renames it at the end: the model
+    waits for OUT, reads the newest live temporary while OUT is missing, and reads nothing
+    twice after the rename."""
+    out = tmp_path / "out"
+    model = RunModel([out], extent=EXTENT, bins=BINS)
+    assert model.poll() == []
+    assert model.following == {out: None}
+    assert model.snapshot()["following"] == {str(out): None}
+    # not followed: a killed run's temporary (no such pid), a finished folder moved aside, and
+    # an older temporary of a process that still runs (the test's parent)
+    dead = tmp_path / f".out.{2**31 - 7}.part"
+    aside = tmp_path / f".out.{os.getpid()}.old.part"
+    older = tmp_path / f".out.{os.getppid()}.part"
+    for folder in (dead, aside, older):
+        folder.mkdir()
+        write_species(folder, 4)
+    os.utime(older, (1.0e9, 1.0e9))
+    with atomic_folder(out) as part:
+        assert model.poll() == []
+        assert model.following == {out: part}
+        for index in range(3):
+            write_species(part, index)
+            new = model.poll()
+            assert {path.parent for path in new} == {part}
+            assert len(new) == 2
+        write_species(part, 3)  # left for after the rename
+    assert not part.exists()
+    new = model.poll()
+    assert model.following == {out: out}
+    stage, species, _ = RUN[3]
+    assert sorted(p.name for p in new) == [
+        f"hits_{stage}_{species}.h5",
+        f"positions_{stage}_{species}.h5",
+    ]
+    assert {path.parent for path in new} == {out}
+    assert model.poll() == []
+    write_species(out, 4)
+    assert len(model.poll()) == 2
+    names = [path.name for path in model.read]
+    assert len(names) == len(set(names)) == 10
+    expected = offline(out, EXTENT, BINS)
+    snapshot = model.snapshot()
+    assert snapshot["hitmap"]["counts"] == expected["hitmap"]
+    assert snapshot["phases"]["species"] == expected["phases"]
+    assert snapshot["flags"] == expected["flags"]
+    assert snapshot["hits"] == expected["hits"]
+
+
+def test_model_reads_the_hit_files_of_rfpmt_process(tmp_path: Path) -> None:
+    """``rfpmt process -o FOLDER`` names its hit files ``<stem>.hits.h5``."""
+    write_species(tmp_path, 0)
+    (tmp_path / "hits_triplet_eplus.h5").rename(tmp_path / "run7.hits.h5")
+    (tmp_path / "notes.h5").write_bytes(b"not a run file")
+    model = RunModel([tmp_path], extent=EXTENT, bins=BINS)
+    assert sorted(p.name for p in model.poll()) == ["positions_triplet_eplus.h5", "run7.hits.h5"]
+    assert model.hits == 2 * 4000
+    assert RunModel([tmp_path / "run7.hits.h5"]).poll() == [tmp_path / "run7.hits.h5"]

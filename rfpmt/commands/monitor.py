@@ -7,13 +7,14 @@ import contextlib
 import importlib.util
 import ipaddress
 import json
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hepunits import ms, s
 
-from rfpmt.commands._common import check_inputs, quantity
+from rfpmt.commands._common import quantity
 from rfpmt.commands._sc_options import INTERFACES, POSITIVE_TIME
 from rfpmt.core.validation import integer
 
@@ -56,7 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         type=Path,
         metavar="RUN_DIR_OR_FILES",
-        help="run folders (watched for positions_*.h5 and hits_*.h5) or such files",
+        help=(
+            "run folders (watched for positions_*.h5, hits_*.h5 and *.hits.h5; one that does "
+            "not exist yet is waited for, and read in the .NAME.*.part of a run writing it) "
+            "or such files"
+        ),
     )
     parser.add_argument(
         "--host",
@@ -114,8 +119,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check(args: argparse.Namespace) -> None:
-    """The extra is installed, the sources exist and the address is allowed (before the
-    server starts)."""
+    """The extra is installed, the sources exist (or are folders to come, in an existing
+    folder) and the address is allowed (before the server starts)."""
     from rfpmt.io.root_files import MissingDependencyError  # lazy: start-up time
 
     missing = [name for name in EXTRA if importlib.util.find_spec(name) is None]
@@ -126,20 +131,25 @@ def check(args: argparse.Namespace) -> None:
         )
         raise MissingDependencyError(msg)
     from rfpmt.monitor.address import check_address  # lazy: start-up time
+    from rfpmt.monitor.model import folder_sources  # lazy: start-up time
 
-    check_inputs(args.sources, "source", folders=True)
+    folder_sources(args.sources)
     check_address(args.host, args.port, allow_remote=args.allow_remote)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Serve until Ctrl-C or SIGTERM."""
-    from rfpmt.monitor.model import RunModel  # lazy: start-up time
+    """Say on stderr which folders to come are waited for, then serve until Ctrl-C or
+    SIGTERM."""
+    from rfpmt.monitor.model import RunModel, following_text  # lazy: start-up time
     from rfpmt.monitor.server import serve  # lazy: start-up time
 
     def started(url: str) -> None:
         print(json.dumps({"url": url}) if args.json else f"run monitor at {url}", flush=True)
 
     model = RunModel(args.sources)
+    for source in model.following:
+        if not source.is_dir():  # a typo in a folder's name must not look like a quiet run
+            print(following_text(source, model.folder_of(source)), file=sys.stderr, flush=True)
     with contextlib.ExitStack() as stack:
         crate = stack.enter_context(_crate(args)) if args.crate else None
         serve(

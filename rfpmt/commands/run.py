@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import shlex
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -301,10 +302,21 @@ def run_chain(
     return {**summary, "summary_path": str(out / "summary.json")}
 
 
+def monitor_command(out: Path) -> str:
+    """The command that follows, live in the browser, a run writing ``out``
+    (``rfpmt monitor OUT``; see :doc:`/monitor`)."""
+    return f"rfpmt monitor {shlex.quote(str(out))}"
+
+
 def _run_one(args: argparse.Namespace, config_path: Path, out: Path) -> dict[str, Any]:
+    """Run one configuration into ``out``, first saying (not with ``--json``) how to follow
+    it: the run writes a temporary folder that becomes ``out`` at its end."""
     from rfpmt.chain.config import load  # lazy: start-up time
 
-    return run_chain(args, load(config_path), out)
+    config = load(config_path)
+    if not args.json:
+        print(f"writing {out}; follow it live: {monitor_command(out)}", flush=True)
+    return run_chain(args, config, out)
 
 
 def _single(args: argparse.Namespace, config_path: Path) -> int:

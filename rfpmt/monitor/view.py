@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import html
 import itertools
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,7 @@ from hepunits import ms
 
 from rfpmt.dsp.flags import NAMES as FLAG_NAMES
 from rfpmt.monitor.crate import CrateReader, crate_html
-from rfpmt.monitor.model import RunModel
+from rfpmt.monitor.model import RunModel, following_text
 
 __all__ = ["RunView", "add_run_view"]
 
@@ -36,7 +37,7 @@ class RunView:
     def __init__(self, model: RunModel, crate: CrateReader | None = None) -> None:
         self.model = model
         self.crate = crate
-        self.shown = -1
+        self.shown: tuple[int, dict[str, str | None]] = (-1, {})
         self._colors = itertools.cycle(Category10_10)
         edges = np.asarray(model.hitmap.axes[0].edges)
         low, width = float(edges[0]), float(edges[-1] - edges[0])
@@ -112,9 +113,10 @@ class RunView:
         snapshot = self.model.snapshot()
         if self.crate is not None:
             self.crate_text.text = crate_html(self.crate)
-        if len(snapshot["files"]) == self.shown:
+        shown = (len(snapshot["files"]), snapshot["following"])
+        if shown == self.shown:
             return
-        self.shown = len(snapshot["files"])
+        self.shown = shown
         self.hitmap.data = {**self.hitmap.data, "image": [np.asarray(snapshot["hitmap"]["counts"])]}
         edges = np.asarray(snapshot["phases"]["edges"])
         species = snapshot["phases"]["species"]
@@ -140,8 +142,13 @@ class RunView:
 
 
 def status_html(snapshot: dict[str, Any]) -> str:
-    """The page's text: files read, hits and rate, and the time differences."""
+    """The page's text: the folders followed, files read, hits and rate, and the time
+    differences."""
     lines = [
+        html.escape(following_text(Path(source), None if folder is None else Path(folder)))
+        for source, folder in snapshot["following"].items()
+    ]
+    lines += [
         f"<b>files read: {len(snapshot['files'])}</b>",
         f"hits: {snapshot['hits']} ({snapshot['hit_rate_per_s']:.4g} per s of run time)",
     ]
