@@ -1,6 +1,7 @@
 """Shared fixtures: hypothesis profile, the shared data folder, temporary run folders, a
 compiled-versus-Python comparison of numba kernels, and the slow-control ones (a quiet canopen
-logger, a virtual bus of the test's own, the simulated crate)."""
+logger, a virtual bus of the test's own, the simulated crate) and a small simulated run of the
+whole chain, made once per session."""
 
 from __future__ import annotations
 
@@ -115,3 +116,15 @@ def crate(channel: str) -> Iterator[SimulatedCrate]:
 
     with simulated_crate(channel, clock=SimulatedClock(), heartbeat_time=20 * ms) as crate:
         yield crate
+
+
+@pytest.fixture(scope="session")
+def small_chain(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    """A run of the whole chain with :data:`small_run.SMALL` (150 particles per species), made
+    once for every test that reads it: its folder and summary. Tests must not modify it."""
+    from small_run import SMALL
+
+    from rfpmt.chain.pipeline import run_pipeline
+
+    out = tmp_path_factory.mktemp("small-chain")
+    return out, run_pipeline(SMALL, out, progress=False)

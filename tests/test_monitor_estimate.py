@@ -8,21 +8,12 @@ from typing import Any
 
 import pytest
 from hepunits import MeV
+from small_run import SMALL
 
 from rfpmt.chain.config import RunConfig, from_dict
 from rfpmt.chain.photons import file_tag
 from rfpmt.io.hdf5 import open_input, read_table
 from rfpmt.monitor.estimate import current_estimates
-
-SMALL = RunConfig(particles=150, flat_field=1200)
-
-
-@pytest.fixture(scope="module")
-def chain(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
-    from rfpmt.chain.pipeline import run_pipeline
-
-    out = tmp_path_factory.mktemp("chain")
-    return out, run_pipeline(SMALL, out, progress=False)
 
 
 def _phases(folder: Path, config: RunConfig) -> tuple[dict[str, dict[str, Any]], RunConfig]:
@@ -40,10 +31,12 @@ def _phases(folder: Path, config: RunConfig) -> tuple[dict[str, dict[str, Any]],
     return phases, stated
 
 
-def test_the_estimate_from_the_files_is_the_chains(chain: tuple[Path, dict[str, Any]]) -> None:
+def test_the_estimate_from_the_files_is_the_chains(
+    small_chain: tuple[Path, dict[str, Any]],
+) -> None:
     """The run's files, their own configuration: the path, momenta, time differences and RF
     cycles of summary.json (the same solver on the same phases: equal to rounding)."""
-    folder, summary = chain
+    folder, summary = small_chain
     phases, config = _phases(folder, SMALL)
     assert config == SMALL
     estimate = current_estimates(config, phases)
@@ -66,23 +59,23 @@ def test_the_estimate_from_the_files_is_the_chains(chain: tuple[Path, dict[str, 
     assert estimate["pair"]["cycles"] == pair["cycles"]
 
 
-def test_stages_wait_for_their_species(chain: tuple[Path, dict[str, Any]]) -> None:
-    phases, config = _phases(chain[0], SMALL)
+def test_stages_wait_for_their_species(small_chain: tuple[Path, dict[str, Any]]) -> None:
+    phases, config = _phases(small_chain[0], SMALL)
     del phases["triplet"]["d"]
     estimate = current_estimates(config, phases)
     assert estimate == {
         "triplet": {"status": "waiting for d"},
         "pair": {"status": "waiting for the triplet's path"},
     }
-    phases, _ = _phases(chain[0], SMALL)
+    phases, _ = _phases(small_chain[0], SMALL)
     phases["pair"]["pi"] = phases["pair"]["pi"][:1]  # one phase has no standard error
     assert current_estimates(config, phases)["pair"] == {"status": "waiting for pi"}
 
 
-def test_a_refused_cycle_is_shown_not_raised(chain: tuple[Path, dict[str, Any]]) -> None:
+def test_a_refused_cycle_is_shown_not_raised(small_chain: tuple[Path, dict[str, Any]]) -> None:
     """A stated momentum 40 MeV/c off with a 0.1 MeV/c prior: no RF cycle combination is
     compatible; the page shows the solver's reason."""
-    phases, config = _phases(chain[0], SMALL)
+    phases, config = _phases(small_chain[0], SMALL)
     wrong = from_dict(
         {
             **config.to_dict(),

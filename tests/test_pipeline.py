@@ -12,29 +12,19 @@ import h5py
 import numpy as np
 import pytest
 from hepunits import MeV
+from small_run import SMALL
 
 from rfpmt.calib.particles import mass
 from rfpmt.calib.planning import pair_jacobian
-from rfpmt.chain.config import RunConfig
 from rfpmt.chain.estimate import estimate_stage
 from rfpmt.chain.photons import STAGE_RADIATORS, photoelectrons, simulate_particles
 from rfpmt.io.hdf5 import open_input, read_table, table_length
 from rfpmt.readout.phototube import Phototube
 from rfpmt.readout.radiator import photon_yield, radiator_delay
 
-SMALL = RunConfig(particles=150, flat_field=1200)
 
-
-@pytest.fixture(scope="module")
-def chain(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
-    from rfpmt.chain.pipeline import run_pipeline
-
-    out = tmp_path_factory.mktemp("chain")
-    return out, run_pipeline(SMALL, out, progress=False)
-
-
-def test_outputs_of_every_stage(chain: tuple[Path, dict[str, Any]]) -> None:
-    out, summary = chain
+def test_outputs_of_every_stage(small_chain: tuple[Path, dict[str, Any]]) -> None:
+    out, summary = small_chain
     for kind in ("waveforms", "hits", "positions"):
         for name in ("triplet_eplus", "triplet_p", "triplet_d", "pair_e", "pair_pi"):
             assert (out / f"{kind}_{name}.h5").is_file()
@@ -61,13 +51,13 @@ def test_outputs_of_every_stage(chain: tuple[Path, dict[str, Any]]) -> None:
     assert ratio == pytest.approx(rest / pair["length_error_mm"], rel=1e-3)  # linear in L
 
 
-def test_every_table_of_the_run_is_read_by_lgdo(chain: tuple[Path, dict[str, Any]]) -> None:
+def test_every_table_of_the_run_is_read_by_lgdo(small_chain: tuple[Path, dict[str, Any]]) -> None:
     """results.h5 (string columns), the waveform files (a WaveformTable), hits and positions:
     legend-pydataobj reads every table the run wrote, with the rows rfpmt reads."""
     import lh5
     from lgdo import types
 
-    out, _ = chain
+    out, _ = small_chain
     files = sorted(out.glob("*.h5"))
     assert out / "results.h5" in files
     for path in files:
@@ -99,9 +89,9 @@ def test_photoelectrons_follow_the_frank_tamm_yield() -> None:
 
 
 def test_radiator_correction_off_gives_the_analytic_bias(
-    chain: tuple[Path, dict[str, Any]],
+    small_chain: tuple[Path, dict[str, Any]],
 ) -> None:
-    out, summary = chain
+    out, summary = small_chain
     phases = {}
     for name in ("e", "pi"):
         with open_input(out / f"positions_pair_{name}.h5") as file:
@@ -155,13 +145,13 @@ def test_pair_stage_needs_the_path() -> None:
         estimate_stage("pair", phases, None, SMALL)
 
 
-def test_closure_section_of_the_run(chain: tuple[Path, dict[str, Any]]) -> None:
+def test_closure_section_of_the_run(small_chain: tuple[Path, dict[str, Any]]) -> None:
     """The closure test of the chain: per species the whole reconstruction's bias is the
     residual the species summary reports; the truth-fed path is unbiased (4 sigma of its
     statistical error); the reconstruction_bias systematic is the shift less its noise."""
     from rfpmt.chain.estimate import beyond_noise
 
-    _, summary = chain
+    _, summary = small_chain
     closure = summary["closure"]
     assert closure["stages"] == ["photoelectrons", "anode", "reconstructed"]
     for key, entry in closure["species"].items():
