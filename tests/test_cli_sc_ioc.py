@@ -14,10 +14,11 @@ import time
 from collections.abc import Iterator
 
 import pytest
+from hepunits import volt
 
 from rfpmt.cli import main
 from rfpmt.slow_control.epics_pvs import eds_thresholds, pv_table
-from rfpmt.slow_control.limits import SafetyLimits
+from rfpmt.slow_control.limits import GAP_TOLERANCE, SafetyLimits
 
 caproto_client = pytest.importorskip("caproto.sync.client", reason="caproto is in the test group")
 
@@ -37,9 +38,28 @@ def test_list_documents_every_pv_with_its_eds_origin(capsys: pytest.CaptureFixtu
     vset = next(row for row in rows if row["name"] == "LAB:HV:PC:VSet")
     assert (vset["record"], vset["egu"], vset["drive"]) == ("ao", "V", [0.0, 3000.0])
     assert vset["eds"] == "hv 0x2010:1"
+    # alarm limits: the MCP differential at the safety range (with the master's rounding
+    # slack), the rack at the EDS's power-on temperature threshold and 5 degC below it
+    low, high = (v / volt for v in SafetyLimits().mcp_differential)
+    slack = GAP_TOLERANCE / volt
+    vdiff = next(row for row in rows if row["name"] == "LAB:HV:MCP:VDiff")
+    assert (vdiff["low"], vdiff["high"]) == (None, None)
+    assert vdiff["lolo"] == pytest.approx(low - slack, rel=1e-12)
+    assert vdiff["hihi"] == pytest.approx(high + slack, rel=1e-12)  # hepunits' rounding
+    rack = next(row for row in rows if row["name"] == "LAB:ENV:TRack")
+    threshold = eds_thresholds()["temperature"]
+    assert (rack["hihi"], rack["high"], rack["low"], rack["lolo"]) == (
+        threshold,
+        threshold - 5.0,
+        None,
+        None,
+    )
     capsys.readouterr()
     assert main(["sc", "ioc", "--list"]) == 0
-    assert "RFPMT:ENV:Pressure" in capsys.readouterr().out
+    listing = capsys.readouterr().out
+    assert "RFPMT:ENV:Pressure" in listing
+    (line,) = [line for line in listing.splitlines() if "RFPMT:HV:MCP:VDiff" in line]
+    assert f"LOLO {low - slack:g} HIHI {high + slack:g}" in line
 
 
 def _free_port(kind: int) -> int:
@@ -103,7 +123,8 @@ def test_ioc_serves_a_simulated_crate(
     while not (line := ioc.stdout.readline()).startswith("serving"):
         assert line, before
         before.append(line)
-    assert re.match(r"serving 50 PVs RFPMT:\* on 127\.0\.0\.1", line), line
+    listed = len(pv_table(SafetyLimits(), eds_thresholds()))  # what --list shows
+    assert re.match(rf"serving {listed} PVs RFPMT:\* on 127\.0\.0\.1", line), line
     assert all("repeater" in line for line in before), before
     deadline = time.monotonic() + 10.0
     while True:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 from collections.abc import Iterator
+from dataclasses import replace
 from typing import Any
 
 import can
@@ -12,7 +13,8 @@ import pytest
 from hepunits import kelvin, microampere, ms, ohm, s, volt
 
 from rfpmt.slow_control.devices import CELSIUS_ZERO
-from rfpmt.slow_control.epics_pvs import SEVERITIES, alarm_of
+from rfpmt.slow_control.epics_pvs import SEVERITIES, Alarm, Pv, alarm_of, pv_table
+from rfpmt.slow_control.limits import GAP_TOLERANCE, SafetyLimits
 from rfpmt.slow_control.nodes import SimulatedCrate
 from rfpmt.slow_control.object_dictionary import sdo_channel_cob_ids
 
@@ -232,3 +234,64 @@ def test_timestamps_are_those_of_the_can_frames(bridge: EpicsBridge, channel: st
     assert min(abs(imon - t) for t in answers[0x2012, 1]) < 1e-6
     # one reading: the voltages first, then each channel's current (HvClient.statuses)
     assert vmon < imon < vmon + PERIOD / s
+
+
+def test_the_mcp_differential_alarms_beyond_the_safety_range() -> None:
+    limits = SafetyLimits()
+    pv = next(p for p in pv_table(limits, THRESHOLDS) if p.name == "HV:MCP:VDiff")
+    low, high = (v / volt for v in limits.mcp_differential)  # 0 and 2000 V
+    slack = GAP_TOLERANCE / volt  # the master's own slack for REAL32 rounding
+    quiet = ("NO_ALARM", "NO_ALARM")
+    assert alarm_of(pv, low) == quiet  # both channels off
+    assert alarm_of(pv, low - slack / 2) == quiet
+    assert alarm_of(pv, low - 2 * slack) == ("LOLO", "MAJOR")  # the chevron reverse biased
+    assert alarm_of(pv, high) == quiet
+    assert alarm_of(pv, high + 2 * slack) == ("HIHI", "MAJOR")
+    # a PV with LOW and LOLO: EPICS alarms at the limit itself (VAL <= LOW), LOLO first
+    both = replace(pv, alarm=Alarm(low=50.0, lolo=10.0))
+    assert [alarm_of(both, v) for v in (60.0, 50.0, 30.0, 10.0, 0.0)] == [
+        quiet,
+        ("LOW", "MINOR"),
+        ("LOW", "MINOR"),
+        ("LOLO", "MAJOR"),
+        ("LOLO", "MAJOR"),
+    ]
+
+
+@pytest.fixture
+def low_warning_bridge(
+    crate: SimulatedCrate, channel: str, monkeypatch: pytest.MonkeyPatch
+) -> Iterator[EpicsBridge]:
+    """The bridge with LOW = 50 V and LOLO = 10 V on the MCP differential (a test table:
+    the crate's MCP group never lets the real LOLO, a reverse bias, be reached)."""
+    del crate
+
+    def warn(pvs: list[Pv]) -> list[Pv]:
+        alarm = Alarm(low=50.0, lolo=10.0)
+        return [replace(pv, alarm=alarm) if pv.name == "HV:MCP:VDiff" else pv for pv in pvs]
+
+    with serve_bridge(channel, monkeypatch.setenv, warn) as served:
+        yield served.bridge
+
+
+def test_low_and_lolo_reach_the_client(
+    low_warning_bridge: EpicsBridge, crate: SimulatedCrate
+) -> None:
+    hv = low_warning_bridge.master.hv
+
+    def settle() -> tuple[float, AlarmStatus, int]:
+        crate.advance(2 * s)
+        wait_cycles(low_warning_bridge)
+        response = read("HV:MCP:VDiff")
+        metadata = response.metadata
+        return float(response.data[0]), AlarmStatus(metadata.status), metadata.severity
+
+    limits = read("HV:MCP:VDiff", "control").metadata
+    assert (limits.lower_warning_limit, limits.lower_alarm_limit) == (50.0, 10.0)
+    assert settle() == (0.0, AlarmStatus.LOLO, 2)  # MCP-in and MCP-out off
+    hv.set_ramp_rate("MCP-out", 100 * volt / s)
+    hv.set_voltage("MCP-out", 30 * volt)
+    hv.switch("MCP-out", True)
+    assert settle() == (pytest.approx(30.0), AlarmStatus.LOW, 1)
+    hv.set_voltage("MCP-out", 100 * volt)
+    assert settle() == (pytest.approx(100.0), AlarmStatus.NO_ALARM, 0)

@@ -80,6 +80,9 @@ def _listing(pvs: list[Any], prefix: str) -> list[dict[str, Any]]:
             "drive": pv.drive,
             "display": pv.display,
             "hihi": pv.alarm.hihi,
+            "high": pv.alarm.high,
+            "low": pv.alarm.low,
+            "lolo": pv.alarm.lolo,
             "states": [name for name, _ in pv.states],
             "eds": None
             if pv.origin is None
@@ -88,6 +91,12 @@ def _listing(pvs: list[Any], prefix: str) -> list[dict[str, Any]]:
         }
         for pv in pvs
     ]
+
+
+def _alarms(row: dict[str, Any]) -> str:
+    """The alarm limits of a listing row, e.g. ``LOLO -0.1 HIHI 2000.1`` (``-``: none)."""
+    limits = [(field, row[field.lower()]) for field in ("LOLO", "LOW", "HIGH", "HIHI")]
+    return " ".join(f"{field} {value:g}" for field, value in limits if value is not None) or "-"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,13 +110,14 @@ def run(args: argparse.Namespace) -> int:
             print_json(rows)
         else:
             print_table(
-                ("PV", "record", "EGU", "DRVL..DRVH", "EDS", "description"),
+                ("PV", "record", "EGU", "DRVL..DRVH", "alarms", "EDS", "description"),
                 [
                     (
                         r["name"],
                         r["record"],
                         r["egu"] or "-",
                         "-" if r["drive"] is None else "{:g}..{:g}".format(*r["drive"]),
+                        _alarms(r),
                         r["eds"] or "-",
                         r["description"],
                     )

@@ -22,7 +22,7 @@ from hepunits import degree, hertz, kelvin, microampere, millibar, s, volt
 import rfpmt.slow_control.devices as dev
 from rfpmt.slow_control.devices import ENV_SENSORS, HV_CHANNELS
 from rfpmt.slow_control.errors import SlowControlValueError
-from rfpmt.slow_control.limits import SafetyLimits
+from rfpmt.slow_control.limits import GAP_TOLERANCE, MCP_CHANNELS, SafetyLimits
 from rfpmt.slow_control.object_dictionary import load_object_dictionary
 from rfpmt.slow_control.status import INTERLOCK_INPUTS
 
@@ -215,6 +215,12 @@ def _hv_state_of(channel: str, reading: Mapping[str, Any]) -> int:
     return _hv_state(reading[channel].flags)
 
 
+def _mcp_differential(reading: Mapping[str, Any]) -> float:
+    """Measured V(MCP-out) - V(MCP-in) (V): the two voltages are read back to back."""
+    mcp_in, mcp_out = (float(reading[channel].voltage) for channel in MCP_CHANNELS)
+    return (mcp_out - mcp_in) / volt
+
+
 def _put_voltage(channel: str, master: Any, value: Any) -> None:
     master.hv.set_voltage(channel, float(value) * volt)
 
@@ -277,6 +283,23 @@ def _hv_pvs(limits: SafetyLimits) -> list[Pv]:
                 states=_bool_states("OK", "Tripped", bad="Tripped"),
             ),
         ]  # fmt: skip
+    low, high = limits.mcp_differential
+    pvs.append(
+        Pv(
+            "HV:MCP:VDiff",
+            "hv",
+            "ai",
+            (dev.HV_VOLTAGE, dev.MCP_OUT),
+            "MCP differential V(MCP-out) - V(MCP-in)",
+            get=_mcp_differential,
+            egu="V",
+            prec=1,
+            display=(low / volt, high / volt),
+            # the safety limit's range, with the master's slack for REAL32 rounding: below
+            # it the chevron is reverse biased, above it over-volted
+            alarm=Alarm(hihi=(high + GAP_TOLERANCE) / volt, lolo=(low - GAP_TOLERANCE) / volt),
+        )
+    )
     return pvs
 
 
