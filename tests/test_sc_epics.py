@@ -93,10 +93,16 @@ def test_a_put_goes_through_the_master_and_ramps(
     assert read("HV:Gap:Status", "control").data[0] in (1, 2)
 
 
-def test_a_refused_put_fails_and_leaves_the_pv(bridge: EpicsBridge, crate: SimulatedCrate) -> None:
+def test_a_refused_put_fails_and_leaves_the_pv(
+    bridge: EpicsBridge, crate: SimulatedCrate, caplog: pytest.LogCaptureFixture
+) -> None:
     write("HV:MCPIn:VSet", 200.0)
-    with pytest.raises(ErrorResponseReceived):
+    with pytest.raises(ErrorResponseReceived, match="safety limit allows 0 to 1500 V"):
         write("HV:MCPIn:VSet", 2000.0)  # above the 1500 V safety limit
+    # the reason once, as the bridge's warning; not caproto's traceback of a server error
+    assert [(r.name, r.levelname) for r in caplog.records if "2000" in r.getMessage()] == [
+        ("rfpmt.slow_control.epics_server", "WARNING")
+    ]
     assert crate.hv.read(0x2010, 2) == pytest.approx(200.0)
     assert read("HV:MCPIn:VSet").data[0] == pytest.approx(200.0)
     last = bytes(read("LastError").data).rstrip(b"\0").decode()

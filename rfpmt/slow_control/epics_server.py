@@ -154,6 +154,20 @@ class _RefusedBeacons(logging.Filter):
         return False
 
 
+class _RefusedPuts(logging.Filter):
+    """Drop caproto's traceback for a put the bridge refused (and has logged as a warning).
+
+    caproto logs every exception of a put hook as an error with its traceback ("Invalid write
+    request") before it answers ECA_PUTFAIL; a refusal by the master is no server error, and
+    :meth:`EpicsBridge.refused` has said why. Any other exception keeps caproto's record.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        refused = isinstance(error, SlowControlError | ValueError)
+        return not (refused and str(record.msg).startswith("Invalid write request"))
+
+
 class EpicsBridge:
     """Channel Access server for a connected master.
 
@@ -273,8 +287,9 @@ class EpicsBridge:
         when it is unset); the port is ``EPICS_CAS_SERVER_PORT`` (default 5064).
         """
         context = Context(self.pvdb, interfaces)
-        beacons = _RefusedBeacons()
+        beacons, puts = _RefusedBeacons(), _RefusedPuts()
         logging.getLogger("caproto.ctx").addFilter(beacons)
+        logging.getLogger("caproto.circ").addFilter(puts)
         server = asyncio.create_task(context.run(log_pv_names=False))
         try:
             await self.poll_once()
@@ -287,3 +302,4 @@ class EpicsBridge:
             server.cancel()
             await asyncio.gather(server, return_exceptions=True)
             logging.getLogger("caproto.ctx").removeFilter(beacons)
+            logging.getLogger("caproto.circ").removeFilter(puts)
