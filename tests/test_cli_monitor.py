@@ -3,17 +3,21 @@ refused sources and ports before any server starts."""
 
 from __future__ import annotations
 
+import base64
+import http.client
 import json
 import logging
 import os
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from hepunits import s
 
 from rfpmt.cli import main
 from rfpmt.monitor import MonitorError, RunModel
-from rfpmt.monitor.address import check_address, origin
+from rfpmt.monitor.address import check_address, origin, websocket_origins
 
 
 @pytest.mark.parametrize("host", ["127.0.0.1", "127.3.0.9", "::1", "localhost"])
@@ -39,6 +43,52 @@ def test_host_names_and_ports_out_of_range_are_refused() -> None:
         check_address("example.org", 8080)
     with pytest.raises(MonitorError, match=r"port=70000 must be in \[0, 65535\]"):
         check_address("127.0.0.1", 70000)
+
+
+def test_a_page_served_to_the_network_accepts_its_websocket_by_any_name() -> None:
+    """A browser elsewhere names the host as it reaches it (an address, a DNS name): with the
+    page open to that network, Bokeh's origin check must not refuse the plots' websocket;
+    on loopback only this host's names."""
+    assert websocket_origins("0.0.0.0", 8080) == ["*"]
+    assert websocket_origins("192.0.2.10", 8080) == ["*"]
+    assert websocket_origins("::1", 8080) == ["[::1]:8080", "localhost:8080"]
+    assert websocket_origins("localhost", 8080) == ["localhost:8080"]
+
+
+def _handshake(port: int, page: str) -> int:
+    """The HTTP status of a websocket upgrade to the monitor from a page at ``page``."""
+    connection = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+    key = base64.b64encode(os.urandom(16)).decode()
+    headers = {"Upgrade": "websocket", "Connection": "Upgrade", "Origin": page}
+    headers |= {"Sec-WebSocket-Version": "13", "Sec-WebSocket-Key": key}
+    connection.request("GET", "/ws", headers=headers)
+    status = connection.getresponse().status
+    connection.close()
+    return status
+
+
+def test_the_plots_websocket_opens_from_this_hosts_names_on_a_free_port(tmp_path: Path) -> None:
+    """--port 0: the port taken is the one the origins name (both names of loopback are
+    let in: 101 Switching Protocols); a page of another site is refused (403)."""
+    from rfpmt.monitor.server import make_server
+
+    server = make_server(RunModel([tmp_path]), "127.0.0.1", 0, 1 * s)
+    server.start()
+    port = server.port
+    assert port
+    statuses: list[int] = []
+
+    def browse() -> None:
+        for page in (f"http://127.0.0.1:{port}", f"http://localhost:{port}", "http://example.org"):
+            statuses.append(_handshake(port, page))
+        server.io_loop.add_callback(server.io_loop.stop)
+
+    thread = threading.Thread(target=browse)
+    thread.start()
+    server.io_loop.start()
+    thread.join()
+    server.stop()
+    assert statuses == [101, 101, 403]
 
 
 def test_origin_brackets_ipv6() -> None:

@@ -7,7 +7,7 @@ import logging
 
 from rfpmt.monitor.errors import MonitorError
 
-__all__ = ["check_address", "origin"]
+__all__ = ["check_address", "origin", "websocket_origins"]
 
 _log = logging.getLogger(__name__)
 
@@ -61,3 +61,22 @@ def origin(host: str, port: int) -> str:
     if host != "localhost" and ipaddress.ip_address(host).version == 6:
         return f"[{host}]:{port}"
     return f"{host}:{port}"
+
+
+def websocket_origins(host: str, port: int) -> list[str]:
+    """The page origins whose websockets the server accepts (Bokeh's check of the origin).
+
+    On loopback, the addresses a browser on this host uses; on another interface (allowed by
+    :func:`check_address`) any origin (``"*"``): the browser names the host by whatever name
+    or address reaches it, and the page is open to that network anyway.
+
+    Examples
+    --------
+    >>> websocket_origins("127.0.0.1", 8080)
+    ['127.0.0.1:8080', 'localhost:8080']
+    >>> websocket_origins("0.0.0.0", 8080)
+    ['*']
+    """
+    if host != "localhost" and not ipaddress.ip_address(host).is_loopback:
+        return ["*"]
+    return [origin(host, port)] + ([f"localhost:{port}"] if host != "localhost" else [])

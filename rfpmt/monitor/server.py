@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import functools
 import logging
+import socket
 from collections.abc import Callable
 
 from bokeh.application import Application
 from bokeh.application.handlers.function import FunctionHandler
 from bokeh.server.server import Server
 
-from rfpmt.monitor.address import check_address, origin
+from rfpmt.monitor.address import check_address, origin, websocket_origins
 from rfpmt.monitor.crate import CrateReader
 from rfpmt.monitor.model import RunModel
 from rfpmt.monitor.view import add_run_view
@@ -44,7 +45,7 @@ def make_server(
         ``localhost`` or an IP address; a non-loopback one only with ``allow_remote``
         (:func:`~rfpmt.monitor.address.check_address`).
     port : int
-        TCP port.
+        TCP port; 0 takes a free one (the server's ``port`` says which).
     interval : float
         Time between two looks at the run folder (time).
     allow_remote : bool
@@ -58,15 +59,18 @@ def make_server(
         If ``host`` or ``port`` is refused.
     """
     check_address(host, port, allow_remote=allow_remote)
+    if port == 0:  # the websocket origins name the port: take a free one now
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
+            probe.bind((host, 0))
+            port = probe.getsockname()[1]
     handler = FunctionHandler(
         functools.partial(add_run_view, model=model, interval=interval, crate=crate)
     )
-    origins = [origin(host, port)] + ([f"localhost:{port}"] if host != "localhost" else [])
     return Server(
         {"/": Application(handler)},
         address=host,
         port=port,
-        allow_websocket_origin=origins,
+        allow_websocket_origin=websocket_origins(host, port),
         num_procs=1,
     )
 
