@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import time
-from collections import defaultdict
 from collections.abc import Iterator
 from dataclasses import replace
 from typing import Any
 
-import can
 import pytest
 from hepunits import kelvin, microampere, ms, ohm, s, volt
 
@@ -16,12 +14,19 @@ from rfpmt.slow_control.devices import CELSIUS_ZERO
 from rfpmt.slow_control.epics_pvs import SEVERITIES, Alarm, Pv, alarm_of, pv_table
 from rfpmt.slow_control.limits import GAP_TOLERANCE, SafetyLimits
 from rfpmt.slow_control.nodes import SimulatedCrate
-from rfpmt.slow_control.object_dictionary import sdo_channel_cob_ids
 
 caproto_client = pytest.importorskip("caproto.sync.client", reason="caproto is in the test group")
 from caproto import AlarmStatus, ErrorResponseReceived
 from caproto.threading import client as threading_client
-from epics_bridge import PERIOD, PREFIX, THRESHOLDS, serve_bridge, wait_cycles, wait_for
+from epics_bridge import (
+    PERIOD,
+    PREFIX,
+    THRESHOLDS,
+    serve_bridge,
+    tap_uploads,
+    wait_cycles,
+    wait_for,
+)
 
 from rfpmt.slow_control.epics_server import EpicsBridge, read_device
 
@@ -217,25 +222,11 @@ def test_a_warm_rack_warns_then_opens_the_interlock(
 
 
 def test_timestamps_are_those_of_the_can_frames(bridge: EpicsBridge, channel: str) -> None:
-    node_id = bridge.master.clients["hv"].node.id
-    _, from_node = sdo_channel_cob_ids(node_id, 0)  # the master's SDO channel
-    answers: dict[tuple[int, int], list[float]] = defaultdict(list)
-
-    def on_frame(message: can.Message) -> None:  # an SDO upload (initiate) response
-        data = message.data
-        if message.arbitration_id == from_node and data[0] & 0xE0 == 0x40:
-            answers[int.from_bytes(data[1:3], "little"), data[3]].append(message.timestamp)
-
-    with can.Bus(interface="virtual", channel=channel) as tap:
-        notifier = can.Notifier(tap, [on_frame])
-        try:
-            wait_cycles(bridge, 3)
-            vmon = read("HV:PC:VMon").metadata.timestamp
-            imon = read("HV:PC:IMon").metadata.timestamp
-        finally:
-            notifier.stop()
-    # the virtual bus stamps a frame once, for every receiver; CA carries ns, a float64 of
-    # the epoch ~2.4e-7 s: equal to 1 us
+    with tap_uploads(channel, bridge.master.clients["hv"].node.id) as answers:
+        wait_cycles(bridge, 3)
+        vmon = read("HV:PC:VMon").metadata.timestamp
+        imon = read("HV:PC:IMon").metadata.timestamp
+    # CA carries ns; a float64 of the epoch resolves ~2.4e-7 s: equal to 1 us
     assert min(abs(vmon - t) for t in answers[0x2011, 1]) < 1e-6
     assert min(abs(imon - t) for t in answers[0x2012, 1]) < 1e-6
     # one reading: the voltages first, then each channel's current (HvClient.statuses)

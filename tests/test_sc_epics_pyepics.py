@@ -5,8 +5,11 @@ variables in its environment: libca reads them once, when its context is made, a
 threads and channel cache for the life of the process, so each test gets a fresh client and
 the pytest process never loads libca. No CA repeater runs: libca starts one (``caRepeater``)
 only from the PATH, and the client's PATH holds only the Python interpreter's folder, where
-the pyepics wheel installs none; the repeater port is a free loopback port of the test's own
-(a repeater would relay beacons, which these tests do not need: channels are found by search).
+the pyepics wheel installs none; the repeater port is a free port of the test's own (a
+repeater would relay beacons, which these tests do not need: channels are found by search).
+libca still binds its UDP sockets to 0.0.0.0 (ephemeral ports, and the repeater port for a
+moment, to see whether a repeater holds it: strace shows it); no EPICS variable moves them
+to loopback. It sends only to EPICS_CA_ADDR_LIST, 127.0.0.1.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from hepunits import microampere, ms, ohm, s, volt
 pytest.importorskip("epics", reason="pyepics is in the test group")
 pytest.importorskip("caproto", reason="caproto is in the test group")
 from caproto import AlarmStatus
-from epics_bridge import PREFIX, free_port, serve_bridge, wait_cycles, wait_for
+from epics_bridge import PREFIX, free_port, serve_bridge, tap_uploads, wait_cycles, wait_for
 
 from rfpmt.slow_control.epics_pvs import SEVERITIES, alarm_of
 from rfpmt.slow_control.epics_server import EpicsBridge, read_device
@@ -157,22 +160,28 @@ def test_every_pv_reads_with_its_fields(bridge: tuple[EpicsBridge, Client]) -> N
 
 
 def test_a_monitor_follows_a_ramp(
-    bridge: tuple[EpicsBridge, Client], crate: SimulatedCrate
+    bridge: tuple[EpicsBridge, Client], crate: SimulatedCrate, channel: str
 ) -> None:
     server, client = bridge
-    client.request("monitor", "HV:PC:VMon")
-    assert client.put("HV:PC:RampRate", 100.0) == ECA_NORMAL
-    assert client.put("HV:PC:VSet", 300.0) == ECA_NORMAL
-    assert client.put("HV:PC:On", 1) == ECA_NORMAL
-    for _ in range(6):
-        crate.advance(0.5 * s)
-        wait_cycles(server)
 
     def updates() -> list[list[float]]:
         return list(client.request("updates", "HV:PC:VMon")["updates"])
 
-    wait_for(lambda: updates()[-1][1] == pytest.approx(300.0))
+    with tap_uploads(channel, server.master.clients["hv"].node.id) as answers:
+        client.request("monitor", "HV:PC:VMon")
+        assert client.put("HV:PC:RampRate", 100.0) == ECA_NORMAL
+        assert client.put("HV:PC:VSet", 300.0) == ECA_NORMAL
+        assert client.put("HV:PC:On", 1) == ECA_NORMAL
+        for _ in range(6):
+            crate.advance(0.5 * s)
+            wait_cycles(server)
+        wait_for(lambda: updates()[-1][1] == pytest.approx(300.0))
     seen = updates()
+    # each update carries the time of the CAN frame that brought its value (to 1 us: CA's
+    # ns in a float64 of the epoch), from a reading taken after the tap started
+    frames = answers[0x2011, 1]
+    for stamp, _, _ in seen[1:]:
+        assert min(abs(stamp - t) for t in frames) < 1e-6
     values = [value for _, value, _ in seen]
     assert values == sorted(values)
     # 6 steps of 0.5 s at 100 V/s: 50, 100, ..., 300 V, each seen on the way up

@@ -13,15 +13,18 @@ import contextlib
 import socket
 import threading
 import time
+from collections import defaultdict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
+import can
 from hepunits import ms
 
 from rfpmt.slow_control import open_bus
 from rfpmt.slow_control.epics_pvs import Pv, pv_table
 from rfpmt.slow_control.epics_server import EpicsBridge
 from rfpmt.slow_control.master import SlowControl
+from rfpmt.slow_control.object_dictionary import sdo_channel_cob_ids
 
 PREFIX = "TEST:"
 #: the environment's interlock thresholds the tests' tables use (degC, mbar)
@@ -108,3 +111,27 @@ def wait_cycles(bridge: EpicsBridge, cycles: int = 2) -> None:
     """Wait until the bridge has polled ``cycles`` more times (every node read and posted)."""
     before = bridge.cycles
     wait_for(lambda: bridge.cycles >= before + cycles)
+
+
+@contextlib.contextmanager
+def tap_uploads(channel: str, node_id: int) -> Iterator[dict[tuple[int, int], list[float]]]:
+    """Listen on the virtual bus ``channel``: the timestamps of the SDO upload responses of
+    node ``node_id`` (default SDO channel) by object (index, sub-index), while the block runs.
+
+    The virtual bus stamps a frame once, when it is sent, for every receiver: what the tap
+    records is the very timestamp the master's SDO client got.
+    """
+    _, from_node = sdo_channel_cob_ids(node_id, 0)
+    answers: dict[tuple[int, int], list[float]] = defaultdict(list)
+
+    def on_frame(message: can.Message) -> None:  # an SDO upload (initiate) response
+        data = message.data
+        if message.arbitration_id == from_node and data[0] & 0xE0 == 0x40:
+            answers[int.from_bytes(data[1:3], "little"), data[3]].append(message.timestamp)
+
+    with can.Bus(interface="virtual", channel=channel) as tap:
+        notifier = can.Notifier(tap, [on_frame])
+        try:
+            yield answers
+        finally:
+            notifier.stop()
