@@ -10,6 +10,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -19,7 +20,7 @@ from monitor_run import RUN, write_species
 from playwright import sync_api
 
 if TYPE_CHECKING:
-    from playwright.sync_api import Browser, Playwright
+    from playwright.sync_api import Browser, Locator, Page, Playwright
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(
@@ -45,9 +46,29 @@ def rfpmt(*arguments: str) -> Iterator[subprocess.Popen[str]]:
     with subprocess.Popen(command, stdout=subprocess.PIPE, text=True) as process:
         try:
             yield process
-        finally:
+        except BaseException:  # the test's own failure is the one to see
             process.terminate()
-            assert process.wait(timeout=20) == 143
+            process.wait(timeout=20)
+            raise
+        process.terminate()
+        assert process.wait(timeout=20) == 143
+
+
+IDLE = (
+    "() => window.Bokeh !== undefined && Bokeh.documents.length > 0 && Bokeh.documents[0].is_idle"
+)
+"""Bokeh's own signal that every plot of the page has been drawn with its current data."""
+
+
+def redrawn(page: Page, plots: list[Locator], before: list[bytes]) -> bool:
+    """Whether each plot's pixels differ from ``before``, looking for up to 10 s."""
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        page.wait_for_function(IDLE, timeout=10_000)
+        if all(plot.screenshot() != old for plot, old in zip(plots, before, strict=True)):
+            return True
+        page.wait_for_timeout(100)
+    return False
 
 
 def launch(playwright: Playwright) -> Browser:
@@ -76,15 +97,13 @@ def test_page_renders_and_follows_a_growing_run(monitor: tuple[str, Path]) -> No
         page.goto(url)
         page.get_by_text("files read: 2").wait_for(timeout=30_000)
         plots = [page.locator(f".rfpmt-{name}") for name in ("hitmap", "phases", "flags")]
-        page.wait_for_timeout(500)  # the canvases are drawn after the data arrive
+        page.wait_for_function(IDLE, timeout=10_000)  # drawn with the first species
         first = [plot.screenshot() for plot in plots]
         for index in range(1, len(RUN)):
             write_species(folder, index)
             page.get_by_text(f"files read: {2 * (index + 1)}").wait_for(timeout=30_000)
         page.get_by_text("ΔT pair/pi-e").wait_for(timeout=10_000)
-        page.wait_for_timeout(500)
-        # every plot was redrawn with the new data: its pixels changed
-        assert all(plot.screenshot() != before for plot, before in zip(plots, first, strict=True))
+        assert redrawn(page, plots, first)  # every plot was redrawn with the new data
         for name in ("triplet/eplus", "triplet/p", "triplet/d", "pair/e", "pair/pi"):
             assert page.get_by_text(name, exact=True).count() == 1  # one legend entry each
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
