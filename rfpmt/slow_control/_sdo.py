@@ -63,7 +63,7 @@ class StrictSdoClient(SdoClient):
     :class:`~rfpmt.slow_control.errors.SlowControlProtocolError` (without sending an abort, which
     would end the other client's transfer): a response that is not ours is never a result.
 
-    :attr:`upload_times` keeps, per object (index, sub-index), the time of the last upload
+    ``upload_times`` keeps, per object (index, sub-index), the time of the last upload
     response that answered this client: the python-can timestamp of the CAN frame (seconds
     since the epoch: the kernel's reception time on socketcan, the daemon's on socketcand, the
     sending time on the virtual bus), or the time it reached this client where the interface
