@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -176,3 +177,33 @@ def test_temporaries_of_a_killed_run(tmp_path: Path) -> None:
     assert hdf5.temporaries_of(tmp_path / "out.h5") == [stale]
     hdf5.check_output(tmp_path / "out.h5", force=True)
     assert not stale.exists()
+
+
+def test_live_temporaries_of_a_folder_being_written(tmp_path: Path) -> None:
+    """Only ``.<name>.<pid>.part`` of a running process: not a killed run's, not a folder
+    moved aside (``.old.part``), not a file's ``.<pid>.<random>.part``, not another
+    folder's."""
+    import subprocess
+    import sys
+
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    out = tmp_path / "out"
+    assert hdf5.live_temporaries_of(tmp_path / "no" / "out") == []
+    with hdf5.atomic_folder(out) as part:
+        older = tmp_path / f".out.{os.getppid()}.part"
+        for other in (
+            older,
+            tmp_path / f".out.{gone}.part",
+            tmp_path / f".out.{os.getpid()}.old.part",
+            tmp_path / f".out.{os.getpid()}.k3j2.part",
+            tmp_path / f".out.x.{os.getpid()}.part",
+        ):
+            other.mkdir()
+        assert hdf5.live_temporaries_of(out) == sorted([part, older])
+        assert tmp_path / f".out.{gone}.part" in hdf5.temporaries_of(out)
+    assert hdf5.live_temporaries_of(out) == [older]

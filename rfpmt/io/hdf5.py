@@ -71,6 +71,7 @@ __all__ = [
     "create_output",
     "create_table",
     "inside_output_write",
+    "live_temporaries_of",
     "note_signal",
     "open_input",
     "provenance",
@@ -161,6 +162,37 @@ def temporaries_of(path: PathLike) -> list[Path]:
         if not (pid.isdigit() and _running(int(pid))):
             stale.append(candidate)
     return stale
+
+
+def live_temporaries_of(path: PathLike) -> list[Path]:
+    """The temporary folders of :func:`atomic_folder` for ``path`` whose process still runs.
+
+    They are the ``.<name>.<pid>.part`` beside ``path``: what a run writing ``path`` has
+    written so far. Not among them: the ``.<name>.<pid>.old.part`` of a finished folder
+    moved aside, the ``.<name>.<pid>.<random>.part`` of :func:`atomic_output`, and the
+    temporaries of processes that no longer run (:func:`temporaries_of`).
+
+    Parameters
+    ----------
+    path : path-like
+        The folder being written.
+
+    Returns
+    -------
+    list of pathlib.Path
+        In name order; none if the parent folder does not exist. They may be gone by the
+        time the caller looks (renamed to ``path`` at the end of the run).
+    """
+    target = Path(path)
+    if not target.parent.is_dir():
+        return []
+    prefix = f".{target.name}."
+    live = []
+    for candidate in sorted(target.parent.glob(f"{glob.escape(prefix)}*{_TEMPORARY_SUFFIX}")):
+        pid = candidate.name[len(prefix) : -len(_TEMPORARY_SUFFIX)]
+        if pid.isdigit() and _running(int(pid)):
+            live.append(candidate)
+    return live
 
 
 def _running(pid: int) -> bool:
