@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -103,6 +104,9 @@ def test_page_renders_and_follows_a_growing_run(monitor: tuple[str, Path]) -> No
             write_species(folder, index)
             page.get_by_text(f"files read: {2 * (index + 1)}").wait_for(timeout=30_000)
         page.get_by_text("ΔT pair/pi-e").wait_for(timeout=10_000)
+        # the current estimate: the triplet solved from the three species, its path shown
+        estimate = re.compile(r"triplet estimate.*L = \d+\.\d\d ± \d+\.\d\d mm")
+        page.get_by_text(estimate).first.wait_for(timeout=10_000)
         assert redrawn(page, plots, first)  # every plot was redrawn with the new data
         for name in ("triplet/eplus", "triplet/p", "triplet/d", "pair/e", "pair/pi"):
             assert page.get_by_text(name, exact=True).count() == 1  # one legend entry each

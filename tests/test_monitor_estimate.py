@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -89,3 +90,48 @@ def test_a_refused_cycle_is_shown_not_raised(small_chain: tuple[Path, dict[str, 
     estimate = current_estimates(wrong, phases)
     assert "prior" in estimate["triplet"]["status"], estimate
     assert estimate["pair"] == {"status": "waiting for the triplet's path"}
+
+
+def test_the_model_following_the_run_ends_with_the_estimate_of_its_files(
+    small_chain: tuple[Path, dict[str, Any]],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The run's files appear one by one (copies, each renamed into place): the stages wait
+    for their species, the estimate is solved only after a poll that read positions files,
+    and it ends equal to current_estimates of the same files' phases and configuration."""
+    from rfpmt.monitor import RunModel, model
+
+    solved: list[int] = []
+
+    def counted(config: RunConfig, phases: Any) -> dict[str, dict[str, Any]]:
+        solved.append(1)
+        return current_estimates(config, phases)
+
+    monkeypatch.setattr(model, "current_estimates", counted)
+    folder = small_chain[0]
+    watched = RunModel([tmp_path])
+    assert watched.poll() == []
+    assert watched.snapshot()["estimate"] == {}
+    assert solved == []
+    names = sorted(p.name for p in folder.glob("positions_*.h5"))
+    names += sorted(p.name for p in folder.glob("hits_*.h5"))[:1]
+    for name in names:
+        shutil.copyfile(folder / name, tmp_path / f".{name}.copy")
+        (tmp_path / f".{name}.copy").rename(tmp_path / name)
+        before = len(solved)
+        assert [p.name for p in watched.poll()] == [name]
+        assert len(solved) == before + name.startswith("positions_")
+        assert watched.poll() == []
+        assert len(solved) == before + name.startswith("positions_")
+        if name == names[0]:  # positions_pair_e.h5: both stages wait
+            assert watched.snapshot()["estimate"] == {
+                "triplet": {"status": "waiting for e+, p, d"},
+                "pair": {"status": "waiting for pi"},
+            }
+    phases, config = _phases(folder, SMALL)
+    snapshot = watched.snapshot()
+    assert snapshot["estimate_status"] is None
+    assert snapshot["estimate"] == current_estimates(config, phases)
+    assert "length_mm" in snapshot["estimate"]["triplet"]
+    json.dumps(snapshot)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import logging
 import math
 import os
 from pathlib import Path
@@ -13,10 +14,13 @@ from typing import Any
 import numpy as np
 import pytest
 from hepunits import MHz, mm, ns
-from monitor_run import RUN, offline, write_species
+from monitor_run import CONFIG, RUN, offline, write_species
 
-from rfpmt.io.hdf5 import atomic_folder
+from rfpmt.dsp.flags import PILEUP, SATURATED
+from rfpmt.io.hdf5 import atomic_folder, create_output, create_table, write_provenance
 from rfpmt.monitor import MonitorError, RunModel
+from rfpmt.monitor.model import SpeciesPhases
+from rfpmt.monitor.view import status_html
 
 EXTENT = 15 * mm
 BINS = 60
@@ -157,3 +161,134 @@ def test_model_reads_the_hit_files_of_rfpmt_process(tmp_path: Path) -> None:
     assert sorted(p.name for p in model.poll()) == ["positions_triplet_eplus.h5", "run7.hits.h5"]
     assert model.hits == 2 * 4000
     assert RunModel([tmp_path / "run7.hits.h5"]).poll() == [tmp_path / "run7.hits.h5"]
+
+
+@pytest.mark.parametrize(
+    "case", ["broad: 0.2-turn Gaussian", "background: 0.03-turn Gaussian, 30 % uniform"]
+)
+def test_the_mean_phase_error_is_the_scatter_of_the_means(case: str) -> None:
+    """Over 2000 runs of 400 phases (filled in two files), the mean standard error equals
+    the observed scatter of the circular means. The sample standard deviation of 2000
+    nearly Gaussian means is uncertain by 1/sqrt(2 * 1999) = 1.6 %: 4 sigma is 6.3 %. The
+    wrapped-normal error (spread/sqrt n) is 17 % low and 42 % high here."""
+    rng = np.random.default_rng(28)
+    repeats, rows, centre = 2000, 400, 0.3
+    offsets, errors = np.empty(repeats), np.empty(repeats)
+    for repeat in range(repeats):
+        if case.startswith("broad"):
+            phase = rng.normal(centre, 0.2, rows)
+        else:
+            uniform = rng.random(rows) < 0.3
+            phase = np.where(uniform, rng.uniform(0, 1, rows), rng.normal(centre, 0.03, rows))
+        species = SpeciesPhases()
+        species.fill(np.mod(phase[: rows // 2], 1.0))
+        species.fill(np.mod(phase[rows // 2 :], 1.0))
+        mean, errors[repeat] = species.mean()
+        offsets[repeat] = (mean - centre + 0.5) % 1.0 - 0.5
+    ratio = float(np.mean(errors) / np.std(offsets, ddof=1))
+    assert ratio == pytest.approx(1.0, abs=4 / math.sqrt(2 * (repeats - 1))), ratio
+
+
+def _table(path: Path, kind: str, columns: dict[str, Any], config_json: str | None) -> None:
+    """A run file with the given columns and ``config_json`` (None: no provenance)."""
+    with create_output(path) as file:
+        if config_json is not None:
+            write_provenance(file, None, 0)
+            file.attrs["config_json"] = config_json
+        create_table(file, kind, columns, dict.fromkeys(columns, ""))
+
+
+def test_a_malformed_file_is_skipped_once_and_the_others_are_read(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A hit file without ``flags`` and a positions file whose ``config_json`` is not JSON:
+    each warned about once, listed as skipped, not read again until it changes; the files
+    around them and those that come later are read."""
+    write_species(tmp_path, 0)
+    _table(tmp_path / "hits_triplet_p.h5", "hits", {"time": np.arange(5.0)}, None)
+    phases = {"x": np.zeros(3), "y": np.zeros(3), "phase": np.full(3, 0.5)}
+    _table(
+        tmp_path / "positions_triplet_d.h5",
+        "positions",
+        phases | {"valid": np.ones(3, bool)},
+        "{not json",
+    )
+    _table(tmp_path / "positions_triplet_p.h5", "positions", phases, json.dumps(CONFIG))
+    model = RunModel([tmp_path], extent=EXTENT, bins=BINS)
+    with caplog.at_level(logging.WARNING, logger="rfpmt.monitor.model"):
+        assert sorted(p.name for p in model.poll()) == [
+            "hits_triplet_eplus.h5",
+            "positions_triplet_eplus.h5",
+        ]
+        assert model.poll() == []
+    warned = sorted(record.getMessage() for record in caplog.records)
+    assert len(warned) == 3
+    skipped = model.snapshot()["skipped"]
+    assert sorted(skipped) == [
+        "hits_triplet_p.h5",
+        "positions_triplet_d.h5",
+        "positions_triplet_p.h5",
+    ]
+    assert "hits table has no column 'flags'" in skipped["hits_triplet_p.h5"]
+    assert "config_json is not JSON" in skipped["positions_triplet_d.h5"]
+    assert "positions table has no column 'valid'" in skipped["positions_triplet_p.h5"]
+    assert all(str(tmp_path) in reason for reason in skipped.values())
+    assert "<b>skipped hits_triplet_p.h5</b>" in status_html(model.snapshot())
+    assert model.hits == 2 * 4000  # nothing of the refused hit file was added
+    write_species(tmp_path, 3)  # later files are still read
+    assert len(model.poll()) == 2
+    # the hit file mended (a new write, atomically): read, no longer listed
+    _table(
+        tmp_path / "hits_triplet_p.h5",
+        "hits",
+        {"time": np.arange(5.0), "flags": np.zeros(5, np.uint32)},
+        None,
+    )
+    assert [p.name for p in model.poll()] == ["hits_triplet_p.h5"]
+    assert "hits_triplet_p.h5" not in model.snapshot()["skipped"]
+    assert len(caplog.records) == 3
+
+
+def test_a_species_without_valid_rows_is_not_the_reference(tmp_path: Path) -> None:
+    """e+ first in the configuration but without a valid row: the stage's ΔT are to p, the
+    first species that has a mean phase; e+'s own is NaN."""
+    for species, phase, valid in (("eplus", 0.1, False), ("p", 0.2, True), ("d", 0.5, True)):
+        columns = {"x": np.zeros(50), "y": np.zeros(50), "phase": np.full(50, phase)}
+        columns["valid"] = np.full(50, valid)
+        _table(
+            tmp_path / f"positions_triplet_{species}.h5", "positions", columns, json.dumps(CONFIG)
+        )
+    model = RunModel([tmp_path], extent=EXTENT, bins=BINS)
+    model.poll()
+    delta = model.delta_t()
+    assert set(delta) == {"triplet/eplus-p", "triplet/d-p"}
+    period = 1 / (500 * MHz)
+    assert delta["triplet/d-p"]["value"] == pytest.approx(0.3 * period / ns, rel=1e-9)
+    assert math.isnan(delta["triplet/eplus-p"]["value"])
+
+
+def test_hit_and_flag_rates_are_per_second_of_run_time(tmp_path: Path) -> None:
+    """Two hit files spanning 2 ms and 1 ms of run time: 6002 hits over 3 ms; 1000 of them
+    pile-up, 1 saturated."""
+    flags = np.zeros(5001, np.uint32)
+    flags[:1000] = PILEUP
+    flags[-1] = SATURATED | PILEUP
+    _table(
+        tmp_path / "a.hits.h5",
+        "hits",
+        {"time": np.linspace(0.0, 2.0e6, 5001), "flags": flags},
+        None,
+    )
+    times = np.linspace(5.0e6, 6.0e6, 1001)
+    _table(
+        tmp_path / "b.hits.h5", "hits", {"time": times, "flags": np.zeros(1001, np.uint32)}, None
+    )
+    model = RunModel([tmp_path], extent=EXTENT, bins=BINS)
+    model.poll()
+    snapshot = model.snapshot()
+    assert snapshot["hit_rate_per_s"] == pytest.approx(6002 / 3.0e-3, rel=1e-12)
+    rates = snapshot["flag_rates_per_s"]
+    assert rates["pileup"] == pytest.approx(1001 / 3.0e-3, rel=1e-12)
+    assert rates["saturated"] == pytest.approx(1 / 3.0e-3, rel=1e-12)
+    assert rates["no_pulse"] == 0.0
+    assert "pileup 1001 (3.337e+05/s)" in status_html(snapshot)

@@ -10,11 +10,16 @@ files of ``rfpmt process``:
 
 - ``positions_<stage>_<species>.h5`` (table ``/positions``): the reconstructed ``x``, ``y``
   (mm) and ``phase`` (turns) of the valid rows fill the hit map on the scanning circle and
-  the species' phase histogram, and the sums of the phase's unit vector that give the
-  circular mean phase of the species;
+  the species' phase histogram, and the sums of the phase's first two trigonometric moments
+  that give the circular mean phase of the species and its standard error; the valid
+  phases themselves are kept for the run's current estimate (:attr:`RunModel.estimate`);
 - ``hits_<stage>_<species>.h5`` and ``<stem>.hits.h5`` (table ``/hits``, :doc:`hit file
   </formats/hits>`; ``rfpmt process -o FOLDER`` writes the second): the pulses and their
   flag bits fill the hit and flag counts.
+
+A file whose table lacks a column the monitor reads, or whose ``config_json`` is not a JSON
+object, is skipped with a warning (:attr:`RunModel.skipped`) and read again only if it
+changes; a file that does not open yet (incomplete) is tried again at every poll.
 
 A folder that does not exist yet is waited for; while it is missing, the newest temporary of
 a run writing it (``rfpmt run --out FOLDER`` writes ``.FOLDER.<pid>.part``, renamed to
@@ -26,8 +31,8 @@ file is known by its folder source and its name, so that the rename reads nothin
 
 from __future__ import annotations
 
-import glob
 import json
+import logging
 import math
 import os
 import time
@@ -40,14 +45,17 @@ import boost_histogram as bh
 import numpy as np
 from hepunits import MHz, mm, ns, s
 
+from rfpmt.chain.config import RunConfig, StageName, from_dict
 from rfpmt.chain.photons import file_tag
-from rfpmt.core.errors import DataFileError
+from rfpmt.core.errors import ConfigError, DataFileError, RfpmtError
 from rfpmt.core.typing import FloatArray, PathLike
 from rfpmt.dsp.flags import NAMES as FLAG_NAMES
-from rfpmt.io.hdf5 import open_input, read_table, temporaries_of
+from rfpmt.io.hdf5 import live_temporaries_of, open_input, read_table
 from rfpmt.monitor.errors import MonitorError
+from rfpmt.monitor.estimate import current_estimates
 
 __all__ = [
+    "COLUMNS",
     "PHASE_BINS",
     "RunModel",
     "SpeciesPhases",
@@ -61,7 +69,13 @@ __all__ = [
 PHASE_BINS = 100
 """Bins of a phase histogram over one RF turn, [0, 1)."""
 
+COLUMNS = {"positions": ("x", "y", "phase", "valid"), "hits": ("time", "flags")}
+"""The columns the monitor reads, per kind of run file; a file without one is skipped."""
+
 _FLAG_BITS = 32
+_STAGES: tuple[StageName, ...] = ("triplet", "pair")
+
+_log = logging.getLogger(__name__)
 
 
 def phase_histogram() -> bh.Histogram[bh.storage.Int64]:
@@ -78,7 +92,8 @@ def hitmap_histogram(extent: float, bins: int) -> bh.Histogram[bh.storage.Int64]
 
 @dataclass
 class SpeciesPhases:
-    """The phases of one species so far: histogram and sums for the circular mean.
+    """The phases of one species so far: histogram and trigonometric sums for the circular
+    mean and its standard error.
 
     Attributes
     ----------
@@ -88,12 +103,16 @@ class SpeciesPhases:
         Valid rows.
     cos_sum, sin_sum : float
         Sums of cos(2 pi phase) and sin(2 pi phase).
+    cos2_sum, sin2_sum : float
+        Sums of cos(4 pi phase) and sin(4 pi phase) (the second moment, for the error).
     """
 
     histogram: bh.Histogram[bh.storage.Int64] = field(default_factory=phase_histogram)
     count: int = 0
     cos_sum: float = 0.0
     sin_sum: float = 0.0
+    cos2_sum: float = 0.0
+    sin2_sum: float = 0.0
 
     def fill(self, phase: FloatArray) -> None:
         """Add the phases (turns) of one file."""
@@ -102,28 +121,41 @@ class SpeciesPhases:
         self.count += int(phase.size)
         self.cos_sum += float(np.sum(np.cos(angle)))
         self.sin_sum += float(np.sum(np.sin(angle)))
+        self.cos2_sum += float(np.sum(np.cos(2.0 * angle)))
+        self.sin2_sum += float(np.sum(np.sin(2.0 * angle)))
 
     def mean(self) -> tuple[float, float]:
         """Circular mean phase and its standard error, turns (NaN below two rows or for a
-        uniform spread)."""
+        uniform spread).
+
+        The error is the large-sample one of the mean direction for any distribution
+        (Fisher, *Statistical Analysis of Circular Data*, 1993, eq. 4.21):
+        :math:`\\sqrt{(1 - \\bar\\rho_2) / (2 n \\bar R^2)} / 2\\pi`, with :math:`\\bar R` the
+        mean resultant length and :math:`\\bar\\rho_2` the mean of
+        :math:`\\cos 2(\\theta - \\bar\\theta)`. The wrapped-normal spread over
+        :math:`\\sqrt n` (:func:`rfpmt.calib.cycles.circular_spread`) equals it only for
+        wrapped-normal phases: it is 17 % low for a 0.2-turn Gaussian and 42 % high with
+        30 % uniform background.
+        """
         if self.count < 2:
             return math.nan, math.nan
         resultant = math.hypot(self.cos_sum, self.sin_sum) / self.count
         if resultant <= 0.0:
             return math.nan, math.nan
-        mean = math.atan2(self.sin_sum, self.cos_sum) / (2.0 * math.pi) % 1.0
-        spread = math.sqrt(-2.0 * math.log(min(resultant, 1.0)))
-        return mean, spread / (2.0 * math.pi * math.sqrt(self.count))
+        direction = math.atan2(self.sin_sum, self.cos_sum)
+        rho2 = (
+            self.cos2_sum * math.cos(2.0 * direction) + self.sin2_sum * math.sin(2.0 * direction)
+        ) / self.count
+        variance = max(1.0 - rho2, 0.0) / (2.0 * self.count * resultant**2)
+        return direction / (2.0 * math.pi) % 1.0, math.sqrt(variance) / (2.0 * math.pi)
 
 
 def run_temporaries(folder: Path) -> list[Path]:
     """The temporary folders of runs still writing ``folder``, newest first.
 
     They are the ``.<name>.<pid>.part`` folders of :func:`rfpmt.io.hdf5.atomic_folder` beside
-    ``folder`` whose process still runs (:func:`rfpmt.io.hdf5.temporaries_of` names the
-    others, left by a run that was killed); the ``.<name>.<pid>.old.part`` of a run moving
-    a finished folder aside is not one. Newest is by modification time (a folder's changes
-    when a file is added to it).
+    ``folder`` whose process still runs (:func:`rfpmt.io.hdf5.live_temporaries_of`); newest
+    is by modification time (a folder's changes when a file is added to it).
 
     Parameters
     ----------
@@ -135,19 +167,13 @@ def run_temporaries(folder: Path) -> list[Path]:
     list of pathlib.Path
         Existing folders, newest first (none if the parent does not exist).
     """
-    if not folder.parent.is_dir():
-        return []
-    prefix, suffix = f".{folder.name}.", ".part"
-    stale = set(temporaries_of(folder))
     found = []
-    for candidate in folder.parent.glob(f"{glob.escape(prefix)}*{suffix}"):
-        pid = candidate.name[len(prefix) : -len(suffix)]
-        if pid.isdigit() and candidate not in stale:
-            try:
-                if candidate.is_dir():
-                    found.append((candidate.stat().st_mtime_ns, candidate.name, candidate))
-            except OSError:  # renamed or removed since the listing
-                continue
+    for candidate in live_temporaries_of(folder):
+        try:
+            if candidate.is_dir():
+                found.append((candidate.stat().st_mtime_ns, candidate.name, candidate))
+        except OSError:  # renamed or removed since the listing
+            continue
     return [path for _, _, path in sorted(found, reverse=True)]
 
 
@@ -225,6 +251,54 @@ def _tag(path: Path, kind: str) -> tuple[str, str]:
     return stage, species
 
 
+def _species_tag(stage: StageName, name: str) -> str:
+    """The species part of a run file's name for the species ``name`` (``e+`` -> ``eplus``)."""
+    return file_tag(stage, name)[len(stage) + 1 :]
+
+
+def _section(config: dict[str, Any], name: str) -> dict[str, Any]:
+    """A section of a file's configuration, empty if missing or not a mapping."""
+    section = config.get(name)
+    return section if isinstance(section, dict) else {}
+
+
+def _signature(path: Path) -> tuple[int, int] | None:
+    """Modification time (ns) and size of a file, None if it cannot be looked at."""
+    try:
+        status = path.stat()
+    except OSError:
+        return None
+    return status.st_mtime_ns, status.st_size
+
+
+def _columns(path: Path, kind: str, columns: dict[str, Any]) -> None:
+    """Refuse a table without the columns the monitor reads (:data:`COLUMNS`)."""
+    missing = [name for name in COLUMNS[kind] if name not in columns]
+    if missing:
+        msg = (
+            f"{path}: the {kind} table has no column {', '.join(map(repr, missing))} "
+            f"(the monitor reads {', '.join(COLUMNS[kind])})"
+        )
+        raise MonitorError(msg)
+
+
+def _config_json(path: Path, text: Any) -> dict[str, Any] | None:
+    """A positions file's ``config_json`` attribute as a mapping (None if it has none)."""
+    if isinstance(text, bytes):
+        text = text.decode(errors="replace")
+    if text is None or text in ("", "null"):
+        return None
+    try:
+        config = json.loads(text)
+    except (TypeError, ValueError) as error:
+        msg = f"{path}: config_json is not JSON ({error})"
+        raise MonitorError(msg) from None
+    if not isinstance(config, dict):
+        msg = f"{path}: config_json is a JSON {type(config).__name__}, not an object"
+        raise MonitorError(msg)
+    return config
+
+
 class RunModel:
     """What a run's files tell so far, updated file by file.
 
@@ -260,6 +334,18 @@ class RunModel:
     following : dict of pathlib.Path to pathlib.Path or None
         Per folder source, the folder read at the last :meth:`poll`: the source itself, the
         temporary folder of a run writing it, or None while neither exists.
+    skipped : dict of pathlib.Path to str
+        The files refused (a column missing, a ``config_json`` that is not a JSON object) and
+        why; each is warned about once and read again only when it changes.
+    config : RunConfig or None
+        The run configuration, from the first positions file whose ``config_json``
+        :func:`rfpmt.chain.config.from_dict` accepts.
+    estimate : dict
+        The run's current estimate (:func:`rfpmt.monitor.estimate.current_estimates` of
+        :attr:`config` and the valid phases read, per species of the configuration),
+        computed when a :meth:`poll` reads positions files; empty without a configuration.
+    estimate_status : str or None
+        Why there is no estimate (no configuration, or the configuration refused).
     """
 
     def __init__(
@@ -290,7 +376,14 @@ class RunModel:
         self.hits = 0
         self.hit_span = 0.0
         self.read: list[Path] = []
+        self.skipped: dict[Path, str] = {}
+        self.config: RunConfig | None = None
+        self.estimate: dict[str, dict[str, Any]] = {}
+        self.estimate_status: str | None = "no positions file read yet"
+        self._rows: dict[tuple[str, str], list[FloatArray]] = {}
+        self._config_problem: str | None = None
         self._done: set[tuple[Path, str]] = set()
+        self._bad: dict[tuple[Path, str], tuple[tuple[int, int] | None, Path]] = {}
         self._clock = clock
         self._start = clock()
         self._arrivals: list[tuple[float, int]] = []
@@ -337,7 +430,9 @@ class RunModel:
         """Read every run file that appeared since the last call.
 
         A file that cannot be read yet (written in place by another program, not complete)
-        is left for the next call.
+        is left for the next call. A file refused by the monitor (:attr:`skipped`) is warned
+        about once and left until it changes; the other files are read. The estimate is
+        computed again if positions files were read.
 
         Returns
         -------
@@ -346,43 +441,83 @@ class RunModel:
         """
         new = []
         for key, path in self._pending():
+            signature = _signature(path)
+            if key in self._bad and self._bad[key][0] == signature:
+                continue
             try:
                 self._read(path)
             except DataFileError:
                 continue
+            except MonitorError as problem:
+                if key not in self._bad:
+                    _log.warning("skipped: %s", problem)
+                self._bad[key] = (signature, path)
+                self.skipped[path] = str(problem)
+                continue
+            if key in self._bad:
+                self.skipped.pop(self._bad.pop(key)[1], None)
             self._done.add(key)
             self.read.append(path)
             new.append(path)
+        if any(_kind(path) == "positions" for path in new):
+            self._update_estimate()
         return new
 
     def _read(self, path: Path) -> None:
+        """Read one run file, all checked before any of it is added."""
+        kind = _kind(path)
         with open_input(path) as file:
-            if _kind(path) == "positions":
-                columns = read_table(file, "positions")
-                config = json.loads(file.attrs.get("config_json", "null") or "null")
-            else:
-                columns = read_table(file, "hits")
-        if _kind(path) == "positions":
-            self._add_positions(path, columns, config)
+            columns = read_table(file, kind)
+            text = file.attrs.get("config_json") if kind == "positions" else None
+        _columns(path, kind, columns)
+        if kind == "positions":
+            self._add_positions(path, columns, _config_json(path, text))
         else:
             self._add_hits(columns)
 
-    def _add_positions(self, path: Path, columns: dict[str, Any], config: Any) -> None:
+    def _add_positions(
+        self, path: Path, columns: dict[str, Any], config: dict[str, Any] | None
+    ) -> None:
         valid = columns["valid"].astype(bool)
         self.hitmap.fill(columns["x"][valid], columns["y"][valid])
-        species = self.phases.setdefault(_tag(path, "positions"), SpeciesPhases())
-        species.fill(np.asarray(columns["phase"][valid], dtype=np.float64))
-        if not isinstance(config, dict):
+        key = _tag(path, "positions")
+        phase = np.asarray(columns["phase"][valid], dtype=np.float64)
+        self.phases.setdefault(key, SpeciesPhases()).fill(phase)
+        self._rows.setdefault(key, []).append(phase)
+        if config is None:
             return
-        frequency = config.get("setup", {}).get("rf_frequency_MHz")
-        if self.rf_frequency is None and frequency:
+        frequency = _section(config, "setup").get("rf_frequency_MHz")
+        if self.rf_frequency is None and isinstance(frequency, int | float) and frequency > 0:
             self.rf_frequency = float(frequency) * MHz
-        for stage in ("triplet", "pair"):
-            names = config.get(stage, {}).get("species")
-            if names and stage not in self.species_order:
-                self.species_order[stage] = [
-                    file_tag(stage, name)[len(stage) + 1 :] for name in names
-                ]
+        for stage in _STAGES:
+            names = _section(config, stage).get("species")
+            if isinstance(names, list) and names and stage not in self.species_order:
+                self.species_order[stage] = [_species_tag(stage, str(name)) for name in names]
+        if self.config is None:
+            try:
+                self.config = from_dict(config)
+            # from_dict raises AttributeError/TypeError for a section that is not a mapping
+            except (ConfigError, AttributeError, TypeError) as error:
+                self._config_problem = f"the configuration of {path.name}: {error}"
+
+    def _update_estimate(self) -> None:
+        """:attr:`estimate` from every valid phase read, per species of :attr:`config`."""
+        if self.config is None:
+            problem = self._config_problem or "no run configuration (config_json) read"
+            self.estimate_status = f"no estimate: {problem}"
+            return
+        phases: dict[str, dict[str, FloatArray]] = {}
+        for stage in _STAGES:
+            for name in self.config.stage(stage).species:
+                rows = self._rows.get((stage, _species_tag(stage, name)))
+                if rows:
+                    phases.setdefault(stage, {})[name] = np.concatenate(rows)
+        try:
+            self.estimate = current_estimates(self.config, phases)
+        except RfpmtError as error:  # a solver's refusal beyond the cycle scan's
+            self.estimate, self.estimate_status = {}, f"no estimate: {error}"
+        else:
+            self.estimate_status = None
 
     def _add_hits(self, columns: dict[str, Any]) -> None:
         flags = np.asarray(columns["flags"], dtype=np.uint32)
@@ -398,8 +533,9 @@ class RunModel:
         """Time difference modulo one RF period of every species to its stage's first, from
         the circular mean phases.
 
-        The stage's first species is the first of the run configuration's (``config_json``
-        of the positions files) that has rows, else the first in name order.
+        The stage's first species (the reference) is the first of the run configuration's
+        order (``config_json`` of the positions files, then the others in name order) that
+        has a mean phase (two valid rows or more); if none has, the first in that order.
 
         Returns
         -------
@@ -415,11 +551,15 @@ class RunModel:
             order = self.species_order.get(stage, [])
             names = [name for name in order if name in seen]
             names += [name for name in seen if name not in names]
-            ref_mean, ref_error = self.phases[(stage, names[0])].mean()
-            for name in names[1:]:
-                mean, error = self.phases[(stage, name)].mean()
+            means = {name: self.phases[(stage, name)].mean() for name in names}
+            reference = next((n for n in names if not math.isnan(means[n][0])), names[0])
+            ref_mean, ref_error = means[reference]
+            for name in names:
+                if name == reference:
+                    continue
+                mean, error = means[name]
                 turns = (mean - ref_mean + 0.5) % 1.0 - 0.5
-                result[f"{stage}/{name}-{names[0]}"] = {
+                result[f"{stage}/{name}-{reference}"] = {
                     "value": turns * period / ns,
                     "error": math.hypot(error, ref_error) * period / ns,
                 }
@@ -434,14 +574,19 @@ class RunModel:
             ``files`` (names read), ``hitmap`` (``edges_mm``, ``counts`` rows over y),
             ``phases`` (``edges``, turns, and under ``species`` per ``"<stage>/<species>"``
             the counts),
-            ``delta_t_ns`` (:meth:`delta_t`), ``hits``, ``flags`` (per flag name the flagged
-            hits), ``hit_rate_per_s`` (hits per second of run time in the hit files),
-            ``arrivals`` (wall-clock s since start, hits of the file), ``rf_frequency_MHz``
-            and ``following`` (per folder source, the folder read, or None while waiting:
-            the attribute ``following`` as text).
+            ``delta_t_ns`` (:meth:`delta_t`), ``estimate`` and ``estimate_status`` (the
+            attributes), ``hits``, ``flags`` (per flag name the flagged hits),
+            ``hit_rate_per_s`` (hits per second of run time: over the sum of the hit files'
+            spans of ``time``), ``flag_rates_per_s`` (per flag name, the same for the
+            flagged hits), ``arrivals`` (wall-clock s since start, hits of the file),
+            ``rf_frequency_MHz``, ``following`` (per folder source, the folder read, or
+            None while waiting: the attribute ``following`` as text) and ``skipped`` (file
+            name -> why it is skipped).
         """
         edges = self.hitmap.axes[0].edges
         flag_counts = self.flags.values()
+        flags = {name: int(flag_counts[bit.bit_length() - 1]) for name, bit in FLAG_NAMES.items()}
+        span = self.hit_span / s
         return {
             "files": [path.name for path in self.read],
             "hitmap": {"edges_mm": edges.tolist(), "counts": self.hitmap.values().T.tolist()},
@@ -453,15 +598,19 @@ class RunModel:
                 },
             },
             "delta_t_ns": self.delta_t(),
+            "estimate": self.estimate,
+            "estimate_status": self.estimate_status,
             "hits": self.hits,
-            "flags": {
-                name: int(flag_counts[bit.bit_length() - 1]) for name, bit in FLAG_NAMES.items()
+            "flags": flags,
+            "hit_rate_per_s": self.hits / span if span > 0 else 0.0,
+            "flag_rates_per_s": {
+                name: count / span if span > 0 else 0.0 for name, count in flags.items()
             },
-            "hit_rate_per_s": self.hits / (self.hit_span / s) if self.hit_span > 0 else 0.0,
             "arrivals": self._arrivals,
             "rf_frequency_MHz": self.rf_frequency / MHz if self.rf_frequency else None,
             "following": {
                 str(source): None if folder is None else str(folder)
                 for source, folder in self.following.items()
             },
+            "skipped": {path.name: reason for path, reason in self.skipped.items()},
         }

@@ -20,7 +20,7 @@ from rfpmt.dsp.flags import NAMES as FLAG_NAMES
 from rfpmt.monitor.crate import CrateReader, crate_html
 from rfpmt.monitor.model import RunModel, following_text
 
-__all__ = ["RunView", "add_run_view"]
+__all__ = ["RunView", "add_run_view", "estimate_html", "status_html"]
 
 
 class RunView:
@@ -37,7 +37,7 @@ class RunView:
     def __init__(self, model: RunModel, crate: CrateReader | None = None) -> None:
         self.model = model
         self.crate = crate
-        self.shown: tuple[int, dict[str, str | None]] = (-1, {})
+        self.shown: tuple[int, dict[str, str | None], int] = (-1, {}, 0)
         self._colors = itertools.cycle(Category10_10)
         edges = np.asarray(model.hitmap.axes[0].edges)
         low, width = float(edges[0]), float(edges[-1] - edges[0])
@@ -113,7 +113,7 @@ class RunView:
         snapshot = self.model.snapshot()
         if self.crate is not None:
             self.crate_text.text = crate_html(self.crate)
-        shown = (len(snapshot["files"]), snapshot["following"])
+        shown = (len(snapshot["files"]), snapshot["following"], len(snapshot["skipped"]))
         if shown == self.shown:
             return
         self.shown = shown
@@ -141,9 +141,36 @@ class RunView:
         self.status.text = status_html(snapshot)
 
 
+def estimate_html(snapshot: dict[str, Any]) -> list[str]:
+    """The page's lines of the current estimate: per stage the time differences (ps) with
+    their RF cycles and the triplet's path or the pair's momentum, or why there is none."""
+    if snapshot["estimate_status"]:
+        return [html.escape(snapshot["estimate_status"])]
+    lines = []
+    for stage, estimate in snapshot["estimate"].items():
+        if "status" in estimate:
+            lines.append(f"{stage} estimate: {html.escape(estimate['status'])}")
+            continue
+        parts = [
+            f"&Delta;T {html.escape(name)} = {dt['value_ps']:.2f} &plusmn; {dt['error_ps']:.2f} ps"
+            for name, dt in estimate["dt"].items()
+        ]
+        parts.append("RF cycles " + ", ".join(map(str, estimate["cycles"])))
+        if stage == "triplet":
+            parts.append(
+                f"L = {estimate['length_mm']:.2f} &plusmn; {estimate['length_error_mm']:.2f} mm"
+            )
+        else:
+            parts.append(
+                f"p = {estimate['p_MeV']:.4f} &plusmn; {estimate['p_error_MeV']:.4f} MeV/c"
+            )
+        lines.append(f"<b>{stage} estimate</b>: " + "; ".join(parts))
+    return lines
+
+
 def status_html(snapshot: dict[str, Any]) -> str:
-    """The page's text: the folders followed, files read, hits and rate, and the time
-    differences."""
+    """The page's text: the folders followed, files read and skipped, hits, flags and their
+    rates, the current estimate and the phase differences modulo the RF period."""
     lines = [
         html.escape(following_text(Path(source), None if folder is None else Path(folder)))
         for source, folder in snapshot["following"].items()
@@ -152,11 +179,24 @@ def status_html(snapshot: dict[str, Any]) -> str:
         f"<b>files read: {len(snapshot['files'])}</b>",
         f"hits: {snapshot['hits']} ({snapshot['hit_rate_per_s']:.4g} per s of run time)",
     ]
+    rates = snapshot["flag_rates_per_s"]
+    flagged = [
+        f"{html.escape(name)} {count} ({rates[name]:.4g}/s)"
+        for name, count in snapshot["flags"].items()
+        if count
+    ]
+    if flagged:
+        lines.append("flagged: " + ", ".join(flagged))
+    lines += [
+        f"<b>skipped {html.escape(name)}</b>: {html.escape(reason)}"
+        for name, reason in snapshot["skipped"].items()
+    ]
     frequency = snapshot["rf_frequency_MHz"]
     lines.append(f"RF: {frequency:.6g} MHz" if frequency else "RF: unknown yet")
+    lines += estimate_html(snapshot)
     for name, delta in snapshot["delta_t_ns"].items():
         lines.append(
-            f"&Delta;T {html.escape(name)} (mod RF period): "
+            f"&Delta;T {html.escape(name)} (phase difference mod RF period): "
             f"{delta['value']:.4f} &plusmn; {delta['error']:.4f} ns"
         )
     return "<br>".join(lines)
