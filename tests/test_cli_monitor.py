@@ -8,7 +8,9 @@ import http.client
 import json
 import logging
 import os
+import socket
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -157,3 +159,36 @@ def test_command_names_the_missing_extra(
     assert "no_such_module_rfpmt" in err
     assert "pip install 'rfpmt[monitor]'" in err
     assert "bokeh" not in err.split("needs", 1)[1].split("of the optional")[0]
+
+
+def test_with_crate_and_no_broker_the_monitor_serves_and_shows_why(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--crate with no broker at the port: the page is served all the same, the crate's
+    line says why there is no reading while the reader tries again every --interval, on
+    SDO channel 16 by default (0 is rfpmt sc's and the EPICS bridge's)."""
+    from rfpmt.monitor.crate import CrateReader, crate_html
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    seen: list[str] = []
+
+    def serve(model: RunModel, *args: object, crate: CrateReader, **kwargs: object) -> None:
+        del model, args, kwargs
+        assert crate.connect.args[0].sdo_channel == 16  # type: ignore[attr-defined]
+        deadline = time.monotonic() + 10
+        while crate.attempts < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        seen.append(crate_html(crate))
+
+    monkeypatch.setattr("rfpmt.monitor.server.serve", serve)
+    arguments = ["monitor", str(tmp_path), "--crate", "--crate-port", str(port)]
+    arguments += ["--crate-timeout", "200 ms", "--interval", "50 ms"]
+    assert main(arguments) == 0
+    assert len(seen) == 1
+    assert seen[0].startswith(f"crate: not connected (no socketcand broker at 127.0.0.1:{port}")
+    assert "trying again every 0.05 s" in seen[0]
+    status = main([*arguments, "--crate-sdo-channel", "17"], check_only=True)
+    assert status != 0
+    assert "--crate-sdo-channel=17 is not an SDO channel; use 0 to 16" in capsys.readouterr().err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import importlib.util
 import ipaddress
 import json
@@ -15,7 +16,7 @@ from typing import TYPE_CHECKING
 from hepunits import ms, s
 
 from rfpmt.commands._common import quantity
-from rfpmt.commands._sc_options import INTERFACES, POSITIVE_TIME
+from rfpmt.commands._sc_options import INTERFACES, POSITIVE_TIME, connect
 from rfpmt.core.validation import integer
 
 if TYPE_CHECKING:
@@ -28,6 +29,11 @@ _INTERVAL = quantity("time", 50 * ms, 1000 * s, unit="s")
 
 EXTRA = ("boost_histogram", "bokeh")
 """The modules of the optional extra ``monitor``."""
+
+CRATE_SDO_CHANNEL = 16
+"""The monitor's SDO channel by default: the last additional one, so that it shares the bus
+with ``rfpmt sc set``/``ramp`` and the EPICS bridge (channel 0 by default) without their
+requests and answers crossing."""
 
 
 def _host(text: str) -> str:
@@ -108,6 +114,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--crate-port", type=integer(0, 65535), default=29536, help="socketcand broker TCP port"
     )
     crate.add_argument(
+        "--crate-sdo-channel",
+        type=integer(0, None),
+        default=CRATE_SDO_CHANNEL,
+        help="SDO server channel of the nodes to read on: 0 = the default channel, 1-16 = the "
+        "additional channels 0x1201 ff.; programs on one bus at the same time need one each "
+        f"(default {CRATE_SDO_CHANNEL}, the last: rfpmt sc and the EPICS bridge use 0)",
+    )
+    crate.add_argument(
         "--crate-timeout",
         type=POSITIVE_TIME,
         default="500 ms",
@@ -135,6 +149,16 @@ def check(args: argparse.Namespace) -> None:
 
     folder_sources(args.sources)
     check_address(args.host, args.port, allow_remote=args.allow_remote)
+    if args.crate:  # the reader connects later, in its thread: refuse a bad channel now
+        from rfpmt.monitor.errors import MonitorError  # lazy: start-up time
+        from rfpmt.slow_control.object_dictionary import SDO_CHANNELS  # lazy: start-up time
+
+        if args.crate_sdo_channel > SDO_CHANNELS:
+            msg = (
+                f"--crate-sdo-channel={args.crate_sdo_channel} is not an SDO channel; "
+                f"use 0 to {SDO_CHANNELS}"
+            )
+            raise MonitorError(msg)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -164,25 +188,30 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-@contextlib.contextmanager
-def _crate(args: argparse.Namespace) -> Iterator[CrateReader]:
-    """A reader of the crate, connected without NMT start, read every ``--interval``."""
-    from rfpmt.monitor.crate import CrateReader  # lazy: start-up time
-    from rfpmt.slow_control.master import SlowControl  # lazy: start-up time
-
-    heartbeat_timeout = max(args.crate_timeout, 500 * ms)
-    with SlowControl.connect(
-        args.crate_interface,
-        args.crate_channel,
+def crate_master(args: argparse.Namespace) -> argparse.Namespace:
+    """The ``--crate-*`` options as those of a master of ``rfpmt sc`` (for
+    :func:`rfpmt.commands._sc_options.connect`), with ``--no-start``: the monitor only
+    reads."""
+    return argparse.Namespace(
+        interface=args.crate_interface,
+        channel=args.crate_channel,
         host=args.crate_host,
         port=args.crate_port,
         timeout=args.crate_timeout,
-        heartbeat_timeout=heartbeat_timeout,
-    ) as client:
-        client.wait_for_nodes(timeout=heartbeat_timeout)
-        reader = CrateReader(client, args.interval)
-        reader.start()
-        try:
-            yield reader
-        finally:
-            reader.stop()
+        sdo_channel=args.crate_sdo_channel,
+        no_start=True,
+    )
+
+
+@contextlib.contextmanager
+def _crate(args: argparse.Namespace) -> Iterator[CrateReader]:
+    """A reader of the crate, read every ``--interval``; it connects (without NMT start) in
+    its thread, and again every ``--interval`` while the crate cannot be reached."""
+    from rfpmt.monitor.crate import CrateReader  # lazy: start-up time
+
+    reader = CrateReader(functools.partial(connect, crate_master(args)), args.interval)
+    reader.start()
+    try:
+        yield reader
+    finally:
+        reader.stop()

@@ -2,13 +2,16 @@
 
 The reader only reads (SDO uploads of the master's
 :meth:`~rfpmt.slow_control.master.SlowControl.snapshot`): no NMT start, no set value, so the
-nodes stay in whatever state the operators left them.
+nodes stay in whatever state the operators left them. It connects in its own thread, and
+again every interval while the crate cannot be reached: the page is served meanwhile and
+shows why there is no reading.
 """
 
 from __future__ import annotations
 
 import html
 import threading
+from collections.abc import Callable
 from typing import Any
 
 from hepunits import MHz, microampere, s, volt
@@ -50,53 +53,84 @@ def readback(snapshot: dict[str, Any], lost: set[str]) -> dict[str, Any]:
 
 
 class CrateReader:
-    """Read a crate every ``interval`` in a daemon thread; keep the latest readback.
+    """Connect to a crate and read it every ``interval`` in a daemon thread; keep the latest
+    readback.
 
     Parameters
     ----------
-    client : SlowControl
-        A connected master (not started: the reader sends no NMT command).
+    connect : callable
+        Returns a connected master whose nodes have been heard (not started: the reader
+        sends no NMT command), or raises :class:`~rfpmt.slow_control.errors.SlowControlError`
+        or :class:`OSError` (no broker, no heartbeat); called in the reader's thread, again
+        every ``interval`` until it succeeds, and again after a reading lost the connection
+        (:class:`ConnectionError`).
     interval : float
-        Time between two readings (time, > 0).
+        Time between two readings or connection attempts (time, > 0).
 
     Attributes
     ----------
+    client : SlowControl or None
+        The master, None while not connected. The reader closes it when it stops.
     latest : dict or None
         The last :func:`readback`, ``None`` before the first.
     error : str or None
-        Why the last reading failed (``None`` if it did not).
+        Why the last connection attempt or reading failed (``None`` if it did not).
+    attempts : int
+        Connection attempts so far.
     """
 
-    def __init__(self, client: SlowControl, interval: float) -> None:
-        self.client = client
+    def __init__(self, connect: Callable[[], SlowControl], interval: float) -> None:
+        self.connect = connect
         self.interval = interval
+        self.client: SlowControl | None = None
         self.latest: dict[str, Any] | None = None
         self.error: str | None = None
+        self.attempts = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="crate-reader", daemon=True)
 
     def start(self) -> None:
-        """Start reading."""
+        """Start connecting and reading."""
         self._thread.start()
 
     def stop(self) -> None:
-        """Stop reading (the client stays open)."""
+        """Stop reading and close the client (waits for the reader's thread, at most twice
+        the interval or 2 s; a connection attempt under way is bounded by its timeout)."""
         self._stop.set()
         self._thread.join(timeout=max(2 * self.interval / s, 2.0))
 
     def read_once(self) -> None:
-        """One reading: update ``latest`` or ``error``."""
+        """One connection attempt if not connected, then one reading: update ``latest`` or
+        ``error``."""
+        if self.client is None:
+            self.attempts += 1
+            try:
+                self.client = self.connect()
+            except (SlowControlError, OSError) as problem:
+                self.error = (
+                    f"not connected ({problem}); trying again every {self.interval / s:g} s"
+                )
+                return
         try:
             self.latest = readback(self.client.snapshot(), self.client.lost_nodes())
             self.error = None
         except (SlowControlError, OSError) as problem:
             self.error = str(problem)
+            if isinstance(problem, ConnectionError):  # reconnect at the next reading
+                self._close()
+
+    def _close(self) -> None:
+        client, self.client = self.client, None
+        if client is not None:
+            client.close()
 
     def _loop(self) -> None:
-        while True:
-            self.read_once()
-            if self._stop.wait(self.interval / s):
-                return
+        try:
+            while not self._stop.is_set():
+                self.read_once()
+                self._stop.wait(self.interval / s)
+        finally:
+            self._close()
 
 
 def crate_html(reader: CrateReader) -> str:
