@@ -32,6 +32,7 @@ from rfpmt.commands.run import (
     add_chain_arguments,
     check_out,
     default_out,
+    monitor_command,
     print_chain,
     run_chain,
 )
@@ -197,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print_chain(summary)
     print(f"summary, HDF5 files and figures written to {out}")
-    print(f"follow a run in the browser: rfpmt monitor {out} (page at http://127.0.0.1:8080/)")
+    print(f"follow a run in the browser: {monitor_command(out)} (page at http://127.0.0.1:8080/)")
     return 0
 
 
