@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
+import gc
+import socket
+import threading
 import time
+import warnings
 from collections.abc import Iterator
 from dataclasses import replace
 from typing import Any
@@ -10,25 +15,28 @@ from typing import Any
 import pytest
 from hepunits import kelvin, microampere, ms, ohm, s, volt
 
+from rfpmt.slow_control import open_bus
 from rfpmt.slow_control.devices import CELSIUS_ZERO
 from rfpmt.slow_control.epics_pvs import SEVERITIES, Alarm, Pv, alarm_of, pv_table
 from rfpmt.slow_control.limits import GAP_TOLERANCE, SafetyLimits
+from rfpmt.slow_control.master import SlowControl
 from rfpmt.slow_control.nodes import SimulatedCrate
 
 caproto_client = pytest.importorskip("caproto.sync.client", reason="caproto is in the test group")
-from caproto import AlarmStatus, ErrorResponseReceived
+from caproto import AccessRights, AlarmStatus, ErrorResponseReceived
 from caproto.threading import client as threading_client
 from epics_bridge import (
     PERIOD,
     PREFIX,
     THRESHOLDS,
+    ca_environment,
     serve_bridge,
     tap_uploads,
     wait_cycles,
     wait_for,
 )
 
-from rfpmt.slow_control.epics_server import EpicsBridge, read_device
+from rfpmt.slow_control.epics_server import ChannelAccessServerError, EpicsBridge, read_device
 
 pytestmark = pytest.mark.usefixtures("quiet_canopen")
 
@@ -56,8 +64,9 @@ def test_every_pv_reads_with_its_units_and_limits(bridge: EpicsBridge) -> None:
     for pv in bridge.pvs:
         response = read(pv.name, "control")
         if pv.device in readings:
-            value = pv.get(readings[pv.device])
-            assert response.metadata.severity == SEVERITIES[alarm_of(pv, value)[1]], pv.name
+            reading = readings[pv.device]
+            value = pv.get(reading)
+            assert response.metadata.severity == SEVERITIES[alarm_of(pv, value, reading)[1]]
         if response.metadata.severity:
             alarmed.add(pv.name)
         if pv.device in readings and pv.record in ("ai", "ao", "longin", "longout"):
@@ -66,7 +75,9 @@ def test_every_pv_reads_with_its_units_and_limits(bridge: EpicsBridge) -> None:
         elif pv.states:
             assert list(response.metadata.enum_strings) == [n.encode() for n, _ in pv.states]
     assert read("Heartbeat").data[0] >= 1
-    assert alarmed == {"RF:Lock"}  # at rest only the PLL of the RF driver, off, is unlocked
+    # at rest nothing alarms: the PLL of the RF driver is unlocked, but its output is off
+    assert alarmed == set()
+    assert read("RF:Lock").data[0] == 0
     vset = read("HV:MCPIn:VSet", "control").metadata
     assert vset.units == b"V"
     assert (vset.lower_ctrl_limit, vset.upper_ctrl_limit) == (0.0, 1500.0)  # safety limit
@@ -292,3 +303,191 @@ def test_low_and_lolo_reach_the_client(
     assert settle() == (pytest.approx(30.0), AlarmStatus.LOW, 1)
     hv.set_voltage("MCP-out", 100 * volt)
     assert settle() == (pytest.approx(100.0), AlarmStatus.NO_ALARM, 0)
+
+
+def test_only_output_pvs_are_writable(bridge: EpicsBridge, crate: SimulatedCrate) -> None:
+    context = threading_client.Context()
+    try:
+        pvs = context.get_pvs(*(PREFIX + pv.name for pv in bridge.pvs), timeout=5.0)
+        for pv in pvs:
+            pv.wait_for_connection(timeout=5.0)
+        rights = {pv.name.removeprefix(PREFIX): pv.access_rights for pv in pvs}
+    finally:
+        context.disconnect()
+    read_write = AccessRights.READ | AccessRights.WRITE
+    assert rights == {p.name: read_write if p.writable else AccessRights.READ for p in bridge.pvs}
+    assert sum(p.writable for p in bridge.pvs) == 4 * 3 + 4  # VSet, RampRate, On; RF: 4 outputs
+    # caproto's client puts whatever the access rights say: the server refuses it
+    for name, value in (
+        ("ENV:Interlock", "Open"),
+        ("HV:PC:VMon", 1234.0),
+        ("HV:Gap:Trip", "Tripped"),
+        ("RF:Conn", "Lost"),
+    ):
+        before = read(name).data[0]
+        with pytest.raises(ErrorResponseReceived, match="cannot write"):
+            write(name, value)
+        wait_cycles(bridge)
+        assert read(name).data[0] == before, name
+    assert crate.env.read(0x2021, 0) == 1  # the chain: closed, as the PV says
+    assert read("HV:PC:VMon").data[0] == 0.0
+
+
+def test_a_state_put_takes_a_name_or_an_index(bridge: EpicsBridge, crate: SimulatedCrate) -> None:
+    write("HV:Gap:On", "1")  # caput of an index as a string
+    assert crate.hv.read(0x2000, 4) == 1
+    write("HV:Gap:On", "Off")
+    assert crate.hv.read(0x2000, 4) == 0
+    with pytest.raises(ErrorResponseReceived):
+        write("HV:Gap:On", "2")
+    assert bridge.last_error == (
+        "HV:Gap:On = 2 refused: HV:Gap:On: '2' is not a state; use one of Off, On or its "
+        "index 0 to 1"
+    )
+
+
+def test_a_set_point_at_its_limit_and_rf_off_raise_no_alarm(
+    bridge: EpicsBridge, crate: SimulatedCrate
+) -> None:
+    limits = SafetyLimits()
+    table = {pv.name: pv for pv in pv_table(limits, THRESHOLDS)}
+    vmax = limits.max_voltage["photocathode"] / volt  # 3000 V
+    slack = GAP_TOLERANCE / volt
+    vmon = table["HV:PC:VMon"]
+    assert alarm_of(vmon, vmax) == ("NO_ALARM", "NO_ALARM")
+    assert alarm_of(vmon, vmax + 2 * slack) == ("HIHI", "MAJOR")  # beyond the limit
+    lock = table["RF:Lock"]
+    assert alarm_of(lock, 0, {"on": False}) == ("NO_ALARM", "NO_ALARM")
+    assert alarm_of(lock, 0, {"on": True}) == ("STATE", "MAJOR")
+    assert alarm_of(lock, 1, {"on": True}) == ("NO_ALARM", "NO_ALARM")
+    # served: the photocathode ramped to its safety limit sits there without an alarm
+    write("HV:PC:RampRate", 100.0)
+    write("HV:PC:VSet", vmax)
+    write("HV:PC:On", 1)
+    crate.advance(31 * s)
+    wait_cycles(bridge)
+    response = read("HV:PC:VMon")
+    assert response.data[0] == pytest.approx(vmax)
+    assert (AlarmStatus(response.metadata.status), response.metadata.severity) == (
+        AlarmStatus.NO_ALARM,
+        0,
+    )
+
+
+def test_the_alarm_limits_follow_the_device_thresholds(
+    bridge: EpicsBridge, crate: SimulatedCrate
+) -> None:
+    threshold = THRESHOLDS["temperature"] - 10.0  # 35 degC
+    bridge.master.env.set_temperature_threshold(threshold * kelvin + CELSIUS_ZERO)
+    crate.env.set_temperature_target(
+        "rack", (threshold - 2.0) * kelvin + CELSIUS_ZERO, crate.clock.now()
+    )
+    crate.advance(3600 * s)
+    wait_cycles(bridge)
+    limits = read("ENV:TRack", "control").metadata
+    assert (limits.upper_alarm_limit, limits.upper_warning_limit) == (threshold, threshold - 5.0)
+    rack = read("ENV:TRack")
+    assert rack.data[0] == pytest.approx(threshold - 2.0, abs=0.01)
+    assert (AlarmStatus(rack.metadata.status), rack.metadata.severity) == (AlarmStatus.HIGH, 1)
+
+
+def test_an_sdo_clash_invalidates_and_the_bridge_keeps_serving(
+    bridge: EpicsBridge, channel: str
+) -> None:
+    stop = threading.Event()
+    failures: list[BaseException] = []
+
+    def hammer(master: SlowControl) -> None:  # a second client on the bridge's SDO channel
+        while not stop.is_set():
+            try:
+                master.snapshot()
+            except Exception as error:  # noqa: BLE001  # the clash is the point
+                failures.append(error)
+
+    invalid: set[str] = set()
+    with SlowControl(open_bus("virtual", channel), heartbeat_timeout=200 * ms) as second:
+        second.wait_for_nodes()
+        thread = threading.Thread(target=hammer, args=(second,), daemon=True)
+        thread.start()
+        try:
+            deadline = time.monotonic() + 5.0
+            while not invalid and time.monotonic() < deadline:
+                for name in ("HV:PC:VMon", "RF:Freq", "ENV:TRack"):
+                    if read(name).metadata.severity == SEVERITIES["INVALID"]:
+                        invalid.add(name)
+        finally:
+            stop.set()
+            thread.join(5.0)
+    assert invalid, "no reading of the bridge clashed"
+    assert failures  # the second client saw the clash too
+    assert "reading failed" in bridge.last_error
+    wait_for(lambda: not bridge.unread)
+    wait_cycles(bridge, 3)  # the serve task still polls (serve_bridge checks it is running)
+    for name in ("HV:PC:VMon", "RF:Freq", "ENV:TRack", "HV:Conn", "RF:Conn", "ENV:Conn"):
+        assert read(name).metadata.severity == 0, name
+
+
+@pytest.fixture
+def bridge_without_start(
+    crate: SimulatedCrate, channel: str, monkeypatch: pytest.MonkeyPatch
+) -> Iterator[EpicsBridge]:
+    """The bridge of ``rfpmt sc ioc --no-start``."""
+    del crate
+    with serve_bridge(channel, monkeypatch.setenv, restart=False) as served:
+        yield served.bridge
+
+
+def test_no_start_leaves_a_recovered_node_pre_operational(
+    bridge_without_start: EpicsBridge, crate: SimulatedCrate
+) -> None:
+    node = crate.nodes["rf"]
+    network = node.network
+    crate.disconnect("rf")
+    wait_for(lambda: read("RF:Conn").data[0] == 0)
+    node.associate_network(network)
+    node.boot(20 * ms)  # power cycled: PRE-OPERATIONAL
+    wait_for(lambda: read("RF:Conn").data[0] == 1)
+    wait_cycles(bridge_without_start, 4)
+    assert node.nmt.state == "PRE-OPERATIONAL"  # no NMT start sent
+    nmt = read("RF:NMT", "control")
+    assert nmt.metadata.enum_strings[nmt.data[0]] == b"PRE-OPERATIONAL"
+    assert nmt.metadata.severity == SEVERITIES["MINOR"]
+    with pytest.raises(ErrorResponseReceived, match="0x08000022"):
+        write("RF:Phase", 10.0)  # the node refuses set values before NMT start
+
+
+def test_a_rebooted_node_is_seen_and_started(
+    bridge: EpicsBridge, crate: SimulatedCrate, caplog: pytest.LogCaptureFixture
+) -> None:
+    node = crate.nodes["env"]
+    nmt = read("ENV:NMT", "control")
+    assert (nmt.metadata.enum_strings[nmt.data[0]], nmt.metadata.severity) == (b"OPERATIONAL", 0)
+    node.boot(20 * ms)  # a reboot shorter than the heartbeat timeout: never lost
+    wait_for(lambda: "env: node is PRE-OPERATIONAL (rebooted?); NMT start" in caplog.text)
+    wait_for(lambda: node.nmt.state == "OPERATIONAL")
+    assert "env" not in bridge.lost
+    wait_cycles(bridge)
+    assert read("ENV:NMT").data[0] == 2  # OPERATIONAL
+
+
+def test_a_server_that_cannot_bind_ends_serve(
+    crate: SimulatedCrate, channel: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    del crate
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("127.0.0.1", 0))  # without SO_REUSEADDR: caproto's UDP bind fails
+        port = holder.getsockname()[1]
+        for name, value in ca_environment(port).items():
+            monkeypatch.setenv(name, value)
+        with SlowControl(open_bus("virtual", channel), heartbeat_timeout=200 * ms) as master:
+            master.wait_for_nodes()
+            bridge = EpicsBridge(master, pv_table(master.limits, THRESHOLDS), PREFIX, PERIOD)
+            told: list[str] = []
+            serving = bridge.serve(["127.0.0.1"], lambda: told.append("ready"))
+            with pytest.raises(ChannelAccessServerError, match=rf"127\.0\.0\.1 port {port}: "):
+                asyncio.run(asyncio.wait_for(serving, 5.0))
+    with warnings.catch_warnings():  # the socket whose bind failed, held by the traceback
+        warnings.simplefilter("ignore", ResourceWarning)
+        gc.collect()
+    assert told == []
+    assert bridge.cycles == 0  # nothing polled for a server that never listened

@@ -64,11 +64,14 @@ class NodeClient:
         self.node.sdo.RESPONSE_TIMEOUT = timeout / s
         self.lock = threading.RLock()
         self.last_heartbeat: float | None = None
+        #: NMT state the node's last heartbeat carried (CiA 301: 0 boot-up, 4 STOPPED,
+        #: 5 OPERATIONAL, 127 PRE-OPERATIONAL; None before the first)
+        self.heartbeat_state: int | None = None
         self.lost = False
         self.node.nmt.add_heartbeat_callback(self._on_heartbeat)
 
     def _on_heartbeat(self, state: int) -> None:
-        del state
+        self.heartbeat_state = state
         self.last_heartbeat = time.monotonic()
         self.lost = False
 

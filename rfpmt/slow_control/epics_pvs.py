@@ -28,6 +28,7 @@ from rfpmt.slow_control.status import INTERLOCK_INPUTS
 
 __all__ = [
     "HV_TAGS",
+    "NMT_STATES",
     "SEVERITIES",
     "Alarm",
     "Pv",
@@ -62,6 +63,17 @@ HV_STATES: Final[tuple[tuple[str, str], ...]] = (
     ("Interlock", "MAJOR"),
     ("Trip", "MAJOR"),
 )
+#: the states of ``...:NMT`` (mbbi): the NMT state of the node's last heartbeat; a node not
+#: OPERATIONAL refuses every set value (SDO abort 0x08000022), hence MINOR
+NMT_STATES: Final[tuple[tuple[str, str], ...]] = (
+    ("INITIALISING", "MINOR"),
+    ("STOPPED", "MINOR"),
+    ("OPERATIONAL", "NO_ALARM"),
+    ("PRE-OPERATIONAL", "MINOR"),
+    ("UNKNOWN", "MAJOR"),
+)
+#: CiA 301 heartbeat state codes -> index in :data:`NMT_STATES` (any other: UNKNOWN)
+_NMT_CODES: Final[dict[int, int]] = {0: 0, 4: 1, 5: 2, 127: 3}
 _HV_STATE_FLAGS: Final[dict[str, str]] = {
     "Ramping": "ramping",
     "Held": "held",
@@ -114,6 +126,13 @@ class Pv:
         Alarm limits.
     states : tuple of (str, str)
         For bi/mbbi/bo/mbbo: the state strings and each state's severity.
+    armed : callable, optional
+        Device reading -> bool: the states' severities apply only while it is true (RF:Lock
+        alarms only while the RF output is on); otherwise the PV is NO_ALARM.
+    alarm_from : callable, optional
+        Device reading -> :class:`Alarm`: limits the device holds (the environment's
+        interlock thresholds), taken afresh from each reading; ``alarm`` is then their value
+        when the table was made (what ``--list`` shows).
     """
 
     name: str
@@ -129,6 +148,14 @@ class Pv:
     drive: tuple[float, float] | None = None
     alarm: Alarm = Alarm()
     states: tuple[tuple[str, str], ...] = ()
+    armed: Callable[[Any], bool] | None = None
+    alarm_from: Callable[[Any], Alarm] | None = None
+
+    def alarm_at(self, reading: Any) -> Alarm:
+        """The alarm limits that hold for ``reading`` (None: the table's)."""
+        if self.alarm_from is None or reading is None:
+            return self.alarm
+        return self.alarm_from(reading)
 
     @property
     def writable(self) -> bool:
@@ -136,9 +163,12 @@ class Pv:
         return self.put is not None
 
 
-def alarm_of(pv: Pv, value: Any) -> tuple[str, str]:
+def alarm_of(pv: Pv, value: Any, reading: Any = None) -> tuple[str, str]:
     """The alarm status and severity of ``value``: names of ``epicsAlarmCondition`` and
     ``epicsAlarmSeverity`` (``"HIHI"``, ``"MAJOR"``; ``"STATE"`` for a state of bi/mbbi).
+
+    ``reading`` is the device reading ``value`` comes from: it decides ``pv.armed`` and
+    ``pv.alarm_from``; without it (None) the PV is armed and has the table's limits.
 
     Examples
     --------
@@ -148,8 +178,10 @@ def alarm_of(pv: Pv, value: Any) -> tuple[str, str]:
     """
     if pv.states:
         severity = pv.states[int(value)][1]
+        if pv.armed is not None and reading is not None and not pv.armed(reading):
+            severity = "NO_ALARM"
         return ("NO_ALARM" if severity == "NO_ALARM" else "STATE"), severity
-    alarm = pv.alarm
+    alarm = pv.alarm_at(reading)
     for status, limit, above, severity in (
         ("HIHI", alarm.hihi, True, "MAJOR"),
         ("LOLO", alarm.lolo, False, "MAJOR"),
@@ -203,21 +235,22 @@ def _bool_states(off: str, on: str, *, bad: str | None = None) -> tuple[tuple[st
 
 def _hv_value(field: str, scale: float, channel: str, reading: Mapping[str, Any]) -> float:
     """One field of a channel's status, in EGU (``scale``: the EGU in hepunits)."""
-    return float(getattr(reading[channel], field)) / scale
+    return float(getattr(reading["channels"][channel], field)) / scale
 
 
 def _hv_flag(flag: str, channel: str, reading: Mapping[str, Any]) -> int:
     """1 if ``flag`` is in a channel's status flags."""
-    return int(flag in reading[channel].flags)
+    return int(flag in reading["channels"][channel].flags)
 
 
 def _hv_state_of(channel: str, reading: Mapping[str, Any]) -> int:
-    return _hv_state(reading[channel].flags)
+    return _hv_state(reading["channels"][channel].flags)
 
 
 def _mcp_differential(reading: Mapping[str, Any]) -> float:
     """Measured V(MCP-out) - V(MCP-in) (V): the two voltages are read back to back."""
-    mcp_in, mcp_out = (float(reading[channel].voltage) for channel in MCP_CHANNELS)
+    channels = reading["channels"]
+    mcp_in, mcp_out = (float(channels[channel].voltage) for channel in MCP_CHANNELS)
     return (mcp_out - mcp_in) / volt
 
 
@@ -252,7 +285,10 @@ def _hv_pvs(limits: SafetyLimits) -> list[Pv]:
             Pv(
                 f"{tag}:VMon", "hv", "ai", (dev.HV_VOLTAGE, number), f"{channel} voltage",
                 get=functools.partial(_hv_value, "voltage", volt, channel),
-                egu="V", prec=1, display=volts, alarm=Alarm(hihi=vmax),
+                egu="V", prec=1, display=volts,
+                # above the limit by more than the master's slack for REAL32 rounding: a set
+                # point at the limit, reached, is no alarm
+                alarm=Alarm(hihi=vmax + GAP_TOLERANCE / volt),
             ),
             Pv(
                 f"{tag}:IMon", "hv", "ai", (dev.HV_CURRENT, number), f"{channel} current",
@@ -383,6 +419,7 @@ def _rf_pvs(limits: SafetyLimits) -> list[Pv]:
             "PLL lock",
             get=lambda r: int(r["lock"].locked),
             states=_bool_states("Unlocked", "Locked", bad="Unlocked"),
+            armed=lambda r: bool(r["on"]),  # the PLL of an RF output that is off: no alarm
         ),
     ]
 
@@ -401,6 +438,26 @@ def _connected(reading: object) -> int:
     return 1
 
 
+def _nmt_state(reading: Mapping[str, Any]) -> int:
+    """Index in :data:`NMT_STATES` of the state of the node's last heartbeat."""
+    return _NMT_CODES.get(reading["nmt"], len(NMT_STATES) - 1)
+
+
+def _temperature_alarm(thresholds: Mapping[str, float]) -> Alarm:
+    """HIHI at the temperature interlock threshold, HIGH 5 degC below it."""
+    return Alarm(hihi=thresholds["temperature"], high=thresholds["temperature"] - 5.0)
+
+
+def _pressure_alarm(thresholds: Mapping[str, float]) -> Alarm:
+    """HIHI at the pressure interlock threshold, HIGH at half of it."""
+    return Alarm(hihi=thresholds["pressure"], high=thresholds["pressure"] / 2)
+
+
+def _present_alarm(alarm: Callable[[Mapping[str, float]], Alarm], reading: Any) -> Alarm:
+    """The alarm for the thresholds the environment node holds now (in its reading)."""
+    return alarm(reading["thresholds"])
+
+
 def _env_pvs(thresholds: Mapping[str, float]) -> list[Pv]:
     ranges = _Ranges("env")
     pvs = [
@@ -414,7 +471,8 @@ def _env_pvs(thresholds: Mapping[str, float]) -> list[Pv]:
             egu="degC",
             prec=2,
             display=ranges.optional(dev.ENV_TEMPERATURE, number),
-            alarm=Alarm(hihi=thresholds["temperature"], high=thresholds["temperature"] - 5.0),
+            alarm=_temperature_alarm(thresholds),
+            alarm_from=functools.partial(_present_alarm, _temperature_alarm),
         )
         for number, sensor in enumerate(ENV_SENSORS, start=1)
     ]
@@ -429,7 +487,8 @@ def _env_pvs(thresholds: Mapping[str, float]) -> list[Pv]:
             egu="mbar",
             prec=3,
             display=ranges.optional(dev.ENV_PRESSURE),
-            alarm=Alarm(hihi=thresholds["pressure"], high=thresholds["pressure"] / 2),
+            alarm=_pressure_alarm(thresholds),
+            alarm_from=functools.partial(_present_alarm, _pressure_alarm),
         )
     )
     pvs.append(
@@ -461,7 +520,14 @@ def _env_pvs(thresholds: Mapping[str, float]) -> list[Pv]:
 def _ioc_pvs() -> list[Pv]:
     pvs = [
         Pv("Heartbeat", "ioc", "longin", None, "poll cycles of the bridge", get=int),
-        Pv("LastError", "ioc", "waveform", None, "reason of the last refused write", get=str),
+        Pv(
+            "LastError",
+            "ioc",
+            "waveform",
+            None,
+            "the last refused write or failed reading, and why",
+            get=str,
+        ),
     ]
     pvs += [
         Pv(
@@ -475,14 +541,26 @@ def _ioc_pvs() -> list[Pv]:
         )
         for device in ("hv", "rf", "env")
     ]
+    pvs += [
+        Pv(
+            f"{device.upper()}:NMT",
+            device,
+            "mbbi",
+            (0x1017, 0),
+            f"{device} node NMT state (its heartbeat)",
+            get=_nmt_state,
+            states=NMT_STATES,
+        )
+        for device in ("hv", "rf", "env")
+    ]
     return pvs
 
 
 def eds_thresholds() -> dict[str, float]:
     """The environment's power-on interlock thresholds (EDS ``DefaultValue``; degC, mbar).
 
-    What ``rfpmt sc ioc --list`` shows without a crate; a running bridge reads the device's
-    present thresholds instead (objects 0x2023 and 0x2022).
+    What ``rfpmt sc ioc --list`` shows without a crate; a running bridge takes the device's
+    present thresholds (objects 0x2023 and 0x2022) from each reading.
 
     Examples
     --------

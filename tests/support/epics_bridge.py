@@ -21,14 +21,15 @@ import can
 from hepunits import ms
 
 from rfpmt.slow_control import open_bus
-from rfpmt.slow_control.epics_pvs import Pv, pv_table
+from rfpmt.slow_control.epics_pvs import Pv, eds_thresholds, pv_table
 from rfpmt.slow_control.epics_server import EpicsBridge
 from rfpmt.slow_control.master import SlowControl
 from rfpmt.slow_control.object_dictionary import sdo_channel_cob_ids
 
 PREFIX = "TEST:"
-#: the environment's interlock thresholds the tests' tables use (degC, mbar)
-THRESHOLDS = {"temperature": 45.0, "pressure": 1e-4}
+#: the environment's interlock thresholds the tests' tables start with (degC, mbar): the
+#: crate's power-on values (the bridge takes the device's present ones from each reading)
+THRESHOLDS = eds_thresholds()
 #: poll period of the tests' bridges
 PERIOD = 50 * ms
 
@@ -66,11 +67,14 @@ def serve_bridge(
     channel: str,
     setenv: Callable[[str, str], None],
     edit: Callable[[list[Pv]], list[Pv]] | None = None,
+    *,
+    restart: bool = True,
 ) -> Iterator[Served]:
     """Connect a master to the crate on ``channel`` and serve its PVs until the block ends.
 
     ``setenv`` (``monkeypatch.setenv``) sets the EPICS variables in this process (caproto's
-    server and client read them); ``edit`` may change the table before it is served.
+    server and client read them); ``edit`` may change the table before it is served;
+    ``restart`` is the bridge's (False: ``rfpmt sc ioc --no-start``).
     """
     environment = ca_environment(free_port())
     for name, value in environment.items():
@@ -79,7 +83,8 @@ def serve_bridge(
         master.wait_for_nodes()
         master.start()
         pvs = pv_table(master.limits, THRESHOLDS)
-        bridge = EpicsBridge(master, pvs if edit is None else edit(pvs), PREFIX, PERIOD)
+        table = pvs if edit is None else edit(pvs)
+        bridge = EpicsBridge(master, table, PREFIX, PERIOD, restart=restart)
         loop = asyncio.new_event_loop()
         ready = threading.Event()
         task = loop.create_task(bridge.serve(["127.0.0.1"], ready.set))
@@ -93,6 +98,7 @@ def serve_bridge(
         assert ready.wait(10.0)
         try:
             yield Served(bridge, environment)
+            assert not task.done(), task  # still serving at the end of the test
         finally:
             loop.call_soon_threadsafe(task.cancel)
             thread.join(10.0)
