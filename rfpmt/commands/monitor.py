@@ -32,7 +32,7 @@ EXTRA = ("boost_histogram", "bokeh")
 
 CRATE_SDO_CHANNEL = 16
 """The monitor's SDO channel by default: the last additional one, so that it shares the bus
-with ``rfpmt sc set``/``ramp`` and the EPICS bridge (channel 0 by default) without their
+with ``rfpmt sc set``/``ramp`` (channel 0 by default) and the EPICS bridge (15) without their
 requests and answers crossing."""
 
 
@@ -119,7 +119,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=CRATE_SDO_CHANNEL,
         help="SDO server channel of the nodes to read on: 0 = the default channel, 1-16 = the "
         "additional channels 0x1201 ff.; programs on one bus at the same time need one each "
-        f"(default {CRATE_SDO_CHANNEL}, the last: rfpmt sc and the EPICS bridge use 0)",
+        f"(default {CRATE_SDO_CHANNEL}, the last: rfpmt sc uses 0, the EPICS bridge 15)",
     )
     crate.add_argument(
         "--crate-timeout",
@@ -190,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
 
 def crate_master(args: argparse.Namespace) -> argparse.Namespace:
     """The ``--crate-*`` options as those of a master of ``rfpmt sc`` (for
-    :func:`rfpmt.commands._sc_options.connect`), with ``--no-start``: the monitor only
+    ``rfpmt.commands._sc_options.connect``), with ``--no-start``: the monitor only
     reads."""
     return argparse.Namespace(
         interface=args.crate_interface,

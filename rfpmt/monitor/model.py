@@ -12,13 +12,13 @@ files of ``rfpmt process``:
   (mm) and ``phase`` (turns) of the valid rows fill the hit map on the scanning circle and
   the species' phase histogram, and the sums of the phase's first two trigonometric moments
   that give the circular mean phase of the species and its standard error; the valid
-  phases themselves are kept for the run's current estimate (:attr:`RunModel.estimate`);
+  phases themselves are kept for the run's current estimate (``RunModel.estimate``);
 - ``hits_<stage>_<species>.h5`` and ``<stem>.hits.h5`` (table ``/hits``, :doc:`hit file
   </formats/hits>`; ``rfpmt process -o FOLDER`` writes the second): the pulses and their
   flag bits fill the hit and flag counts.
 
 A file whose table lacks a column the monitor reads, or whose ``config_json`` is not a JSON
-object, is skipped with a warning (:attr:`RunModel.skipped`) and read again only if it
+object, is skipped with a warning (``RunModel.skipped``) and read again only if it
 changes; a file that does not open yet (incomplete) is tried again at every poll.
 
 A folder that does not exist yet is waited for; while it is missing, the newest temporary of
@@ -342,7 +342,7 @@ class RunModel:
         :func:`rfpmt.chain.config.from_dict` accepts.
     estimate : dict
         The run's current estimate (:func:`rfpmt.monitor.estimate.current_estimates` of
-        :attr:`config` and the valid phases read, per species of the configuration),
+        ``config`` and the valid phases read, per species of the configuration),
         computed when a :meth:`poll` reads positions files; empty without a configuration.
     estimate_status : str or None
         Why there is no estimate (no configuration, or the configuration refused).
@@ -430,7 +430,7 @@ class RunModel:
         """Read every run file that appeared since the last call.
 
         A file that cannot be read yet (written in place by another program, not complete)
-        is left for the next call. A file refused by the monitor (:attr:`skipped`) is warned
+        is left for the next call. A file refused by the monitor (``skipped``) is warned
         about once and left until it changes; the other files are read. The estimate is
         computed again if positions files were read.
 
@@ -501,7 +501,7 @@ class RunModel:
                 self._config_problem = f"the configuration of {path.name}: {error}"
 
     def _update_estimate(self) -> None:
-        """:attr:`estimate` from every valid phase read, per species of :attr:`config`."""
+        """``estimate`` from every valid phase read, per species of ``config``."""
         if self.config is None:
             problem = self._config_problem or "no run configuration (config_json) read"
             self.estimate_status = f"no estimate: {problem}"
