@@ -339,7 +339,7 @@ class RunModel:
         why; each is warned about once and read again only when it changes.
     config : RunConfig or None
         The run configuration, from the first positions file whose ``config_json``
-        :func:`rfpmt.chain.config.from_dict` accepts.
+        ``rfpmt.chain.config.from_dict`` accepts.
     estimate : dict
         The run's current estimate (:func:`rfpmt.monitor.estimate.current_estimates` of
         ``config`` and the valid phases read, per species of the configuration),
