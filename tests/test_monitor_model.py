@@ -237,6 +237,13 @@ def test_a_malformed_file_is_skipped_once_and_the_others_are_read(
     assert model.hits == 2 * 4000  # nothing of the refused hit file was added
     write_species(tmp_path, 3)  # later files are still read
     assert len(model.poll()) == 2
+    # written again, still refused: looked at again, listed once with the new reason
+    d = {**phases, "valid": np.ones(3, bool)}
+    _table(tmp_path / "positions_triplet_d.h5", "positions", d, "[1, 2]")
+    assert model.poll() == []
+    reason = model.snapshot()["skipped"]["positions_triplet_d.h5"]
+    assert reason.endswith("config_json is a JSON list, not an object")
+    assert len(model.skipped) == 3
     # the hit file mended (a new write, atomically): read, no longer listed
     _table(
         tmp_path / "hits_triplet_p.h5",

@@ -449,7 +449,9 @@ class RunModel:
             except DataFileError:
                 continue
             except MonitorError as problem:
-                if key not in self._bad:
+                if key in self._bad:  # listed once, where it was last looked at
+                    self.skipped.pop(self._bad[key][1], None)
+                else:
                     _log.warning("skipped: %s", problem)
                 self._bad[key] = (signature, path)
                 self.skipped[path] = str(problem)
