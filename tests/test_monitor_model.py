@@ -3,6 +3,7 @@ same files ends (exactly)."""
 
 from __future__ import annotations
 
+import html
 import itertools
 import json
 import logging
@@ -299,3 +300,34 @@ def test_hit_and_flag_rates_are_per_second_of_run_time(tmp_path: Path) -> None:
     assert rates["saturated"] == pytest.approx(1 / 3.0e-3, rel=1e-12)
     assert rates["no_pulse"] == 0.0
     assert "pileup 1001 (3.337e+05/s)" in status_html(snapshot)
+
+
+@pytest.mark.parametrize(
+    ("config_json", "status"),
+    [
+        (None, "no estimate: no run configuration (config_json) read"),
+        (
+            json.dumps({"nonsense": 1}),
+            "no estimate: the configuration of positions_pair_e.h5: unknown key 'run.nonsense'",
+        ),
+        (
+            json.dumps({"triplet": 5}),
+            "no estimate: the configuration of positions_pair_e.h5: 'int' object",
+        ),
+    ],
+    ids=["no-config_json", "refused-key", "section-not-a-mapping"],
+)
+def test_without_a_usable_configuration_the_estimate_says_why(
+    tmp_path: Path, config_json: str | None, status: str
+) -> None:
+    """The rows are read all the same; the estimate is empty and its status says why."""
+    columns = {"x": np.zeros(5), "y": np.zeros(5), "phase": np.full(5, 0.25)}
+    columns["valid"] = np.ones(5, bool)
+    _table(tmp_path / "positions_pair_e.h5", "positions", columns, config_json)
+    model = RunModel([tmp_path], extent=EXTENT, bins=BINS)
+    assert len(model.poll()) == 1
+    snapshot = model.snapshot()
+    assert snapshot["estimate"] == {}
+    assert snapshot["estimate_status"].startswith(status)
+    assert sum(snapshot["phases"]["species"]["pair/e"]) == 5
+    assert html.escape(snapshot["estimate_status"]) in status_html(snapshot)
