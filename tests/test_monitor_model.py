@@ -312,7 +312,7 @@ def test_hit_and_flag_rates_are_per_second_of_run_time(tmp_path: Path) -> None:
         ),
         (
             json.dumps({"triplet": 5}),
-            "no estimate: the configuration of positions_pair_e.h5: 'int' object",
+            "no estimate: the configuration of positions_pair_e.h5: triplet=5 must be a table",
         ),
     ],
     ids=["no-config_json", "refused-key", "section-not-a-mapping"],

@@ -172,3 +172,7 @@ def test_from_dict_refuses_a_quantity_without_its_unit() -> None:
     plain["setup"]["length"] = plain["setup"].pop("length_mm")
     with pytest.raises(ConfigError, match=r"setup\.length=8530\.0 must be a string with a unit"):
         from_dict(plain)
+    with pytest.raises(ConfigError, match=r"^pair\.species=5 must be a list of 2 species names$"):
+        from_mapping({"pair": {"species": 5}})  # as a TOML file may say
+    with pytest.raises(ConfigError, match=r"^triplet=5 must be a table$"):
+        from_dict({**RunConfig().to_dict(), "triplet": 5})

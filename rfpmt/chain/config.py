@@ -82,6 +82,7 @@ __all__ = [
     "StageName",
     "Systematics",
     "check_record",
+    "from_dict",
     "from_mapping",
     "load",
 ]
@@ -371,7 +372,8 @@ def _stage(table: object, name: StageName, default: Stage) -> Stage:
     stage = _section(table, name, default)
     species = stage.species
     count = len(default.species)
-    if not (len(species) == count and all(isinstance(s, str) for s in species)):
+    listed = isinstance(species, list | tuple)
+    if not (listed and len(species) == count and all(isinstance(s, str) for s in species)):
         _reject(f"{name}.species", species, f"must be a list of {count} species names")
     try:
         masses = [particle_mass(s) for s in species]
@@ -500,7 +502,9 @@ def from_dict(plain: Mapping[str, Any]) -> RunConfig:
     suffixes = {f"_{suffix}": text for suffix, _, text in _REPORT_UNITS.values()}
     table: dict[str, Any] = {"run": {}}
     for key, value in plain.items():
-        if key in sections:
+        if key in sections and not isinstance(value, Mapping):
+            table[key] = value  # refused by from_mapping as not a table
+        elif key in sections:
             values: dict[str, Any] = {}
             for name, item in value.items():
                 end = next((end for end in suffixes if name.endswith(end)), None)

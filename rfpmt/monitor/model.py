@@ -498,8 +498,7 @@ class RunModel:
         if self.config is None:
             try:
                 self.config = from_dict(config)
-            # from_dict raises AttributeError/TypeError for a section that is not a mapping
-            except (ConfigError, AttributeError, TypeError) as error:
+            except ConfigError as error:
                 self._config_problem = f"the configuration of {path.name}: {error}"
 
     def _update_estimate(self) -> None:
