@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import re
@@ -11,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Iterator
 
 import pytest
@@ -153,7 +155,10 @@ def test_on_loopback_the_beacons_stay_on_loopback(monkeypatch: pytest.MonkeyPatc
         "EPICS_CAS_BEACON_ADDR_LIST",
         "EPICS_CAS_AUTO_BEACON_ADDR_LIST",
     ):
-        monkeypatch.delenv(name, raising=False)  # restored afterwards, also what the call sets
+        # set first: a delenv of an unset variable registers nothing to restore, and what
+        # the call sets would outlive the test
+        monkeypatch.setenv(name, "")
+        monkeypatch.delenv(name)
     assert caproto.get_beacon_address_list()[0][0] == "255.255.255.255"  # caproto's default
     assert _interfaces(argparse.Namespace(bind=None)) == ["127.0.0.1"]
     assert {host for host, _ in caproto.get_beacon_address_list()} == {"127.0.0.1"}
@@ -165,10 +170,87 @@ def test_another_interface_is_named_and_warned_about(
     from rfpmt.commands.sc_ioc import _interfaces
     from rfpmt.core.validation import OptionError
 
-    monkeypatch.delenv("EPICS_CAS_BEACON_ADDR_LIST", raising=False)
+    monkeypatch.setenv("EPICS_CAS_BEACON_ADDR_LIST", "")  # restored afterwards (see above)
+    monkeypatch.delenv("EPICS_CAS_BEACON_ADDR_LIST")
     # only parsed here: nothing is bound or sent
     assert _interfaces(argparse.Namespace(bind=["192.0.2.10"])) == ["192.0.2.10"]
     assert "serving on 192.0.2.10: every client on that network can put" in caplog.text
     assert "EPICS_CAS_BEACON_ADDR_LIST" not in os.environ  # the lab's beacons are the lab's
     with pytest.raises(OptionError, match=r"--bind 'lab' is not an IP address"):
         _interfaces(argparse.Namespace(bind=["lab"]))
+
+
+def test_a_bind_that_fails_ends_the_command(
+    crate: object,
+    channel: str,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A UDP port that another socket holds (loopback; no SO_REUSEADDR, so caproto's bind is
+    refused with EADDRINUSE): exit 1 naming address and port, never 'serving'."""
+    del crate
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("127.0.0.1", 0))
+        port = holder.getsockname()[1]
+        for name, value in (
+            ("EPICS_CAS_SERVER_PORT", str(port)),
+            ("EPICS_CA_SERVER_PORT", str(port)),  # caproto's server takes its UDP port here
+            ("EPICS_CAS_BEACON_ADDR_LIST", "127.0.0.1"),
+            ("EPICS_CAS_AUTO_BEACON_ADDR_LIST", "NO"),
+        ):
+            monkeypatch.setenv(name, value)
+        command = ["sc", "ioc", "--interface", "virtual", "--channel", channel, "--bind"]
+        assert main([*command, "127.0.0.1"]) == 1
+    with warnings.catch_warnings():  # the socket whose bind failed, held by the traceback
+        warnings.simplefilter("ignore", ResourceWarning)
+        gc.collect()
+    captured = capsys.readouterr()
+    assert "serving" not in captured.out
+    assert f"cannot serve on 127.0.0.1 port {port}: " in captured.err
+    assert "Address already in use" in captured.err
+
+
+@pytest.mark.parametrize("period", ["1 ns", "99 ms"])
+def test_a_period_below_100_ms_is_refused(period: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_status:
+        main(["sc", "ioc", "--list", "--period", period])
+    assert exit_status.value.code == 2
+    assert f"--period: '{period}' is out of range: allowed >= 100 ms" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("prefix", "message"),
+    [
+        ("LAB RFPMT:", "an EPICS name takes letters, digits and _-:.;[]<> only"),
+        ("X" * 45, "is too long"),
+    ],
+)
+def test_a_bad_prefix_is_refused(
+    prefix: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["sc", "ioc", "--list", "--prefix", prefix]) == 2
+    err = capsys.readouterr().err
+    assert f"--prefix {prefix!r}" in err
+    assert message in err
+
+
+def test_the_longest_prefix_fits_epics_names(capsys: pytest.CaptureFixture[str]) -> None:
+    longest = max(len(pv.name) for pv in pv_table(SafetyLimits(), eds_thresholds()))
+    prefix = "X" * (60 - longest)
+    assert main(["sc", "ioc", "--list", "--json", "--period", "100 ms", "--prefix", prefix]) == 0
+    names = [row["name"] for row in json.loads(capsys.readouterr().out)]
+    assert max(len(name) for name in names) == 60
+    assert main(["sc", "ioc", "--list", "--prefix", prefix + "X"]) == 2
+    assert f"a prefix of at most {60 - longest}" in capsys.readouterr().err
+
+
+def test_the_bridge_has_an_sdo_channel_of_its_own(capsys: pytest.CaptureFixture[str]) -> None:
+    from rfpmt.commands import sc_ioc
+
+    parser = argparse.ArgumentParser()
+    sc_ioc.add_arguments(parser)
+    assert parser.parse_args([]).sdo_channel == 15
+    assert parser.parse_args(["--sdo-channel", "3"]).sdo_channel == 3
+    with pytest.raises(SystemExit):
+        main(["sc", "ioc", "--help"])
+    assert "default 15, the bridge's own" in " ".join(capsys.readouterr().out.split())

@@ -7,17 +7,32 @@ import asyncio
 import ipaddress
 import logging
 import os
+import re
 import signal
 from typing import Any
 
+from hepunits import ms
+
 from rfpmt.commands._common import add_json_flag, print_json, print_table
-from rfpmt.commands._sc_options import POSITIVE_TIME, add_master_arguments, connect
-from rfpmt.core.validation import OptionError
+from rfpmt.commands._sc_options import add_master_arguments, connect
+from rfpmt.core.validation import OptionError, quantity
 
 COMMAND = ("sc", "ioc")
 HELP = "serve HV, RF and environment as EPICS Channel Access PVs (needs rfpmt[epics])"
 
 logger = logging.getLogger(__name__)
+
+#: SDO channel of the bridge unless told otherwise: one of its own, so that ``rfpmt sc
+#: set/ramp`` (channel 0) and the monitor's crate reader (16) never share it
+SDO_CHANNEL = 15
+#: shortest time between two polls: one poll is 50 SDO exchanges (100 frames, some 0.1 s of a
+#: 125 kbit/s bus), so at 100 ms, EPICS' fastest standard scan period (SCAN ".1 second"), the
+#: bridge takes at most half of such a bus and leaves the rest to the other clients
+MIN_PERIOD = 100 * ms
+#: longest PV name EPICS allows (PVNAME_STRINGSZ 61, with the terminating NUL)
+MAX_NAME = 60
+#: characters of an EPICS record name
+_NAME_CHARACTERS = re.compile(r"[A-Za-z0-9_\-:.;\[\]<>]*")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,7 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(no crate needed; alarm thresholds are the EDS power-on values)",
     )
     parser.add_argument(
-        "--period", type=POSITIVE_TIME, default="1 s", help="poll period (> 0; default 1 s)"
+        "--period",
+        type=quantity("time", MIN_PERIOD, unit="ms"),
+        default="1 s",
+        help="time between two polls of the crate (at least 100 ms, EPICS' fastest scan "
+        "period; default 1 s)",
     )
     parser.add_argument(
         "--bind",
@@ -42,6 +61,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_json_flag(parser)
     add_master_arguments(parser)
+    parser.set_defaults(sdo_channel=SDO_CHANNEL)
+    for action in parser._actions:  # the shared option's help names the shared default
+        if action.dest == "sdo_channel":
+            action.help = (
+                "SDO server channel of the nodes to use (0 = the default channel, 1-16 the "
+                f"additional ones); default {SDO_CHANNEL}, the bridge's own: rfpmt sc set/ramp "
+                "use 0, the monitor's crate reader 16"
+            )
 
 
 def _interfaces(args: argparse.Namespace) -> list[str]:
@@ -69,6 +96,21 @@ def _interfaces(args: argparse.Namespace) -> list[str]:
         os.environ["EPICS_CAS_BEACON_ADDR_LIST"] = "127.0.0.1"
         os.environ["EPICS_CAS_AUTO_BEACON_ADDR_LIST"] = "NO"
     return addresses
+
+
+def _check_prefix(prefix: str, pvs: list[Any]) -> None:
+    """Refuse a prefix that makes an invalid EPICS name (a character, or too long)."""
+    if not _NAME_CHARACTERS.fullmatch(prefix):
+        msg = f"--prefix {prefix!r}: an EPICS name takes letters, digits and _-:.;[]<> only"
+        raise OptionError(msg)
+    longest = max(pvs, key=lambda pv: len(pv.name)).name
+    if len(prefix + longest) > MAX_NAME:
+        msg = (
+            f"--prefix {prefix!r} is too long: {prefix + longest} has "
+            f"{len(prefix + longest)} characters, EPICS allows {MAX_NAME} (a prefix of at "
+            f"most {MAX_NAME - len(longest)})"
+        )
+        raise OptionError(msg)
 
 
 def _listing(pvs: list[Any], prefix: str) -> list[dict[str, Any]]:
@@ -104,8 +146,10 @@ def run(args: argparse.Namespace) -> int:
     from rfpmt.slow_control.epics_pvs import eds_thresholds, pv_table  # lazy: start-up time
     from rfpmt.slow_control.limits import SafetyLimits
 
+    table = pv_table(SafetyLimits(), eds_thresholds())
+    _check_prefix(args.prefix, table)
     if args.list:
-        rows = _listing(pv_table(SafetyLimits(), eds_thresholds()), args.prefix)
+        rows = _listing(table, args.prefix)
         if args.json:
             print_json(rows)
         else:
