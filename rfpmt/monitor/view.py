@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from bokeh.document import Document
 from bokeh.layouts import column, row
-from bokeh.models import ColumnDataSource, FactorRange, Image, LinearColorMapper
+from bokeh.models import ColumnDataSource, FactorRange, Image, Legend, LinearColorMapper
 from bokeh.models.widgets.markups import Div
 from bokeh.palettes import Category10_10, Viridis256
 from bokeh.plotting import figure
@@ -68,11 +68,13 @@ class RunView:
             title="RF phase per species",
             x_axis_label="phase [turns]",
             y_axis_label="particles per bin",
-            width=560,
+            width=660,
             height=420,
             name="phases",
             css_classes=["rfpmt-phases"],
         )
+        # beside the plot, not over the peaks; a click hides a species (the view only)
+        self.phase_figure.add_layout(Legend(click_policy="hide"), "right")
         self.species: list[str] = []
         self.flags = ColumnDataSource({"flag": list(FLAG_NAMES), "hits": [0] * len(FLAG_NAMES)})
         flags = figure(
