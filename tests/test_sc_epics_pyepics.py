@@ -124,10 +124,12 @@ def test_every_pv_reads_with_its_fields(bridge: tuple[EpicsBridge, Client]) -> N
     server, client = bridge
     readings = {device: read_device(server.master, device) for device in ("hv", "rf", "env")}
     for pv, got in zip(server.pvs, client.get_many([pv.name for pv in server.pvs]), strict=True):
+        assert got["write_access"] == pv.writable, pv.name  # libca refuses a put then
         if pv.device not in readings:  # Heartbeat and LastError: the bridge's own
             continue
-        value = pv.get(readings[pv.device])
-        status, severity = alarm_of(pv, value)
+        reading = readings[pv.device]
+        value = pv.get(reading)
+        status, severity = alarm_of(pv, value, reading)
         assert (got["status"], got["severity"]) == (AlarmStatus[status], SEVERITIES[severity]), (
             pv.name
         )
@@ -144,18 +146,21 @@ def test_every_pv_reads_with_its_fields(bridge: tuple[EpicsBridge, Client]) -> N
             assert (got["lower_disp_limit"], got["upper_disp_limit"]) == pv.display, pv.name
         if pv.drive is not None:
             assert (got["lower_ctrl_limit"], got["upper_ctrl_limit"]) == pv.drive, pv.name
+        alarm = pv.alarm_at(reading)  # the device's present thresholds
         for field, limit in (
-            ("upper_alarm_limit", pv.alarm.hihi),
-            ("upper_warning_limit", pv.alarm.high),
-            ("lower_warning_limit", pv.alarm.low),
-            ("lower_alarm_limit", pv.alarm.lolo),
+            ("upper_alarm_limit", alarm.hihi),
+            ("upper_warning_limit", alarm.high),
+            ("lower_warning_limit", alarm.low),
+            ("lower_alarm_limit", alarm.lolo),
         ):
             if limit is not None:
                 assert got[field] == pytest.approx(limit), (pv.name, field)
     vset = client.get("HV:MCPIn:VSet")
     assert (vset["lower_ctrl_limit"], vset["upper_ctrl_limit"]) == (0.0, 1500.0)  # safety limit
     assert vset["upper_disp_limit"] == 3000.0  # EDS range
-    assert client.get("RF:Lock")["severity"] == SEVERITIES["MAJOR"]  # the PLL, off: unlocked
+    lock = client.get("RF:Lock")
+    assert (lock["value"], lock["severity"]) == (0, SEVERITIES["NO_ALARM"])  # unlocked, RF off
+    assert sum(pv.writable for pv in server.pvs) == 16
     assert client.get("Heartbeat")["value"] >= 1
 
 

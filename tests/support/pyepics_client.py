@@ -8,7 +8,8 @@ pytest process never loads libca.
 Requests (one JSON object a line) and their answers:
 
 - ``{"op": "get", "name": N}``: the value with the DBR_CTRL and DBR_TIME metadata (severity,
-  status, units, precision, limits, state strings, timestamp), and ``epics.caget`` of it as a
+  status, units, precision, limits, state strings, timestamp), libca's ``write_access``, and
+  ``epics.caget`` of it as a
   value (``caget``) and as a string (``text``);
 - ``{"op": "get_many", "names": [N, ...]}``: ``{"answers": [...]}``, those of ``get``;
 - ``{"op": "put", "name": N, "value": V}``: a put with completion (``ca_array_put_callback``);
@@ -82,6 +83,7 @@ def get(name: str) -> dict[str, Any]:
         raise _timeout(name, "no answer to a get")
     answer = {key: _plain(value) for key, value in ctrl.items()}
     answer["timestamp"] = stamped["timestamp"]
+    answer["write_access"] = bool(ca.write_access(chid))
     answer["caget"] = _plain(epics.caget(name, timeout=TIMEOUT))
     answer["text"] = _plain(epics.caget(name, as_string=True, timeout=TIMEOUT))
     return answer
