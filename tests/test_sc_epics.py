@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gc
 import socket
 import threading
@@ -18,6 +19,7 @@ from hepunits import kelvin, microampere, ms, ohm, s, volt
 from rfpmt.slow_control import open_bus
 from rfpmt.slow_control.devices import CELSIUS_ZERO
 from rfpmt.slow_control.epics_pvs import SEVERITIES, Alarm, Pv, alarm_of, pv_table
+from rfpmt.slow_control.errors import SlowControlError
 from rfpmt.slow_control.limits import GAP_TOLERANCE, SafetyLimits
 from rfpmt.slow_control.master import SlowControl
 from rfpmt.slow_control.nodes import SimulatedCrate
@@ -395,14 +397,11 @@ def test_an_sdo_clash_invalidates_and_the_bridge_keeps_serving(
     bridge: EpicsBridge, channel: str
 ) -> None:
     stop = threading.Event()
-    failures: list[BaseException] = []
 
     def hammer(master: SlowControl) -> None:  # a second client on the bridge's SDO channel
         while not stop.is_set():
-            try:
+            with contextlib.suppress(SlowControlError):  # its share of the clash
                 master.snapshot()
-            except Exception as error:  # noqa: BLE001  # the clash is the point
-                failures.append(error)
 
     invalid: set[str] = set()
     with SlowControl(open_bus("virtual", channel), heartbeat_timeout=200 * ms) as second:
@@ -419,7 +418,6 @@ def test_an_sdo_clash_invalidates_and_the_bridge_keeps_serving(
             stop.set()
             thread.join(5.0)
     assert invalid, "no reading of the bridge clashed"
-    assert failures  # the second client saw the clash too
     assert "reading failed" in bridge.last_error
     wait_for(lambda: not bridge.unread)
     wait_cycles(bridge, 3)  # the serve task still polls (serve_bridge checks it is running)

@@ -584,7 +584,8 @@ def pv_table(limits: SafetyLimits, thresholds: Mapping[str, float]) -> list[Pv]:
         The master's safety limits (they narrow the drive limits).
     thresholds : mapping
         ``{"temperature": degC, "pressure": mbar}``: the environment's interlock thresholds,
-        the ``HIHI`` of the temperatures and of the pressure.
+        the ``HIHI`` of the temperatures and of the pressure until the first reading (the
+        bridge then takes the device's present ones from each reading).
 
     Examples
     --------
