@@ -40,7 +40,7 @@ def tests(session: nox.Session) -> None:
 @nox.session(default=True)
 def docs(session: nox.Session) -> None:
     """The documentation site (docs/_build/html), warnings as errors."""
-    session.install(".", *_group("docs"))
+    session.install(".[epics,monitor]", *_group("docs"))  # the API pages import them
     session.run(
         "sphinx-build",
         "-W",

@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 from bokeh.document import Document
 from bokeh.layouts import column, row
-from bokeh.models import ColumnDataSource, FactorRange, Image, Legend, LinearColorMapper
+from bokeh.models import ColumnDataSource, FactorRange, Image, LinearColorMapper
+from bokeh.models.annotations import Legend
 from bokeh.models.widgets.markups import Div
 from bokeh.palettes import Category10_10, Viridis256
 from bokeh.plotting import figure
