@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hepunits import MHz, mm, ns
+from hepunits import MHz, mm, ps
 from monitor_run import CONFIG, RUN, offline, write_species
 
 from rfpmt.dsp.flags import PILEUP, SATURATED
@@ -60,13 +60,13 @@ def test_model_follows_five_files_and_ends_equal_to_offline(tmp_path: Path) -> N
         name: math.atan2(np.sin(2 * np.pi * v).sum(), np.cos(2 * np.pi * v).sum()) / (2 * np.pi)
         for name, v in expected["phase_values"].items()
     }
-    delta = snapshot["delta_t_ns"]
+    delta = snapshot["delta_t_ps"]
     assert set(delta) == {"pair/pi-e", "triplet/p-eplus", "triplet/d-eplus"}
     wrapped = (means["pair/pi"] - means["pair/e"] + 0.5) % 1 - 0.5
-    assert delta["pair/pi-e"]["value"] == pytest.approx(wrapped * period / ns, rel=1e-9)
-    assert delta["pair/pi-e"]["value"] == pytest.approx(0.2 * period / ns, abs=0.01)
+    assert delta["pair/pi-e"]["value"] == pytest.approx(wrapped * period / ps, rel=1e-9)
+    assert delta["pair/pi-e"]["value"] == pytest.approx(0.2 * period / ps, abs=10.0)
     # standard error of two means of 0.03-turn spreads over ~3800 rows each
-    error = math.sqrt(2) * 0.03 / math.sqrt(3800) * period / ns
+    error = math.sqrt(2) * 0.03 / math.sqrt(3800) * period / ps
     assert delta["pair/pi-e"]["error"] == pytest.approx(error, rel=0.1)
 
 
@@ -153,6 +153,67 @@ def test_model_follows_a_run_folder_through_its_temporary_and_its_rename(tmp_pat
     assert snapshot["hits"] == expected["hits"]
 
 
+def test_a_rerun_with_force_is_followed_and_replaces_the_old_run(tmp_path: Path) -> None:
+    """``rfpmt run --force --out OUT`` over a finished OUT: its live temporary is read, not
+    the old OUT; the old run's state is cleared (a rerun replaces it), and after the rename
+    nothing is read twice: the final state is that of the new OUT alone."""
+    out = tmp_path / "out"
+    with atomic_folder(out) as part:
+        for index in (0, 1, 4):
+            write_species(part, index)
+    model = RunModel([out], extent=EXTENT, bins=BINS)
+    assert len(model.poll()) == 6
+    assert model.runs == 1
+    with atomic_folder(out) as part:  # the rerun, replacing out at its end
+        assert model.poll() == []
+        assert model.following == {out: part}
+        assert model.runs == 2
+        assert model.hits == 0
+        assert model.hitmap.sum() == 0
+        assert model.phases == {}
+        assert model.read == []
+        write_species(part, 0, rows=1000)  # other rows than the old run's, same names
+        new = model.poll()
+        assert sorted(p.name for p in new) == [
+            "hits_triplet_eplus.h5",
+            "positions_triplet_eplus.h5",
+        ]
+        assert {path.parent for path in new} == {part}
+        late = RunModel([out], extent=EXTENT, bins=BINS)  # started during the rerun
+        assert {path.parent for path in late.poll()} == {part}
+        write_species(part, 3)  # left for after the rename
+    new = model.poll()
+    assert model.following == {out: out}
+    assert model.runs == 2
+    assert sorted(p.name for p in new) == ["hits_pair_e.h5", "positions_pair_e.h5"]
+    assert model.poll() == []
+    expected = offline(out, EXTENT, BINS)
+    snapshot = model.snapshot()
+    assert snapshot["hitmap"]["counts"] == expected["hitmap"]
+    assert snapshot["phases"]["species"] == expected["phases"]
+    assert set(expected["phases"]) == {"triplet/eplus", "pair/e"}
+    assert snapshot["flags"] == expected["flags"]
+    assert snapshot["hits"] == expected["hits"] == 2 * 1000 + 2 * 4000
+
+
+def test_the_page_redraws_a_skipped_file_refused_for_another_reason(tmp_path: Path) -> None:
+    """A skipped file written again and refused again, for another reason: as many files
+    skipped as before, and the page shows the new reason (it redrew on the count only)."""
+    from rfpmt.monitor.view import RunView
+
+    phases = {"x": np.zeros(3), "y": np.zeros(3), "phase": np.full(3, 0.5)}
+    path = tmp_path / "positions_triplet_d.h5"
+    _table(path, "positions", phases | {"valid": np.ones(3, bool)}, "{not json")
+    view = RunView(RunModel([tmp_path], extent=EXTENT, bins=BINS))
+    view.update()
+    assert "config_json is not JSON" in html.unescape(view.status.text)
+    _table(path, "positions", phases | {"valid": np.ones(3, bool)}, "[1, 2]")
+    view.update()
+    text = html.unescape(view.status.text)
+    assert "config_json is a JSON list, not an object" in text
+    assert "config_json is not JSON" not in text
+
+
 def test_model_reads_the_hit_files_of_rfpmt_process(tmp_path: Path) -> None:
     """``rfpmt process -o FOLDER`` names its hit files ``<stem>.hits.h5``."""
     write_species(tmp_path, 0)
@@ -171,7 +232,8 @@ def test_the_mean_phase_error_is_the_scatter_of_the_means(case: str) -> None:
     """Over 2000 runs of 400 phases (filled in two files), the mean standard error equals
     the observed scatter of the circular means. The sample standard deviation of 2000
     nearly Gaussian means is uncertain by 1/sqrt(2 * 1999) = 1.6 %: 4 sigma is 6.3 %. The
-    wrapped-normal error (spread/sqrt n) is 17 % low and 42 % high here."""
+    wrapped-normal error (spread/sqrt n) is 0.83 and 1.40 of the scatter here (17 % low,
+    40 % high: the cases of docs/monitor.md)."""
     rng = np.random.default_rng(28)
     repeats, rows, centre = 2000, 400, 0.3
     offsets, errors = np.empty(repeats), np.empty(repeats)
@@ -271,13 +333,14 @@ def test_a_species_without_valid_rows_is_not_the_reference(tmp_path: Path) -> No
     delta = model.delta_t()
     assert set(delta) == {"triplet/eplus-p", "triplet/d-p"}
     period = 1 / (500 * MHz)
-    assert delta["triplet/d-p"]["value"] == pytest.approx(0.3 * period / ns, rel=1e-9)
+    assert delta["triplet/d-p"]["value"] == pytest.approx(0.3 * period / ps, rel=1e-9)
     assert math.isnan(delta["triplet/eplus-p"]["value"])
 
 
 def test_hit_and_flag_rates_are_per_second_of_run_time(tmp_path: Path) -> None:
     """Two hit files spanning 2 ms and 1 ms of run time: 6002 hits over 3 ms; 1000 of them
-    pile-up, 1 saturated."""
+    pile-up, 1 saturated. A third file of one pile-up hit has no span: counted, but not in
+    the rates (it made them 6003 / 3 ms before)."""
     flags = np.zeros(5001, np.uint32)
     flags[:1000] = PILEUP
     flags[-1] = SATURATED | PILEUP
@@ -291,15 +354,23 @@ def test_hit_and_flag_rates_are_per_second_of_run_time(tmp_path: Path) -> None:
     _table(
         tmp_path / "b.hits.h5", "hits", {"time": times, "flags": np.zeros(1001, np.uint32)}, None
     )
+    _table(
+        tmp_path / "c.hits.h5",
+        "hits",
+        {"time": np.array([9.0e6]), "flags": np.array([PILEUP], np.uint32)},
+        None,
+    )
     model = RunModel([tmp_path], extent=EXTENT, bins=BINS)
     model.poll()
     snapshot = model.snapshot()
+    assert snapshot["hits"] == 6003
+    assert snapshot["flags"]["pileup"] == 1002
     assert snapshot["hit_rate_per_s"] == pytest.approx(6002 / 3.0e-3, rel=1e-12)
     rates = snapshot["flag_rates_per_s"]
     assert rates["pileup"] == pytest.approx(1001 / 3.0e-3, rel=1e-12)
     assert rates["saturated"] == pytest.approx(1 / 3.0e-3, rel=1e-12)
     assert rates["no_pulse"] == 0.0
-    assert "pileup 1001 (3.337e+05/s)" in status_html(snapshot)
+    assert "pileup 1002 (3.337e+05/s)" in status_html(snapshot)
 
 
 @pytest.mark.parametrize(

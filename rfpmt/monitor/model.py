@@ -21,10 +21,15 @@ A file whose table lacks a column the monitor reads, or whose ``config_json`` is
 object, is skipped with a warning (``RunModel.skipped``) and read again only if it
 changes; a file that does not open yet (incomplete) is tried again at every poll.
 
-A folder that does not exist yet is waited for; while it is missing, the newest temporary of
-a run writing it (``rfpmt run --out FOLDER`` writes ``.FOLDER.<pid>.part``, renamed to
-``FOLDER`` when the run ends; :func:`rfpmt.io.hdf5.atomic_folder`) is read in its place. A
-file is known by its folder source and its name, so that the rename reads nothing twice.
+A folder source is read where its run is being written: the newest temporary of a run
+writing it (``rfpmt run --out FOLDER`` writes ``.FOLDER.<pid>.part``, renamed to ``FOLDER``
+when the run ends; :func:`rfpmt.io.hdf5.atomic_folder`) if there is one, a run with
+``--force`` over a finished ``FOLDER`` too, else the folder itself, else nothing yet (it is
+waited for). A file is known by its folder source and its name, so that the rename, which
+keeps the folder (same device and inode), reads nothing twice. A folder read that is
+another folder than the last one read (another inode, or another run's temporary) is a new
+run that replaces the old one: the model is cleared and every source read again
+(``RunModel.runs`` counts the runs seen).
 
 .. _boost-histogram: https://boost-histogram.readthedocs.io
 """
@@ -43,7 +48,7 @@ from typing import Any
 
 import boost_histogram as bh
 import numpy as np
-from hepunits import MHz, mm, ns, s
+from hepunits import MHz, mm, ns, ps, s
 
 from rfpmt.chain.config import RunConfig, StageName, from_dict
 from rfpmt.chain.photons import file_tag
@@ -134,8 +139,8 @@ class SpeciesPhases:
         mean resultant length and :math:`\\bar\\rho_2` the mean of
         :math:`\\cos 2(\\theta - \\bar\\theta)`. The wrapped-normal spread over
         :math:`\\sqrt n` (:func:`rfpmt.calib.cycles.circular_spread`) equals it only for
-        wrapped-normal phases: it is 17 % low for a 0.2-turn Gaussian and 42 % high with
-        30 % uniform background.
+        wrapped-normal phases: it is 17 % low for a 0.2-turn Gaussian and 40 % high for
+        a 0.03-turn Gaussian with 30 % uniform background (the test suite's Monte Carlo).
         """
         if self.count < 2:
             return math.nan, math.nan
@@ -346,6 +351,14 @@ class RunModel:
         computed when a :meth:`poll` reads positions files; empty without a configuration.
     estimate_status : str or None
         Why there is no estimate (no configuration, or the configuration refused).
+    runs : int
+        The runs seen: 1, and one more each time a folder source is read in another folder
+        than before (a rerun, ``--force`` over a finished folder, the run after a failed
+        one), which clears the model and reads every source again: the state is that of
+        the newest run only.
+    revision : int
+        Changes whenever what a snapshot shows may have (a file read, skipped or skipped
+        for another reason, another folder followed, a new run): a page redraws on it.
     """
 
     def __init__(
@@ -359,6 +372,7 @@ class RunModel:
     ) -> None:
         self.sources = [Path(source) for source in sources]
         self.following: dict[Path, Path | None] = dict.fromkeys(folder_sources(self.sources))
+        self._identity: dict[Path, tuple[Path, int, int]] = {}
         if not extent > 0:
             msg_0 = f"extent={extent / mm!r} mm must be > 0 mm"
             raise MonitorError(msg_0)
@@ -368,13 +382,25 @@ class RunModel:
         if rf_frequency is not None and not rf_frequency > 0:
             msg_0 = f"rf_frequency={rf_frequency / MHz!r} MHz must be > 0 MHz"
             raise MonitorError(msg_0)
-        self.rf_frequency = rf_frequency
+        self._given_frequency = rf_frequency
+        self._extent, self._bins = extent, bins
+        self._clock = clock
+        self._start = clock()
+        self.runs = 1
+        self.revision = 0
+        self._clear()
+
+    def _clear(self) -> None:
+        """Forget every file read: the state of a model that has read nothing."""
+        self.rf_frequency = self._given_frequency
         self.species_order: dict[str, list[str]] = {}
-        self.hitmap = hitmap_histogram(extent, bins)
+        self.hitmap = hitmap_histogram(self._extent, self._bins)
         self.phases: dict[tuple[str, str], SpeciesPhases] = {}
         self.flags = bh.Histogram(bh.axis.Integer(0, _FLAG_BITS), storage=bh.storage.Int64())
         self.hits = 0
         self.hit_span = 0.0
+        self._spanned_hits = 0
+        self._spanned_flags = np.zeros(_FLAG_BITS, dtype=np.int64)
         self.read: list[Path] = []
         self.skipped: dict[Path, str] = {}
         self.config: RunConfig | None = None
@@ -384,31 +410,71 @@ class RunModel:
         self._config_problem: str | None = None
         self._done: set[tuple[Path, str]] = set()
         self._bad: dict[tuple[Path, str], tuple[tuple[int, int] | None, Path]] = {}
-        self._clock = clock
-        self._start = clock()
         self._arrivals: list[tuple[float, int]] = []
 
     @staticmethod
     def folder_of(source: Path) -> Path | None:
-        """The folder to read for the folder source ``source`` now: itself if it exists, else
-        the newest temporary folder of a run writing it (:func:`run_temporaries`), else
-        None."""
-        if source.is_dir():
-            return source
+        """The folder to read for the folder source ``source`` now: the newest temporary
+        folder of a run writing it (:func:`run_temporaries`) if ``source`` does not exist or
+        changed last before it (a run with ``--force`` over a finished ``source``: the run
+        being written now), else ``source`` if it exists, else None.
+
+        A live temporary older than ``source`` is not followed: a run that finished into
+        ``source`` after it started, or one whose process id a process of this host took
+        again after it was killed.
+        """
         temporaries = run_temporaries(source)
-        return temporaries[0] if temporaries else None
+        try:
+            changed = source.stat().st_mtime_ns if source.is_dir() else None
+        except OSError:  # removed since
+            changed = None
+        if temporaries:
+            try:
+                newer = changed is None or temporaries[0].stat().st_mtime_ns > changed
+            except OSError:  # renamed or removed since the listing
+                newer = False
+            if newer:
+                return temporaries[0]
+        return source if changed is not None else None
+
+    def _new_run(self, source: Path, folder: Path) -> bool:
+        """Whether ``folder``, read for ``source``, is another run than the folder read
+        last: another device or inode (a rename keeps them), or another temporary (a
+        removed one's inode may be given again)."""
+        try:
+            status = folder.stat()
+        except OSError:  # renamed or removed since it was found
+            return False
+        identity = (folder, status.st_dev, status.st_ino)
+        last = self._identity.get(source)
+        self._identity[source] = identity
+        if last is None:
+            return False
+        if last[1:] != identity[1:]:
+            return True
+        return source not in (last[0], folder) and last[0] != folder
 
     def _pending(self) -> list[tuple[tuple[Path, str], Path]]:
         """``(key, path)`` of the run files not read yet, in name order; the key is the
-        source folder (a named file's own folder) and the file name."""
+        source folder (a named file's own folder) and the file name. A new run of a folder
+        source (:meth:`_new_run`) clears the model first."""
         found: dict[tuple[Path, str], Path] = {}
         for source in self.sources:
             if source not in self.following:
                 found.setdefault((source.parent, source.name), source)
                 continue
-            folder = self.following[source] = self.folder_of(source)
+            folder = self.folder_of(source)
+            if folder != self.following[source]:
+                self.following[source] = folder
+                self.revision += 1
             if folder is None:
                 continue
+            if self._new_run(source, folder):
+                _log.info("%s: a new run, in %s; cleared, every source read again", source, folder)
+                self._clear()
+                self.runs += 1
+                self.revision += 1
+                return self._pending()
             try:
                 entries = [path for path in folder.iterdir() if _kind(path)]
             except OSError:  # the temporary was renamed or removed since it was found
@@ -440,6 +506,7 @@ class RunModel:
             The files read by this call.
         """
         new = []
+        skipped = dict(self.skipped)
         for key, path in self._pending():
             signature = _signature(path)
             if key in self._bad and self._bad[key][0] == signature:
@@ -463,6 +530,8 @@ class RunModel:
             new.append(path)
         if any(_kind(path) == "positions" for path in new):
             self._update_estimate()
+        if new or self.skipped != skipped:
+            self.revision += 1
         return new
 
     def _read(self, path: Path) -> None:
@@ -522,12 +591,17 @@ class RunModel:
 
     def _add_hits(self, columns: dict[str, Any]) -> None:
         flags = np.asarray(columns["flags"], dtype=np.uint32)
-        for bit in range(_FLAG_BITS):
-            self.flags.view()[bit] += np.count_nonzero(flags & np.uint32(1 << bit))
+        counts = np.array(
+            [np.count_nonzero(flags & np.uint32(1 << bit)) for bit in range(_FLAG_BITS)]
+        )
+        self.flags.view()[:] += counts
         self.hits += int(flags.size)
         times = columns["time"]
-        if times.size:
-            self.hit_span += float(np.max(times) - np.min(times)) * ns
+        span = float(np.max(times) - np.min(times)) * ns if times.size else 0.0
+        if span > 0:  # a file of one hit (or of one instant) has no time span for a rate
+            self.hit_span += span
+            self._spanned_hits += int(flags.size)
+            self._spanned_flags += counts
         self._arrivals.append((self._clock() - self._start, int(flags.size)))
 
     def delta_t(self) -> dict[str, dict[str, float]]:
@@ -541,8 +615,9 @@ class RunModel:
         Returns
         -------
         dict
-            ``"<stage>/<species>-<reference>"`` -> ``{"value": ns, "error": ns}`` (time in
-            ns; NaN while a species has too few rows or the RF frequency is unknown).
+            ``"<stage>/<species>-<reference>"`` -> ``{"value": ps, "error": ps}`` (time in
+            ps, the unit of the estimate's time differences; NaN while a species has too few
+            rows or the RF frequency is unknown).
         """
         result = {}
         stages = sorted({stage for stage, _ in self.phases})
@@ -561,8 +636,8 @@ class RunModel:
                 mean, error = means[name]
                 turns = (mean - ref_mean + 0.5) % 1.0 - 0.5
                 result[f"{stage}/{name}-{reference}"] = {
-                    "value": turns * period / ns,
-                    "error": math.hypot(error, ref_error) * period / ns,
+                    "value": turns * period / ps,
+                    "error": math.hypot(error, ref_error) * period / ps,
                 }
         return result
 
@@ -575,10 +650,11 @@ class RunModel:
             ``files`` (names read), ``hitmap`` (``edges_mm``, ``counts`` rows over y),
             ``phases`` (``edges``, turns, and under ``species`` per ``"<stage>/<species>"``
             the counts),
-            ``delta_t_ns`` (:meth:`delta_t`), ``estimate`` and ``estimate_status`` (the
+            ``delta_t_ps`` (:meth:`delta_t`), ``estimate`` and ``estimate_status`` (the
             attributes), ``hits``, ``flags`` (per flag name the flagged hits),
-            ``hit_rate_per_s`` (hits per second of run time: over the sum of the hit files'
-            spans of ``time``), ``flag_rates_per_s`` (per flag name, the same for the
+            ``hit_rate_per_s`` (hits per second of run time: the hits of the hit files with
+            a span of ``time``, over the sum of those spans; a file of one hit has none and
+            counts in ``hits`` only), ``flag_rates_per_s`` (per flag name, the same for the
             flagged hits), ``arrivals`` (wall-clock s since start, hits of the file),
             ``rf_frequency_MHz``, ``following`` (per folder source, the folder read, or
             None while waiting: the attribute ``following`` as text) and ``skipped`` (file
@@ -587,6 +663,9 @@ class RunModel:
         edges = self.hitmap.axes[0].edges
         flag_counts = self.flags.values()
         flags = {name: int(flag_counts[bit.bit_length() - 1]) for name, bit in FLAG_NAMES.items()}
+        spanned = {
+            name: int(self._spanned_flags[bit.bit_length() - 1]) for name, bit in FLAG_NAMES.items()
+        }
         span = self.hit_span / s
         return {
             "files": [path.name for path in self.read],
@@ -598,14 +677,14 @@ class RunModel:
                     for (stage, name), species in sorted(self.phases.items())
                 },
             },
-            "delta_t_ns": self.delta_t(),
+            "delta_t_ps": self.delta_t(),
             "estimate": self.estimate,
             "estimate_status": self.estimate_status,
             "hits": self.hits,
             "flags": flags,
-            "hit_rate_per_s": self.hits / span if span > 0 else 0.0,
+            "hit_rate_per_s": self._spanned_hits / span if span > 0 else 0.0,
             "flag_rates_per_s": {
-                name: count / span if span > 0 else 0.0 for name, count in flags.items()
+                name: count / span if span > 0 else 0.0 for name, count in spanned.items()
             },
             "arrivals": self._arrivals,
             "rf_frequency_MHz": self.rf_frequency / MHz if self.rf_frequency else None,

@@ -38,7 +38,7 @@ class RunView:
     def __init__(self, model: RunModel, crate: CrateReader | None = None) -> None:
         self.model = model
         self.crate = crate
-        self.shown: tuple[int, dict[str, str | None], int] = (-1, {}, 0)
+        self.shown = -1  # the model's revision drawn
         self._colors = itertools.cycle(Category10_10)
         edges = np.asarray(model.hitmap.axes[0].edges)
         low, width = float(edges[0]), float(edges[-1] - edges[0])
@@ -111,19 +111,25 @@ class RunView:
         )
 
     def update(self) -> None:
-        """Read the files that appeared and redraw if the model has new ones."""
+        """Read the files that appeared and redraw if the model changed since the last
+        redraw (its ``revision``: a file read, a file skipped or its reason changed, another
+        folder followed, a new run)."""
         self.model.poll()
-        snapshot = self.model.snapshot()
         if self.crate is not None:
             self.crate_text.text = crate_html(self.crate)
-        shown = (len(snapshot["files"]), snapshot["following"], len(snapshot["skipped"]))
-        if shown == self.shown:
+        if self.model.revision == self.shown:
             return
-        self.shown = shown
+        self.shown = self.model.revision
+        snapshot = self.model.snapshot()
         self.hitmap.data = {**self.hitmap.data, "image": [np.asarray(snapshot["hitmap"]["counts"])]}
         edges = np.asarray(snapshot["phases"]["edges"])
         species = snapshot["phases"]["species"]
-        self.phases.data = {"phase": 0.5 * (edges[1:] + edges[:-1]), **species}
+        empty = [0] * (edges.size - 1)  # a species of a run replaced by a new one (a rerun)
+        self.phases.data = {
+            "phase": 0.5 * (edges[1:] + edges[:-1]),
+            **dict.fromkeys(self.species, empty),
+            **species,
+        }
         for name in species:
             if name not in self.species:
                 self.species.append(name)
@@ -197,10 +203,10 @@ def status_html(snapshot: dict[str, Any]) -> str:
     frequency = snapshot["rf_frequency_MHz"]
     lines.append(f"RF: {frequency:.6g} MHz" if frequency else "RF: unknown yet")
     lines += estimate_html(snapshot)
-    for name, delta in snapshot["delta_t_ns"].items():
+    for name, delta in snapshot["delta_t_ps"].items():
         lines.append(
             f"&Delta;T {html.escape(name)} (phase difference mod RF period): "
-            f"{delta['value']:.4f} &plusmn; {delta['error']:.4f} ns"
+            f"{delta['value']:.2f} &plusmn; {delta['error']:.2f} ps"
         )
     return "<br>".join(lines)
 
