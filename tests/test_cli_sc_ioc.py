@@ -21,6 +21,7 @@ from hepunits import volt
 from rfpmt.cli import main
 from rfpmt.slow_control.epics_pvs import eds_thresholds, pv_table
 from rfpmt.slow_control.limits import GAP_TOLERANCE, SafetyLimits
+from rfpmt.slow_control.object_dictionary import DEVICE_NODE_IDS
 
 caproto_client = pytest.importorskip("caproto.sync.client", reason="caproto is in the test group")
 
@@ -35,8 +36,12 @@ def test_list_documents_every_pv_with_its_eds_origin(capsys: pytest.CaptureFixtu
     for row in rows:
         if row["name"] in bridge_own:
             assert row["eds"] is None
+        elif row["name"].endswith((":Conn", ":NMT")):  # the heartbeat, COB-ID 0x700 + node
+            device = row["name"].split(":")[1].lower()
+            assert row["eds"] == f"{device} heartbeat 0x{0x700 + DEVICE_NODE_IDS[device]:03X}"
         else:
             assert re.fullmatch(r"(hv|rf|env) 0x[0-9A-F]{4}:\d", row["eds"]), row
+    assert next(row for row in rows if row["name"] == "LAB:HV:NMT")["eds"] == "hv heartbeat 0x70A"
     vset = next(row for row in rows if row["name"] == "LAB:HV:PC:VSet")
     assert (vset["record"], vset["egu"], vset["drive"]) == ("ao", "V", [0.0, 3000.0])
     assert vset["eds"] == "hv 0x2010:1"
@@ -95,9 +100,11 @@ def processes() -> Iterator[list[subprocess.Popen[str]]]:
             process.stdout.close()
 
 
-def test_ioc_serves_a_simulated_crate(
+def _start_crate(
     processes: list[subprocess.Popen[str]], monkeypatch: pytest.MonkeyPatch
-) -> None:
+) -> tuple[dict[str, str], str]:
+    """``rfpmt sc simulate`` on a free port: the environment of CA clients and the bridge
+    (a free CA port, loopback) and the crate's socketcand port."""
     ca_port = str(_free_port(socket.SOCK_STREAM))
     env = {
         **os.environ,
@@ -116,9 +123,14 @@ def test_ioc_serves_a_simulated_crate(
     line = crate.stdout.readline()
     match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
     assert match, line
-    ioc = _start(
-        ["sc", "ioc", "--port", match.group(1), "--period", "100 ms", "--timeout", "5 s"], env
-    )
+    return env, match.group(1)
+
+
+def test_ioc_serves_a_simulated_crate(
+    processes: list[subprocess.Popen[str]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env, port = _start_crate(processes, monkeypatch)
+    ioc = _start(["sc", "ioc", "--port", port, "--period", "100 ms", "--timeout", "5 s"], env)
     processes.append(ioc)
     assert ioc.stdout is not None
     before = []  # without a CA repeater on this host, one warning about the beacons
@@ -143,6 +155,34 @@ def test_ioc_serves_a_simulated_crate(
     assert ioc.wait(10.0) == 130
     rest = ioc.stdout.read()
     assert "Traceback" not in rest, rest  # a refused beacon is told once, not at every period
+
+
+def test_the_ioc_starts_no_stopped_node(
+    processes: list[subprocess.Popen[str]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """At its start the bridge starts the PRE-OPERATIONAL nodes, not one an operator
+    STOPPED (``rfpmt sc set``'s connect starts every node)."""
+    from rfpmt.slow_control.master import SlowControl
+
+    env, port = _start_crate(processes, monkeypatch)
+    with SlowControl.connect("socketcand", "can0", port=int(port)) as operator:
+        operator.wait_for_nodes()
+        operator.env.nmt("STOPPED")
+        command = ["sc", "ioc", "--port", port, "--period", "100 ms", "--timeout", "1 s"]
+        ioc = _start(command, env)  # 1 s: the STOPPED node's thresholds are not read
+        processes.append(ioc)
+        assert ioc.stdout is not None
+        told = []
+        while not (line := ioc.stdout.readline()).startswith("serving"):
+            assert line, told
+            told.append(line)
+        deadline = time.monotonic() + 5.0
+        while {operator.clients[d].heartbeat_state for d in ("hv", "rf")} != {5}:
+            assert time.monotonic() < deadline, "hv and rf not started"
+            time.sleep(0.05)
+        time.sleep(0.5)  # 5 polls
+        assert operator.env.heartbeat_state == 4  # STOPPED
+    assert any("env: node is STOPPED at the bridge's start: not started" in t for t in told), told
 
 
 def test_on_loopback_the_beacons_stay_on_loopback(monkeypatch: pytest.MonkeyPatch) -> None:

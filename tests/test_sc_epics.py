@@ -25,7 +25,7 @@ from rfpmt.slow_control.master import SlowControl
 from rfpmt.slow_control.nodes import SimulatedCrate
 
 caproto_client = pytest.importorskip("caproto.sync.client", reason="caproto is in the test group")
-from caproto import AccessRights, AlarmStatus, ErrorResponseReceived
+from caproto import AccessRights, AlarmStatus, ChannelType, ErrorResponseReceived
 from caproto.threading import client as threading_client
 from epics_bridge import (
     PERIOD,
@@ -156,8 +156,8 @@ def test_node_loss_makes_its_pvs_invalid_and_others_stay(
 ) -> None:
     assert read("RF:Conn").data[0] == 1
     crate.disconnect("rf")
-    wait_for(lambda: read("RF:Lock").metadata.severity == 3)  # INVALID
-    assert read("RF:Conn").data[0] == 0  # Lost
+    wait_for(lambda: read("RF:Conn").data[0] == 0)  # Lost: the heartbeat's
+    assert read("RF:Lock").metadata.severity == 3  # INVALID
     assert read("HV:PC:VMon").metadata.severity == 0
     with pytest.raises(ErrorResponseReceived):
         write("RF:Phase", 10.0)
@@ -461,11 +461,90 @@ def test_a_rebooted_node_is_seen_and_started(
     nmt = read("ENV:NMT", "control")
     assert (nmt.metadata.enum_strings[nmt.data[0]], nmt.metadata.severity) == (b"OPERATIONAL", 0)
     node.boot(20 * ms)  # a reboot shorter than the heartbeat timeout: never lost
-    wait_for(lambda: "env: node is PRE-OPERATIONAL (rebooted?); NMT start" in caplog.text)
+    due = "env: node is PRE-OPERATIONAL after its boot-up message (it rebooted); NMT start"
+    wait_for(lambda: due in caplog.text)
     wait_for(lambda: node.nmt.state == "OPERATIONAL")
     assert "env" not in bridge.lost
     wait_cycles(bridge)
     assert read("ENV:NMT").data[0] == 2  # OPERATIONAL
+
+
+def state_of(name: str) -> tuple[str, int]:
+    """The state string of an enum PV and its severity."""
+    response = read(name, "control")
+    return response.metadata.enum_strings[response.data[0]].decode(), response.metadata.severity
+
+
+def test_a_stopped_node_shows_stopped_and_recovers(
+    bridge: EpicsBridge, crate: SimulatedCrate
+) -> None:
+    """A node STOPPED by an NMT command keeps its heartbeat but answers no SDO: its values
+    are INVALID, its NMT and connection follow the heartbeat; started, all recover."""
+    operator = bridge.master.clients["env"]  # any master's NMT command does it
+    operator.nmt("STOPPED")
+    wait_for(lambda: state_of("ENV:NMT") == ("STOPPED", SEVERITIES["MINOR"]))
+    assert state_of("ENV:Conn") == ("OK", SEVERITIES["NO_ALARM"])
+    for name in ("ENV:TRack", "ENV:Pressure", "ENV:Interlock"):
+        assert read(name).metadata.severity == SEVERITIES["INVALID"], name
+    assert bridge.last_error.startswith("env: node is STOPPED")
+    assert read("HV:PC:VMon").metadata.severity == 0  # the other nodes are read as usual
+    wait_cycles(bridge, 3)
+    assert crate.nodes["env"].nmt.state == "STOPPED"  # the bridge leaves it so
+    operator.nmt("OPERATIONAL")
+    wait_for(lambda: read("ENV:TRack").metadata.severity == SEVERITIES["NO_ALARM"])
+    assert state_of("ENV:NMT") == ("OPERATIONAL", SEVERITIES["NO_ALARM"])
+    assert state_of("ENV:Conn") == ("OK", SEVERITIES["NO_ALARM"])
+    assert not bridge.unread
+
+
+def test_an_operators_pre_operational_stays(
+    bridge: EpicsBridge, crate: SimulatedCrate, caplog: pytest.LogCaptureFixture
+) -> None:
+    """An NMT command to PRE-OPERATIONAL (no boot-up message, no loss) is not undone."""
+    bridge.master.clients["rf"].nmt("PRE-OPERATIONAL")
+    wait_for(lambda: state_of("RF:NMT") == ("PRE-OPERATIONAL", SEVERITIES["MINOR"]))
+    wait_cycles(bridge, 4)
+    assert crate.nodes["rf"].nmt.state == "PRE-OPERATIONAL"
+    assert "NMT start" not in caplog.text
+    assert read("RF:Freq").metadata.severity == 0  # read as usual: SDO answers there
+
+
+def test_a_stopped_node_is_not_started_at_the_bridges_start(
+    crate: SimulatedCrate,
+    channel: str,
+    monkeypatch: pytest.MonkeyPatch,
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """``rfpmt sc ioc``'s start-up: the PRE-OPERATIONAL nodes are started, a STOPPED one not."""
+    crate.nodes["env"].nmt.send_command(0x02)  # stopped before the bridge (CiA 301 stop)
+    with serve_bridge(channel, monkeypatch.setenv, start=False) as served:
+        wait_for(lambda: {crate.nodes[d].nmt.state for d in ("hv", "rf")} == {"OPERATIONAL"})
+        wait_cycles(served.bridge, 3)
+        assert crate.nodes["env"].nmt.state == "STOPPED"
+        assert state_of("ENV:NMT") == ("STOPPED", SEVERITIES["MINOR"])
+    assert "env: node is STOPPED at the bridge's start: not started" in caplog.text
+
+
+def test_values_caproto_cannot_convert_are_refused_and_told(
+    bridge: EpicsBridge, caplog: pytest.LogCaptureFixture
+) -> None:
+    """An enum index beyond the states, a string that is no number: caproto refuses them
+    before the put hook; the bridge logs why once and shows it in LastError."""
+    before = read("HV:PC:On").data[0], read("RF:Phase").data[0]
+    for name, value, kind, reason in (
+        ("HV:PC:On", [5], ChannelType.ENUM, "HV:PC:On = 5 refused: Invalid enum index"),
+        ("RF:Phase", "abc", ChannelType.STRING, "RF:Phase = abc refused: could not convert"),
+    ):
+        with pytest.raises(ErrorResponseReceived):
+            caproto_client.write(
+                PREFIX + name, value, data_type=kind, notify=True, timeout=5.0, repeater=False
+            )
+        assert bridge.last_error.startswith(reason), bridge.last_error
+        shown = bytes(read("LastError").data).rstrip(b"\0").decode()
+        assert shown == bridge.last_error
+        assert [m for m in caplog.messages if m.startswith(reason)] == [bridge.last_error]
+    assert (read("HV:PC:On").data[0], read("RF:Phase").data[0]) == before
+    assert "Invalid write request" not in caplog.text  # caproto's traceback: dropped
 
 
 def test_a_server_that_cannot_bind_ends_serve(

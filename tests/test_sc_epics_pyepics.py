@@ -236,8 +236,8 @@ def test_node_loss_is_invalid_and_recovers(
     network = node.network
     assert client.get("RF:Conn")["value"] == 1
     crate.disconnect("rf")
-    wait_for(lambda: client.get("RF:Freq")["severity"] == SEVERITIES["INVALID"])
-    assert client.get("RF:Conn")["value"] == 0  # Lost
+    wait_for(lambda: client.get("RF:Conn")["value"] == 0)  # Lost: the heartbeat's
+    assert client.get("RF:Freq")["severity"] == SEVERITIES["INVALID"]
     assert client.get("RF:Conn")["severity"] == SEVERITIES["INVALID"]
     assert client.get("HV:PC:VMon")["severity"] == SEVERITIES["NO_ALARM"]  # other nodes stay
     assert client.put("RF:Phase", 10.0) != ECA_NORMAL

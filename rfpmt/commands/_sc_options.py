@@ -61,8 +61,12 @@ def add_master_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def connect(args: argparse.Namespace) -> SlowControl:
-    """Connect a master to the crate, wait for its heartbeats and start the nodes."""
+def connect(args: argparse.Namespace, *, start: bool = True) -> SlowControl:
+    """Connect a master to the crate, wait for its heartbeats and start the nodes.
+
+    ``start=False`` (``rfpmt sc ioc``) sends no NMT command whatever ``--no-start`` says: the
+    caller decides which nodes to start.
+    """
     from rfpmt.slow_control.master import SlowControl  # lazy: start-up time
 
     heartbeat_timeout = max(args.timeout, 500 * ms)
@@ -77,7 +81,7 @@ def connect(args: argparse.Namespace) -> SlowControl:
     )
     try:
         client.wait_for_nodes(timeout=heartbeat_timeout)
-        if not args.no_start:
+        if start and not args.no_start:
             client.start()
     except BaseException:
         client.close()

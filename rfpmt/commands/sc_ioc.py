@@ -62,7 +62,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_json_flag(parser)
     add_master_arguments(parser)
     parser.set_defaults(sdo_channel=SDO_CHANNEL)
-    for action in parser._actions:  # the shared option's help names the shared default
+    for action in parser._actions:  # the shared options' help of the bridge
+        if action.dest == "no_start":
+            action.help = (
+                "send no NMT start: neither at start-up (the bridge otherwise starts the "
+                "PRE-OPERATIONAL nodes, never a STOPPED one) nor to a node that rebooted or "
+                "whose heartbeat was lost (their set values are then refused)"
+            )
         if action.dest == "sdo_channel":
             action.help = (
                 "SDO server channel of the nodes to use (0 = the default channel, 1-16 the "
@@ -113,6 +119,18 @@ def _check_prefix(prefix: str, pvs: list[Any]) -> None:
         raise OptionError(msg)
 
 
+def _origin(pv: Any) -> str | None:
+    """Where a PV is read from: ``hv 0x2010:1`` (EDS object), ``hv heartbeat 0x70A`` (the
+    node's heartbeat message, COB-ID 0x700 + node ID), None (the bridge's own)."""
+    from rfpmt.slow_control.object_dictionary import DEVICE_NODE_IDS  # lazy: start-up time
+
+    if pv.heartbeat:
+        return f"{pv.device} heartbeat 0x{0x700 + DEVICE_NODE_IDS[pv.device]:03X}"
+    if pv.origin is None:
+        return None
+    return f"{pv.device} 0x{pv.origin[0]:04X}:{pv.origin[1]}"
+
+
 def _listing(pvs: list[Any], prefix: str) -> list[dict[str, Any]]:
     return [
         {
@@ -126,9 +144,7 @@ def _listing(pvs: list[Any], prefix: str) -> list[dict[str, Any]]:
             "low": pv.alarm.low,
             "lolo": pv.alarm.lolo,
             "states": [name for name, _ in pv.states],
-            "eds": None
-            if pv.origin is None
-            else f"{pv.device} 0x{pv.origin[0]:04X}:{pv.origin[1]}",
+            "eds": _origin(pv),
             "description": pv.description,
         }
         for pv in pvs
@@ -178,8 +194,15 @@ def run(args: argparse.Namespace) -> int:
         msg = f"rfpmt sc ioc needs caproto: pip install 'rfpmt[epics]' ({error})"
         raise OptionError(msg) from error
     interfaces = _interfaces(args)
-    with connect(args) as master:
-        pvs = pv_table(master.limits, device_thresholds(master))
+    from rfpmt.slow_control.errors import SlowControlError  # lazy: start-up time
+
+    with connect(args, start=False) as master:  # the bridge starts the nodes it should
+        try:
+            thresholds = device_thresholds(master)
+        except SlowControlError as error:  # e.g. a STOPPED environment monitor: no SDO
+            logger.warning("interlock thresholds not read (%s): the EDS's until they are", error)
+            thresholds = eds_thresholds()
+        pvs = pv_table(master.limits, thresholds)
         bridge = EpicsBridge(master, pvs, args.prefix, args.period, restart=not args.no_start)
 
         def ready() -> None:

@@ -67,11 +67,15 @@ class NodeClient:
         #: NMT state the node's last heartbeat carried (CiA 301: 0 boot-up, 4 STOPPED,
         #: 5 OPERATIONAL, 127 PRE-OPERATIONAL; None before the first)
         self.heartbeat_state: int | None = None
+        #: boot-up messages received (heartbeat state 0): a (re)boot, unlike an NMT command
+        self.boot_ups = 0
         self.lost = False
         self.node.nmt.add_heartbeat_callback(self._on_heartbeat)
 
     def _on_heartbeat(self, state: int) -> None:
         self.heartbeat_state = state
+        if state == 0:
+            self.boot_ups += 1
         self.last_heartbeat = time.monotonic()
         self.lost = False
 

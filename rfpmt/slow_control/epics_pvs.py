@@ -133,6 +133,9 @@ class Pv:
         Device reading -> :class:`Alarm`: limits the device holds (the environment's
         interlock thresholds), taken afresh from each reading; ``alarm`` is then their value
         when the table was made (what ``--list`` shows).
+    heartbeat : bool
+        Read from the node's heartbeat message (COB-ID 0x700 + node ID), not from an EDS
+        object (``origin`` is then None): ``...:Conn`` and ``...:NMT``.
     """
 
     name: str
@@ -150,6 +153,7 @@ class Pv:
     states: tuple[tuple[str, str], ...] = ()
     armed: Callable[[Any], bool] | None = None
     alarm_from: Callable[[Any], Alarm] | None = None
+    heartbeat: bool = False
 
     def alarm_at(self, reading: Any) -> Alarm:
         """The alarm limits that hold for ``reading`` (None: the table's)."""
@@ -433,7 +437,8 @@ def _input_ok(name: str, reading: Mapping[str, Any]) -> int:
 
 
 def _connected(reading: object) -> int:
-    """A node that gave a reading is connected (a lost one is posted as ``Lost``)."""
+    """A node whose heartbeat the master receives is connected (the bridge posts a node whose
+    heartbeat is lost as ``Lost``)."""
     del reading
     return 1
 
@@ -534,10 +539,11 @@ def _ioc_pvs() -> list[Pv]:
             f"{device.upper()}:Conn",
             device,
             "bi",
-            (0x1017, 0),
+            None,
             f"{device} node heartbeat",
             get=_connected,
             states=_bool_states("Lost", "OK", bad="Lost"),
+            heartbeat=True,
         )
         for device in ("hv", "rf", "env")
     ]
@@ -546,10 +552,11 @@ def _ioc_pvs() -> list[Pv]:
             f"{device.upper()}:NMT",
             device,
             "mbbi",
-            (0x1017, 0),
+            None,
             f"{device} node NMT state (its heartbeat)",
             get=_nmt_state,
             states=NMT_STATES,
+            heartbeat=True,
         )
         for device in ("hv", "rf", "env")
     ]

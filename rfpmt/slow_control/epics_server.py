@@ -3,12 +3,14 @@
 Every PV of :func:`~rfpmt.slow_control.epics_pvs.pv_table` is a caproto channel. A poll loop
 reads each node through the master (:class:`~rfpmt.slow_control.master.SlowControl`) and posts
 the values with the timestamps of the CAN frames that carried them and their alarm severity;
-the PVs of a node whose heartbeat is lost, or that does not answer, go to severity INVALID
-(``...:Conn`` = Lost), and so do those of a node whose reading fails otherwise (another
-client on the bridge's SDO channel); the bridge keeps serving. A put on an output PV calls
-the master's client method (the same as ``rfpmt sc set``): what that method refuses (a
-safety limit, the device, a lost node) answers the client with a put failure, leaves the PV
-as it was, is logged and is shown in ``...:LastError``. Every other PV is read-only.
+the PVs of a node whose reading fails (a lost heartbeat, a node that does not answer or that
+an NMT command STOPPED, another client on the bridge's SDO channel) go to severity INVALID,
+but for ``...:Conn`` and ``...:NMT``, which follow the node's heartbeat (INVALID, and Lost,
+only when that is lost); the bridge keeps serving. A put on an output PV calls the master's
+client method (the same as ``rfpmt sc set``): what that method refuses (a safety limit, the
+device, a lost node), and a value caproto cannot convert to the PV's type, answers the client
+with a put failure, leaves the PV as it was, is logged and is shown in ``...:LastError``.
+Every other PV is read-only.
 
 Needs the optional extra ``rfpmt[epics]`` (caproto).
 """
@@ -19,7 +21,7 @@ import asyncio
 import functools
 import logging
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from caproto import (
@@ -41,7 +43,6 @@ import rfpmt.slow_control.devices as dev
 from rfpmt.slow_control.devices import HV_CHANNELS
 from rfpmt.slow_control.epics_pvs import SEVERITIES, Alarm, Pv, alarm_of
 from rfpmt.slow_control.errors import (
-    NodeTimeoutError,
     SlowControlError,
     SlowControlValueError,
 )
@@ -57,8 +58,13 @@ __all__ = [
 
 #: characters of ``LastError`` (a char waveform, ``caget -S``)
 MESSAGE_LENGTH = 1024
-#: CiA 301 heartbeat state of a node that (re)booted and waits for NMT start
-PRE_OPERATIONAL = 127
+#: CiA 301 heartbeat states: the boot-up message, STOPPED, and PRE-OPERATIONAL (a node that
+#: booted waits there for NMT start)
+BOOT_UP, STOPPED, PRE_OPERATIONAL = 0, 4, 127
+#: why a node is due to be started when the bridge starts
+_AT_START = "at the bridge's start"
+#: attribute set on an exception whose refusal the bridge has logged and shown
+_TOLD = "told_by_bridge"
 
 logger = logging.getLogger(__name__)
 
@@ -112,6 +118,15 @@ def _state_index(pv: Pv, text: str) -> int:
     raise SlowControlValueError(msg)
 
 
+def _scalar(value: Any) -> Any:
+    """The first element of a value from the wire as a Python scalar (bytes as text)."""
+    if hasattr(value, "tolist"):  # a numpy array or scalar, caproto's DbrStringArray
+        value = value.tolist()
+    if isinstance(value, Sequence) and not isinstance(value, str | bytes):
+        value = value[0] if len(value) else ""
+    return value.decode("latin-1") if isinstance(value, bytes) else value
+
+
 class _Put:
     """The put hook of an output channel: the master's method runs in a worker thread."""
 
@@ -121,8 +136,7 @@ class _Put:
     async def __call__(self, value: Any) -> Any:
         put = self.pv.put
         assert put is not None  # only output PVs get a hook
-        raw = value[0] if isinstance(value, list | tuple) else value
-        raw = raw.item() if hasattr(raw, "item") else raw  # a numpy scalar from the wire
+        raw = _scalar(value)
         loop = asyncio.get_running_loop()
         try:
             if self.pv.states and isinstance(raw, str):
@@ -134,11 +148,33 @@ class _Put:
         return value
 
 
-class _StateChannel(ChannelEnum):  # type: ignore[misc]  # caproto is untyped
-    """An output enum channel that also takes a state's index as a string (``caput PV 1``,
-    as an EPICS bo/mbbo record does); another string is refused naming the states."""
+class _Output(ChannelData):  # type: ignore[misc]  # caproto is untyped
+    """An output channel: a put whose value caproto refuses before the put hook (a string
+    that is no number, an enum index beyond the states: ``CaprotoConversionError``) is
+    reported as the hook's refusals are (logged once, ``LastError``) and fails."""
 
     hook: _Put
+
+    async def write_from_dbr(self, data: Any, data_type: Any, metadata: Any, **kwargs: Any) -> Any:
+        try:
+            return await super().write_from_dbr(data, data_type, metadata, **kwargs)
+        except ValueError as error:
+            if not getattr(error, _TOLD, False):  # the hook's refusals are told already
+                await self.hook.bridge.refused(self.hook.pv, _scalar(data), error)
+            raise
+
+
+class _OutputDouble(_Output, ChannelDouble):  # type: ignore[misc]  # caproto is untyped
+    """An ``ao`` record's channel."""
+
+
+class _OutputInteger(_Output, ChannelInteger):  # type: ignore[misc]  # caproto is untyped
+    """A ``longout`` record's channel."""
+
+
+class _StateChannel(_Output, ChannelEnum):  # type: ignore[misc]  # caproto is untyped
+    """An output enum channel that also takes a state's index as a string (``caput PV 1``,
+    as an EPICS bo/mbbo record does); another string is refused naming the states."""
 
     async def write_from_dbr(self, data: Any, data_type: Any, metadata: Any, **kwargs: Any) -> Any:
         if native_type(data_type) == ChannelType.STRING:
@@ -184,7 +220,7 @@ def _make_channel(pv: Pv, hook: _Put | None) -> ChannelData:
             metadata["lower_disp_limit"], metadata["upper_disp_limit"] = pv.display
         if pv.drive is not None:
             metadata["lower_ctrl_limit"], metadata["upper_ctrl_limit"] = pv.drive
-        kind: type[ChannelData] = ChannelDouble
+        kind: type[ChannelData] = ChannelDouble if hook is None else _OutputDouble
         metadata.update(value=0.0, units=pv.egu, precision=pv.prec)
     elif pv.states:
         kind = ChannelEnum if hook is None else _StateChannel
@@ -193,7 +229,7 @@ def _make_channel(pv: Pv, hook: _Put | None) -> ChannelData:
         kind = ChannelChar
         metadata.update(value="", max_length=MESSAGE_LENGTH)
     else:
-        kind = ChannelInteger
+        kind = ChannelInteger if hook is None else _OutputInteger
         metadata.update(value=0)
         if pv.drive is not None:
             metadata["lower_ctrl_limit"], metadata["upper_ctrl_limit"] = (int(x) for x in pv.drive)
@@ -202,7 +238,7 @@ def _make_channel(pv: Pv, hook: _Put | None) -> ChannelData:
         channel.check_access = _read_only
     else:
         channel.verify_value = hook
-        if isinstance(channel, _StateChannel):
+        if isinstance(channel, _Output):
             channel.hook = hook
     return channel
 
@@ -239,9 +275,10 @@ class _RefusedBeacons(logging.Filter):
 class _RefusedPuts(logging.Filter):
     """Drop caproto's traceback for a put the bridge refused (and has logged as a warning).
 
-    caproto logs every exception of a put hook as an error with its traceback ("Invalid write
-    request") before it answers ECA_PUTFAIL; a refusal by the master is no server error, and
-    :meth:`EpicsBridge.refused` has said why. A put to a read-only PV (caproto's
+    caproto logs every exception of a put as an error with its traceback ("Invalid write
+    request") before it answers ECA_PUTFAIL; a refusal (by the master, or of a value caproto
+    cannot convert) is no server error, and :meth:`EpicsBridge.refused` has said why: only
+    the records of the exceptions it told are dropped. A put to a read-only PV (caproto's
     ``Forbidden``) is told as a one-line warning. Any other exception keeps caproto's record.
     """
 
@@ -252,12 +289,17 @@ class _RefusedPuts(logging.Filter):
         if isinstance(error, Forbidden):
             logger.warning("a put to a read-only PV refused: %s", error)
             return False
-        return not isinstance(error, SlowControlError | ValueError)
+        return not getattr(error, _TOLD, False)
 
 
 def _close_sockets(context: Context) -> None:
     """Close the sockets a failed ``Context.run`` leaves open (it closes them only once it
-    has started; the one whose bind failed is the failure's own, closed with it)."""
+    has started).
+
+    The socket whose bind failed is not among them: caproto holds it in a local variable of
+    the frame that raised, so it lives as long as the failure's traceback and is closed by
+    the garbage collector (with a ``ResourceWarning``) once nothing refers to that anymore.
+    """
     sockets = [
         *context.tcp_sockets.values(),
         *context.udp_socks.values(),
@@ -281,8 +323,10 @@ class EpicsBridge:
     period : float
         Time between two polls (ns, > 0).
     restart : bool
-        Send NMT start to a node whose heartbeat says PRE-OPERATIONAL (a node rebooted, or
-        lost and power cycled); False: leave every node's NMT state alone.
+        Send NMT start to a node whose heartbeat says PRE-OPERATIONAL at the bridge's start,
+        after its boot-up message (it rebooted) or after its heartbeat was lost; a node an
+        NMT command put into PRE-OPERATIONAL or STOPPED later is left so. False: leave every
+        node's NMT state alone.
     """
 
     def __init__(
@@ -302,17 +346,25 @@ class EpicsBridge:
         }
         self.cycles = 0
         self.last_error = ""
-        #: device -> the error of its last reading, while its readings fail
-        self.unread: dict[str, SlowControlError] = {}
+        #: device -> why its readings fail ("STOPPED" or the error's class), while they do
+        self.unread: dict[str, str] = {}
+        #: devices whose heartbeat was lost at their last reading (``...:Conn`` Lost)
+        self.lost: set[str] = set()
+        #: device -> when it is to be started once its heartbeat says PRE-OPERATIONAL
+        self.to_start: dict[str, str] = {}
         #: devices sent NMT start in this stretch of PRE-OPERATIONAL
         self.starting: set[str] = set()
+        #: boot-up messages of each node counted so far
+        self.boot_ups = {device: client.boot_ups for device, client in master.clients.items()}
+        if restart:
+            self.to_start = dict.fromkeys(master.clients, _AT_START)
+            master.on_node_lost(self._on_node_lost)
         #: alarm limits posted to each PV whose limits the device holds
         self.alarms: dict[str, Alarm] = {pv.name: pv.alarm for pv in pvs}
 
-    @property
-    def lost(self) -> set[str]:
-        """Devices whose last reading failed for want of an answer (or of a heartbeat)."""
-        return {d for d, error in self.unread.items() if isinstance(error, NodeTimeoutError)}
+    def _on_node_lost(self, device: str) -> None:
+        """The master's watchdog (its thread): the node is to be started when it is back."""
+        self.to_start[device] = "after its heartbeat was lost"
 
     @property
     def pvdb(self) -> Mapping[str, ChannelData]:
@@ -320,8 +372,11 @@ class EpicsBridge:
         return {self.prefix + name: channel for name, channel in self.channels.items()}
 
     async def refused(self, pv: Pv, value: Any, error: BaseException) -> None:
-        """Log a refused put and show it in ``LastError`` (the put then fails)."""
-        await self._tell(f"{pv.name} = {value} refused: {error}")
+        """Log a refused put and show it in ``LastError`` (the put then fails with ``error``,
+        marked as told: caproto's record of it is dropped)."""
+        setattr(error, _TOLD, True)
+        reason = str(error) or str(error.__cause__)  # caproto's conversion error: its cause
+        await self._tell(f"{pv.name} = {value} refused: {reason}")
 
     async def _tell(self, reason: str) -> None:
         """Log ``reason`` as a warning and show it in ``LastError``."""
@@ -346,19 +401,36 @@ class EpicsBridge:
             status=AlarmStatus[status],
         )
 
-    async def _invalidate(self, device: str, timestamp: float, *, lost: bool) -> None:
-        """Every PV of ``device`` INVALID (COMM) at its value; ``...:Conn`` Lost if ``lost``."""
+    async def _unread(self, device: str, key: str, reason: str) -> None:
+        """A node not read: ``reason`` told once a stretch of failures with the same ``key``
+        (logged, ``LastError``); its PVs INVALID (COMM) at their values, but for those of the
+        heartbeat (``...:Conn``, ``...:NMT``): posted from it, INVALID and Lost only while
+        the heartbeat is lost."""
+        client = self.master.clients[device]
+        lost = client.lost
+        if self.unread.get(device) != key:
+            await self._tell(reason)
+        self.unread[device] = key
+        if lost:
+            self.lost.add(device)
+        else:
+            self.lost.discard(device)
+        timestamp = time.time()
         for pv in self.pvs:
-            if pv.device == device:
-                channel = self.channels[pv.name]
-                value = "Lost" if lost and pv.name.endswith(":Conn") else channel.value
-                await channel.write(
-                    value,
-                    verify_value=False,
-                    timestamp=timestamp,
-                    severity=SEVERITIES["INVALID"],
-                    status=AlarmStatus.COMM,
-                )
+            if pv.device != device:
+                continue
+            if pv.heartbeat and not lost:
+                await self._post(pv, pv.get({"nmt": client.heartbeat_state}), timestamp)
+                continue
+            channel = self.channels[pv.name]
+            value = "Lost" if lost and pv.name.endswith(":Conn") else channel.value
+            await channel.write(
+                value,
+                verify_value=False,
+                timestamp=timestamp,
+                severity=SEVERITIES["INVALID"],
+                status=AlarmStatus.COMM,
+            )
 
     async def poll_once(self) -> None:
         """Read every node once and post its PVs (INVALID for a node whose reading fails).
@@ -366,34 +438,38 @@ class EpicsBridge:
         A reading that fails (:class:`~rfpmt.slow_control.errors.SlowControlError`: a lost
         node, a silent one, a response that answers another client on the same SDO channel)
         makes the node's PVs INVALID and is logged and shown in ``LastError`` once, at the
-        start of a stretch of such failures; the other nodes are read as usual. With
-        ``restart``, a node whose heartbeat says PRE-OPERATIONAL is sent NMT start.
+        start of a stretch of such failures; ``...:Conn`` and ``...:NMT`` follow the node's
+        heartbeat (Lost only when it is lost). A node whose heartbeat says STOPPED answers no
+        SDO: it is not read, and ``LastError`` says it is STOPPED. The other nodes are read
+        as usual. With ``restart``, a node is sent NMT start first if it is due (see the
+        class).
 
         A PV's timestamp is that of the CAN frame that answered the SDO upload of its EDS
-        object in this reading (``upload_times`` of the node's SDO client);
-        a PV whose object the reading does not upload (``...:Conn``) takes the node's newest
-        answer. The PVs of a lost node take the time the loss was noticed, ``Heartbeat`` the
-        end of the cycle.
+        object in this reading (``upload_times`` of the node's SDO client); a PV whose object
+        the reading does not upload (``...:Conn``, ``...:NMT``) takes the node's newest
+        answer. The PVs of a node not read take the time of that poll, ``Heartbeat`` the end
+        of the cycle.
         """
         loop = asyncio.get_running_loop()
         for device in ("hv", "rf", "env"):
-            upload_times = self.master.clients[device].node.sdo.upload_times
+            client = self.master.clients[device]
+            await self._start_if_due(device)
+            if await self._stopped(device):
+                continue
+            upload_times = client.node.sdo.upload_times
             upload_times.clear()  # what this reading answers, nothing older
             try:
                 reading = await loop.run_in_executor(
                     None, functools.partial(read_device, self.master, device)
                 )
             except SlowControlError as error:
-                previous = self.unread.get(device)
-                self.unread[device] = error
-                if type(previous) is not type(error):
-                    await self._tell(f"{device}: reading failed: {error}")
-                lost = isinstance(error, NodeTimeoutError)
-                await self._invalidate(device, time.time(), lost=lost)
+                if not await self._stopped(device):  # its STOPPED heartbeat came during the reading
+                    reason = f"{device}: reading failed: {error}"
+                    await self._unread(device, type(error).__name__, reason)
                 continue
+            self.lost.discard(device)
             if self.unread.pop(device, None) is not None:
                 logger.warning("%s: node answers again", device)
-            await self._start_if_rebooted(device, reading["nmt"])
             stamps = dict(upload_times)
             newest = max(stamps.values(), default=time.time())
             for pv in self.pvs:
@@ -403,16 +479,50 @@ class EpicsBridge:
         self.cycles += 1
         await self._post(self.pvs[0], self.cycles, time.time())
 
-    async def _start_if_rebooted(self, device: str, state: int | None) -> None:
-        """With ``restart``: NMT start to a node in PRE-OPERATIONAL, told once a stretch."""
-        if not (self.restart and state == PRE_OPERATIONAL):
-            self.starting.discard(device)
+    async def _stopped(self, device: str) -> bool:
+        """True if the node's heartbeat says STOPPED: it answers no SDO, so it is not read
+        (its PVs INVALID, ``...:NMT`` STOPPED, ``LastError`` says so)."""
+        client = self.master.clients[device]
+        if client.lost or client.heartbeat_state != STOPPED:
+            return False
+        reason = (
+            f"{device}: node is STOPPED (an NMT command): it answers no SDO, its values are "
+            "not read until it is started"
+        )
+        await self._unread(device, "STOPPED", reason)
+        return True
+
+    async def _start_if_due(self, device: str) -> None:
+        """With ``restart``: NMT start to a node due to be started (at the bridge's start,
+        after a boot-up message, after a loss) once its heartbeat says PRE-OPERATIONAL, sent
+        again at each poll until it says another state (told once: a warning, an information
+        at the bridge's start). A node due but STOPPED (only an NMT command stops a node) is
+        told and left STOPPED."""
+        client = self.master.clients[device]
+        if client.boot_ups != self.boot_ups[device]:
+            self.boot_ups[device] = client.boot_ups
+            self.to_start[device] = "after its boot-up message (it rebooted)"
+        why = self.to_start.get(device)
+        state = client.heartbeat_state
+        if not self.restart or why is None or client.lost or state in (None, BOOT_UP):
+            return  # not due, or not yet: a boot-up is followed by PRE-OPERATIONAL
+        if state == PRE_OPERATIONAL:
+            if device not in self.starting:  # at start as rfpmt sc set does: no warning
+                level = logging.INFO if why == _AT_START else logging.WARNING
+                logger.log(level, "%s: node is PRE-OPERATIONAL %s; NMT start", device, why)
+                self.starting.add(device)
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, client.nmt, "OPERATIONAL")
             return
-        if device not in self.starting:
-            logger.warning("%s: node is PRE-OPERATIONAL (rebooted?); NMT start", device)
-            self.starting.add(device)
-        loop = asyncio.get_running_loop()
-        await loop.run_in_executor(None, self.master.clients[device].nmt, "OPERATIONAL")
+        if state == STOPPED:
+            logger.warning(
+                "%s: node is STOPPED %s: not started (an NMT command stopped it; start it "
+                "with NMT to read and set it)",
+                device,
+                why,
+            )
+        self.to_start.pop(device, None)
+        self.starting.discard(device)
 
     async def _poll(self, listening: asyncio.Event, ready: Callable[[], None] | None) -> None:
         """Once the server listens: poll, ``ready()``, then poll every ``period``."""

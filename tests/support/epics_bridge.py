@@ -69,19 +69,22 @@ def serve_bridge(
     edit: Callable[[list[Pv]], list[Pv]] | None = None,
     *,
     restart: bool = True,
+    start: bool = True,
 ) -> Iterator[Served]:
     """Connect a master to the crate on ``channel`` and serve its PVs until the block ends.
 
     ``setenv`` (``monkeypatch.setenv``) sets the EPICS variables in this process (caproto's
     server and client read them); ``edit`` may change the table before it is served;
-    ``restart`` is the bridge's (False: ``rfpmt sc ioc --no-start``).
+    ``restart`` is the bridge's (False: ``rfpmt sc ioc --no-start``); ``start`` sends NMT
+    start to every node before (False: as ``rfpmt sc ioc``, the bridge starts those it should).
     """
     environment = ca_environment(free_port())
     for name, value in environment.items():
         setenv(name, value)
     with SlowControl(open_bus("virtual", channel), heartbeat_timeout=200 * ms) as master:
         master.wait_for_nodes()
-        master.start()
+        if start:
+            master.start()
         pvs = pv_table(master.limits, THRESHOLDS)
         table = pvs if edit is None else edit(pvs)
         bridge = EpicsBridge(master, table, PREFIX, PERIOD, restart=restart)
