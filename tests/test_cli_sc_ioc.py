@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import os
 import re
@@ -12,7 +11,6 @@ import socket
 import subprocess
 import sys
 import time
-import warnings
 from collections.abc import Iterator
 
 import pytest
@@ -24,6 +22,7 @@ from rfpmt.slow_control.limits import GAP_TOLERANCE, SafetyLimits
 from rfpmt.slow_control.object_dictionary import DEVICE_NODE_IDS
 
 caproto_client = pytest.importorskip("caproto.sync.client", reason="caproto is in the test group")
+from epics_bridge import unclosed_after_gc
 
 
 def test_list_documents_every_pv_with_its_eds_origin(capsys: pytest.CaptureFixture[str]) -> None:
@@ -241,9 +240,7 @@ def test_a_bind_that_fails_ends_the_command(
             monkeypatch.setenv(name, value)
         command = ["sc", "ioc", "--interface", "virtual", "--channel", channel, "--bind"]
         assert main([*command, "127.0.0.1"]) == 1
-    with warnings.catch_warnings():  # the socket whose bind failed, held by the traceback
-        warnings.simplefilter("ignore", ResourceWarning)
-        gc.collect()
+    assert unclosed_after_gc() == []  # the socket whose bind failed was closed too
     captured = capsys.readouterr()
     assert "serving" not in captured.out
     assert f"cannot serve on 127.0.0.1 port {port}: " in captured.err

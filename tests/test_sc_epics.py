@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 import socket
 import threading
 import time
-import warnings
 from collections.abc import Iterator
 from dataclasses import replace
 from typing import Any
@@ -34,6 +32,7 @@ from epics_bridge import (
     ca_environment,
     serve_bridge,
     tap_uploads,
+    unclosed_after_gc,
     wait_cycles,
     wait_for,
 )
@@ -563,8 +562,6 @@ def test_a_server_that_cannot_bind_ends_serve(
             serving = bridge.serve(["127.0.0.1"], lambda: told.append("ready"))
             with pytest.raises(ChannelAccessServerError, match=rf"127\.0\.0\.1 port {port}: "):
                 asyncio.run(asyncio.wait_for(serving, 5.0))
-    with warnings.catch_warnings():  # the socket whose bind failed, held by the traceback
-        warnings.simplefilter("ignore", ResourceWarning)
-        gc.collect()
+    assert unclosed_after_gc() == []  # the socket whose bind failed was closed too
     assert told == []
     assert bridge.cycles == 0  # nothing polled for a server that never listened

@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
+import socket
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -292,19 +293,21 @@ class _RefusedPuts(logging.Filter):
         return not getattr(error, _TOLD, False)
 
 
-def _close_sockets(context: Context) -> None:
-    """Close the sockets a failed ``Context.run`` leaves open (it closes them only once it
-    has started).
-
-    The socket whose bind failed is not among them: caproto holds it in a local variable of
-    the frame that raised, so it lives as long as the failure's traceback and is closed by
-    the garbage collector (with a ``ResourceWarning``) once nothing refers to that anymore.
-    """
+def _close_sockets(context: Context, error: BaseException | None) -> None:
+    """Close the sockets a failed ``Context.run`` leaves open: the context's (it closes them
+    only once it has started) and the one whose bind failed, which caproto holds only in a
+    local variable of the frame that raised ``error`` (found through its traceback; without
+    this it stays open until the garbage collector frees that traceback)."""
     sockets = [
         *context.tcp_sockets.values(),
         *context.udp_socks.values(),
         *(sock for _, sock in context.beacon_socks.values()),
     ]
+    traceback = None if error is None else error.__traceback__
+    while traceback is not None:
+        frame_locals = traceback.tb_frame.f_locals.values()
+        sockets += [value for value in frame_locals if isinstance(value, socket.socket)]
+        traceback = traceback.tb_next
     for sock in sockets:
         sock.close()
 
@@ -569,7 +572,7 @@ class EpicsBridge:
                 where = f"{', '.join(context.interfaces)} port {context.ca_server_port}"
                 reason = f"{error}" + (f" ({cause})" if cause is not None else "")
                 msg = f"the Channel Access server cannot serve on {where}: {reason or 'stopped'}"
-                _close_sockets(context)
+                _close_sockets(context, error)
                 raise ChannelAccessServerError(msg) from error
             await poller  # its exception
         finally:

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import socket
 import threading
 import time
+import warnings
 from collections import defaultdict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -106,6 +108,14 @@ def serve_bridge(
             loop.call_soon_threadsafe(task.cancel)
             thread.join(10.0)
             loop.close()
+
+
+def unclosed_after_gc() -> list[str]:
+    """The ResourceWarnings (unclosed sockets, ...) that a garbage collection gives now."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        gc.collect()
+    return [str(w.message) for w in caught if issubclass(w.category, ResourceWarning)]
 
 
 def wait_for(predicate: Callable[[], object], timeout: float = 5.0) -> None:
