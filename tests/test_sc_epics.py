@@ -480,6 +480,7 @@ def test_a_stopped_node_shows_stopped_and_recovers(
     """A node STOPPED by an NMT command keeps its heartbeat but answers no SDO: its values
     are INVALID, its NMT and connection follow the heartbeat; started, all recover."""
     operator = bridge.master.clients["env"]  # any master's NMT command does it
+    wait_for(lambda: state_of("ENV:NMT") == ("OPERATIONAL", SEVERITIES["NO_ALARM"]))
     operator.nmt("STOPPED")
     wait_for(lambda: state_of("ENV:NMT") == ("STOPPED", SEVERITIES["MINOR"]))
     assert state_of("ENV:Conn") == ("OK", SEVERITIES["NO_ALARM"])
@@ -500,6 +501,9 @@ def test_an_operators_pre_operational_stays(
     bridge: EpicsBridge, crate: SimulatedCrate, caplog: pytest.LogCaptureFixture
 ) -> None:
     """An NMT command to PRE-OPERATIONAL (no boot-up message, no loss) is not undone."""
+    wait_for(lambda: state_of("RF:NMT") == ("OPERATIONAL", SEVERITIES["NO_ALARM"]))
+    wait_cycles(bridge)  # the bridge has seen it OPERATIONAL: its start-up is over
+    caplog.clear()
     bridge.master.clients["rf"].nmt("PRE-OPERATIONAL")
     wait_for(lambda: state_of("RF:NMT") == ("PRE-OPERATIONAL", SEVERITIES["MINOR"]))
     wait_cycles(bridge, 4)
