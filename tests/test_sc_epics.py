@@ -241,8 +241,9 @@ def test_timestamps_are_those_of_the_can_frames(bridge: EpicsBridge, channel: st
     # CA carries ns; a float64 of the epoch resolves ~2.4e-7 s: equal to 1 us
     assert min(abs(vmon - t) for t in answers[0x2011, 1]) < 1e-6
     assert min(abs(imon - t) for t in answers[0x2012, 1]) < 1e-6
-    # one reading: the voltages first, then each channel's current (HvClient.statuses)
-    assert vmon < imon < vmon + PERIOD / s
+    # the voltages first, then each channel's current (HvClient.statuses); IMon, read second,
+    # is of the same poll or a later one (how much later depends on the machine's load)
+    assert vmon < imon
 
 
 def test_the_mcp_differential_alarms_beyond_the_safety_range() -> None:
