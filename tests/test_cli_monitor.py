@@ -3,6 +3,7 @@ refused sources and ports before any server starts."""
 
 from __future__ import annotations
 
+import argparse
 import base64
 import http.client
 import json
@@ -15,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from hepunits import s
+from hepunits import ms, s
 
 from rfpmt.cli import main
 from rfpmt.monitor import MonitorError, RunModel
@@ -54,12 +55,17 @@ def test_a_page_served_to_the_network_accepts_its_websocket_by_any_name() -> Non
     assert websocket_origins("0.0.0.0", 8080) == ["*"]
     assert websocket_origins("192.0.2.10", 8080) == ["*"]
     assert websocket_origins("::1", 8080) == ["[::1]:8080", "localhost:8080"]
-    assert websocket_origins("localhost", 8080) == ["localhost:8080"]
+    assert websocket_origins("localhost", 8080) == [
+        "localhost:8080",
+        "127.0.0.1:8080",
+        "[::1]:8080",
+    ]
 
 
-def _handshake(port: int, page: str) -> int:
-    """The HTTP status of a websocket upgrade to the monitor from a page at ``page``."""
-    connection = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+def _handshake(port: int, page: str, address: str = "127.0.0.1") -> int:
+    """The HTTP status of a websocket upgrade to the monitor at ``address`` from a page at
+    ``page``."""
+    connection = http.client.HTTPConnection(address, port, timeout=5)
     key = base64.b64encode(os.urandom(16)).decode()
     headers = {"Upgrade": "websocket", "Connection": "Upgrade", "Origin": page}
     headers |= {"Sec-WebSocket-Version": "13", "Sec-WebSocket-Key": key}
@@ -91,6 +97,38 @@ def test_the_plots_websocket_opens_from_this_hosts_names_on_a_free_port(tmp_path
     thread.join()
     server.stop()
     assert statuses == [101, 101, 403]
+
+
+def test_served_on_localhost_the_page_opens_by_either_loopback_name() -> None:
+    """--host localhost binds every address localhost resolves to (127.0.0.1, and ::1 with
+    IPv6) on one free port: a page opened as localhost, 127.0.0.1 or [::1] gets its
+    websocket (it was refused as 127.0.0.1: 403), at each address bound; another site 403."""
+    from rfpmt.monitor.server import make_server
+
+    server = make_server(RunModel([Path.cwd()]), "localhost", 0, 1 * s)
+    port = server.port
+    assert port
+    resolved = socket.getaddrinfo("localhost", port, type=socket.SOCK_STREAM)
+    addresses = sorted({str(info[4][0]) for info in resolved})  # those bound
+    assert "127.0.0.1" in addresses
+    pages = [f"http://{name}:{port}" for name in ("localhost", "127.0.0.1", "[::1]")]
+    statuses: dict[str, list[int]] = {}
+
+    def browse() -> None:
+        try:
+            for address in addresses:
+                statuses[address] = [_handshake(port, page, address) for page in pages]
+                statuses[address].append(_handshake(port, "http://example.org", address))
+        finally:
+            server.io_loop.add_callback(server.io_loop.stop)
+
+    server.start()
+    thread = threading.Thread(target=browse)
+    thread.start()
+    server.io_loop.start()
+    thread.join()
+    server.stop()
+    assert statuses == {address: [101, 101, 101, 403] for address in addresses}
 
 
 def test_origin_brackets_ipv6() -> None:
@@ -192,3 +230,43 @@ def test_with_crate_and_no_broker_the_monitor_serves_and_shows_why(
     status = main([*arguments, "--crate-sdo-channel", "17"], check_only=True)
     assert status != 0
     assert "--crate-sdo-channel=17 is not an SDO channel; use 0 to 16" in capsys.readouterr().err
+
+
+@pytest.mark.usefixtures("quiet_canopen")
+def test_with_crate_the_monitor_reads_and_leaves_the_nodes_pre_operational(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``rfpmt monitor --crate`` connects with ``rfpmt sc``'s own connect, which starts the
+    nodes unless told not to: after the monitor's reader has read the simulated crate, every
+    node is still PRE-OPERATIONAL; the same options with ``no_start=False`` start them (so
+    the check can fail)."""
+    import uuid
+
+    from rfpmt.commands._sc_options import connect
+    from rfpmt.monitor.crate import CrateReader
+    from rfpmt.slow_control.nodes import simulated_crate
+
+    channel = f"monitor-{uuid.uuid4().hex}"
+    states: list[set[str]] = []
+    used: list[argparse.Namespace] = []
+
+    with simulated_crate(channel, heartbeat_time=20 * ms) as crate:
+
+        def serve(model: RunModel, *args: object, crate: CrateReader, **kwargs: object) -> None:
+            del model, args, kwargs
+            deadline = time.monotonic() + 10
+            while crate.latest is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert crate.latest is not None, crate.error
+            used.append(crate.connect.args[0])  # type: ignore[attr-defined]
+
+        monkeypatch.setattr("rfpmt.monitor.server.serve", serve)
+        arguments = ["monitor", str(tmp_path), "--crate", "--crate-interface", "virtual"]
+        arguments += ["--crate-channel", channel, "--crate-timeout", "2 s", "--interval", "50 ms"]
+        assert main(arguments) == 0
+        states.append({node.nmt.state for node in crate.nodes.values()})
+        assert [options.no_start for options in used] == [True]
+        # the same options with no_start=False (rfpmt sc's own masters): the nodes start
+        connect(argparse.Namespace(**{**vars(used[0]), "no_start": False})).close()
+        states.append({node.nmt.state for node in crate.nodes.values()})
+    assert states == [{"PRE-OPERATIONAL"}, {"OPERATIONAL"}]

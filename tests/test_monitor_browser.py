@@ -8,7 +8,6 @@ import contextlib
 import json
 import os
 import re
-import socket
 import subprocess
 import sys
 import time
@@ -32,12 +31,6 @@ if not CHROMIUM.is_file():
         f"{CHROMIUM} is missing: apt-get install -y chromium (.ci/run does)",
         allow_module_level=True,
     )
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 @contextlib.contextmanager
@@ -79,8 +72,9 @@ def launch(playwright: Playwright) -> Browser:
 
 @pytest.fixture
 def monitor(tmp_path: Path) -> Iterator[tuple[str, Path]]:
-    """``rfpmt monitor`` on an empty run folder; yields the page's address and the folder."""
-    arguments = ["monitor", str(tmp_path), "--json", "--port", str(free_port())]
+    """``rfpmt monitor`` on an empty run folder, on a free port (``--port 0``: the page's
+    address it prints names the port); yields the address and the folder."""
+    arguments = ["monitor", str(tmp_path), "--json", "--port", "0"]
     with rfpmt(*arguments, "--interval", "0.2 s") as process:
         assert process.stdout is not None
         yield json.loads(process.stdout.readline())["url"], tmp_path
@@ -88,7 +82,7 @@ def monitor(tmp_path: Path) -> Iterator[tuple[str, Path]]:
 
 def test_page_renders_and_follows_a_growing_run(monitor: tuple[str, Path]) -> None:
     url, folder = monitor
-    assert url.startswith("http://127.0.0.1:")
+    assert re.fullmatch(r"http://127\.0\.0\.1:[1-9]\d*/", url), url
     write_species(folder, 0)
     with sync_api.sync_playwright() as playwright:
         browser = launch(playwright)
@@ -119,12 +113,13 @@ def test_page_renders_and_follows_a_growing_run(monitor: tuple[str, Path]) -> No
 
 
 def test_page_shows_the_crate_readbacks_read_only(tmp_path: Path) -> None:
-    broker = free_port()
-    with rfpmt("sc", "simulate", "--port", str(broker), "--heartbeat", "20 ms") as crate:
+    with rfpmt("sc", "simulate", "--port", "0", "--heartbeat", "20 ms") as crate:
         assert crate.stdout is not None
-        assert crate.stdout.readline().startswith("socketcand broker listening")
+        listening = crate.stdout.readline()
+        assert listening.startswith("socketcand broker listening on 127.0.0.1:")
+        broker = int(listening.rsplit(":", 1)[1])
         assert crate.stdout.readline().startswith("crate running")
-        arguments = ["monitor", str(tmp_path), "--json", "--port", str(free_port())]
+        arguments = ["monitor", str(tmp_path), "--json", "--port", "0"]
         arguments += ["--interval", "0.2 s", "--crate", "--crate-port", str(broker)]
         arguments += ["--crate-timeout", "5 s"]
         with rfpmt(*arguments) as monitor, sync_api.sync_playwright() as playwright:

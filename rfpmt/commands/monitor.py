@@ -76,7 +76,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="address to listen on (default 127.0.0.1, loopback; another needs --allow-remote)",
     )
     parser.add_argument(
-        "--port", type=integer(0, 65535), default=8080, help="TCP port (default 8080)"
+        "--port",
+        type=integer(0, 65535),
+        default=8080,
+        help="TCP port (default 8080; 0 takes a free one, named by the address printed)",
     )
     parser.add_argument(
         "--allow-remote",

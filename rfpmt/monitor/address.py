@@ -66,17 +66,24 @@ def origin(host: str, port: int) -> str:
 def websocket_origins(host: str, port: int) -> list[str]:
     """The page origins whose websockets the server accepts (Bokeh's check of the origin).
 
-    On loopback, the addresses a browser on this host uses; on another interface (allowed by
-    :func:`check_address`) any origin (``"*"``): the browser names the host by whatever name
-    or address reaches it, and the page is open to that network anyway.
+    On loopback, the names a browser on this host reaches it by: the address and
+    ``localhost``; for ``localhost`` itself, which the server binds at every address it
+    resolves to (``127.0.0.1`` and, with IPv6, ``::1``: tornado's ``bind_sockets``), the
+    page may be opened as any of ``localhost``, ``127.0.0.1`` and ``[::1]``. On another
+    interface (allowed by :func:`check_address`) any origin (``"*"``): the browser names the
+    host by whatever name or address reaches it, and the page is open to that network anyway.
 
     Examples
     --------
     >>> websocket_origins("127.0.0.1", 8080)
     ['127.0.0.1:8080', 'localhost:8080']
+    >>> websocket_origins("localhost", 8080)
+    ['localhost:8080', '127.0.0.1:8080', '[::1]:8080']
     >>> websocket_origins("0.0.0.0", 8080)
     ['*']
     """
-    if host != "localhost" and not ipaddress.ip_address(host).is_loopback:
+    if host == "localhost":
+        return [f"localhost:{port}", f"127.0.0.1:{port}", f"[::1]:{port}"]
+    if not ipaddress.ip_address(host).is_loopback:
         return ["*"]
-    return [origin(host, port)] + ([f"localhost:{port}"] if host != "localhost" else [])
+    return [origin(host, port), f"localhost:{port}"]

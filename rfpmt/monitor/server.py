@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import functools
 import logging
-import socket
 from collections.abc import Callable
 
 from bokeh.application import Application
 from bokeh.application.handlers.function import FunctionHandler
-from bokeh.server.server import Server
+from bokeh.server.server import BaseServer
+from bokeh.server.tornado import BokehTornado
+from tornado.httpserver import HTTPServer
+from tornado.ioloop import IOLoop
+from tornado.netutil import bind_sockets
 
 from rfpmt.monitor.address import check_address, origin, websocket_origins
 from rfpmt.monitor.crate import CrateReader
@@ -34,8 +37,15 @@ def make_server(
     *,
     allow_remote: bool = False,
     crate: CrateReader | None = None,
-) -> Server:
-    """A Bokeh server of the run monitor at ``http://host:port/`` (not started).
+) -> BaseServer:
+    """A Bokeh server of the run monitor at ``http://host:port/``, listening but not started.
+
+    The sockets are bound first (tornado's ``bind_sockets``: every address ``host``
+    resolves to, on one port), then the websocket origins are named with the port bound:
+    ``port=0`` takes a free port with no window between finding it and listening on it.
+    This is Bokeh's ``Server`` put together from its parts (``BaseServer``, ``BokehTornado``,
+    tornado's ``HTTPServer``): ``Server`` names its origins before the port is known and
+    refuses an IPv6 origin (``[::1]:PORT``).
 
     Parameters
     ----------
@@ -57,22 +67,27 @@ def make_server(
     ------
     MonitorError
         If ``host`` or ``port`` is refused.
+    OSError
+        If the port cannot be bound (taken, or ``host`` is no address of this host).
     """
     check_address(host, port, allow_remote=allow_remote)
-    if port == 0:  # the websocket origins name the port: take a free one now
-        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
-            probe.bind((host, 0))
-            port = probe.getsockname()[1]
+    sockets = bind_sockets(port, address=host)
+    bound = sockets[0].getsockname()[1]
     handler = FunctionHandler(
         functools.partial(add_run_view, model=model, interval=interval, crate=crate)
     )
-    return Server(
-        {"/": Application(handler)},
-        address=host,
-        port=port,
-        allow_websocket_origin=websocket_origins(host, port),
-        num_procs=1,
-    )
+    try:
+        application = BokehTornado(
+            {"/": Application(handler)},
+            extra_websocket_origins=websocket_origins(host, bound),
+        )
+        http_server = HTTPServer(application)
+        http_server.add_sockets(sockets)
+    except Exception:
+        for listening in sockets:
+            listening.close()
+        raise
+    return BaseServer(IOLoop.current(), application, http_server)
 
 
 def serve(
