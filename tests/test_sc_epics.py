@@ -172,8 +172,8 @@ def test_a_lost_node_recovers(bridge: EpicsBridge, crate: SimulatedCrate) -> Non
     assert bridge.lost == {"rf"}
     node.associate_network(network)
     node.boot(20 * ms)  # power cycled: PRE-OPERATIONAL; the bridge starts it again
-    wait_for(lambda: read("RF:Conn").data[0] == 1)
-    assert read("RF:Freq").metadata.severity == 0  # valid again
+    wait_for(lambda: read("RF:Conn").data[0] == 1)  # the heartbeat's, at once
+    wait_for(lambda: read("RF:Freq").metadata.severity == 0)  # valid again at the next reading
     wait_for(lambda: node.nmt.state == "OPERATIONAL")
     write("RF:Phase", 10.0)
     assert crate.rf.read(0x2012, 0) == pytest.approx(10.0)

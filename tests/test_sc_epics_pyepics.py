@@ -244,8 +244,9 @@ def test_node_loss_is_invalid_and_recovers(
     assert "heartbeat lost" in client.get("LastError")["text"]
     node.associate_network(network)
     node.boot(20 * ms)  # power cycled: PRE-OPERATIONAL; the bridge starts it again
-    wait_for(lambda: client.get("RF:Conn")["value"] == 1)
-    assert client.get("RF:Freq")["severity"] == SEVERITIES["NO_ALARM"]
+    wait_for(lambda: client.get("RF:Conn")["value"] == 1)  # the heartbeat's, at once
+    # valid again at the bridge's next reading (after its NMT start)
+    wait_for(lambda: client.get("RF:Freq")["severity"] == SEVERITIES["NO_ALARM"])
     wait_for(lambda: node.nmt.state == "OPERATIONAL")
     assert client.put("RF:Phase", 10.0) == ECA_NORMAL
     assert crate.rf.read(0x2012, 0) == pytest.approx(10.0)
