@@ -89,14 +89,13 @@ def processes() -> Iterator[list[subprocess.Popen[str]]]:
     started: list[subprocess.Popen[str]] = []
     yield started
     for process in reversed(started):  # the bridge first, then the crate
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(10.0)
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+        try:  # reading what it still says: a full pipe must not keep it from exiting
+            process.communicate(timeout=10.0)
         except subprocess.TimeoutExpired:
             process.kill()
-            process.wait(10.0)
-        if process.stdout is not None:
-            process.stdout.close()
+            process.communicate(timeout=10.0)
 
 
 def _start_crate(
