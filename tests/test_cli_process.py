@@ -6,31 +6,16 @@ import json
 from pathlib import Path
 
 import h5py
-import numpy as np
 import pytest
-from hepunits import ns
+from mcp_waveforms import write_mcp_run
 
 from rfpmt.cli import main
-from rfpmt.dsp import synthetic
-from rfpmt.io.waveform_files import write_waveform_file
 
 
 @pytest.fixture
 def run_file(tmp_path: Path) -> Path:
-    rng = np.random.default_rng(8)
-    n = 120
-    x = synthetic.waveforms(
-        synthetic.mcp_template(),
-        512,
-        0.2 * ns,
-        60 * ns + rng.uniform(0, 20 * ns, n),
-        200.0,
-        noise=2.0,
-        baseline=2048,
-        rng=rng,
-    )
     path = tmp_path / "run.h5"
-    write_waveform_file(path, synthetic.quantise(x), 0.2 * ns)
+    write_mcp_run(path, 8, n=120)
     return path
 
 

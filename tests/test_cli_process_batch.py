@@ -7,35 +7,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hepunits import ns
+from mcp_waveforms import write_mcp_run
 
 from rfpmt.cli import main
-from rfpmt.dsp import synthetic
 from rfpmt.io import hdf5
-from rfpmt.io.waveform_files import write_waveform_file
-
-
-def _write_run(path: Path, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    n = 80
-    x = synthetic.waveforms(
-        synthetic.mcp_template(),
-        512,
-        0.2 * ns,
-        60 * ns + rng.uniform(0, 20 * ns, n),
-        200.0,
-        noise=2.0,
-        baseline=2048,
-        rng=rng,
-    )
-    write_waveform_file(path, synthetic.quantise(x), 0.2 * ns)
 
 
 @pytest.fixture
 def batch(tmp_path: Path) -> list[Path]:
     paths = [tmp_path / f"run{i}.h5" for i in range(3)]
     for seed, path in enumerate(paths):
-        _write_run(path, seed)
+        write_mcp_run(path, seed)
     return paths
 
 

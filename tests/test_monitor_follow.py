@@ -10,16 +10,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
-from hepunits import mm, ns
+from hepunits import mm
+from mcp_waveforms import write_mcp_run
 from monitor_run import offline
 
 from rfpmt.chain.files import process_file
 from rfpmt.chain.records import write_table
 from rfpmt.cli import main
-from rfpmt.dsp import synthetic
-from rfpmt.io.waveform_files import write_waveform_file
 from rfpmt.monitor import RunModel
 
 EXTENT = 15 * mm
@@ -86,29 +84,12 @@ def test_model_follows_rfpmt_run_from_its_temporary_folder(
     assert sum(map(sum, expected["phases"].values())) > 0
 
 
-def _waveforms(path: Path, seed: int) -> None:
-    """80 MCP pulses of 512 samples at 0.2 ns (as tests/test_cli_process_batch.py)."""
-    rng = np.random.default_rng(seed)
-    n = 80
-    x = synthetic.waveforms(
-        synthetic.mcp_template(),
-        512,
-        0.2 * ns,
-        60 * ns + rng.uniform(0, 20 * ns, n),
-        200.0,
-        noise=2.0,
-        baseline=2048,
-        rng=rng,
-    )
-    write_waveform_file(path, synthetic.quantise(x), 0.2 * ns)
-
-
 def test_model_follows_rfpmt_process_of_several_files(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     inputs = [tmp_path / f"run{index}.h5" for index in range(3)]
     for seed, path in enumerate(inputs):
-        _waveforms(path, seed)
+        write_mcp_run(path, seed)
     out = tmp_path / "hits"
     model = RunModel([out], extent=EXTENT, bins=BINS)
     assert model.poll() == []
